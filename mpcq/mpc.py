@@ -1,0 +1,172 @@
+"""The receding-horizon controller: one object, many solvers, one :class:`Solution`.
+
+Examples
+--------
+>>> import numpy as np, mpcq
+>>> sc = mpcq.load_scenario("paper")
+>>> mpc = mpcq.MPC(sc, horizon=3)
+>>> sol = mpc.solve(np.array([0.9, 0.0]), np.array([1.0, 0.0]))
+>>> sol.status, sol.u.shape
+('optimal', (3, 4))
+>>> bool(np.isclose(sol.cost, mpc.cost(np.array([0.9, 0.0]), np.array([1.0, 0.0]), sol.u)))
+True
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
+from mpcq.checks import as_state, step_masks
+from mpcq.errors import MpcqInputError
+from mpcq.horizon import HorizonModel
+from mpcq.scenario import Scenario, load_scenario
+from mpcq.solvers import solver_class
+from mpcq.solvers.base import Deadline
+
+
+@dataclass(frozen=True)
+class Solution:
+    """The result of one MPC solve.
+
+    Attributes
+    ----------
+    u : ndarray (N, m) int8
+        The pattern sequence; apply ``u[0]``.
+    cost : float
+        ``J(u)`` of DESIGN.md §1, recomputed from ``u`` (the ``j = 0`` state term included), so
+        costs from different solvers compare directly.
+    first : int
+        Full-alphabet label of ``u[0]``'s direction (-1 when the alphabet cannot be enumerated).
+    status : str
+        ``"optimal"`` (proven), ``"time_limit"`` (best found when the time ran out, not proven)
+        or ``"error"``.
+    solve_time : float
+        Wall-clock seconds spent in the solver.
+    solver : str
+        The solver's name.
+    nodes : int
+        Search nodes (or sequences, for ``enumerate``) the solver examined; 0 if it does not say.
+    """
+
+    u: np.ndarray
+    cost: float
+    first: int
+    status: str
+    solve_time: float
+    solver: str
+    nodes: int = 0
+
+    @property
+    def optimal(self) -> bool:
+        """Whether optimality was proven."""
+        return self.status == "optimal"
+
+
+class MPC:
+    """Model predictive control of a quantised system (eq. 6 of the paper).
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        The scenario, or a name/path for :func:`mpcq.load_scenario`.
+    horizon : int
+        Prediction horizon ``N >= 1``.
+    solver : str
+        ``"exact"`` (default: branch and bound over the alphabet), ``"enumerate"`` (brute force),
+        ``"scip"`` (MIQP), ``"highs"`` (exact MILP), ``"osqp-bnb"`` (QP-relaxation branch and bound).
+    time_limit : float, optional
+        Seconds per solve. A solve that runs out returns its best sequence with status
+        ``"time_limit"``, never ``"optimal"``.
+    **options
+        Passed to the solver (e.g. SCIP parameters, HiGHS or OSQP options).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | str,
+        horizon: int = 3,
+        solver: str = "exact",
+        time_limit: float | None = None,
+        **options: Any,
+    ) -> None:
+        self.scenario = load_scenario(scenario)
+        self.model = HorizonModel(self.scenario, horizon)
+        if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
+            raise MpcqInputError(f"time_limit must be a positive number of seconds, got {time_limit}")
+        self.time_limit = time_limit
+        self.solver_name = solver
+        self._solver = solver_class(solver)(self.model, **options)
+
+    @property
+    def horizon(self) -> int:
+        return self.model.N
+
+    def __repr__(self) -> str:
+        return f"MPC({self.scenario.name!r}, horizon={self.horizon}, solver={self.solver_name!r})"
+
+    def solve(
+        self,
+        x_qs: Any,
+        x_ref: Any,
+        available: Any = None,
+        warm_start: Any = None,
+    ) -> Solution:
+        """Solve the MPC problem from quantised state ``x_qs`` and reference state ``x_ref``.
+
+        Parameters
+        ----------
+        x_qs, x_ref : array (n,)
+        available : bool array (m,) or (N, m), optional
+            Channel mask: a mask of length m holds over the whole horizon.
+        warm_start : int array (N, m), optional
+            A feasible pattern sequence to start from (e.g. the shifted previous solution).
+        """
+        n, m, N = self.scenario.n, self.scenario.m, self.horizon
+        xi = as_state(x_qs, n, "x_qs")
+        rho = as_state(x_ref, n, "x_ref")
+        masks = step_masks(available, N, m)
+        if warm_start is not None:
+            warm_start = self._check_warm_start(warm_start, masks)
+        start = time.perf_counter()
+        raw = self._solver.solve(xi, rho, masks, Deadline(self.time_limit), warm_start)
+        elapsed = time.perf_counter() - start
+        u = np.asarray(raw.u, dtype=np.int8).reshape(N, m)
+        if masks is not None and np.any(u[~masks] != 0):
+            raise RuntimeError(f"solver {self.solver_name} used a dropped channel")
+        return Solution(
+            u=u,
+            cost=float(self.model.cost(xi, rho, u)),
+            first=self._label(u[0]),
+            status=raw.status,
+            solve_time=elapsed,
+            solver=self.solver_name,
+            nodes=raw.nodes,
+        )
+
+    def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
+        """The policy interface: the label of the optimal first move."""
+        return self.solve(x_qs, x_ref, available).first
+
+    def cost(self, x_qs: Any, x_ref: Any, u: Any) -> float:
+        """``J`` of the pattern sequence ``u`` (N, m) from ``x_qs``, ``x_ref``."""
+        n = self.scenario.n
+        return float(self.model.cost(as_state(x_qs, n, "x_qs"), as_state(x_ref, n, "x_ref"), u))
+
+    def _label(self, pattern: np.ndarray) -> int:
+        if self.scenario.m > MAX_ENUMERATED_CHANNELS:
+            return -1
+        return int(self.scenario.alphabet().label_of_pattern(pattern))
+
+    def _check_warm_start(self, warm_start: Any, masks: np.ndarray | None) -> np.ndarray:
+        N, m = self.horizon, self.scenario.m
+        arr = np.asarray(warm_start)
+        if arr.shape != (N, m) or not np.all(np.isin(arr, (-1, 0, 1))):
+            raise MpcqInputError(f"warm_start must be an ({N}, {m}) array of -1/0/1 patterns")
+        if masks is not None:
+            arr = np.where(masks, arr, 0)
+        return arr.astype(np.int8)

@@ -1,0 +1,183 @@
+"""Closed-loop emulation: a policy steers the quantised system along the system to emulate.
+
+At every step the reference advances by ``x_ref ← Φ x_ref`` and the quantised system by
+``x_qs ← Ad x_qs + Bd u`` with ``u`` the pattern the policy chose. A policy is an
+:class:`mpcq.MPC` (its optimal first pattern is applied) or any object with
+``act(x_qs, x_ref, available=None) -> label``, whose label is applied with its cheapest available
+pattern.
+
+Examples
+--------
+>>> import numpy as np, mpcq
+>>> sc = mpcq.load_scenario("paper")
+>>> traj = mpcq.simulate(sc, mpcq.MPC(sc, horizon=2), x0=[1.0, 0.0], steps=5)
+>>> traj.x_qs.shape, traj.labels.shape
+((6, 2), (5,))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mpcq.checks import as_state
+from mpcq.errors import MpcqInputError
+from mpcq.scenario import Scenario, load_scenario
+
+
+@dataclass(frozen=True)
+class ChannelDropout:
+    """Random channel dropout: ``count`` channels per step, or each channel with probability ``p``.
+
+    Examples
+    --------
+    >>> mask = ChannelDropout(count=1).sample(np.random.default_rng(0), 4)
+    >>> int((~mask).sum())
+    1
+    """
+
+    count: int = 0
+    p: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.count < 0:
+            raise MpcqInputError(f"dropout count must be >= 0, got {self.count}")
+        if not 0.0 <= self.p < 1.0:
+            raise MpcqInputError(f"dropout probability must be in [0, 1), got {self.p}")
+        if self.count and self.p:
+            raise MpcqInputError("give a dropout count or a probability, not both")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.count or self.p)
+
+    def sample(self, rng: np.random.Generator, m: int) -> np.ndarray:
+        """A mask of available channels (True = available)."""
+        mask = np.ones(m, dtype=bool)
+        if self.count:
+            if self.count >= m:
+                raise MpcqInputError(f"cannot drop {self.count} of {m} channels every step")
+            mask[rng.choice(m, size=self.count, replace=False)] = False
+        elif self.p:
+            mask &= rng.random(m) >= self.p
+        return mask
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    x_ref, x_qs : ndarray (T+1, n)
+        The emulated LTI trajectory and the quantised one.
+    labels : ndarray (T,)
+        Direction labels applied.
+    patterns : ndarray (T, m) int8
+        Patterns applied.
+    masks : ndarray (T, m) bool or None
+        Available channels per step (``None`` without dropout).
+    status : list of str
+        Solver status per step (``"policy"`` for a learned policy).
+    """
+
+    x_ref: np.ndarray
+    x_qs: np.ndarray
+    labels: np.ndarray
+    patterns: np.ndarray
+    masks: np.ndarray | None
+    status: list
+
+    @property
+    def errors(self) -> np.ndarray:
+        """``e = x_ref − x_qs`` per step, (T+1, n)."""
+        return self.x_ref - self.x_qs
+
+    @property
+    def tracking_cost(self) -> float:
+        """``Σ_k ‖e_k‖²`` over the run (k = 1..T, after each move)."""
+        return float(np.sum(self.errors[1:] ** 2))
+
+
+def _as_dropout(dropout: Any) -> ChannelDropout:
+    if dropout is None or isinstance(dropout, ChannelDropout):
+        return dropout or ChannelDropout()
+    if isinstance(dropout, (int, np.integer)) and not isinstance(dropout, bool):
+        return ChannelDropout(count=int(dropout))
+    if isinstance(dropout, float):
+        return ChannelDropout(p=dropout)
+    raise MpcqInputError(f"dropout must be a channel count (int) or a probability (float), got {dropout!r}")
+
+
+def simulate(
+    scenario: Scenario | str,
+    policy: Any,
+    x0: Any,
+    steps: int,
+    *,
+    x_qs0: Any = None,
+    dropout: Any = None,
+    seed: int = 0,
+) -> Trajectory:
+    """Run ``policy`` closed loop for ``steps`` steps from ``x0``.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+    policy : MPC or object with ``act(x_qs, x_ref, available=None) -> int``
+    x0 : array (n,)
+        Initial state of the system to emulate (and of the quantised one unless ``x_qs0``).
+    steps : int
+    x_qs0 : array (n,), optional
+        A different initial quantised state.
+    dropout : int, float or ChannelDropout, optional
+        Channels dropped at random each step (int: how many; float: probability per channel).
+    seed : int
+        Seed of the dropout draws.
+    """
+    from mpcq.mpc import MPC
+
+    sc = load_scenario(scenario)
+    x_ref = as_state(x0, sc.n, "x0")
+    x_qs = x_ref.copy() if x_qs0 is None else as_state(x_qs0, sc.n, "x_qs0")
+    if not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise MpcqInputError(f"steps must be a positive integer, got {steps!r}")
+    drop = _as_dropout(dropout)
+    rng = np.random.default_rng(seed)
+    refs, states, labels, patterns, masks, status = [x_ref], [x_qs], [], [], [], []
+    for _ in range(steps):
+        mask = drop.sample(rng, sc.m) if drop.active else None
+        if isinstance(policy, MPC):
+            sol = policy.solve(x_qs, x_ref, available=mask)
+            pattern, label = sol.u[0], sol.first
+            status.append(sol.status)
+        else:
+            label = int(policy.act(x_qs, x_ref, available=mask))
+            al = sc.alphabet(mask)
+            if not al.contains(label):
+                raise ValueError(f"the policy chose direction {label}, unavailable under the mask")
+            pattern = al.patterns[al.position(label)]
+            status.append("policy")
+        x_qs = sc.Ad @ x_qs + sc.Bd @ pattern
+        x_ref = sc.Phi @ x_ref
+        refs.append(x_ref)
+        states.append(x_qs)
+        labels.append(label)
+        patterns.append(np.asarray(pattern, dtype=np.int8))
+        masks.append(np.ones(sc.m, bool) if mask is None else mask)
+    return Trajectory(
+        x_ref=np.array(refs),
+        x_qs=np.array(states),
+        labels=np.array(labels, dtype=np.int64),
+        patterns=np.array(patterns, dtype=np.int8),
+        masks=np.array(masks) if drop.active else None,
+        status=status,
+    )
+
+
+def unit_circle_points(count: int, phase: float = 0.0) -> np.ndarray:
+    """``count`` points evenly spaced on the unit circle (the paper's test initial points)."""
+    angles = phase + 2 * np.pi * np.arange(count) / count
+    return np.column_stack([np.cos(angles), np.sin(angles)])

@@ -1,0 +1,78 @@
+"""What every MPC solver implements, and the helpers they share."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpcq.horizon import HorizonModel
+
+#: Status words. Only ``OPTIMAL`` means the optimum was proven.
+OPTIMAL = "optimal"
+TIME_LIMIT = "time_limit"
+ERROR = "error"
+
+
+@dataclass
+class RawSolution:
+    """What a solver hands back to :class:`mpcq.MPC`, which adds the cost, label and timing."""
+
+    u: np.ndarray
+    status: str
+    nodes: int = 0
+    bound: float = float("nan")
+
+
+class Deadline:
+    """A wall-clock budget; ``None`` never expires."""
+
+    def __init__(self, seconds: float | None) -> None:
+        self._end = None if seconds is None else time.perf_counter() + seconds
+
+    def expired(self) -> bool:
+        return self._end is not None and time.perf_counter() >= self._end
+
+    def remaining(self) -> float | None:
+        return None if self._end is None else max(0.0, self._end - time.perf_counter())
+
+
+class Solver:
+    """Base class. Subclasses are built once per (scenario, horizon) and re-solved many times.
+
+    ``masks`` given to :meth:`solve` is ``None`` (all channels) or a bool array (N, m): channel
+    ``i`` may be nonzero at step ``j`` only where ``masks[j, i]``.
+    """
+
+    name = "base"
+    #: True when the solver enumerates directions, so it needs 3^m patterns to be enumerable.
+    needs_alphabet = False
+
+    def __init__(self, model: HorizonModel) -> None:
+        self.model = model
+
+    def solve(
+        self,
+        x_qs: np.ndarray,
+        x_ref: np.ndarray,
+        masks: np.ndarray | None,
+        deadline: Deadline,
+        warm_start: np.ndarray | None = None,
+    ) -> RawSolution:
+        raise NotImplementedError
+
+
+def channel_bounds(model: HorizonModel, masks: np.ndarray | None) -> np.ndarray:
+    """Upper bounds (N, m) on |u|: 1 where the channel is available, 0 where it dropped out."""
+    if masks is None:
+        return np.ones((model.N, model.m))
+    return masks.astype(float)
+
+
+def step_alphabets(model: HorizonModel, masks: np.ndarray | None) -> list:
+    """The alphabet available at each step of the horizon."""
+    sc = model.scenario
+    if masks is None:
+        return [sc.alphabet()] * model.N
+    return [sc.alphabet(mask) for mask in masks]

@@ -1,0 +1,149 @@
+"""The MPC as a mixed-integer program in cvxpy, built once and re-solved with new parameter values.
+
+* ``scip``: the MIQP of eq. 6, ternary integer ``u``, on SCIP.
+* ``highs``: an exact MILP of the same problem on HiGHS: ``u = p − q`` with binaries ``p, q`` and
+  ``p + q ≤ 1``, and every product of two binaries in ``UᵀGU`` replaced by a variable ``z`` tied to
+  it by the one-sided McCormick inequalities its objective sign needs (``z ≥ x + y − 1`` when its
+  coefficient is positive, ``z ≤ x, z ≤ y`` when negative), which are exact for binaries.
+
+Both models take ``x_qs``, ``x_ref`` and the channel bounds as cvxpy ``Parameter`` s (DPP), so only
+the first solve pays for canonicalisation. The constant part of ``J`` is left out of the models;
+:class:`mpcq.MPC` recomputes ``J`` from the returned ``u`` so every solver's cost compares directly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from mpcq.horizon import HorizonModel
+from mpcq.solvers.base import ERROR, OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
+
+#: Time limit handed to the solver when the caller gives none (seconds).
+NO_LIMIT = 1e7
+
+
+def _psd_sqrt(mat: np.ndarray) -> np.ndarray:
+    """``L`` with ``LᵀL = mat`` for a symmetric semidefinite ``mat``."""
+    vals, vecs = np.linalg.eigh(mat)
+    return (vecs * np.sqrt(np.clip(vals, 0.0, None))).T
+
+
+def _rounded(values: np.ndarray | None, shape: tuple[int, int], bounds: np.ndarray) -> np.ndarray:
+    if values is None:
+        return np.zeros(shape, dtype=np.int8)
+    u = np.rint(np.asarray(values, dtype=float).reshape(shape))
+    return np.clip(u, -bounds, bounds).astype(np.int8)
+
+
+class ScipMIQP(Solver):
+    """The MIQP of eq. 6 in cvxpy on SCIP."""
+
+    name = "scip"
+
+    def __init__(self, model: HorizonModel, **scip_params: float) -> None:
+        import cvxpy as cp
+
+        super().__init__(model)
+        sc = model.scenario
+        N, n, m = model.N, model.n, model.m
+        self._u = cp.Variable((N, m), integer=True)
+        self._xi0 = cp.Parameter(n)
+        self._rho0 = cp.Parameter(n)
+        self._ub = cp.Parameter((N, m), nonneg=True)
+        sqrt_q, sqrt_p, sqrt_r = _psd_sqrt(sc.Q), _psd_sqrt(sc.P), _psd_sqrt(sc.R)
+        terms = []
+        xi = self._xi0
+        for j in range(N):
+            if j > 0:  # j = 0's state term is a constant, added back by MPC.solve
+                terms.append(cp.sum_squares(sqrt_q @ (xi - model.phi_powers[j] @ self._rho0)))
+            terms.append(cp.sum_squares(sqrt_r @ self._u[j]))
+            xi = sc.Ad @ xi + sc.Bd @ self._u[j]
+        terms.append(cp.sum_squares(sqrt_p @ (xi - model.phi_powers[N] @ self._rho0)))
+        self._problem = cp.Problem(
+            cp.Minimize(cp.sum(terms)), [self._u <= self._ub, self._u >= -self._ub]
+        )
+        self._params = {"limits/gap": 0.0, "limits/absgap": 0.0, **scip_params}
+
+    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        import cvxpy as cp
+
+        bounds = channel_bounds(self.model, masks)
+        self._xi0.value, self._rho0.value, self._ub.value = x_qs, x_ref, bounds
+        remaining = deadline.remaining()
+        params = {**self._params, "limits/time": NO_LIMIT if remaining is None else remaining}
+        try:
+            self._problem.solve(solver=cp.SCIP, scip_params=params)
+        except cp.SolverError:
+            return RawSolution(u=np.zeros(bounds.shape, dtype=np.int8), status=ERROR)
+        raw = self._problem.solver_stats.extra_stats.get("scip_status", "")
+        status = {"optimal": OPTIMAL, "timelimit": TIME_LIMIT}.get(raw, ERROR)
+        return RawSolution(u=_rounded(self._u.value, bounds.shape, bounds), status=status)
+
+
+class HighsMILP(Solver):
+    """The same problem as an exact MILP in cvxpy on HiGHS."""
+
+    name = "highs"
+
+    def __init__(self, model: HorizonModel, **highs_options: float) -> None:
+        import cvxpy as cp
+
+        super().__init__(model)
+        G = model.hessian
+        size = G.shape[0]
+        scale = float(np.max(np.abs(G)))
+        # binaries b = [p; q], u = p - q; u_a^2 = p_a + q_a because p_a q_a = 0
+        self._b = cp.Variable(2 * size, boolean=True)
+        self._f = cp.Parameter(size)
+        self._ub = cp.Parameter(size, nonneg=True)
+        first, second, coef = [], [], []
+        for a in range(size):
+            for c in range(a + 1, size):
+                if abs(G[a, c]) <= 1e-14 * scale:
+                    continue
+                for x, y, sign in ((a, c, 1), (a, size + c, -1), (size + a, c, -1),
+                                   (size + a, size + c, 1)):
+                    first.append(x)
+                    second.append(y)
+                    coef.append(2.0 * G[a, c] * sign)
+        first_idx, second_idx, coef_arr = np.array(first), np.array(second), np.array(coef)
+        diag = np.concatenate([np.diag(G), np.diag(G)])
+        p, q = self._b[:size], self._b[size:]
+        objective = diag @ self._b + 2 * self._f @ (p - q)
+        constraints = [p + q <= 1, p <= self._ub, q <= self._ub]
+        for positive in (True, False):
+            pick = coef_arr > 0 if positive else coef_arr < 0
+            count = int(pick.sum())
+            if count == 0:
+                continue
+            rows = np.arange(count)
+            sel_x = sp.csr_matrix((np.ones(count), (rows, first_idx[pick])), shape=(count, 2 * size))
+            sel_y = sp.csr_matrix((np.ones(count), (rows, second_idx[pick])), shape=(count, 2 * size))
+            z = cp.Variable(count, nonneg=True)
+            objective = objective + coef_arr[pick] @ z
+            if positive:
+                constraints.append(z >= sel_x @ self._b + sel_y @ self._b - 1)
+            else:
+                constraints += [z <= sel_x @ self._b, z <= sel_y @ self._b]
+        self._problem = cp.Problem(cp.Minimize(objective), constraints)
+        self._options = {"mip_rel_gap": 0.0, "mip_abs_gap": 0.0, "output_flag": False,
+                         **highs_options}
+
+    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        import cvxpy as cp
+
+        model = self.model
+        bounds = channel_bounds(model, masks)
+        f, _ = model.linear_term(x_qs, x_ref)
+        self._f.value, self._ub.value = f, bounds.ravel()
+        remaining = deadline.remaining()
+        options = {**self._options, "time_limit": NO_LIMIT if remaining is None else remaining}
+        try:
+            self._problem.solve(solver=cp.HIGHS, **options)
+        except cp.SolverError:
+            return RawSolution(u=np.zeros(bounds.shape, dtype=np.int8), status=ERROR)
+        status = {"optimal": OPTIMAL, "user_limit": TIME_LIMIT}.get(self._problem.status, ERROR)
+        values = self._b.value
+        u = None if values is None else values[: f.size] - values[f.size :]
+        return RawSolution(u=_rounded(u, bounds.shape, bounds), status=status)
