@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from mpcq.errors import AlphabetTooLarge, MpcqInputError
+from mpcq.errors import AlphabetTooLargeError, MpcqInputError
 
 #: Two directions closer than this (in every component) are the same direction.
 DIRECTION_TOL = 1e-9
@@ -41,9 +41,7 @@ def normalise_mask(available: Any, m: int) -> np.ndarray | None:
         return None
     arr = np.asarray(available)
     if arr.shape != (m,):
-        raise MpcqInputError(
-            f"channel mask must have one entry per channel (m={m}), got shape {arr.shape}"
-        )
+        raise MpcqInputError(f"channel mask must have one entry per channel (m={m}), got shape {arr.shape}")
     if arr.dtype != bool:
         if not np.all(np.isin(arr, (0, 1))):
             raise MpcqInputError("channel mask entries must be booleans (or 0/1)")
@@ -56,7 +54,7 @@ def normalise_mask(available: Any, m: int) -> np.ndarray | None:
 def all_patterns(m: int) -> np.ndarray:
     """All ``3^m`` activation patterns in lexicographic ascending order, as int8 rows."""
     if m > MAX_ENUMERATED_CHANNELS:
-        raise AlphabetTooLarge(
+        raise AlphabetTooLargeError(
             f"m={m} channels give 3^{m} = {3**m:,} activation patterns, too many to enumerate "
             f"(limit m <= {MAX_ENUMERATED_CHANNELS}); use a solver that works on u directly "
             "(scip, highs, osqp-bnb)"

@@ -36,9 +36,7 @@ def step_masks(available: Any, horizon: int, m: int) -> np.ndarray | None:
         mask = normalise_mask(arr, m)
         return None if mask is None else np.broadcast_to(mask, (horizon, m)).copy()
     if arr.shape != (horizon, m):
-        raise MpcqInputError(
-            f"channel mask must have shape ({m},) or ({horizon}, {m}), got {arr.shape}"
-        )
+        raise MpcqInputError(f"channel mask must have shape ({m},) or ({horizon}, {m}), got {arr.shape}")
     rows = [normalise_mask(row, m) for row in arr]
     if all(row is None for row in rows):
         return None

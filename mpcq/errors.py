@@ -10,5 +10,5 @@ class MpcqInputError(ValueError):
     """
 
 
-class AlphabetTooLarge(MpcqInputError):
+class AlphabetTooLargeError(MpcqInputError):
     """The alphabet (or the set of direction sequences) is too large to enumerate."""

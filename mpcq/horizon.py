@@ -108,9 +108,7 @@ class HorizonModel:
         out = np.zeros(((N + 1) * n, N * m))
         for j in range(1, N + 1):
             for i in range(j):
-                out[j * n : (j + 1) * n, i * m : (i + 1) * m] = (
-                    self.ad_powers[j - 1 - i] @ self.scenario.Bd
-                )
+                out[j * n : (j + 1) * n, i * m : (i + 1) * m] = self.ad_powers[j - 1 - i] @ self.scenario.Bd
         return out
 
     @cached_property

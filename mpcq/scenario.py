@@ -58,8 +58,7 @@ def _as_matrix(name: str, value: Any, scenario: str) -> np.ndarray:
 def _check_shape(name: str, arr: np.ndarray, shape: tuple[int, int], scenario: str) -> None:
     if arr.shape != shape:
         raise MpcqInputError(
-            f"scenario '{scenario}': {name} must be {shape[0]}x{shape[1]}, got "
-            f"{arr.shape[0]}x{arr.shape[1]}"
+            f"scenario '{scenario}': {name} must be {shape[0]}x{shape[1]}, got {arr.shape[0]}x{arr.shape[1]}"
         )
 
 

@@ -181,3 +181,26 @@ def unit_circle_points(count: int, phase: float = 0.0) -> np.ndarray:
     """``count`` points evenly spaced on the unit circle (the paper's test initial points)."""
     angles = phase + 2 * np.pi * np.arange(count) / count
     return np.column_stack([np.cos(angles), np.sin(angles)])
+
+
+def trajectory_frame(trajectories: list[Trajectory]):
+    """Trajectories as a pandas DataFrame: one row per step, vectors as flat ``name_i`` columns."""
+    import pandas as pd
+
+    frames = []
+    for tid, traj in enumerate(trajectories):
+        steps = len(traj.labels)
+        cols: dict[str, Any] = {"trajectory": np.full(steps + 1, tid), "step": np.arange(steps + 1)}
+        for name, arr in (("x_ref", traj.x_ref), ("x_qs", traj.x_qs), ("e", traj.errors)):
+            for i in range(arr.shape[1]):
+                cols[f"{name}_{i}"] = arr[:, i]
+        # the move taken *from* step k; the final state has none
+        cols["label"] = np.append(traj.labels, -1)
+        for i in range(traj.patterns.shape[1]):
+            cols[f"pattern_{i}"] = np.append(traj.patterns[:, i], 0).astype(np.int8)
+        if traj.masks is not None:
+            for i in range(traj.masks.shape[1]):
+                cols[f"mask_{i}"] = np.append(traj.masks[:, i], True)
+        cols["status"] = traj.status + [""]
+        frames.append(pd.DataFrame(cols))
+    return pd.concat(frames, ignore_index=True)

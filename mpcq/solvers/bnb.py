@@ -84,7 +84,7 @@ class AlphabetBranchAndBound(Solver):
             zero = sc.alphabet().zero_label
             offer(float(model.cost(x_qs, x_ref, np.zeros((N, model.m)))), (zero,) * N)
         seq = min(candidates, key=lambda cand: cand[1])[1]
-        u = np.array([al.patterns[al.position(label)] for al, label in zip(alphabets, seq)])
+        u = np.array([al.patterns[al.position(label)] for al, label in zip(alphabets, seq, strict=False)])
         if timed_out:
             return RawSolution(u=u, status=TIME_LIMIT, nodes=nodes)
         return RawSolution(u=u, status=OPTIMAL, nodes=nodes, bound=float(best))

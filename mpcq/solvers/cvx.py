@@ -13,10 +13,13 @@ the first solve pays for canonicalisation. The constant part of ``J`` is left ou
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.sparse as sp
 
 from mpcq.horizon import HorizonModel
+from mpcq.io import native_output_silenced
 from mpcq.solvers.base import ERROR, OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
 
 #: Time limit handed to the solver when the caller gives none (seconds).
@@ -60,9 +63,7 @@ class ScipMIQP(Solver):
             terms.append(cp.sum_squares(sqrt_r @ self._u[j]))
             xi = sc.Ad @ xi + sc.Bd @ self._u[j]
         terms.append(cp.sum_squares(sqrt_p @ (xi - model.phi_powers[N] @ self._rho0)))
-        self._problem = cp.Problem(
-            cp.Minimize(cp.sum(terms)), [self._u <= self._ub, self._u >= -self._ub]
-        )
+        self._problem = cp.Problem(cp.Minimize(cp.sum(terms)), [self._u <= self._ub, self._u >= -self._ub])
         self._params = {"limits/gap": 0.0, "limits/absgap": 0.0, **scip_params}
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
@@ -73,9 +74,12 @@ class ScipMIQP(Solver):
         remaining = deadline.remaining()
         params = {**self._params, "limits/time": NO_LIMIT if remaining is None else remaining}
         try:
-            self._problem.solve(solver=cp.SCIP, scip_params=params)
-        except cp.SolverError:
-            return RawSolution(u=np.zeros(bounds.shape, dtype=np.int8), status=ERROR)
+            with warnings.catch_warnings():  # the status below says what cvxpy's warning would
+                warnings.simplefilter("ignore", UserWarning)
+                self._problem.solve(solver=cp.SCIP, warm_start=False, scip_params=params)
+        except cp.SolverError:  # cvxpy raises when the solver stopped with no solution at all
+            status = TIME_LIMIT if deadline.expired() else ERROR
+            return RawSolution(u=np.zeros(bounds.shape, dtype=np.int8), status=status)
         raw = self._problem.solver_stats.extra_stats.get("scip_status", "")
         status = {"optimal": OPTIMAL, "timelimit": TIME_LIMIT}.get(raw, ERROR)
         return RawSolution(u=_rounded(self._u.value, bounds.shape, bounds), status=status)
@@ -102,8 +106,7 @@ class HighsMILP(Solver):
             for c in range(a + 1, size):
                 if abs(G[a, c]) <= 1e-14 * scale:
                     continue
-                for x, y, sign in ((a, c, 1), (a, size + c, -1), (size + a, c, -1),
-                                   (size + a, size + c, 1)):
+                for x, y, sign in ((a, c, 1), (a, size + c, -1), (size + a, c, -1), (size + a, size + c, 1)):
                     first.append(x)
                     second.append(y)
                     coef.append(2.0 * G[a, c] * sign)
@@ -127,8 +130,7 @@ class HighsMILP(Solver):
             else:
                 constraints += [z <= sel_x @ self._b, z <= sel_y @ self._b]
         self._problem = cp.Problem(cp.Minimize(objective), constraints)
-        self._options = {"mip_rel_gap": 0.0, "mip_abs_gap": 0.0, "output_flag": False,
-                         **highs_options}
+        self._options = {"mip_rel_gap": 0.0, "mip_abs_gap": 0.0, "output_flag": False, **highs_options}
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         import cvxpy as cp
@@ -140,9 +142,14 @@ class HighsMILP(Solver):
         remaining = deadline.remaining()
         options = {**self._options, "time_limit": NO_LIMIT if remaining is None else remaining}
         try:
-            self._problem.solve(solver=cp.HIGHS, **options)
-        except cp.SolverError:
-            return RawSolution(u=np.zeros(bounds.shape, dtype=np.int8), status=ERROR)
+            with native_output_silenced(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                # with cvxpy's default warm start (the previous solution handed to HiGHS), HiGHS
+                # returned a non-optimal point as optimal after a mask change: start cold.
+                self._problem.solve(solver=cp.HIGHS, warm_start=False, **options)
+        except cp.SolverError:  # cvxpy raises when the solver stopped with no solution at all
+            status = TIME_LIMIT if deadline.expired() else ERROR
+            return RawSolution(u=np.zeros(bounds.shape, dtype=np.int8), status=status)
         status = {"optimal": OPTIMAL, "user_limit": TIME_LIMIT}.get(self._problem.status, ERROR)
         values = self._b.value
         u = None if values is None else values[: f.size] - values[f.size :]

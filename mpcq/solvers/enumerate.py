@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpcq.errors import AlphabetTooLarge
+from mpcq.errors import AlphabetTooLargeError
 from mpcq.horizon import HorizonModel, tie_tolerance
 from mpcq.solvers.base import OPTIMAL, Deadline, RawSolution, Solver, step_alphabets
 
@@ -33,7 +33,7 @@ class Enumerate(Solver):
         alphabets = step_alphabets(model, masks)
         count = int(np.prod([float(len(a)) for a in alphabets]))
         if count > self.max_sequences:
-            raise AlphabetTooLarge(
+            raise AlphabetTooLargeError(
                 f"enumerate would evaluate {count:,} direction sequences (limit "
                 f"{self.max_sequences:,}); use a shorter horizon or the 'exact' solver"
             )
@@ -50,5 +50,5 @@ class Enumerate(Solver):
         # C-order flattening makes the smallest index the lexicographically smallest sequence
         winner = int(np.flatnonzero(cost <= best + tie_tolerance(best))[0])
         positions = np.unravel_index(winner, [len(a) for a in alphabets])
-        u = np.array([al.patterns[p] for al, p in zip(alphabets, positions)])
+        u = np.array([al.patterns[p] for al, p in zip(alphabets, positions, strict=False)])
         return RawSolution(u=u, status=OPTIMAL, nodes=count, bound=float(best))

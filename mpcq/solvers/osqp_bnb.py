@@ -44,7 +44,11 @@ class OsqpBranchAndBound(Solver):
         self._chol = scipy.linalg.cho_factor(self._G)
         size = self._G.shape[0]
         settings = dict(
-            eps_abs=1e-7, eps_rel=1e-7, max_iter=4000, polishing=False, verbose=False,
+            eps_abs=1e-7,
+            eps_rel=1e-7,
+            max_iter=4000,
+            polishing=False,
+            verbose=False,
             warm_starting=True,
         )
         settings.update(osqp_settings)
@@ -106,7 +110,7 @@ class OsqpBranchAndBound(Solver):
             self._osqp.update(l=lo, u=hi)
             if x0 is not None:
                 self._osqp.warm_start(x=x0, y=y0)
-            res = self._osqp.solve()
+            res = self._osqp.solve(raise_error=False)
             x = np.clip(np.nan_to_num(res.x), lo, hi)
             y = res.y
             bound = self._dual_bound(y, f, c, lo, hi)
@@ -123,8 +127,7 @@ class OsqpBranchAndBound(Solver):
                 # the first free variable so the node's remaining gap is still closed exactly.
                 var = int(np.flatnonzero(free)[0])
             stack.extend(self._children(lo, hi, var, x[var], x, y))
-        return RawSolution(u=self._as_pattern(best_u), status=OPTIMAL, nodes=nodes,
-                           bound=best)
+        return RawSolution(u=self._as_pattern(best_u), status=OPTIMAL, nodes=nodes, bound=best)
 
     @staticmethod
     def _children(lo, hi, var, value, x, y):

@@ -1,0 +1,3 @@
+from mpcq.cli import main
+
+main()

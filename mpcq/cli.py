@@ -1,0 +1,220 @@
+"""The ``mpcq`` command line (Typer). Bad input ends with exit code 2 and one line on stderr."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from mpcq.errors import MpcqInputError
+
+app = typer.Typer(
+    help="Model predictive control of neuromimetic quantised systems.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+scenario_app = typer.Typer(help="Inspect scenarios.", no_args_is_help=True)
+app.add_typer(scenario_app, name="scenario")
+
+console = Console()
+
+ScenarioOpt = Annotated[
+    str,
+    typer.Option("--scenario", "-s", help="Built-in scenario name (paper, paper-rotated) or a TOML file."),
+]
+HorizonOpt = Annotated[int, typer.Option("--horizon", "-N", help="Prediction horizon N >= 1.")]
+SolverOpt = Annotated[str, typer.Option("--solver", help="exact, enumerate, scip, highs or osqp-bnb.")]
+TimeLimitOpt = Annotated[
+    float | None, typer.Option("--time-limit", help="Seconds per solve (status 'time_limit' if hit).")
+]
+
+
+def parse_vector(text: str, name: str) -> np.ndarray:
+    """Parse ``"0.9,0"`` into a float vector."""
+    try:
+        return np.array([float(part) for part in text.replace(" ", "").split(",") if part != ""])
+    except ValueError:
+        raise MpcqInputError(f"{name} must be comma-separated numbers, e.g. 0.9,0; got '{text}'") from None
+
+
+def _matrix_table(title: str, mat: np.ndarray) -> Table:
+    table = Table(title=title, show_header=False, box=None, pad_edge=False)
+    for row in np.atleast_2d(mat):
+        table.add_row(*(f"{v: .6g}" for v in row))
+    return table
+
+
+# ---------------------------------------------------------------------- scenario
+@scenario_app.command("show")
+def scenario_show(
+    name: Annotated[str | None, typer.Argument(help="Scenario name or TOML file.")] = None,
+    scenario: ScenarioOpt = "paper",
+    toml: Annotated[bool, typer.Option("--toml", help="Print as a TOML scenario file.")] = False,
+) -> None:
+    """Show a scenario: matrices, discretisation and direction alphabet."""
+    from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
+    from mpcq.scenario import load_scenario
+
+    sc = load_scenario(name or scenario)
+    if toml:
+        sys.stdout.write(sc.to_toml())
+        return
+    console.print(f"[bold]{sc.describe()}[/bold]")
+    for key in ("A", "B", "H", "P", "Q", "R", "Ad", "Bd", "Phi"):
+        console.print(_matrix_table(key, getattr(sc, key)))
+    if sc.m > MAX_ENUMERATED_CHANNELS:
+        console.print(f"alphabet: 3^{sc.m} patterns, too many to enumerate")
+        return
+    al = sc.alphabet()
+    console.print(
+        f"alphabet: {len(al)} directions from {3**sc.m} patterns; zero direction = label {al.zero_label}"
+    )
+    if len(al) <= 125:
+        table = Table(title="direction alphabet")
+        for col in ("label", "direction Bd u", "cheapest pattern u", "u'Ru"):
+            table.add_column(col)
+        for k in range(len(al)):
+            table.add_row(
+                str(k),
+                " ".join(f"{v: .4g}" for v in al.directions[k]),
+                " ".join(f"{v:+d}" for v in al.patterns[k]),
+                f"{al.costs[k]:.4g}",
+            )
+        console.print(table)
+
+
+# ---------------------------------------------------------------------- solve
+@app.command()
+def solve(
+    x_qs: Annotated[str, typer.Option("--x-qs", help="Quantised state, e.g. 0.9,0")],
+    x_ref: Annotated[str, typer.Option("--x-ref", help="Reference state, e.g. 1,0")],
+    scenario: ScenarioOpt = "paper",
+    horizon: HorizonOpt = 3,
+    solver: SolverOpt = "exact",
+    available: Annotated[
+        str | None, typer.Option("--available", help="Channel mask, e.g. 1,0,1,1 (1 = available).")
+    ] = None,
+    time_limit: TimeLimitOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the solution as JSON.")] = False,
+) -> None:
+    """Solve one MPC problem and print the optimal pattern sequence."""
+    from mpcq.mpc import MPC
+
+    mpc = MPC(scenario, horizon=horizon, solver=solver, time_limit=time_limit)
+    mask = None if available is None else parse_vector(available, "--available")
+    sol = mpc.solve(parse_vector(x_qs, "--x-qs"), parse_vector(x_ref, "--x-ref"), available=mask)
+    if as_json:
+        out = {
+            "u": sol.u.tolist(),
+            "cost": sol.cost,
+            "first": sol.first,
+            "status": sol.status,
+            "solve_time": sol.solve_time,
+            "solver": sol.solver,
+            "nodes": sol.nodes,
+        }
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    console.print(f"{mpc!r}: status {sol.status}, J = {sol.cost:.10g}, first move label {sol.first}")
+    table = Table()
+    table.add_column("step")
+    table.add_column("pattern u_j")
+    for j, row in enumerate(sol.u):
+        table.add_row(str(j), " ".join(f"{v:+d}" for v in row))
+    console.print(table)
+    console.print(f"solve time {sol.solve_time * 1e3:.3f} ms, {sol.nodes} nodes")
+
+
+# ---------------------------------------------------------------------- simulate
+@app.command()
+def simulate(
+    scenario: ScenarioOpt = "paper",
+    horizon: HorizonOpt = 3,
+    solver: SolverOpt = "exact",
+    points: Annotated[int, typer.Option(help="Initial points evenly spaced on the unit circle.")] = 8,
+    steps: Annotated[int, typer.Option(help="Closed-loop steps per trajectory.")] = 100,
+    dropout: Annotated[int, typer.Option(help="Channels dropped at random every step.")] = 0,
+    dropout_p: Annotated[float, typer.Option(help="Or: probability that each channel drops.")] = 0.0,
+    seed: Annotated[int, typer.Option(help="Seed of the dropout draws.")] = 0,
+    time_limit: TimeLimitOpt = None,
+    fmt: Annotated[str, typer.Option("--format", help="Trajectory file format: parquet or csv.")] = "parquet",
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/simulate"),
+) -> None:
+    """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from mpcq.io import atomic_path
+    from mpcq.mpc import MPC
+    from mpcq.plots import plot_emulation
+    from mpcq.scenario import load_scenario
+    from mpcq.simulate import ChannelDropout, trajectory_frame, unit_circle_points
+    from mpcq.simulate import simulate as run
+
+    if fmt not in ("parquet", "csv"):
+        raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+    if points < 1:
+        raise MpcqInputError(f"--points must be >= 1, got {points}")
+    sc = load_scenario(scenario)
+    if sc.n != 2:
+        raise MpcqInputError(f"simulate draws unit-circle starts in 2-D; scenario '{sc.name}' has n={sc.n}")
+    drop = ChannelDropout(count=dropout, p=dropout_p)
+    mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=time_limit)
+    trajs = []
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as progress:
+        task = progress.add_task("simulating", total=points)
+        for i, x0 in enumerate(unit_circle_points(points)):
+            trajs.append(run(sc, mpc, x0, steps, dropout=drop, seed=seed + i))
+            progress.advance(task)
+    frame = trajectory_frame(trajs)
+    data_path = out / f"trajectories.{fmt}"
+    with atomic_path(data_path) as tmp:
+        if fmt == "parquet":
+            frame.to_parquet(tmp, index=False)
+        else:
+            frame.to_csv(tmp, index=False)
+    title = f"{sc.name}: N={horizon}, {solver}" + (f", dropout {dropout or dropout_p}" if drop.active else "")
+    fig_path = plot_emulation(trajs, out / "emulation.png", title=title)
+    table = Table(title=f"closed loop, {steps} steps from {points} unit-circle points")
+    for col in ("start", "Σ‖e‖²", "max ‖e‖", "not optimal"):
+        table.add_column(col)
+    for traj in trajs:
+        err = np.linalg.norm(traj.errors, axis=1)
+        table.add_row(
+            " ".join(f"{v:+.3f}" for v in traj.x_ref[0]),
+            f"{traj.tracking_cost:.4f}",
+            f"{err.max():.4f}",
+            str(sum(s != "optimal" for s in traj.status)),
+        )
+    console.print(table)
+    console.print(f"trajectories: {data_path}\nfigure: {fig_path}")
+
+
+def main() -> None:
+    """Console entry point: input errors become one line on stderr and exit code 2."""
+    # usage errors (unknown option, bad type) are click's: it prints them and exits with 2 itself
+    try:
+        app()
+    except MpcqInputError as err:
+        print(f"mpcq: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print("mpcq: interrupted", file=sys.stderr)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

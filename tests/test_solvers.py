@@ -1,0 +1,194 @@
+"""Every solver against every other, against brute force over raw patterns, and honest statuses."""
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import mpcq
+from mpcq.errors import AlphabetTooLargeError, MpcqInputError
+from mpcq.horizon import HorizonModel
+
+from .conftest import random_scenario
+
+ALL = ["exact", "enumerate", "scip", "highs", "osqp-bnb"]
+RTOL = 1e-8
+
+
+def draw_instance(rng, sc, masked):
+    x_ref = rng.uniform(-1, 1, sc.n)
+    x_qs = x_ref + rng.normal(scale=0.15, size=sc.n)
+    mask = None
+    if masked:
+        mask = rng.random(sc.m) > 0.35
+        if mask.all():
+            mask[rng.integers(sc.m)] = False
+    return x_qs, x_ref, mask
+
+
+def assert_agree(solutions, where):
+    costs = {name: sol.cost for name, sol in solutions.items()}
+    best = min(costs.values())
+    for name, sol in solutions.items():
+        assert sol.status == "optimal", (where, name, sol.status)
+        assert abs(sol.cost - best) <= RTOL * max(1.0, abs(best)), (where, costs)
+
+
+@pytest.mark.parametrize("horizon", [1, 2, 3])
+def test_all_solvers_agree_on_paper(paper, horizon):
+    mpcs = {name: mpcq.MPC(paper, horizon=horizon, solver=name) for name in ALL}
+    rng = np.random.default_rng(100 + horizon)
+    for trial in range(70):
+        x_qs, x_ref, mask = draw_instance(rng, paper, masked=trial % 2 == 1)
+        sols = {name: mpc.solve(x_qs, x_ref, available=mask) for name, mpc in mpcs.items()}
+        assert_agree(sols, (horizon, trial, mask))
+        # the two alphabet searches return the same canonical sequence, not just the same cost
+        np.testing.assert_array_equal(sols["exact"].u, sols["enumerate"].u)
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), horizon=st.integers(1, 2), masked=st.booleans())
+def test_all_solvers_agree_on_random_systems(seed, horizon, masked):
+    sc = random_scenario(seed, n=3, m=5)
+    mpcs = {name: mpcq.MPC(sc, horizon=horizon, solver=name) for name in ALL}
+    rng = np.random.default_rng(seed)
+    for trial in range(3):
+        x_qs, x_ref, mask = draw_instance(rng, sc, masked)
+        sols = {name: mpc.solve(x_qs, x_ref, available=mask) for name, mpc in mpcs.items()}
+        assert_agree(sols, (seed, horizon, trial))
+
+
+@settings(max_examples=5, deadline=None)
+@given(seed=st.integers(0, 10_000), masked=st.booleans())
+def test_all_solvers_agree_at_horizon_3_on_random_systems(seed, masked):
+    # HiGHS needs seconds on these dense 24-binary MILPs, so one instance per system
+    sc = random_scenario(seed, n=3, m=4, integer_b=True)
+    mpcs = {name: mpcq.MPC(sc, horizon=3, solver=name) for name in ALL}
+    rng = np.random.default_rng(seed)
+    for trial in range(1):
+        x_qs, x_ref, mask = draw_instance(rng, sc, masked)
+        sols = {name: mpc.solve(x_qs, x_ref, available=mask) for name, mpc in mpcs.items()}
+        assert_agree(sols, (seed, trial))
+
+
+def brute_force_over_patterns(sc, horizon, x_qs, x_ref, mask=None):
+    """Reference without any alphabet: every pattern sequence, simulated step by step."""
+    model = HorizonModel(sc, horizon)
+    pats = np.array(list(itertools.product((-1, 0, 1), repeat=sc.m)))
+    if mask is not None:
+        pats = pats[np.all((pats == 0) | mask, axis=1)]
+    seqs = np.array(list(itertools.product(range(len(pats)), repeat=horizon)))
+    return model.cost(x_qs, x_ref, pats[seqs]).min()
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_exact_matches_brute_force_over_raw_patterns(paper, masked):
+    rng = np.random.default_rng(7)
+    mpc = mpcq.MPC(paper, horizon=2)
+    for _ in range(15):
+        x_qs, x_ref, mask = draw_instance(rng, paper, masked)
+        sol = mpc.solve(x_qs, x_ref, available=mask)
+        ref = brute_force_over_patterns(paper, 2, x_qs, x_ref, mask)
+        assert abs(sol.cost - ref) <= 1e-12 * (1 + ref)
+
+
+def test_reported_cost_is_j_of_u_in_both_forms(paper):
+    """MPC.cost rolls the systems out; the condensed quadratic must give the same J."""
+    rng = np.random.default_rng(3)
+    sc = random_scenario(11)
+    for scen in (paper, sc):
+        model = HorizonModel(scen, 3)
+        for _ in range(20):
+            x_qs, x_ref = rng.normal(size=scen.n), rng.normal(size=scen.n)
+            U = rng.integers(-1, 2, size=(3, scen.m))
+            f, c = model.linear_term(x_qs, x_ref)
+            flat = U.ravel()
+            condensed = flat @ model.hessian @ flat + 2 * f @ flat + c
+            assert np.isclose(model.cost(x_qs, x_ref, U), condensed, rtol=1e-12, atol=1e-14)
+
+
+def test_tail_bound_is_admissible():
+    """The LQ cost-to-go never exceeds the best ternary tail (checked by enumeration)."""
+    sc = random_scenario(5, n=3, m=3)
+    model = HorizonModel(sc, 3)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        x_qs, x_ref = rng.normal(size=3), rng.normal(size=3)
+        S, s, c = model.tail_bound(model.drift(x_ref))
+        e0 = x_qs - x_ref
+        bound = e0 @ S[0] @ e0 + 2 * s[0] @ e0 + c[0]
+        best = brute_force_over_patterns(sc, 3, x_qs, x_ref)
+        assert bound <= best + 1e-12
+        # and with real-valued inputs the bound is attained: it is the relaxation's optimum
+        f, const = model.linear_term(x_qs, x_ref)
+        relaxed = const - f @ np.linalg.solve(model.hessian, f)
+        assert np.isclose(bound, relaxed, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["exact", "osqp-bnb", "scip", "highs"])
+def test_time_limit_is_never_called_optimal(paper, solver):
+    mpc = mpcq.MPC(paper, horizon=12, solver=solver, time_limit=1e-4)
+    sol = mpc.solve([0.9, -0.2], [1.0, 0.0])
+    assert sol.status == "time_limit"
+    assert sol.u.shape == (12, 4)
+    assert np.isclose(sol.cost, mpc.cost([0.9, -0.2], [1.0, 0.0], sol.u))
+
+
+def test_warm_start_keeps_the_canonical_answer(paper):
+    mpc = mpcq.MPC(paper, horizon=3)
+    x_qs, x_ref = np.array([0.3, 0.4]), np.array([0.35, 0.38])
+    cold = mpc.solve(x_qs, x_ref)
+    shifted = np.vstack([cold.u[1:], np.zeros((1, 4), dtype=np.int8)])
+    warm = mpc.solve(x_qs, x_ref, warm_start=shifted)
+    np.testing.assert_array_equal(warm.u, cold.u)
+    assert warm.nodes <= cold.nodes
+    for name in ("osqp-bnb",):
+        assert np.isclose(
+            mpcq.MPC(paper, 3, name).solve(x_qs, x_ref, warm_start=shifted).cost, cold.cost, rtol=RTOL
+        )
+
+
+def test_masks_are_honoured_per_step(paper):
+    masks = np.array([[1, 1, 0, 1], [0, 1, 1, 1], [1, 0, 1, 0]], dtype=bool)
+    sols = {name: mpcq.MPC(paper, 3, name).solve([0.0, 0.0], [0.6, -0.6], available=masks) for name in ALL}
+    assert_agree(sols, "per-step masks")
+    for sol in sols.values():
+        assert np.all(sol.u[~masks] == 0)
+
+
+def test_first_is_the_label_of_u0(paper):
+    sol = mpcq.MPC(paper, 3).solve([0.0, 0.0], [1.0, 0.0])
+    al = paper.alphabet()
+    np.testing.assert_allclose(al.directions[sol.first], paper.Bd @ sol.u[0])
+
+
+def test_bad_input(paper):
+    with pytest.raises(MpcqInputError, match="horizon"):
+        mpcq.MPC(paper, horizon=0)
+    with pytest.raises(MpcqInputError, match="unknown solver"):
+        mpcq.MPC(paper, solver="magic")
+    mpc = mpcq.MPC(paper, 2)
+    with pytest.raises(MpcqInputError, match=r"x_qs must have shape \(2,\)"):
+        mpc.solve([1.0, 0.0, 0.0], [1.0, 0.0])
+    with pytest.raises(MpcqInputError, match="NaN"):
+        mpc.solve([np.nan, 0.0], [1.0, 0.0])
+    with pytest.raises(MpcqInputError, match="channel mask"):
+        mpc.solve([1.0, 0.0], [1.0, 0.0], available=[True, False])
+    with pytest.raises(MpcqInputError, match="time_limit"):
+        mpcq.MPC(paper, time_limit=-1)
+
+
+def test_enumeration_refuses_clearly(paper):
+    with pytest.raises(AlphabetTooLargeError, match="direction sequences"):
+        mpcq.MPC(paper, horizon=6, solver="enumerate").solve([0, 0], [1, 0])
+    big = random_scenario(1, n=2, m=16)
+    with pytest.raises(AlphabetTooLargeError, match="3\\^16"):
+        mpcq.MPC(big, horizon=1, solver="exact")
+    # u-space solvers do not need the alphabet
+    sols = [
+        mpcq.MPC(big, horizon=1, solver=name).solve([0.1, 0.0], [0.0, 0.0]) for name in ("scip", "osqp-bnb")
+    ]
+    assert_agree(dict(zip(("scip", "osqp-bnb"), sols, strict=False)), "m = 16")
+    assert sols[0].first == -1
