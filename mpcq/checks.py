@@ -41,3 +41,34 @@ def step_masks(available: Any, horizon: int, m: int) -> np.ndarray | None:
     if all(row is None for row in rows):
         return None
     return np.array([np.ones(m, bool) if row is None else row for row in rows])
+
+
+def as_states(value: Any, n: int, name: str) -> np.ndarray:
+    """A finite float array of shape (B, n)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise MpcqInputError(f"{name} must be an array of shape (B, {n})") from None
+    if arr.ndim != 2 or arr.shape[1] != n:
+        raise MpcqInputError(f"{name} must have shape (B, {n}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise MpcqInputError(f"{name} contains NaN or infinite entries (row {bad})")
+    return np.ascontiguousarray(arr)
+
+
+def batch_masks(available: Any, batch: int, m: int) -> np.ndarray | None:
+    """One channel mask per instance, (B, m) bool, or ``None`` when all channels are available."""
+    if available is None:
+        return None
+    arr = np.asarray(available)
+    if arr.ndim == 1:
+        mask = normalise_mask(arr, m)
+        return None if mask is None else np.broadcast_to(mask, (batch, m)).copy()
+    if arr.shape != (batch, m):
+        raise MpcqInputError(f"channel masks must have shape ({m},) or ({batch}, {m}), got {arr.shape}")
+    if arr.dtype != bool:
+        if not np.all(np.isin(arr, (0, 1))):
+            raise MpcqInputError("channel mask entries must be booleans (or 0/1)")
+        arr = arr.astype(bool)
+    return None if arr.all() else arr.copy()

@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 
 from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
-from mpcq.checks import as_state, step_masks
+from mpcq.checks import as_state, as_states, batch_masks, step_masks
 from mpcq.errors import MpcqInputError
 from mpcq.horizon import HorizonModel
 from mpcq.scenario import Scenario, load_scenario
-from mpcq.solvers import solver_class
+from mpcq.solvers import solver_factory
 from mpcq.solvers.base import Deadline
 
 
@@ -67,6 +67,28 @@ class Solution:
         return self.status == "optimal"
 
 
+@dataclass(frozen=True)
+class BatchSolution:
+    """Results of :meth:`MPC.solve_batch`: the fields of :class:`Solution`, one row per instance.
+
+    ``solve_time`` is the wall-clock time of the whole batch.
+    """
+
+    u: np.ndarray
+    cost: np.ndarray
+    first: np.ndarray
+    status: np.ndarray
+    nodes: np.ndarray
+    solve_time: float
+    solver: str
+
+
+def _group_rows(masks: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    uniq, inverse = np.unique(masks, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    return [(uniq[g], np.flatnonzero(inverse == g)) for g in range(len(uniq))]
+
+
 class MPC:
     """Model predictive control of a quantised system (eq. 6 of the paper).
 
@@ -77,8 +99,10 @@ class MPC:
     horizon : int
         Prediction horizon ``N >= 1``.
     solver : str
-        ``"exact"`` (default: branch and bound over the alphabet), ``"enumerate"`` (brute force),
-        ``"scip"`` (MIQP), ``"highs"`` (exact MILP), ``"osqp-bnb"`` (QP-relaxation branch and bound).
+        ``"exact"`` (default: compiled branch and bound over the direction alphabet, or sphere
+        decoding in u-space when the alphabet is too large), ``"alphabet-bnb"``, ``"sphere"``,
+        ``"enumerate"`` (brute force), ``"scip"`` (MIQP), ``"highs"`` (exact MILP),
+        ``"osqp-bnb"`` (QP-relaxation branch and bound).
     time_limit : float, optional
         Seconds per solve. A solve that runs out returns its best sequence with status
         ``"time_limit"``, never ``"optimal"``.
@@ -100,11 +124,16 @@ class MPC:
             raise MpcqInputError(f"time_limit must be a positive number of seconds, got {time_limit}")
         self.time_limit = time_limit
         self.solver_name = solver
-        self._solver = solver_class(solver)(self.model, **options)
+        self._solver = solver_factory(solver)(self.model, **options)
 
     @property
     def horizon(self) -> int:
         return self.model.N
+
+    @property
+    def method(self) -> str:
+        """The algorithm actually used (``exact`` picks ``alphabet-bnb`` or ``sphere``)."""
+        return self._solver.name
 
     def __repr__(self) -> str:
         return f"MPC({self.scenario.name!r}, horizon={self.horizon}, solver={self.solver_name!r})"
@@ -140,12 +169,63 @@ class MPC:
             raise RuntimeError(f"solver {self.solver_name} used a dropped channel")
         return Solution(
             u=u,
-            cost=float(self.model.cost(xi, rho, u)),
-            first=self._label(u[0]),
+            cost=float(self.model.cost(xi, rho, u)) if raw.cost is None else raw.cost,
+            first=self._label(u[0]) if raw.first is None else raw.first,
             status=raw.status,
             solve_time=elapsed,
             solver=self.solver_name,
             nodes=raw.nodes,
+        )
+
+    def solve_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> BatchSolution:
+        """Solve many independent instances; the fast path for dataset generation.
+
+        Parameters
+        ----------
+        Xqs, Xref : array (B, n)
+        available : bool array (m,) shared by all, or (B, m) one mask per instance, optional
+            Each mask holds over the whole horizon, as in :meth:`solve`.
+
+        The ``exact`` solver runs each group of instances that share a mask in one compiled call
+        (no time limit applies there unless one was set, in which case instances are solved one by
+        one with it); other solvers loop over :meth:`solve`.
+        """
+        n, m, N = self.scenario.n, self.scenario.m, self.horizon
+        X = as_states(Xqs, n, "Xqs")
+        Xr = as_states(Xref, n, "Xref")
+        if len(X) != len(Xr):
+            raise MpcqInputError(f"Xqs and Xref must have the same length, got {len(X)} and {len(Xr)}")
+        B = len(X)
+        masks = batch_masks(available, B, m)
+        start = time.perf_counter()
+        U = np.zeros((B, N, m), dtype=np.int8)
+        cost = np.zeros(B)
+        nodes = np.zeros(B, dtype=np.int64)
+        status = np.full(B, "optimal", dtype=object)
+        fast = hasattr(self._solver, "solve_many") and self.time_limit is None
+        if fast:
+            groups = [(None, np.arange(B))] if masks is None else _group_rows(masks)
+            for mask, idx in groups:
+                horizon_mask = None if mask is None else np.broadcast_to(mask, (N, m)).copy()
+                U[idx], cost[idx], nodes[idx] = self._solver.solve_many(X[idx], Xr[idx], horizon_mask)
+        else:
+            for i in range(B):
+                sol = self.solve(X[i], Xr[i], None if masks is None else masks[i])
+                U[i], cost[i], nodes[i], status[i] = sol.u, sol.cost, sol.nodes, sol.status
+        elapsed = time.perf_counter() - start
+        first = (
+            np.asarray(self.scenario.alphabet().label_of_pattern(U[:, 0]))
+            if m <= MAX_ENUMERATED_CHANNELS
+            else np.full(B, -1)
+        )
+        return BatchSolution(
+            u=U,
+            cost=cost,
+            first=first.astype(np.int64),
+            status=status.astype(str),
+            nodes=nodes,
+            solve_time=elapsed,
+            solver=self.solver_name,
         )
 
     def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:

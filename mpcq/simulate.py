@@ -147,12 +147,15 @@ def simulate(
     drop = _as_dropout(dropout)
     rng = np.random.default_rng(seed)
     refs, states, labels, patterns, masks, status = [x_ref], [x_qs], [], [], [], []
+    warm = None
     for _ in range(steps):
         mask = drop.sample(rng, sc.m) if drop.active else None
         if isinstance(policy, MPC):
-            sol = policy.solve(x_qs, x_ref, available=mask)
+            # the receding-horizon incumbent: last solution shifted by one step, then "do nothing"
+            sol = policy.solve(x_qs, x_ref, available=mask, warm_start=warm)
             pattern, label = sol.u[0], sol.first
             status.append(sol.status)
+            warm = np.vstack([sol.u[1:], np.zeros((1, sc.m), dtype=np.int8)])
         else:
             label = int(policy.act(x_qs, x_ref, available=mask))
             al = sc.alphabet(mask)

@@ -13,7 +13,7 @@ from mpcq.horizon import HorizonModel
 
 from .conftest import random_scenario
 
-ALL = ["exact", "enumerate", "scip", "highs", "osqp-bnb"]
+ALL = ["exact", "sphere", "enumerate", "scip", "highs", "osqp-bnb"]
 RTOL = 1e-8
 
 
@@ -127,13 +127,17 @@ def test_tail_bound_is_admissible():
         assert np.isclose(bound, relaxed, rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("solver", ["exact", "osqp-bnb", "scip", "highs"])
+# a hard instance: the alphabet search needs ~2.4 million nodes (~0.8 s), sphere decoding far more
+HARD = dict(x_qs=[0.431, -0.974], x_ref=[0.395, -0.989], horizon=12)
+
+
+@pytest.mark.parametrize("solver", ["exact", "sphere", "osqp-bnb", "scip", "highs"])
 def test_time_limit_is_never_called_optimal(paper, solver):
-    mpc = mpcq.MPC(paper, horizon=12, solver=solver, time_limit=1e-4)
-    sol = mpc.solve([0.9, -0.2], [1.0, 0.0])
+    mpc = mpcq.MPC(paper, horizon=HARD["horizon"], solver=solver, time_limit=0.05)
+    sol = mpc.solve(HARD["x_qs"], HARD["x_ref"])
     assert sol.status == "time_limit"
     assert sol.u.shape == (12, 4)
-    assert np.isclose(sol.cost, mpc.cost([0.9, -0.2], [1.0, 0.0], sol.u))
+    assert np.isclose(sol.cost, mpc.cost(HARD["x_qs"], HARD["x_ref"], sol.u))
 
 
 def test_warm_start_keeps_the_canonical_answer(paper):
@@ -185,10 +189,9 @@ def test_enumeration_refuses_clearly(paper):
         mpcq.MPC(paper, horizon=6, solver="enumerate").solve([0, 0], [1, 0])
     big = random_scenario(1, n=2, m=16)
     with pytest.raises(AlphabetTooLargeError, match="3\\^16"):
-        mpcq.MPC(big, horizon=1, solver="exact")
-    # u-space solvers do not need the alphabet
-    sols = [
-        mpcq.MPC(big, horizon=1, solver=name).solve([0.1, 0.0], [0.0, 0.0]) for name in ("scip", "osqp-bnb")
-    ]
-    assert_agree(dict(zip(("scip", "osqp-bnb"), sols, strict=False)), "m = 16")
+        mpcq.MPC(big, horizon=1, solver="enumerate")
+    # u-space solvers (and exact, which falls back to sphere decoding) do not need the alphabet
+    names = ("scip", "osqp-bnb", "exact")
+    sols = [mpcq.MPC(big, horizon=1, solver=name).solve([0.1, 0.0], [0.0, 0.0]) for name in names]
+    assert_agree(dict(zip(names, sols, strict=True)), "m = 16")
     assert sols[0].first == -1

@@ -6,9 +6,11 @@ import importlib
 
 from mpcq.errors import MpcqInputError
 
-#: name -> (module, class). ``exact`` is the default.
+#: name -> (module, class or factory). ``exact`` is the default.
 SOLVERS: dict[str, tuple[str, str]] = {
-    "exact": ("mpcq.solvers.bnb", "AlphabetBranchAndBound"),
+    "exact": ("mpcq.solvers.bnb", "exact_solver"),
+    "alphabet-bnb": ("mpcq.solvers.bnb", "AlphabetBranchAndBound"),
+    "sphere": ("mpcq.solvers.sphere", "SphereDecoding"),
     "enumerate": ("mpcq.solvers.enumerate", "Enumerate"),
     "scip": ("mpcq.solvers.cvx", "ScipMIQP"),
     "highs": ("mpcq.solvers.cvx", "HighsMILP"),
@@ -16,8 +18,8 @@ SOLVERS: dict[str, tuple[str, str]] = {
 }
 
 
-def solver_class(name: str) -> type:
-    """The solver class registered under ``name``."""
+def solver_factory(name: str):
+    """The class (or factory function) that builds the solver registered under ``name``."""
     if name not in SOLVERS:
         raise MpcqInputError(f"unknown solver '{name}'; choose one of: {', '.join(SOLVERS)}")
     module, cls = SOLVERS[name]

@@ -23,6 +23,10 @@ class RawSolution:
     status: str
     nodes: int = 0
     bound: float = float("nan")
+    #: ``J(u)`` when the solver computed it exactly (alphabet searches); else MPC recomputes it.
+    cost: float | None = None
+    #: Full-alphabet label of ``u[0]`` when the solver knows it; else MPC looks it up.
+    first: int | None = None
 
 
 class Deadline:

@@ -1,90 +1,241 @@
-"""``exact``: depth-first branch and bound over the direction alphabet.
+"""``exact``: depth-first branch and bound over the direction alphabet, compiled with numba.
 
 Children of a node are the available directions at that step; each child is bounded below by the
-cost so far plus the unconstrained LQ cost-to-go of its error (``HorizonModel.tail_bound``), which is
-admissible because the ternary set lies inside R^m. Children are visited in order of that bound, and
-a subtree is dropped once its bound exceeds the best cost found plus the tie tolerance, so every
-sequence that ties with the optimum is seen and the lexicographically smallest one is returned: the
-same canonical answer as ``enumerate``.
+cost so far plus the unconstrained LQ cost-to-go of its error (``HorizonModel.riccati``), which is
+admissible because the ternary set lies inside R^m. Children are visited in order of that bound and
+a subtree is cut once its bound exceeds the best cost found plus the tie tolerance, so every
+sequence that ties with the optimum is seen and the lexicographically smallest label sequence is
+returned: the same canonical answer as ``enumerate``. (If more than ``CANDIDATES`` sequences tie,
+a second, label-ordered search finds the smallest one directly.)
+
+The search state lives in a workspace of arrays, so a solve with a time limit runs in slices of
+``SLICE`` nodes and stops between slices; without a limit it runs in one call.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mpcq.horizon import HorizonModel, tie_tolerance
+from mpcq.horizon import HorizonModel
 from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
 
-#: Relative slack on bounds so that rounding in the bound never prunes a tying sequence.
-BOUND_SLACK = 1e-12
+#: Sequences within the tie tolerance that are kept before falling back to the ordered search.
+CANDIDATES = 64
+#: Nodes per slice when a time limit is set (a slice takes well under a millisecond here).
+SLICE = 256
+
+
+class _Packed:
+    """Per-step alphabets as padded arrays for the kernels."""
+
+    def __init__(self, alphabets: list, kmax: int, n: int, S: np.ndarray) -> None:
+        N = len(alphabets)
+        self.alphabets = alphabets
+        self.D = np.zeros((N, kmax, n))
+        self.dcost = np.zeros((N, kmax))
+        self.cnt = np.zeros(N, dtype=np.int64)
+        self._patterns = np.zeros((N, kmax, alphabets[0].patterns.shape[1]), dtype=np.int8)
+        self._steps = np.arange(N)
+        for j, al in enumerate(alphabets):
+            K = len(al)
+            self.D[j, :K] = al.directions
+            self.dcost[j, :K] = al.costs
+            self._patterns[j, :K] = al.patterns
+            self.cnt[j] = K
+        # dᵀ S_{j+1} d + cost(d): the part of a child's bound that depends on its direction only
+        self.dS = self.dcost + np.einsum("jka,jab,jkb->jk", self.D, S[1:], self.D)
+        self.first_labels = alphabets[0].labels
+
+    def patterns(self, positions: np.ndarray) -> np.ndarray:
+        """Patterns (N, m) of positions (N,), or (B, N, m) of positions (B, N)."""
+        return self._patterns[self._steps, positions]
+
+    def positions_of(self, U: np.ndarray) -> np.ndarray:
+        full = self.alphabets[0]
+        return np.array(
+            [al.position(full.label_of_pattern(u)) for al, u in zip(self.alphabets, U, strict=True)]
+        )
+
+
+#: ``exact`` switches to sphere decoding beyond this many directions per step.
+MAX_ALPHABET = 81
+
+
+def exact_solver(model: HorizonModel) -> Solver:
+    """The default exact solver: the alphabet search when the alphabet is small, else sphere decoding.
+
+    The alphabet search returns the canonical (lexicographically smallest) optimal sequence; sphere
+    decoding returns an optimal sequence.
+    """
+    from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
+
+    sc = model.scenario
+    if sc.m <= MAX_ENUMERATED_CHANNELS and len(sc.alphabet()) <= MAX_ALPHABET:
+        return AlphabetBranchAndBound(model)
+    from mpcq.solvers.sphere import SphereDecoding
+
+    return SphereDecoding(model)
 
 
 class AlphabetBranchAndBound(Solver):
-    """Exact depth-first branch and bound over direction sequences."""
+    """Exact depth-first branch and bound over direction sequences (compiled)."""
 
-    name = "exact"
+    name = "alphabet-bnb"
     needs_alphabet = True
 
     def __init__(self, model: HorizonModel) -> None:
+        from mpcq.solvers import _kernels
+
         super().__init__(model)
-        model.scenario.alphabet()  # fail now, clearly, when 3^m is too large
-        model.riccati  # noqa: B018  (precompute the bound's matrices once)
+        self._k = _kernels
+        sc = model.scenario
+        N, n = model.N, model.n
+        kmax = len(sc.alphabet())  # fails clearly when 3^m is too large
+        S, T, Kc = model.riccati
+        Lm = np.array([sc.Bd @ np.linalg.solve(sc.R + sc.Bd.T @ S[j + 1] @ sc.Bd, sc.Bd.T) for j in range(N)])
+        self._consts = (model.drift_map.copy(), T, Kc, Lm, sc.Ad.copy())
+        self._S, self._Q, self._P = S, sc.Q.copy(), sc.P.copy()
+        self._packs: dict[bytes | None, _Packed] = {}
+        # workspace
+        self._ival = np.zeros(4, dtype=np.int64)
+        self._fval = np.zeros(1)
+        self._err = np.zeros((N + 1, n))
+        self._acc = np.zeros(N + 1)
+        self._pos = np.zeros(N, dtype=np.int64)
+        self._seq = np.zeros(N, dtype=np.int64)
+        self._base = np.zeros((N, n))
+        self._vals = np.zeros((N, kmax))
+        self._order = np.zeros((N, kmax), dtype=np.int64)
+        self._cand_cost = np.zeros(CANDIDATES)
+        self._cand_seq = np.zeros((CANDIDATES, N), dtype=np.int64)
+        self._err0 = np.zeros(n)
+        self._w = np.zeros((N, n))
+        self._s = np.zeros((N + 1, n))
+        self._c = np.zeros(N + 1)
+        self._kmax = kmax
+        self._no_warm = np.full(N, -1, dtype=np.int64)
+
+    def _pack(self, masks: np.ndarray | None) -> _Packed:
+        key = None if masks is None else masks.tobytes()
+        if key not in self._packs:
+            self._packs[key] = _Packed(step_alphabets(self.model, masks), self._kmax, self.model.n, self._S)
+        return self._packs[key]
+
+    def _workspace(self) -> tuple:
+        return (
+            self._ival,
+            self._fval,
+            self._err,
+            self._acc,
+            self._pos,
+            self._seq,
+            self._base,
+            self._vals,
+            self._order,
+            self._cand_cost,
+            self._cand_seq,
+        )
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        model = self.model
-        sc = model.scenario
-        N = model.N
-        alphabets = step_alphabets(model, masks)
-        w = model.drift(x_ref)
-        S, s, c = model.tail_bound(w)
-        Q, P, Ad = sc.Q, sc.P, sc.Ad
-
-        best = np.inf
-        candidates: list[tuple[float, tuple[int, ...]]] = []
-        nodes = 0
+        k = self._k
+        pk = self._pack(masks)
+        N = self.model.N
+        err0, w, s, c = self._err0, self._w, self._s, self._c
+        ival, fval = self._ival, self._fval
+        Ad, Q, P, S = self._consts[4], self._Q, self._P, self._S
+        warm = self._no_warm if warm_start is None else pk.positions_of(warm_start)
+        out = np.zeros(N, dtype=np.int64)
+        budget = 1 << 62 if deadline.remaining() is None else SLICE
+        total = k.run_one(
+            x_qs,
+            x_ref,
+            *self._consts,
+            Q,
+            P,
+            S,
+            pk.D,
+            pk.dcost,
+            pk.dS,
+            pk.cnt,
+            warm,
+            budget,
+            err0,
+            w,
+            s,
+            c,
+            *self._workspace(),
+            out,
+        )
         timed_out = False
-
-        def offer(total: float, seq: tuple[int, ...]) -> None:
-            nonlocal best, candidates
-            if total < best:
-                best = total
-                limit = best + tie_tolerance(best)
-                candidates = [cand for cand in candidates if cand[0] <= limit]
-            if total <= best + tie_tolerance(best):
-                candidates.append((total, seq))
-
-        if warm_start is not None:
-            seq = tuple(int(sc.alphabet().label_of_pattern(u)) for u in warm_start)
-            offer(float(model.cost(x_qs, x_ref, warm_start)), seq)
-
-        def visit(j: int, err: np.ndarray, acc: float, prefix: tuple[int, ...]) -> None:
-            nonlocal nodes, timed_out
-            if timed_out or deadline.expired():
-                timed_out = True
-                return
-            nodes += 1
-            al = alphabets[j]
-            nxt = (Ad @ err + w[j])[None, :] + al.directions
-            here = acc + float(err @ Q @ err) + al.costs
-            if j == N - 1:
-                totals = here + np.einsum("bi,ij,bj->b", nxt, P, nxt)
-                for k in np.flatnonzero(totals <= totals.min() + tie_tolerance(totals.min())):
-                    offer(float(totals[k]), prefix + (int(al.labels[k]),))
-                return
-            bounds = here + np.einsum("bi,ij,bj->b", nxt, S[j + 1], nxt) + 2 * nxt @ s[j + 1]
-            bounds += c[j + 1]
-            for k in np.argsort(bounds, kind="stable"):
-                slack = BOUND_SLACK * (1.0 + abs(bounds[k]))
-                if bounds[k] - slack > best + tie_tolerance(best):
+        if np.isnan(total):
+            while not k.search(
+                err0, Ad, Q, w, S, s, c, pk.D, pk.dcost, pk.dS, pk.cnt, budget, *self._workspace()
+            ):
+                if deadline.expired():
+                    timed_out = True
                     break
-                visit(j + 1, nxt[k], float(here[k]), prefix + (int(al.labels[k]),))
+            total = k.finish(
+                err0,
+                Ad,
+                Q,
+                P,
+                w,
+                S,
+                s,
+                c,
+                pk.D,
+                pk.dcost,
+                pk.cnt,
+                ival,
+                fval,
+                self._cand_cost,
+                self._cand_seq,
+                out,
+            )
+        if not np.isfinite(total):  # out of time before the first leaf: do nothing
+            out = pk.positions_of(np.zeros((N, self.model.m), dtype=np.int8))
+            total = k.sequence_cost(err0, Ad, Q, P, w, pk.D, pk.dcost, out)
+        return RawSolution(
+            u=pk.patterns(out),
+            status=TIME_LIMIT if timed_out else OPTIMAL,
+            nodes=int(ival[1]),
+            cost=float(total),
+            first=int(pk.first_labels[out[0]]),
+        )
 
-        visit(0, np.asarray(x_qs - x_ref, dtype=float), 0.0, ())
-        if not candidates:  # out of time before the first leaf: fall back to doing nothing
-            zero = sc.alphabet().zero_label
-            offer(float(model.cost(x_qs, x_ref, np.zeros((N, model.m)))), (zero,) * N)
-        seq = min(candidates, key=lambda cand: cand[1])[1]
-        u = np.array([al.patterns[al.position(label)] for al, label in zip(alphabets, seq, strict=False)])
-        if timed_out:
-            return RawSolution(u=u, status=TIME_LIMIT, nodes=nodes)
-        return RawSolution(u=u, status=OPTIMAL, nodes=nodes, bound=float(best))
+    def solve_many(self, X: np.ndarray, Xr: np.ndarray, masks: np.ndarray | None):
+        """Solve a batch sharing one mask (or none) in one compiled call, with no time limit.
+
+        Returns ``(U (B, N, m), cost (B,), nodes (B,))``.
+        """
+        pk = self._pack(masks)
+        B, N = len(X), self.model.N
+        out_pos = np.zeros((B, N), dtype=np.int64)
+        out_cost = np.zeros(B)
+        out_nodes = np.zeros(B, dtype=np.int64)
+        drift_map, T, Kc, Lm, Ad = self._consts
+        self._k.solve_many(
+            np.ascontiguousarray(X, float),
+            np.ascontiguousarray(Xr, float),
+            drift_map,
+            T,
+            Kc,
+            Lm,
+            Ad,
+            self._Q,
+            self._P,
+            self._S,
+            pk.D,
+            pk.dcost,
+            pk.dS,
+            pk.cnt,
+            out_pos,
+            out_cost,
+            out_nodes,
+            self._err0,
+            self._w,
+            self._s,
+            self._c,
+            *self._workspace(),
+        )
+        return pk.patterns(out_pos), out_cost, out_nodes

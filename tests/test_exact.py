@@ -1,0 +1,137 @@
+"""The fast exact solvers (issue 6): exactness at scale, batching, warm starts, large m."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import mpcq
+from mpcq.scenario import Scenario
+
+from .conftest import random_scenario
+
+
+def draw(rng, count, n=2, spread=0.1):
+    x_ref = rng.uniform(-1, 1, (count, n))
+    return x_ref + rng.normal(scale=spread, size=(count, n)), x_ref
+
+
+def sixteen_channels(seed: int = 0) -> Scenario:
+    """n = 3, m = 16, a seeded random ternary B: 3^16 patterns, no alphabet."""
+    rng = np.random.default_rng(seed)
+    B = rng.integers(-1, 2, size=(3, 16)).astype(float)
+    H = np.array([[-1.0, 0.5, 0.0], [-0.5, -1.0, 0.2], [0.0, -0.2, -1.5]])
+    return Scenario.from_matrices(
+        name="m16",
+        A=np.zeros((3, 3)),
+        B=B,
+        h=0.05,
+        H=H,
+        P=5 * np.eye(3),
+        Q=5 * np.eye(3),
+        R=0.05 * np.eye(16),
+    )
+
+
+@pytest.mark.parametrize("horizon, count", [(1, 3000), (2, 3000), (3, 4000)])
+def test_exact_equals_enumerate_on_10000_paper_instances(paper, horizon, count):
+    rng = np.random.default_rng(horizon)
+    X, Xr = draw(rng, count)
+    masks = rng.random((count, 4)) > 0.3
+    masks[: count // 2] = True  # half without dropout
+    fast = mpcq.MPC(paper, horizon).solve_batch(X, Xr, available=masks)
+    ref = mpcq.MPC(paper, horizon, solver="enumerate")
+    for i in range(count):
+        sol = ref.solve(X[i], Xr[i], available=masks[i])
+        # the same canonical sequence, hence the same label and the same cost
+        np.testing.assert_array_equal(fast.u[i], sol.u)
+        assert fast.first[i] == sol.first
+        assert abs(fast.cost[i] - sol.cost) <= 1e-12 * (1 + sol.cost)
+
+
+def test_solve_batch_matches_solve(paper):
+    rng = np.random.default_rng(0)
+    X, Xr = draw(rng, 200)
+    mpc = mpcq.MPC(paper, 3)
+    batch = mpc.solve_batch(X, Xr)
+    for i in range(200):
+        sol = mpc.solve(X[i], Xr[i])
+        np.testing.assert_array_equal(batch.u[i], sol.u)
+        assert batch.cost[i] == pytest.approx(sol.cost, rel=1e-14)
+        assert batch.nodes[i] == sol.nodes
+    assert set(batch.status) == {"optimal"}
+    # other solvers take the same entry point (looping over solve)
+    slow = mpcq.MPC(paper, 3, solver="osqp-bnb").solve_batch(X[:5], Xr[:5])
+    np.testing.assert_allclose(slow.cost, batch.cost[:5], rtol=1e-8)
+
+
+@pytest.mark.parametrize("horizon", [5, 6, 7, 8])
+def test_exact_agrees_with_scip_at_long_horizons(paper, horizon):
+    rng = np.random.default_rng(horizon)
+    X, Xr = draw(rng, 3, spread=0.05)
+    exact, scip = mpcq.MPC(paper, horizon), mpcq.MPC(paper, horizon, solver="scip")
+    for i in range(3):
+        a, b = exact.solve(X[i], Xr[i]), scip.solve(X[i], Xr[i])
+        assert a.status == b.status == "optimal"
+        assert a.cost == pytest.approx(b.cost, rel=1e-8)
+
+
+def test_exact_agrees_with_scip_on_random_systems_at_horizon_5():
+    for seed in (1, 2):
+        sc = random_scenario(seed, n=3, m=4, integer_b=True)
+        rng = np.random.default_rng(seed)
+        X, Xr = draw(rng, 2, n=3, spread=0.05)
+        exact, scip = mpcq.MPC(sc, 5), mpcq.MPC(sc, 5, solver="scip")
+        for i in range(2):
+            assert exact.solve(X[i], Xr[i]).cost == pytest.approx(scip.solve(X[i], Xr[i]).cost, rel=1e-8)
+
+
+def test_sixteen_channels_fall_back_to_sphere_decoding():
+    sc = sixteen_channels()
+    exact = mpcq.MPC(sc, 3)
+    assert exact.method == "sphere"
+    scip = mpcq.MPC(sc, 3, solver="scip")
+    rng = np.random.default_rng(1)
+    X, Xr = draw(rng, 4, n=3, spread=0.05)
+    mask = np.ones(16, bool)
+    mask[[2, 7, 11]] = False
+    for i in range(4):
+        for available in (None, mask):
+            a, b = exact.solve(X[i], Xr[i], available), scip.solve(X[i], Xr[i], available)
+            assert a.status == b.status == "optimal"
+            assert a.cost == pytest.approx(b.cost, rel=1e-8)
+            if available is not None:
+                assert np.all(a.u[:, ~mask] == 0)
+    with pytest.raises(mpcq.MpcqInputError, match="too many to enumerate"):
+        mpcq.MPC(sc, 3, solver="alphabet-bnb")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.lists(st.floats(-1.5, 1.5), min_size=4, max_size=4),
+    horizon=st.integers(1, 4),
+    solver=st.sampled_from(["exact", "sphere"]),
+    mask=st.lists(st.booleans(), min_size=4, max_size=4),
+)
+def test_reported_cost_is_j_of_u(paper, x, horizon, solver, mask):
+    mpc = mpcq.MPC(paper, horizon, solver=solver)
+    sol = mpc.solve(x[:2], x[2:], available=mask)
+    assert sol.cost == pytest.approx(mpc.cost(x[:2], x[2:], sol.u), rel=1e-12, abs=1e-14)
+
+
+def test_closed_loop_warm_start_changes_nothing_but_work(paper):
+    """simulate() seeds each solve with the shifted previous solution: same moves, fewer nodes."""
+    mpc = mpcq.MPC(paper, 6)
+    warm = mpcq.simulate(paper, mpc, x0=[0.0, 1.0], steps=60)
+    x_ref, x_qs = warm.x_ref, warm.x_qs
+    cold_nodes = warm_nodes = 0
+    for k in range(60):
+        shifted = None if k == 0 else np.vstack([prev[1:], np.zeros((1, 4), np.int8)])
+        a = mpc.solve(x_qs[k], x_ref[k])
+        b = mpc.solve(x_qs[k], x_ref[k], warm_start=shifted)
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.first == warm.labels[k]
+        cold_nodes += a.nodes
+        warm_nodes += b.nodes
+        prev = b.u
+    assert warm_nodes <= cold_nodes
