@@ -125,13 +125,13 @@ def test_closed_loop_warm_start_changes_nothing_but_work(paper):
     warm = mpcq.simulate(paper, mpc, x0=[0.0, 1.0], steps=60)
     x_ref, x_qs = warm.x_ref, warm.x_qs
     cold_nodes = warm_nodes = 0
+    shifted = None
     for k in range(60):
-        shifted = None if k == 0 else np.vstack([prev[1:], np.zeros((1, 4), np.int8)])
         a = mpc.solve(x_qs[k], x_ref[k])
         b = mpc.solve(x_qs[k], x_ref[k], warm_start=shifted)
         np.testing.assert_array_equal(a.u, b.u)
         assert a.first == warm.labels[k]
         cold_nodes += a.nodes
         warm_nodes += b.nodes
-        prev = b.u
+        shifted = np.vstack([b.u[1:], np.zeros((1, 4), np.int8)])
     assert warm_nodes <= cold_nodes
