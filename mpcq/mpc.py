@@ -245,7 +245,11 @@ class MPC:
     def _check_warm_start(self, warm_start: Any, masks: np.ndarray | None) -> np.ndarray:
         N, m = self.horizon, self.scenario.m
         arr = np.asarray(warm_start)
-        if arr.shape != (N, m) or not np.all(np.isin(arr, (-1, 0, 1))):
+        if arr.dtype.kind in "iu":  # the common case, a previous Solution.u: cheap range check
+            valid = arr.shape == (N, m) and arr.min() >= -1 and arr.max() <= 1
+        else:
+            valid = arr.shape == (N, m) and np.array_equal(arr, np.clip(np.rint(arr), -1, 1))
+        if not valid:
             raise MpcqInputError(f"warm_start must be an ({N}, {m}) array of -1/0/1 patterns")
         if masks is not None:
             arr = np.where(masks, arr, 0)

@@ -135,3 +135,17 @@ def test_closed_loop_warm_start_changes_nothing_but_work(paper):
         warm_nodes += b.nodes
         shifted = np.vstack([b.u[1:], np.zeros((1, 4), np.int8)])
     assert warm_nodes <= cold_nodes
+
+
+@pytest.mark.parametrize("peer", ["gurobi", "daqp"])
+def test_optional_peers_agree_with_exact(paper, peer):
+    pytest.importorskip({"gurobi": "gurobipy", "daqp": "daqp"}[peer])
+    rng = np.random.default_rng(8)
+    for horizon in (1, 2, 3):
+        exact, other = mpcq.MPC(paper, horizon), mpcq.MPC(paper, horizon, solver=peer)
+        X, Xr = draw(rng, 40, spread=0.05)
+        for i in range(40):
+            mask = None if i % 2 else rng.random(4) > 0.3
+            a, b = exact.solve(X[i], Xr[i], mask), other.solve(X[i], Xr[i], mask)
+            assert b.status == "optimal"
+            assert a.cost == pytest.approx(b.cost, rel=1e-8)

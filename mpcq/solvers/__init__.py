@@ -15,6 +15,9 @@ SOLVERS: dict[str, tuple[str, str]] = {
     "scip": ("mpcq.solvers.cvx", "ScipMIQP"),
     "highs": ("mpcq.solvers.cvx", "HighsMILP"),
     "osqp-bnb": ("mpcq.solvers.osqp_bnb", "OsqpBranchAndBound"),
+    # optional peers (pip install -e '.[bench]')
+    "gurobi": ("mpcq.solvers.peers", "GurobiMIQP"),
+    "daqp": ("mpcq.solvers.peers", "DaqpBranchAndBound"),
 }
 
 

@@ -28,7 +28,7 @@ SLICE = 256
 class _Packed:
     """Per-step alphabets as padded arrays for the kernels."""
 
-    def __init__(self, alphabets: list, kmax: int, n: int, S: np.ndarray) -> None:
+    def __init__(self, alphabets: list, full, kmax: int, n: int, S: np.ndarray) -> None:
         N = len(alphabets)
         self.alphabets = alphabets
         self.D = np.zeros((N, kmax, n))
@@ -45,16 +45,23 @@ class _Packed:
         # dᵀ S_{j+1} d + cost(d): the part of a child's bound that depends on its direction only
         self.dS = self.dcost + np.einsum("jka,jab,jkb->jk", self.D, S[1:], self.D)
         self.first_labels = alphabets[0].labels
+        # warm starts: pattern -> full label (base-3 code) -> position in each step's alphabet
+        m = alphabets[0].patterns.shape[1]
+        self._pattern_label = full._pattern_label
+        self._pow3 = 3 ** np.arange(m - 1, -1, -1, dtype=np.int64)
+        self._position = np.full((N, len(full)), -1, dtype=np.int64)
+        for j, al in enumerate(alphabets):
+            self._position[j, al.labels] = np.arange(len(al))
 
     def patterns(self, positions: np.ndarray) -> np.ndarray:
         """Patterns (N, m) of positions (N,), or (B, N, m) of positions (B, N)."""
         return self._patterns[self._steps, positions]
 
     def positions_of(self, U: np.ndarray) -> np.ndarray:
-        full = self.alphabets[0]
-        return np.array(
-            [al.position(full.label_of_pattern(u)) for al, u in zip(self.alphabets, U, strict=True)]
-        )
+        """Positions in each step's alphabet of the directions of patterns ``U`` (N, m), which
+        must respect the step masks (so their directions are available)."""
+        labels = self._pattern_label[(U.astype(np.int64) + 1) @ self._pow3]
+        return self._position[self._steps, labels]
 
 
 #: ``exact`` switches to sphere decoding beyond this many directions per step.
@@ -118,7 +125,10 @@ class AlphabetBranchAndBound(Solver):
     def _pack(self, masks: np.ndarray | None) -> _Packed:
         key = None if masks is None else masks.tobytes()
         if key not in self._packs:
-            self._packs[key] = _Packed(step_alphabets(self.model, masks), self._kmax, self.model.n, self._S)
+            full = self.model.scenario.alphabet()
+            self._packs[key] = _Packed(
+                step_alphabets(self.model, masks), full, self._kmax, self.model.n, self._S
+            )
         return self._packs[key]
 
     def _workspace(self) -> tuple:

@@ -1,0 +1,100 @@
+"""Optional peers for benchmarks (extra ``bench``): Gurobi and DAQP, each through its own API with
+the model built once and only the data changed per solve.
+
+* ``gurobi``: the condensed MIQP ``min UᵀGU + 2fᵀU``, ``U`` integer in ``[-1, 1]``, gap limits 0,
+  one thread. The pip package's restricted licence runs offline for models of this size.
+* ``daqp``: DAQP's branch and bound with ternary ``U = p − q`` as two binaries and ``p + q ≤ 1``. Its
+  QP solver needs a positive definite Hessian, so ``λ(x² − x)`` (zero on binaries) is added to the
+  objective, which leaves every integer point's cost unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mpcq.errors import MpcqInputError
+from mpcq.horizon import HorizonModel
+from mpcq.solvers.base import ERROR, OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
+
+
+def _require(module: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MpcqInputError(
+            f"solver needs the optional package '{module}': pip install -e '.[bench]'"
+        ) from None
+
+
+class GurobiMIQP(Solver):
+    """Gurobi on the condensed MIQP, model reused across solves."""
+
+    name = "gurobi"
+
+    def __init__(self, model: HorizonModel, **params: float) -> None:
+        gp = _require("gurobipy")
+        super().__init__(model)
+        size = model.hessian.shape[0]
+        self._env = gp.Env(empty=True)
+        self._env.setParam("OutputFlag", 0)
+        self._env.start()
+        self._m = gp.Model(env=self._env)
+        for key, value in {"Threads": 1, "MIPGap": 0.0, "MIPGapAbs": 0.0, **params}.items():
+            self._m.setParam(key, value)
+        self._u = self._m.addMVar(size, lb=-1.0, ub=1.0, vtype=gp.GRB.INTEGER)
+        self._m.setObjective(self._u @ model.hessian @ self._u)
+        self._m.update()
+        self._grb = gp.GRB
+
+    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        model = self.model
+        bounds = channel_bounds(model, masks).ravel()
+        f, _ = model.linear_term(x_qs, x_ref)
+        self._u.Obj = 2.0 * f
+        self._u.LB = -bounds
+        self._u.UB = bounds
+        remaining = deadline.remaining()
+        self._m.Params.TimeLimit = 1e100 if remaining is None else max(remaining, 1e-3)
+        self._m.optimize()
+        status = {self._grb.OPTIMAL: OPTIMAL, self._grb.TIME_LIMIT: TIME_LIMIT}.get(self._m.Status, ERROR)
+        if self._m.SolCount == 0:
+            return RawSolution(u=np.zeros((model.N, model.m), dtype=np.int8), status=status)
+        u = np.rint(self._u.X).reshape(model.N, model.m).astype(np.int8)
+        return RawSolution(u=u, status=status, nodes=int(self._m.NodeCount))
+
+
+class DaqpBranchAndBound(Solver):
+    """DAQP's mixed-integer QP (branch and bound over binary constraints)."""
+
+    name = "daqp"
+    #: weight of the exact-on-binaries regulariser λ(x² − x)
+    REGULARISER = 1e-2
+
+    def __init__(self, model: HorizonModel, **settings: float) -> None:
+        self._daqp = _require("daqp")
+        super().__init__(model)
+        G = model.hessian
+        size = G.shape[0]
+        lam = self.REGULARISER * float(np.max(np.diag(G)))
+        self._lam = lam
+        eye = np.eye(size)
+        self._H = 2.0 * np.block([[G + lam * eye, -G], [-G, G + lam * eye]])
+        self._A = np.hstack([eye, eye])  # p + q <= 1
+        self._size = size
+        self._sense = np.concatenate([np.full(2 * size, 16), np.zeros(size)]).astype(np.int32)
+        self._settings = settings
+
+    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        model = self.model
+        size = self._size
+        bounds = channel_bounds(model, masks).ravel()
+        f, _ = model.linear_term(x_qs, x_ref)
+        lin = np.concatenate([2.0 * f, -2.0 * f]) - self._lam
+        upper = np.concatenate([bounds, bounds, np.ones(size)])
+        lower = np.concatenate([np.zeros(2 * size), np.full(size, -1e30)])
+        x, _, flag, _ = self._daqp.solve(self._H, lin, self._A, upper, lower, self._sense, **self._settings)
+        status = OPTIMAL if flag == 1 else ERROR
+        u = np.rint(x[:size] - x[size:]).reshape(model.N, model.m).astype(np.int8)
+        return RawSolution(u=u, status=status)
