@@ -332,7 +332,8 @@ def dataset_info(path: Annotated[Path, typer.Argument(help="A dataset written by
         ("horizon", str(meta["horizon"])),
         (
             "solver",
-            f"{meta['solver']['name']} ({meta['solver']['method']}), time limit {meta['solver']['time_limit']}",
+            f"{meta['solver']['name']} ({meta['solver']['method']}), "
+            f"time limit {meta['solver']['time_limit']}",
         ),
         ("split / seed", f"{meta['split']} / {meta['seed']}, {meta['steps']} steps per trajectory"),
         ("initial points", meta["initial_points"]),

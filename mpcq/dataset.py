@@ -282,8 +282,9 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         x_qs = x_qs @ sc.Ad.T + applied @ sc.Bd.T
         x_ref = x_ref @ sc.Phi.T
     # order rows by trajectory, then step, then on-path before perturbed
-    order = lambda a: np.moveaxis(a, 2, 0).reshape(B * T * variants, *a.shape[3:])  # noqa: E731
-    flat = {key: order(val) for key, val in cols.items()}
+    flat = {
+        key: np.moveaxis(val, 2, 0).reshape(B * T * variants, *val.shape[3:]) for key, val in cols.items()
+    }
     traj = np.repeat(ids, T * variants)
     step = np.tile(np.repeat(np.arange(T, dtype=np.int32), variants), B)
     # rows past n (the last trajectory may be cut short) are not part of the dataset

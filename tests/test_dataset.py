@@ -210,13 +210,11 @@ def test_unsolved_rows_are_dropped_or_kept(tmp_path, paper):
 
 
 def test_cli_generate_and_info(tmp_path):
-    run = lambda *a: subprocess.run(
-        [sys.executable, "-m", "mpcq", *a],
-        capture_output=True,
-        text=True,  # noqa: E731
-        cwd=tmp_path,
-        timeout=300,
-    )
+    def run(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "mpcq", *args], capture_output=True, text=True, cwd=tmp_path, timeout=300
+        )
+
     res = run("generate", "--n", "300", "--steps", "10")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "datasets" / "paper-N3-train.parquet").exists()
