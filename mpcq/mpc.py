@@ -125,6 +125,7 @@ class MPC:
         self.time_limit = time_limit
         self.solver_name = solver
         self._solver = solver_factory(solver)(self.model, **options)
+        self._tail: MPC | None = None  # horizon N-1 controller for first_move_costs
 
     @property
     def horizon(self) -> int:
@@ -227,6 +228,51 @@ class MPC:
             solve_time=elapsed,
             solver=self.solver_name,
         )
+
+    def first_move_costs(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
+        """The best cost ``J`` with each first move fixed, for a batch of instances.
+
+        ``out[b, k]`` is the optimum of eq. 6 for instance ``b`` when ``u_0`` is the cheapest
+        available pattern of direction ``k`` (``inf`` where direction ``k`` is unavailable); its
+        minimum over ``k`` is ``J*``. A predicted first move ``k`` is *optimal* when
+        ``out[b, k] <= J* + 1e-9 (1 + |J*|)`` and its regret is ``out[b, k] − J*``.
+
+        The tail after the first move is the horizon-(N−1) problem from the next states, solved
+        exactly by this controller's solver; ``available`` ((m,) or (B, m)) holds over the horizon.
+        """
+        sc = self.scenario
+        n, m, N = sc.n, sc.m, self.horizon
+        X = as_states(Xqs, n, "Xqs")
+        Xr = as_states(Xref, n, "Xref")
+        B = len(X)
+        masks = batch_masks(available, B, m)
+        full = sc.alphabet()
+        K = len(full)
+        out = np.full((B, K), np.inf)
+        tail = None
+        if N > 1:
+            if self._tail is None:
+                self._tail = MPC(sc, N - 1, self.solver_name, self.time_limit)
+            tail = self._tail
+        groups = [(None, np.arange(B))] if masks is None else _group_rows(masks)
+        for mask, idx in groups:
+            al = sc.alphabet(mask)
+            err = X[idx] - Xr[idx]
+            stage = np.einsum("bi,ij,bj->b", err, sc.Q, err)[:, None] + al.costs[None, :]
+            nxt = (X[idx] @ sc.Ad.T)[:, None, :] + al.directions[None, :, :]
+            ref = Xr[idx] @ sc.Phi.T
+            if tail is None:
+                final = nxt - ref[:, None, :]
+                rest = np.einsum("bki,ij,bkj->bk", final, sc.P, final)
+            else:
+                flat_ref = np.repeat(ref, len(al), axis=0)
+                sub_mask = None if mask is None else np.broadcast_to(mask, (len(flat_ref), m))
+                res = tail.solve_batch(nxt.reshape(-1, n), flat_ref, available=sub_mask)
+                if np.any(res.status != "optimal"):
+                    raise RuntimeError("a tail solve did not reach optimality; raise the time limit")
+                rest = res.cost.reshape(len(idx), len(al))
+            out[np.ix_(idx, al.labels)] = stage + rest
+        return out
 
     def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
         """The policy interface: the label of the optimal first move."""

@@ -149,3 +149,32 @@ def test_optional_peers_agree_with_exact(paper, peer):
             a, b = exact.solve(X[i], Xr[i], mask), other.solve(X[i], Xr[i], mask)
             assert b.status == "optimal"
             assert a.cost == pytest.approx(b.cost, rel=1e-8)
+
+
+@pytest.mark.parametrize("horizon", [1, 2, 3])
+def test_first_move_costs_by_enumeration(paper, horizon):
+    """min over first moves is J*, and each entry is the best cost with that first move."""
+    rng = np.random.default_rng(horizon)
+    X, Xr = draw(rng, 30)
+    masks = rng.random((30, 4)) > 0.3
+    mpc = mpcq.MPC(paper, horizon)
+    table = mpc.first_move_costs(X, Xr, available=masks)
+    ref = mpcq.MPC(paper, horizon, solver="enumerate")
+    full = paper.alphabet()
+    for b in range(30):
+        sol = ref.solve(X[b], Xr[b], available=masks[b])
+        assert table[b].min() == pytest.approx(sol.cost, rel=1e-12)
+        al = paper.alphabet(masks[b])
+        assert np.all(np.isinf(np.delete(table[b], al.labels)))
+        for label in al.labels[:: max(1, len(al) // 5)]:
+            # brute force with u_0 fixed to that direction's cheapest available pattern
+            import itertools
+
+            pats = al.patterns
+            first = pats[al.position(label)]
+            best = min(
+                ref.cost(X[b], Xr[b], np.vstack([first, *rest]))
+                for rest in itertools.product(pats, repeat=horizon - 1)
+            )
+            assert table[b, label] == pytest.approx(best, rel=1e-12)
+    assert full.zero_label in range(table.shape[1])
