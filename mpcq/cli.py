@@ -209,10 +209,15 @@ dataset_app = typer.Typer(help="Inspect datasets.", no_args_is_help=True)
 app.add_typer(dataset_app, name="dataset")
 
 
-def default_dataset_path(scenario: str, horizon: int, split: str, perturb: float, dropout: int) -> Path:
-    """``datasets/<scenario>-N<h>-<split>[-perturb<σ>][-dropout<k>].parquet``."""
+def default_dataset_path(
+    scenario: str, horizon: int, split: str, perturb: float | None = None, dropout: int = 0
+) -> Path:
+    """``datasets/<scenario>-N<h>-<split>[-perturb<σ>][-dropout<k>].parquet`` (σ only if not the default)."""
+    from mpcq import dataset as ds
+
     name = f"{scenario}-N{horizon}-{split}"
-    if perturb:
+    default_perturb = ds.DEFAULT_TRAIN_PERTURB if split == "train" else 0.0
+    if perturb is not None and perturb != default_perturb:
         name += f"-perturb{perturb:g}"
     if dropout:
         name += f"-dropout{dropout}"
@@ -230,7 +235,12 @@ def generate(
         str, typer.Option(help="train (starts in the unit disk) or test (on the unit circle).")
     ] = "train",
     steps: Annotated[int | None, typer.Option(help="Steps per trajectory (default 50; 70 for test).")] = None,
-    perturb: Annotated[float, typer.Option(help="Add an off-path row per step: x_qs + N(0, σ²).")] = 0.0,
+    perturb: Annotated[
+        float | None,
+        typer.Option(
+            help="Add an off-path row per step, x_qs + N(0, σ²) (default 0.02 for train, 0 for test)."
+        ),
+    ] = None,
     dropout: Annotated[int, typer.Option(help="Channels dropped at random every step.")] = 0,
     time_limit: TimeLimitOpt = None,
     keep_unsolved: Annotated[
@@ -257,6 +267,8 @@ def generate(
     from mpcq.scenario import load_scenario
 
     test = split == "test"
+    if perturb is None:
+        perturb = 0.0 if test else ds.DEFAULT_TRAIN_PERTURB
     config = ds.GenerationConfig(
         n=n if n is not None else (ds.TEST_N if test else 10_000),
         scenario=scenario,
@@ -361,6 +373,159 @@ def dataset_info(path: Annotated[Path, typer.Argument(help="A dataset written by
                 "█" * max(1, round(30 * count / top)),
             )
     console.print(histogram)
+
+
+# ---------------------------------------------------------------------- surrogates
+@app.command("train-surrogate")
+def train_surrogate_cmd(
+    data: Annotated[
+        Path | None, typer.Option(help="Training dataset (default datasets/<scenario>-N<h>-train.parquet).")
+    ] = None,
+    test: Annotated[
+        Path | None,
+        typer.Option(help="Test dataset (default datasets/<scenario>-N<h>-test.parquet if present)."),
+    ] = None,
+    scenario: ScenarioOpt = "paper",
+    horizon: HorizonOpt = 3,
+    arch: Annotated[
+        str, typer.Option(help="default (128x128 MLP) or paper (3x1200, 20 epochs).")
+    ] = "default",
+    epochs: Annotated[int | None, typer.Option(help="Epochs (default: the architecture's).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the split, initialisation and batches.")] = 0,
+    out: Annotated[
+        Path | None, typer.Option(help="Checkpoint folder (default surrogates/<scenario>-N<h>-<arch>).")
+    ] = None,
+) -> None:
+    """Train a classifier of the MPC's optimal first move on a generated dataset."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from mpcq.scenario import load_scenario
+    from mpcq.surrogate import TrainConfig, latency, train_surrogate
+
+    name = load_scenario(scenario).name
+    data = data or default_dataset_path(name, horizon, "train")
+    if not data.exists():
+        raise MpcqInputError(
+            f"no dataset at {data}: make it with `mpcq generate --n 10000"
+            f" --scenario {scenario} --horizon {horizon}` or pass --data"
+        )
+    if test is None and default_dataset_path(name, horizon, "test").exists():
+        test = default_dataset_path(name, horizon, "test")
+    out = out or Path("surrogates") / f"{name}-N{horizon}-{arch}"
+    config = TrainConfig(arch=arch, epochs=epochs, seed=seed)
+    config.resolved()
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("training", total=config.resolved()["epochs"], info="")
+
+        def show(epoch: int, total: int, stats: dict) -> None:
+            bar.update(
+                task,
+                completed=epoch,
+                info=f"epoch {epoch}/{total} loss {stats['loss']:.4f} "
+                f"train {stats['train']:.2%} val {stats['val']:.2%}",
+            )
+
+        policy, history = train_surrogate(data, config, progress=show)
+    from mpcq.dataset import load_dataset
+
+    _, dmeta = load_dataset(data, scenario=scenario, horizon=horizon)
+    if test is not None:
+        from mpcq.dataset import vectors
+        from mpcq.evaluate import decision_quality
+
+        table, _ = load_dataset(test, scenario=policy.scenario, horizon=policy.horizon)
+        labels = table.column("label").to_numpy()
+        quality = decision_quality(
+            policy, policy.scenario, policy.horizon, vectors(table, "x_qs"), vectors(table, "x_ref"), labels
+        )
+        policy.meta["metrics"]["test"] = {
+            "path": str(test),
+            **{
+                k: quality[k]
+                for k in (
+                    "rows",
+                    "exact_label_accuracy",
+                    "optimal_aware_accuracy",
+                    "mean_regret",
+                    "max_regret",
+                )
+            },
+        }
+    policy.meta["metrics"]["latency"] = latency(policy)
+    policy.save(out)
+    m = policy.meta["metrics"]
+    summary = Table(title=f"{policy!r} -> {out}", show_header=False)
+    summary.add_row("epochs", f"{len(history.loss)} (best {history.best_epoch + 1}), {history.seconds:.1f} s")
+    summary.add_row("train / val accuracy", f"{m['train_accuracy']:.2%} / {m['val_accuracy']:.2%}")
+    if "test" in m:
+        t = m["test"]
+        summary.add_row(
+            "test (optimal-aware)", f"{t['optimal_aware_accuracy']:.2%} on {t['rows']} rows of {test}"
+        )
+        summary.add_row("test regret mean / max", f"{t['mean_regret']:.4%} / {t['max_regret']:.2%}")
+    lat = m["latency"]
+    summary.add_row(
+        "latency",
+        f"{lat['single_median_us']:.1f} µs per decision, {lat['batch_per_s']:,.0f} decisions/s batched",
+    )
+    console.print(summary)
+
+
+@app.command("evaluate-surrogate")
+def evaluate_surrogate_cmd(
+    model: Annotated[Path, typer.Argument(help="Checkpoint folder from train-surrogate.")],
+    data: Annotated[
+        Path | None, typer.Option(help="Labelled dataset (default the model's test split).")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Report folder (default benchmarks/results/<model name>).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the closed-loop dropout draws.")] = 0,
+) -> None:
+    """Accuracy, regret, confusion matrix and closed loop (with and without dropout) of a surrogate."""
+    from mpcq.evaluate import evaluate_policy
+    from mpcq.surrogate import load_surrogate
+
+    policy = load_surrogate(model)
+    data = data or default_dataset_path(policy.scenario.name, policy.horizon, "test")
+    if not data.exists():
+        raise MpcqInputError(
+            f"no dataset at {data}: make it with `mpcq generate --split test` or pass --data"
+        )
+    out = out or Path("benchmarks") / "results" / model.name
+    with console.status("evaluating (exact first-move costs, closed loop)"):
+        report = evaluate_policy(policy, data, out, seed=seed)
+    table = Table(title=f"{model} on {data}")
+    for col in ("rows", "exact-label", "optimal-aware", "mean regret", "max regret", "feasible"):
+        table.add_column(col)
+    for name, q in report["decisions"].items():
+        table.add_row(
+            f"{name} {q['rows']}",
+            f"{q['exact_label_accuracy']:.2%}",
+            f"{q['optimal_aware_accuracy']:.2%}",
+            f"{q['mean_regret']:.4%}",
+            f"{q['max_regret']:.2%}",
+            f"{q['feasible']:.0%}",
+        )
+    console.print(table)
+    for key, label in (
+        ("closed_loop", "closed loop"),
+        ("closed_loop_dropout1", "closed loop, 1 channel dropped"),
+    ):
+        if key in report:
+            c = report[key]
+            console.print(
+                f"{label}: surrogate Σ‖e‖² {c['policy_tracking_cost']:.4f} vs exact MPC "
+                f"{c['mpc_tracking_cost']:.4f} (ratio {c['ratio']:.4f}), feasible {c['feasible_fraction']:.0%}"
+            )
+    console.print(f"report: {out / 'report.md'}, figures: {out}/*.png")
 
 
 def main() -> None:

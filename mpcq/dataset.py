@@ -45,6 +45,9 @@ META_KEY = b"mpcq"
 CHUNK_TRAJECTORIES = 64
 #: Above this many rows the output is a directory of part files instead of one file.
 SINGLE_FILE_ROWS = 2_000_000
+#: ``mpcq generate``'s default --perturb for the train split: half the rows off the closed-loop
+#: path, so a policy learns what to do once it has erred (0 for the test split).
+DEFAULT_TRAIN_PERTURB = 0.02
 #: The test split's defaults: 12 unit-circle starts × 70 steps = the paper's 840 samples.
 TEST_N, TEST_STEPS = 840, 70
 
@@ -87,6 +90,7 @@ class GenerationConfig:
     perturb : float
         If > 0, every on-path row is followed by an off-path row: ``x_qs`` pushed by Gaussian noise
         of this standard deviation and labelled by the solver (the trajectory itself stays on path).
+        ``mpcq generate`` uses :data:`DEFAULT_TRAIN_PERTURB` for the train split.
     dropout : int
         Channels dropped at random at every step (the mask is recorded).
     time_limit : float or None

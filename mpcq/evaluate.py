@@ -125,3 +125,121 @@ def plot_confusion(confusion: np.ndarray, path: str | Path, title: str = "") -> 
     fig.colorbar(im, ax=ax, label="fraction of the row")
     ax.set_title(title, fontsize=10)
     return save_figure(fig, path)
+
+
+def evaluate_policy(
+    policy: Any,
+    data: str | Path,
+    out: str | Path,
+    *,
+    closed_loop_steps: int = 70,
+    starts: int = 12,
+    seed: int = 0,
+) -> dict:
+    """The full report of ``mpcq evaluate-surrogate``: decisions on ``data`` and closed loop.
+
+    Writes ``report.json``, ``report.md``, ``confusion.png`` and (2-D scenarios) ``closed_loop.png``
+    and ``closed_loop_dropout.png`` into ``out``; returns the report.
+    """
+    import json
+
+    from mpcq.dataset import load_dataset, vectors
+    from mpcq.io import atomic_path
+    from mpcq.plots import plot_emulation
+
+    out = Path(out)
+    sc = policy.scenario
+    table, meta = load_dataset(data, scenario=sc, horizon=policy.horizon)
+    labels = table.column("label").to_numpy()
+    keep = labels >= 0
+    x_qs, x_ref = vectors(table, "x_qs")[keep], vectors(table, "x_ref")[keep]
+    masks = vectors(table, "mask")[keep] if "mask" in table.column_names else None
+    perturbed = (
+        table.column("perturbed").to_numpy()[keep]
+        if "perturbed" in table.column_names
+        else np.zeros(int(keep.sum()), bool)
+    )
+    report: dict[str, Any] = {
+        "model": policy.meta.get("architecture"),
+        "data": str(data),
+        "data_split": meta["split"],
+        "horizon": policy.horizon,
+        "scenario": sc.name,
+        "decisions": {},
+    }
+    for name, rows in (("on_path", ~perturbed), ("off_path", perturbed)):
+        if rows.any():
+            report["decisions"][name] = decision_quality(
+                policy,
+                sc,
+                policy.horizon,
+                x_qs[rows],
+                x_ref[rows],
+                labels[keep][rows],
+                None if masks is None else masks[rows],
+            )
+    first = next(iter(report["decisions"].values()))
+    plot_confusion(
+        np.array(first["confusion"]),
+        out / "confusion.png",
+        title=f"{sc.name}, N={policy.horizon}: {Path(str(data)).name}",
+    )
+    if sc.n == 2:
+        for dropout, fig in ((0, "closed_loop.png"), (1, "closed_loop_dropout.png")):
+            if dropout >= sc.m:
+                continue
+            comp = closed_loop(
+                policy, sc, policy.horizon, starts=starts, steps=closed_loop_steps, dropout=dropout, seed=seed
+            )
+            key = "closed_loop" if dropout == 0 else "closed_loop_dropout1"
+            report[key] = {
+                "starts": starts,
+                "steps": closed_loop_steps,
+                "dropout": dropout,
+                "policy_tracking_cost": comp.policy_cost,
+                "mpc_tracking_cost": comp.mpc_cost,
+                "ratio": comp.ratio,
+                "feasible_fraction": comp.feasible,
+            }
+            plot_emulation(
+                comp.policy_trajectories,
+                out / fig,
+                title=f"surrogate closed loop (N={policy.horizon}"
+                + (", one channel dropped per step)" if dropout else ")"),
+            )
+    with atomic_path(out / "report.json") as tmp:
+        tmp.write_text(json.dumps(report, indent=1))
+    with atomic_path(out / "report.md") as tmp:
+        tmp.write_text(render_report(report))
+    return report
+
+
+def render_report(report: dict) -> str:
+    """Markdown summary of :func:`evaluate_policy`'s report."""
+    lines = [
+        f"# Surrogate evaluation: {report['scenario']}, N = {report['horizon']}",
+        "",
+        f"Data: `{report['data']}` ({report['data_split']} split). Model: {report['model']}.",
+        "",
+        "| rows | exact-label acc. | optimal-aware acc. | mean regret | max regret | feasible |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, q in report["decisions"].items():
+        lines.append(
+            f"| {name} ({q['rows']}) | {q['exact_label_accuracy']:.2%} | "
+            f"{q['optimal_aware_accuracy']:.2%} | {q['mean_regret']:.4%} | {q['max_regret']:.2%} | "
+            f"{q['feasible']:.0%} |"
+        )
+    for key in ("closed_loop", "closed_loop_dropout1"):
+        if key in report:
+            c = report[key]
+            lines += [
+                "",
+                f"Closed loop ({c['starts']} unit-circle starts × {c['steps']} steps, "
+                f"{c['dropout']} channel(s) dropped per step, same dropout sequence for both): "
+                f"surrogate Σ‖e‖² = {c['policy_tracking_cost']:.4f}, exact MPC "
+                f"{c['mpc_tracking_cost']:.4f}, ratio {c['ratio']:.4f}; feasible decisions "
+                f"{c['feasible_fraction']:.0%}.",
+            ]
+    lines.append("")
+    return "\n".join(lines)

@@ -219,7 +219,7 @@ def test_cli_generate_and_info(tmp_path):
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "datasets" / "paper-N3-train.parquet").exists()
     info = run("dataset", "info", "datasets/paper-N3-train.parquet")
-    assert info.returncode == 0 and "label histogram" in info.stdout and "300 from 30" in info.stdout
+    assert info.returncode == 0 and "label histogram" in info.stdout and "300 from 15" in info.stdout
     for args, words in [
         (("generate", "--n", "0"), "--n must be a positive integer"),
         (("generate", "--split", "val"), "--split must be train or test"),

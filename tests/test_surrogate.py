@@ -1,0 +1,132 @@
+"""Surrogates: training reaches high accuracy fast, checkpoints round-trip, masks, bad files."""
+
+import json
+
+import numpy as np
+import pytest
+
+import mpcq
+from mpcq import dataset as ds
+from mpcq.errors import MpcqInputError
+from mpcq.surrogate import (
+    ARCHITECTURES,
+    FeatureMap,
+    TrainConfig,
+    load_surrogate,
+    mirror_labels,
+    train_surrogate,
+)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sur")
+    train, test = root / "train.parquet", root / "test.parquet"
+    ds.generate(ds.GenerationConfig(n=3000, steps=20, perturb=0.02), train, workers=1)
+    ds.generate(ds.GenerationConfig(n=300, steps=25, split="test"), test, workers=1)
+    ARCHITECTURES["tiny"] = dict(hidden=[64, 64], epochs=30, lr=5e-3, batch=256)
+    policy, history = train_surrogate(train, TrainConfig(arch="tiny", seed=0))
+    policy.save(root / "model")
+    return root, policy, history, test
+
+
+def test_tiny_dataset_trains_to_high_accuracy(trained):
+    root, policy, history, test = trained
+    table, _ = ds.load_dataset(test)
+    pred = policy.act_batch(ds.vectors(table, "x_qs"), ds.vectors(table, "x_ref"))
+    accuracy = (pred == table.column("label").to_numpy()).mean()
+    assert accuracy >= 0.97, accuracy
+    assert history.seconds < 60
+    assert max(history.val_accuracy) >= 0.97
+
+
+def test_training_is_deterministic(trained, tmp_path):
+    root, policy, _, _ = trained
+    again, _ = train_surrogate(root / "train.parquet", TrainConfig(arch="tiny", seed=0))
+    for (W1, b1), (W2, b2) in zip(policy.layers, again.layers, strict=True):
+        np.testing.assert_array_equal(W1, W2)
+        np.testing.assert_array_equal(b1, b2)
+
+
+def test_save_load_identical_predictions(trained):
+    root, policy, _, test = trained
+    loaded = mpcq.load_surrogate(root / "model", scenario="paper")
+    assert mpcq.load_policy(root / "model").meta["weights_sha256"] == loaded.meta["weights_sha256"]
+    table, _ = ds.load_dataset(test)
+    X, Xr = ds.vectors(table, "x_qs"), ds.vectors(table, "x_ref")
+    np.testing.assert_array_equal(policy.act_batch(X, Xr), loaded.act_batch(X, Xr))
+    for i in range(0, len(X), 37):
+        assert loaded.act(X[i], Xr[i]) == policy.act_batch(X[i : i + 1], Xr[i : i + 1])[0]
+    meta = loaded.meta
+    assert meta["scenario_fingerprint"] == ds.scenario_fingerprint(mpcq.load_scenario("paper"))
+    assert meta["features"] == ["e", "v", "qdir", "qres"] and meta["horizon"] == 3
+    assert meta["dataset"]["rows"] == 3000 and "normalisation" in meta and "metrics" in meta
+
+
+def test_numpy_and_torch_inference_agree(trained):
+    import torch
+
+    root, policy, _, test = trained
+    table, _ = ds.load_dataset(test)
+    X, Xr = ds.vectors(table, "x_qs"), ds.vectors(table, "x_ref")
+    feats = (FeatureMap(policy.features, policy.scenario)(X, Xr) - policy.mean) / policy.scale
+    with torch.no_grad():
+        torch_labels = policy.torch_module().double()(torch.tensor(feats)).argmax(1).numpy()
+    np.testing.assert_array_equal(torch_labels, policy.act_batch(X, Xr))
+
+
+def test_masked_decisions_are_always_available(trained, paper):
+    _, policy, _, _ = trained
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (400, 2))
+    Xr = X + rng.normal(scale=0.05, size=(400, 2))
+    masks = rng.random((400, 4)) > 0.4
+    labels = policy.act_batch(X, Xr, available=masks)
+    for i in range(400):
+        assert paper.alphabet(masks[i]).contains(labels[i])
+        assert policy.act(X[i], Xr[i], available=masks[i]) == labels[i]
+
+
+def test_mirror_labels(paper):
+    perm = mirror_labels(paper)
+    al = paper.alphabet()
+    np.testing.assert_allclose(al.directions[perm], -al.directions)
+    assert perm[al.zero_label] == al.zero_label
+
+
+def test_bad_checkpoints_are_refused(trained, tmp_path):
+    root, policy, _, _ = trained
+    with pytest.raises(MpcqInputError, match="not a surrogate checkpoint"):
+        load_surrogate(tmp_path / "nothing")
+    with pytest.raises(MpcqInputError, match="trained for scenario 'paper', not 'paper-rotated'"):
+        load_surrogate(root / "model", scenario="paper-rotated")
+    broken = tmp_path / "broken"
+    policy.save(broken)
+    data = bytearray((broken / "weights.pt").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (broken / "weights.pt").write_bytes(bytes(data))
+    with pytest.raises(MpcqInputError, match="does not match model.json"):
+        load_surrogate(broken)
+    (broken / "model.json").write_text("{not json")
+    with pytest.raises(MpcqInputError, match="not valid JSON"):
+        load_surrogate(broken)
+    other = tmp_path / "other"
+    policy.save(other)
+    meta = json.loads((other / "model.json").read_text())
+    meta["kind"] = "something-else"
+    (other / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(MpcqInputError, match="not an mpcq surrogate"):
+        load_surrogate(other)
+
+
+def test_evaluate_report(trained):
+    from mpcq.evaluate import evaluate_policy
+
+    root, policy, _, test = trained
+    report = evaluate_policy(policy, test, root / "report", closed_loop_steps=30, starts=4)
+    on = report["decisions"]["on_path"]
+    assert on["optimal_aware_accuracy"] >= 0.97 and on["feasible"] == 1.0
+    assert 0.9 < report["closed_loop"]["ratio"] < 1.2
+    assert report["closed_loop_dropout1"]["feasible_fraction"] == 1.0
+    for name in ("report.json", "report.md", "confusion.png", "closed_loop.png", "closed_loop_dropout.png"):
+        assert (root / "report" / name).stat().st_size > 0
