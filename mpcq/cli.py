@@ -523,7 +523,8 @@ def evaluate_surrogate_cmd(
             c = report[key]
             console.print(
                 f"{label}: surrogate Σ‖e‖² {c['policy_tracking_cost']:.4f} vs exact MPC "
-                f"{c['mpc_tracking_cost']:.4f} (ratio {c['ratio']:.4f}), feasible {c['feasible_fraction']:.0%}"
+                f"{c['mpc_tracking_cost']:.4f} (ratio {c['ratio']:.4f}), "
+                f"feasible {c['feasible_fraction']:.0%}"
             )
     console.print(f"report: {out / 'report.md'}, figures: {out}/*.png")
 
