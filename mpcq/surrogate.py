@@ -125,8 +125,8 @@ def compute_features(names: list[str], sc: Scenario, x_qs: np.ndarray, x_ref: np
 
 #: Architectures: hidden widths and the training schedule that goes with them.
 ARCHITECTURES: dict[str, dict[str, Any]] = {
-    # the paper's network: three hidden layers of 1200 units, 20 epochs
-    "paper": dict(hidden=[1200, 1200, 1200], epochs=20, lr=1e-3, batch=64),
+    # the paper's network: three hidden layers of 1200 units, 20 epochs, trained on the rows as given
+    "paper": dict(hidden=[1200, 1200, 1200], epochs=20, lr=1e-3, batch=128, symmetry=False),
     "default": dict(hidden=[128, 128], epochs=120, lr=3e-3, batch=128),
 }
 
@@ -143,7 +143,7 @@ class TrainConfig:
     val_fraction: float = 0.15  #: fraction of *trajectories* held out for validation
     patience: int = 30  #: epochs without a better validation accuracy before stopping early
     seed: int = 0  #: seeds the split, the initialisation and the minibatch order
-    symmetry: bool = True  #: also train on the exact mirror images (x_qs, x_ref) -> (-x_qs, -x_ref)
+    symmetry: bool | None = None  #: also train on the exact mirrors (x_qs, x_ref) -> (-x_qs, -x_ref)
     features: list[str] | None = None  #: default: default_features(scenario)
     threads: int = 2  #: torch CPU threads
 
@@ -155,6 +155,8 @@ class TrainConfig:
         for key in ("epochs", "lr", "batch"):
             if out[key] is None:
                 out[key] = base[key]
+        if out["symmetry"] is None:
+            out["symmetry"] = base.get("symmetry", True)
         out["hidden"] = list(base["hidden"])
         if out["epochs"] < 1 or out["batch"] < 1 or not out["lr"] > 0:
             raise MpcqInputError("epochs and batch must be >= 1 and lr > 0")
