@@ -24,7 +24,7 @@ def trained(tmp_path_factory):
     train, test = root / "train.parquet", root / "test.parquet"
     ds.generate(ds.GenerationConfig(n=3000, steps=20, perturb=0.02), train, workers=1)
     ds.generate(ds.GenerationConfig(n=300, steps=25, split="test"), test, workers=1)
-    ARCHITECTURES["tiny"] = dict(hidden=[64, 64], epochs=30, lr=5e-3, batch=256)
+    ARCHITECTURES["tiny"] = dict(hidden=[64, 64], epochs=40, lr=5e-3, batch=128)
     policy, history = train_surrogate(train, TrainConfig(arch="tiny", seed=0))
     policy.save(root / "model")
     return root, policy, history, test
