@@ -89,7 +89,8 @@ class GenerationConfig:
         Closed-loop steps per trajectory (rows per trajectory, doubled with ``perturb``).
     perturb : float
         If > 0, every on-path row is followed by an off-path row: ``x_qs`` pushed by Gaussian noise
-        of this standard deviation and labelled by the solver (the trajectory itself stays on path).
+        ``N(0, s² I)`` with ``s`` uniform in ``[perturb, 4·perturb]`` and labelled by the solver (the
+        trajectory itself stays on path).
         ``mpcq generate`` uses :data:`DEFAULT_TRAIN_PERTURB` for the train split.
     dropout : int
         Channels dropped at random at every step (the mask is recorded).
@@ -230,6 +231,16 @@ def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.nda
     return out
 
 
+#: Off-path rows use noise scales spread uniformly over [σ, PERTURB_SPREAD·σ]: small pushes teach the
+#: boundaries near the path, large ones what to do after a policy has drifted several grid steps.
+PERTURB_SPREAD = 4.0
+
+
+def _offset(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A standard normal vector scaled by a factor drawn uniformly from [1, PERTURB_SPREAD]."""
+    return rng.normal(size=n) * rng.uniform(1.0, PERTURB_SPREAD)
+
+
 def generate_chunk(config: GenerationConfig, chunk: int):
     """The rows of one chunk of trajectories as a pyarrow Table, plus the count of dropped rows."""
     import pyarrow as pa
@@ -267,7 +278,7 @@ def generate_chunk(config: GenerationConfig, chunk: int):
                 masks[b, rng.choice(m, size=config.dropout, replace=False)] = False
         states = [x_qs]
         if variants == 2:
-            states.append(x_qs + config.perturb * np.array([rng.normal(size=n) for rng in rngs]))
+            states.append(x_qs + config.perturb * np.array([_offset(rng, n) for rng in rngs]))
         for v, xq in enumerate(states):
             sol = mpc.solve_batch(xq, x_ref, available=masks)
             cols["x_qs"][k, v], cols["x_ref"][k, v] = xq, x_ref
