@@ -132,7 +132,7 @@ def render(report: dict) -> str:
         f"{', '.join(f'{t:.2f}' for t in g)} s (median {np.median(g):.2f} s).",
         "",
         "Training data: `mpcq generate --n 10000` (defaults: 200 trajectories from the unit disk, "
-        "half the rows off-path with σ = 0.02). Test: `mpcq generate --split test` (840 rows from 12 "
+        "half the rows off-path with noise scales in [0.02, 0.08]). Test: `mpcq generate --split test` (840 rows from 12 "
         "unit-circle starts). Off-path: the perturbed rows of `--split test --perturb 0.02`.",
         "",
         "| model | seed | train s | test optimal-aware | test exact-label | mean regret | "
