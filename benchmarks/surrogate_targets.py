@@ -132,8 +132,9 @@ def render(report: dict) -> str:
         f"{', '.join(f'{t:.2f}' for t in g)} s (median {np.median(g):.2f} s).",
         "",
         "Training data: `mpcq generate --n 10000` (defaults: 200 trajectories from the unit disk, "
-        "half the rows off-path with noise scales in [0.02, 0.08]). Test: `mpcq generate --split test` (840 rows from 12 "
-        "unit-circle starts). Off-path: the perturbed rows of `--split test --perturb 0.02`.",
+        "half the rows off-path with noise scales in [0.02, 0.08]). Test: `mpcq generate --split test` "
+        "(840 rows from 12 unit-circle starts). Off-path: the perturbed rows of "
+        "`--split test --perturb 0.02`.",
         "",
         "| model | seed | train s | test optimal-aware | test exact-label | mean regret | "
         "max regret | off-path optimal-aware | closed loop / MPC | dropout: closed loop / MPC, "

@@ -529,6 +529,183 @@ def evaluate_surrogate_cmd(
     console.print(f"report: {out / 'report.md'}, figures: {out}/*.png")
 
 
+# ---------------------------------------------------------------------- bench
+def _parse_horizons(text: str) -> list[int]:
+    try:
+        values = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise MpcqInputError(
+            f"--horizon must be integers separated by commas, e.g. 1,2,3; got '{text}'"
+        ) from None
+    if not values or min(values) < 1:
+        raise MpcqInputError(f"--horizon values must be >= 1, got '{text}'")
+    return values
+
+
+def _train_for(scenario: str, horizon: int, seed: int) -> Path:
+    """generate -> generate --split test -> train-surrogate for one horizon (the defaults)."""
+    from mpcq import dataset as ds
+    from mpcq.scenario import load_scenario
+    from mpcq.surrogate import TrainConfig, train_surrogate
+
+    name = load_scenario(scenario).name
+    for split, n, steps, perturb in (
+        ("train", 10_000, 50, ds.DEFAULT_TRAIN_PERTURB),
+        ("test", ds.TEST_N, ds.TEST_STEPS, 0.0),
+    ):
+        path = default_dataset_path(name, horizon, split)
+        if not path.exists():
+            console.print(f"generating {path}")
+            ds.generate(
+                ds.GenerationConfig(
+                    n=n, scenario=scenario, horizon=horizon, split=split, steps=steps, perturb=perturb, seed=0
+                ),
+                path,
+                command=ds.command_line(),
+            )
+    out = Path("surrogates") / f"{name}-N{horizon}-default"
+    console.print(f"training {out}")
+    policy, _ = train_surrogate(default_dataset_path(name, horizon, "train"), TrainConfig(seed=seed))
+    policy.save(out)
+    return out
+
+
+@app.command()
+def bench(
+    horizon: Annotated[str, typer.Option("--horizon", "-N", help="Horizon, or several: 1,2,3,5,8,10.")] = "3",
+    scenario: ScenarioOpt = "paper",
+    surrogate: Annotated[
+        Path | None, typer.Option(help="Surrogate checkpoint (default surrogates/<scenario>-N<h>-default).")
+    ] = None,
+    train: Annotated[
+        bool, typer.Option("--train", help="Generate data and train a surrogate where none exists.")
+    ] = False,
+    instances: Annotated[int, typer.Option(help="Instances per horizon.")] = 1000,
+    solvers: Annotated[str, typer.Option(help="Comma-separated solvers.")] = ",".join(
+        ("exact", "scip", "highs", "osqp-bnb", "gurobi", "daqp")
+    ),
+    budget: Annotated[float, typer.Option(help="Seconds per slow solver and horizon.")] = 10.0,
+    seed: Annotated[int, typer.Option(help="Seed of the instance set.")] = 0,
+    out: Annotated[Path, typer.Option(help="Report folder.")] = Path("benchmarks/results/bench"),
+) -> None:
+    """The surrogate against the exact solvers on one seeded instance set: latency, accuracy, regret."""
+    from mpcq import bench as bench_mod
+    from mpcq.dataset import command_line
+    from mpcq.scenario import load_scenario
+    from mpcq.solvers import SOLVERS
+    from mpcq.surrogate import load_surrogate
+
+    horizons = _parse_horizons(horizon)
+    names = [name.strip() for name in solvers.split(",") if name.strip()]
+    unknown = [name for name in names if name not in SOLVERS]
+    if unknown:
+        raise MpcqInputError(f"unknown solver '{unknown[0]}'; choose from {', '.join(SOLVERS)}")
+    if instances < 4:
+        raise MpcqInputError(f"--instances must be >= 4, got {instances}")
+    if surrogate is not None and len(horizons) > 1:
+        raise MpcqInputError(
+            "--surrogate names one model: give one --horizon, or let bench find "
+            "surrogates/<scenario>-N<h>-default for each"
+        )
+    sc = load_scenario(scenario)
+    policies = {}
+    for N in horizons:
+        path = surrogate or Path("surrogates") / f"{sc.name}-N{N}-default"
+        if not (path / "model.json").exists() and train and surrogate is None:
+            path = _train_for(scenario, N, seed)
+        if (path / "model.json").exists():
+            policy = load_surrogate(path, scenario=sc)
+            if policy.horizon != N:
+                raise MpcqInputError(f"{path} learned the N={policy.horizon} law, not N={N}")
+            policy.meta["path"] = str(path)
+            policies[N] = policy
+        else:
+            if surrogate is not None:
+                raise MpcqInputError(f"no surrogate at {surrogate}")
+            console.print(
+                f"[yellow]no surrogate for N={N} at {path}[/yellow]: train one with `mpcq generate "
+                f"--n 10000 --horizon {N} && mpcq generate --split test --horizon {N} && mpcq "
+                f"train-surrogate --horizon {N}`, or rerun with --train; benchmarking the solvers only"
+            )
+    with console.status("benchmarking") as status:
+        report = bench_mod.run(
+            sc,
+            horizons,
+            names,
+            policies,
+            instances,
+            seed,
+            budget,
+            command_line(),
+            log=lambda text: status.update(f"benchmarking {text}"),
+        )
+    files = bench_mod.write_report(report, out)
+    table = Table(title=f"mpcq bench {sc.name}: median latency per decision (ratio to exact)")
+    table.add_column("")
+    for N in horizons:
+        table.add_column(f"N={N}", justify="right")
+    for name in report["horizons"][str(horizons[0])]["solvers"]:
+        table.add_row(name, *(bench_mod.cell(report["horizons"][str(N)]["solvers"][name]) for N in horizons))
+    surs = [report["horizons"][str(N)].get("surrogate", {}) for N in horizons]
+    table.add_row(
+        "surrogate", *("no model" if s.get("missing") else f"{s['median_us']:.1f} µs" for s in surs)
+    )
+    table.add_row(
+        "  optimal-aware acc.",
+        *("–" if s.get("missing") else f"{s['optimal_aware_accuracy']:.2%}" for s in surs),
+    )
+    table.add_row("  mean regret", *("–" if s.get("missing") else f"{s['mean_regret']:.4%}" for s in surs))
+    table.add_row(
+        "  closed loop / MPC",
+        *(
+            "–"
+            if s.get("missing") or not s["closed_loop"]
+            else f"{s['closed_loop']['dropout0']['ratio']:.3f}"
+            for s in surs
+        ),
+    )
+    console.print(table)
+    console.print("written: " + ", ".join(str(f) for f in files))
+
+
+@app.command()
+def quickstart(
+    out: Annotated[Path, typer.Option(help="Report folder.")] = Path("benchmarks/results/quickstart"),
+) -> None:
+    """The whole pipeline on paper: generate 10 000 samples and the test split, train, bench at N = 3."""
+    from mpcq import bench as bench_mod
+    from mpcq.dataset import command_line
+    from mpcq.evaluate import evaluate_policy
+    from mpcq.scenario import load_scenario
+    from mpcq.surrogate import load_surrogate
+
+    start = time.perf_counter()
+    path = _train_for("paper", 3, 0)
+    policy = load_surrogate(path)
+    policy.meta["path"] = str(path)
+    sc = load_scenario("paper")
+    with console.status("evaluating"):
+        evaluate_policy(policy, default_dataset_path("paper", 3, "test"), out / "evaluation")
+    with console.status("benchmarking") as status:
+        report = bench_mod.run(
+            sc,
+            [3],
+            list(bench_mod.DEFAULT_SOLVERS),
+            {3: policy},
+            1000,
+            0,
+            10.0,
+            command_line(),
+            log=lambda text: status.update(f"benchmarking {text}"),
+        )
+    files = bench_mod.write_report(report, out)
+    console.print((out / "bench.md").read_text())
+    console.print(
+        f"done in {time.perf_counter() - start:.0f} s. Datasets: datasets/, model: {path}, evaluation: "
+        f"{out / 'evaluation'}/report.md, benchmark: " + ", ".join(str(f) for f in files)
+    )
+
+
 def main() -> None:
     """Console entry point: input errors become one line on stderr and exit code 2."""
     # usage errors (unknown option, bad type) are click's: it prints them and exits with 2 itself

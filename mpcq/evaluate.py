@@ -38,7 +38,7 @@ def decision_quality(
     chosen = costs[np.arange(len(pred)), pred]
     tol = np.array([tie_tolerance(b) for b in best])
     optimal = chosen <= best + tol
-    regret = (chosen - best) / np.maximum(np.abs(best), 1e-12)
+    regret = np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)  # rounding: never < 0
     K = costs.shape[1]
     per_class = {}
     for k in np.unique(labels):

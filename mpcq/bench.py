@@ -1,0 +1,507 @@
+"""``mpcq bench``: the surrogate against the exact solvers, for accuracy and runtime, in one run.
+
+Per horizon, one seeded instance set (see :func:`instance_set`) is solved by every selected solver
+and decided by the surrogate. Each solver runs in its own worker process with one thread and a time
+budget; a solver that cannot finish even one instance within it is reported ``over budget``, one
+that finishes some is measured on those (and compared with ``exact`` on the same ones).
+
+Report schema (``bench.json``): ``{"schema": "mpcq-bench/1", "command", "created", "machine",
+"scenario", "instances", "seed", "budget_s", "horizons": {N: {"instances": {kind: count},
+"solvers": {name: SolverEntry}, "surrogate": SurrogateEntry | {"missing": hint}}}}`` where a
+SolverEntry holds ``measured`` (instances solved in the budget), ``median_us``, ``p95_us``,
+``batch_per_s``, ``status_counts``, ``optimal_aware_accuracy`` (cost within the tie tolerance of
+exact's), ``exact_label_accuracy`` (same first label as exact's canonical one), ``ratio_to_exact``
+(median over median, same instances) or ``error`` (``"over budget"`` or why it could not run); a
+SurrogateEntry holds the same latency fields, ``exact_label_accuracy``, ``optimal_aware_accuracy``,
+``mean_regret``, ``max_regret``, ``feasible``, per-kind accuracies, and ``closed_loop`` (tracking
+cost against exact MPC from the 12 test starts, with and without one channel dropped per step).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import platform
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpcq.horizon import tie_tolerance
+from mpcq.scenario import Scenario
+
+SCHEMA = "mpcq-bench/1"
+DEFAULT_SOLVERS = ("exact", "scip", "highs", "osqp-bnb", "gurobi", "daqp")
+OPTIONAL = {"gurobi": "gurobipy", "daqp": "daqp"}
+
+
+# ---------------------------------------------------------------------- solver measurement
+def _measure(scenario: dict, solver: str, horizon: int, X, Xr, masks, budget: float, queue) -> None:
+    """Worker: solve the instances in order until the budget is spent; report times and results."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    try:
+        from mpcq.mpc import MPC
+
+        mpc = MPC(Scenario.from_dict(scenario), horizon, solver=solver, time_limit=budget)
+        mpc.solve(X[0], Xr[0], None if masks is None else masks[0])  # warm-up: compile, canonicalise
+        times, costs, nodes, statuses, firsts = [], [], [], [], []
+        start = time.perf_counter()
+        for i in range(len(X)):
+            t0 = time.perf_counter()
+            sol = mpc.solve(X[i], Xr[i], None if masks is None else masks[i])
+            times.append(time.perf_counter() - t0)
+            costs.append(sol.cost)
+            nodes.append(sol.nodes)
+            statuses.append(sol.status)
+            firsts.append(sol.first)
+            if time.perf_counter() - start > budget:
+                break
+        batch_per_s = None
+        if hasattr(mpc._solver, "solve_many"):
+            t0 = time.perf_counter()
+            mpc_fast = MPC(Scenario.from_dict(scenario), horizon, solver=solver)
+            mpc_fast.solve_batch(X, Xr, available=masks)
+            batch_per_s = len(X) / (time.perf_counter() - t0)
+        queue.put(
+            dict(
+                times=times,
+                costs=costs,
+                nodes=nodes,
+                statuses=statuses,
+                firsts=firsts,
+                method=mpc.method,
+                batch_per_s=batch_per_s,
+            )
+        )
+    except Exception as err:  # a peer that is not installed or fails is reported, not fatal
+        queue.put(dict(error=f"{type(err).__name__}: {err}"))
+
+
+def measure_solver(
+    scenario: Scenario,
+    solver: str,
+    horizon: int,
+    X: np.ndarray,
+    Xr: np.ndarray,
+    masks: np.ndarray | None,
+    budget: float,
+) -> dict:
+    """Run :func:`_measure` in a forked worker; kill it (``over budget``) if it overruns."""
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(
+        target=_measure, args=(scenario.to_dict(), solver, horizon, X, Xr, masks, budget, queue)
+    )
+    proc.start()
+    try:
+        result = queue.get(timeout=3 * budget + 60)
+    except Exception:
+        result = dict(error="over budget")
+    proc.join(timeout=5)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+    return result
+
+
+# ---------------------------------------------------------------------- instances
+def instance_set(sc: Scenario, horizon: int, count: int, seed: int) -> dict:
+    """Seeded instances, a third each: on-path closed-loop test states, off-path ones (``x_qs``
+    pushed by noise, as ``--perturb 0.02``), and on-path ones with one channel dropped: the exact
+    MPC's closed loop from unit-circle starts (``mpcq generate --split test``), with the exact
+    solver's canonical labels."""
+    from mpcq.dataset import GenerationConfig, generate_chunk, vectors
+
+    third = count // 3
+    steps = 25
+    parts = []
+    for perturb, dropout, want in ((0.02, 0, 2 * third), (0.0, 1, count - 2 * third)):
+        cfg = GenerationConfig(
+            n=want,
+            scenario_data=sc.to_dict(),
+            horizon=horizon,
+            seed=seed,
+            split="test",
+            steps=steps,
+            perturb=perturb,
+            dropout=dropout,
+        )
+        tables = [generate_chunk(cfg, c)[0] for c in range(cfg.chunks)]
+        parts.append((cfg, tables))
+    X, Xr, masks, kind, labels = [], [], [], [], []
+    m = sc.m
+    for cfg, tables in parts:
+        for t in tables:
+            X.append(vectors(t, "x_qs"))
+            Xr.append(vectors(t, "x_ref"))
+            labels.append(t.column("label").to_numpy())
+            if cfg.dropout:
+                masks.append(vectors(t, "mask"))
+                kind += ["dropout"] * t.num_rows
+            else:
+                masks.append(np.ones((t.num_rows, m), bool))
+                kind += ["off_path" if p else "on_path" for p in t.column("perturbed").to_pylist()]
+    X, Xr, masks = np.vstack(X), np.vstack(Xr), np.vstack(masks)
+    labels, kind = np.concatenate(labels), np.array(kind)
+    rng = np.random.default_rng([seed, horizon, 3])
+    order = rng.permutation(len(X))  # mix the kinds so a budget-limited prefix has all of them
+    return dict(X=X[order], Xr=Xr[order], masks=masks[order], kind=kind[order], labels=labels[order])
+
+
+def chosen_costs(sc: Scenario, horizon: int, X, Xr, masks, labels) -> np.ndarray:
+    """The best cost with each row's first move fixed to ``labels`` (exact tail solves)."""
+    from mpcq.mpc import MPC
+
+    tail = MPC(sc, horizon - 1) if horizon > 1 else None
+    nxt = np.empty_like(X)
+    stage = np.empty(len(X))
+    for i in range(len(X)):
+        al = sc.alphabet(masks[i])
+        if not al.contains(int(labels[i])):
+            stage[i] = np.inf
+            nxt[i] = X[i]
+            continue
+        pos = al.position(int(labels[i]))
+        err = X[i] - Xr[i]
+        stage[i] = err @ sc.Q @ err + al.costs[pos]
+        nxt[i] = sc.Ad @ X[i] + al.directions[pos]
+    ref = Xr @ sc.Phi.T
+    if tail is None:
+        final = nxt - ref
+        out = stage + np.einsum("bi,ij,bj->b", final, sc.P, final)
+    else:
+        res = tail.solve_batch(nxt, ref, available=masks)
+        out = stage + res.cost
+    return out
+
+
+# ---------------------------------------------------------------------- the run
+def machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return dict(
+        cpu=cpu,
+        cores=os.cpu_count(),
+        python=platform.python_version(),
+        platform=platform.platform(),
+        threads_per_solver=1,
+    )
+
+
+def bench_horizon(
+    sc: Scenario,
+    horizon: int,
+    solvers: list[str],
+    policy: Any,
+    instances: int,
+    seed: int,
+    budget: float,
+    log=print,
+) -> dict:
+    """Everything ``mpcq bench`` reports for one horizon."""
+    inst = instance_set(sc, horizon, instances, seed)
+    X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
+    entry: dict[str, Any] = {
+        "instances": {str(k): int((kind == k).sum()) for k in np.unique(kind)},
+        "solvers": {},
+    }
+    log(f"N={horizon}: exact")
+    exact = measure_solver(sc, "exact", horizon, X, Xr, masks, 10 * budget)
+    if "error" in exact:
+        raise RuntimeError(f"exact failed at N={horizon}: {exact['error']}")
+    j_star = np.array(exact["costs"])
+    exact_times = np.array(exact["times"])
+    for name in ["exact", *[s for s in solvers if s != "exact"]]:
+        if name in OPTIONAL:
+            import importlib.util
+
+            if importlib.util.find_spec(OPTIONAL[name]) is None:
+                entry["solvers"][name] = {"error": "not installed (pip install -e '.[bench]')"}
+                continue
+        log(f"N={horizon}: {name}")
+        res = exact if name == "exact" else measure_solver(sc, name, horizon, X, Xr, masks, budget)
+        if "error" in res:
+            entry["solvers"][name] = {"error": res["error"]}
+            continue
+        k = len(res["times"])
+        times = np.array(res["times"])
+        statuses = np.array(res["statuses"])
+        costs = np.array(res["costs"])
+        optimal = statuses == "optimal"
+        within = np.abs(costs - j_star[:k]) <= np.array([tie_tolerance(j) for j in j_star[:k]])
+        counts = {str(s): int((statuses == s).sum()) for s in np.unique(statuses)}
+        solver_entry = dict(
+            measured=k,
+            method=res["method"],
+            median_us=float(np.median(times) * 1e6),
+            p95_us=float(np.percentile(times, 95) * 1e6),
+            status_counts=counts,
+            optimal_aware_accuracy=float(within.mean()),
+            exact_label_accuracy=float((np.array(res["firsts"]) == inst["labels"][:k]).mean()),
+            batch_per_s=res["batch_per_s"] or float(1e6 / np.median(times * 1e6)),
+            ratio_to_exact=float(np.median(times) / np.median(exact_times[:k])),
+        )
+        if not optimal.all():
+            solver_entry["error"] = (
+                f"over budget ({int((~optimal).sum())} of {k} solves hit the {budget:g} s limit)"
+            )
+        entry["solvers"][name] = solver_entry
+    if policy is None:
+        entry["surrogate"] = {"missing": True}
+        return entry
+    log(f"N={horizon}: surrogate")
+    entry["surrogate"] = surrogate_entry(policy, sc, horizon, inst, np.median(exact_times))
+    return entry
+
+
+def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median_s: float) -> dict:
+    from mpcq.evaluate import closed_loop
+
+    X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
+    policy.act(X[0], Xr[0])
+    times = []
+    for i in range(len(X)):
+        t0 = time.perf_counter()
+        policy.act(X[i], Xr[i], masks[i])
+        times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    pred = policy.act_batch(X, Xr, available=masks)
+    batch = len(X) / (time.perf_counter() - t0)
+    chosen = chosen_costs(sc, horizon, X, Xr, masks, pred)
+    from mpcq.mpc import MPC
+
+    best = MPC(sc, horizon).solve_batch(X, Xr, available=masks).cost
+    tol = np.array([tie_tolerance(b) for b in best])
+    optimal = chosen <= best + tol
+    regret = np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)  # rounding: never < 0
+    per_kind = {str(k): float(optimal[kind == k].mean()) for k in np.unique(kind)}
+    loops = {}
+    if sc.n == 2:
+        for dropout in (0, 1):
+            comp = closed_loop(policy, sc, horizon, starts=12, steps=70, dropout=dropout, seed=0)
+            loops[f"dropout{dropout}"] = dict(
+                policy=comp.policy_cost, mpc=comp.mpc_cost, ratio=comp.ratio, feasible=comp.feasible
+            )
+    return dict(
+        model=str(policy.meta.get("path", "")),
+        hidden=policy.meta["architecture"]["hidden"],
+        median_us=float(np.median(times) * 1e6),
+        p95_us=float(np.percentile(times, 95) * 1e6),
+        batch_per_s=float(batch),
+        exact_label_accuracy=float((pred == inst["labels"]).mean()),
+        optimal_aware_accuracy=float(optimal.mean()),
+        optimal_aware_by_kind=per_kind,
+        mean_regret=float(np.mean(regret[np.isfinite(regret)])),
+        max_regret=float(np.max(regret)),
+        feasible=float(np.isfinite(chosen).mean()),
+        speedup_over_exact=float(exact_median_s / np.median(times)),
+        closed_loop=loops,
+    )
+
+
+def write_report(report: dict, out: Path) -> list[Path]:
+    """``bench.json``, ``bench.md`` and ``bench.png`` in ``out``."""
+    from mpcq.io import atomic_path
+
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "bench.json") as tmp:
+        tmp.write_text(json.dumps(report, indent=1) + "\n")
+    with atomic_path(out / "bench.md") as tmp:
+        tmp.write_text(render_markdown(report))
+    figure = plot_bench(report, out / "bench.png")
+    return [out / "bench.json", out / "bench.md", figure]
+
+
+def cell(e: dict) -> str:
+    """A solver's median latency for tables: µs or ms, ratio to exact, budget notes."""
+    if "error" in e and "median_us" not in e:
+        return "over budget" if e["error"] == "over budget" else "n/a"
+    if "error" in e:
+        return e["error"]
+    us = e["median_us"]
+    text = f"{us:.1f} µs" if us < 1e3 else f"{us / 1e3:.1f} ms" if us < 1e6 else f"{us / 1e6:.1f} s"
+    if "ratio_to_exact" in e and e["ratio_to_exact"] != 1.0:
+        text += (
+            f" ({e['ratio_to_exact']:.0f}×)"
+            if e["ratio_to_exact"] >= 10
+            else f" ({e['ratio_to_exact']:.1f}×)"
+        )
+    return text
+
+
+def render_markdown(report: dict) -> str:
+    m = report["machine"]
+    horizons = list(report["horizons"])
+    lines = [
+        f"# mpcq bench: {report['scenario']}",
+        "",
+        f"Command: `{report['command']}` · {report['created']}",
+        "",
+        f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, one thread per solver. "
+        f"{report['instances']} instances per horizon (seed {report['seed']}): half on-path closed-loop "
+        "test states, a quarter off-path, a quarter with one channel dropped; solver budget "
+        f"{report['budget_s']} s per horizon. Latency: median of single calls.",
+        "",
+        "| | " + " | ".join(f"N={h}" for h in horizons) + " |",
+        "|---|" + "---|" * len(horizons),
+    ]
+    names = list(next(iter(report["horizons"].values()))["solvers"])
+    for name in names:
+        lines.append(
+            f"| {name} | "
+            + " | ".join(cell(report["horizons"][h]["solvers"].get(name, {"error": "-"})) for h in horizons)
+            + " |"
+        )
+    sur = [report["horizons"][h].get("surrogate", {}) for h in horizons]
+    lines.append(
+        "| surrogate | "
+        + " | ".join("no model" if s.get("missing") else f"{s['median_us']:.1f} µs" for s in sur)
+        + " |"
+    )
+    lines.append(
+        "| surrogate optimal-aware accuracy | "
+        + " | ".join("–" if s.get("missing") else f"{s['optimal_aware_accuracy']:.2%}" for s in sur)
+        + " |"
+    )
+    lines.append(
+        "| surrogate mean / max regret | "
+        + " | ".join(
+            "–" if s.get("missing") else f"{s['mean_regret']:.4%} / {s['max_regret']:.2%}" for s in sur
+        )
+        + " |"
+    )
+    lines.append(
+        "| surrogate closed loop / exact MPC (no dropout; 1 channel dropped) | "
+        + " | ".join(
+            "–"
+            if s.get("missing") or not s["closed_loop"]
+            else f"{s['closed_loop']['dropout0']['ratio']:.3f}; {s['closed_loop']['dropout1']['ratio']:.3f}"
+            for s in sur
+        )
+        + " |"
+    )
+    lines.append(
+        "| exact / surrogate latency | "
+        + " | ".join("–" if s.get("missing") else f"{s['speedup_over_exact']:.2f}×" for s in sur)
+        + " |"
+    )
+    lines += [
+        "",
+        "Statuses and accuracy of the solvers (optimal-aware: cost within the tie tolerance of "
+        "exact's; exact-label: the same first move as exact's canonical one):",
+        "",
+    ]
+    for h in horizons:
+        for name, e in report["horizons"][h]["solvers"].items():
+            if "median_us" in e:
+                lines.append(
+                    f"* N={h} {name}: {e['measured']} solved, statuses {e['status_counts']}, "
+                    f"optimal-aware {e['optimal_aware_accuracy']:.2%}, exact-label "
+                    f"{e['exact_label_accuracy']:.2%}, batched {e['batch_per_s']:,.0f}/s"
+                )
+    missing = [h for h, s in zip(horizons, sur, strict=True) if s.get("missing")]
+    if missing:
+        lines += [
+            "",
+            f"No surrogate for N = {', '.join(map(str, missing))}: `mpcq generate --n 10000 "
+            "--horizon N && mpcq generate --split test --horizon N && mpcq train-surrogate --horizon N`, "
+            "or run `mpcq bench` with `--train`.",
+        ]
+    lines.append("")
+    return "\n".join(lines)
+
+
+def plot_bench(report: dict, path: Path) -> Path:
+    """Latency of every solver and the surrogate against the horizon (log), and the surrogate's
+    accuracy and regret: where a learned surrogate starts to pay off."""
+    from mpcq.plots import _pyplot, save_figure
+
+    plt = _pyplot()
+    keys = list(report["horizons"])
+    horizons = [int(k) for k in keys]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for name in report["horizons"][keys[0]]["solvers"]:
+        xs, ys, over = [], [], []
+        for h, key in zip(horizons, keys, strict=True):
+            e = report["horizons"][key]["solvers"].get(name, {})
+            if "median_us" in e and "error" not in e:
+                xs.append(h)
+                ys.append(e["median_us"] * 1e-6)
+            elif e and "not installed" not in e.get("error", ""):
+                over.append(h)
+        if xs:
+            (line,) = ax.plot(xs, ys, marker="o", label=name)
+            for h in over:  # measured up to some horizon, then over its budget
+                ax.annotate("over budget", (h, ys[-1]), fontsize=7, color=line.get_color())
+    sur = [(h, report["horizons"][key].get("surrogate", {})) for h, key in zip(horizons, keys, strict=True)]
+    have = [(h, s) for h, s in sur if not s.get("missing")]
+    if have:
+        ax.plot(
+            [h for h, _ in have],
+            [s["median_us"] * 1e-6 for _, s in have],
+            marker="s",
+            color="k",
+            lw=2,
+            label="surrogate",
+        )
+        bx.plot(
+            [h for h, _ in have],
+            [s["optimal_aware_accuracy"] for _, s in have],
+            marker="s",
+            color="k",
+            label="optimal-aware accuracy",
+        )
+        bx.set_ylabel("optimal-aware accuracy")
+        rx = bx.twinx()
+        rx.plot([h for h, _ in have], [s["mean_regret"] for _, s in have], marker="^", color="tab:red")
+        rx.set_ylabel("mean regret (relative)", color="tab:red")
+    ax.set_yscale("log")
+    ax.set_xlabel("horizon N")
+    ax.set_ylabel("seconds per decision (median)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{report['scenario']}: latency", fontsize=10)
+    bx.set_xlabel("horizon N")
+    bx.set_title("surrogate decisions", fontsize=10)
+    bx.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def run(
+    sc: Scenario,
+    horizons: list[int],
+    solvers: list[str],
+    policies: dict,
+    instances: int,
+    seed: int,
+    budget: float,
+    command: str,
+    log=print,
+) -> dict:
+    """The whole benchmark; ``policies[N]`` is a policy or None."""
+    report = dict(
+        schema=SCHEMA,
+        command=command,
+        created=datetime.now(UTC).isoformat(timespec="seconds"),
+        machine=machine(),
+        scenario=sc.name,
+        instances=instances,
+        seed=seed,
+        budget_s=budget,
+        horizons={},
+    )
+    for N in horizons:
+        report["horizons"][str(N)] = bench_horizon(
+            sc, N, solvers, policies.get(N), instances, seed, budget, log=log
+        )
+    return report
