@@ -1,0 +1,109 @@
+"""mpcq bench: one instance set, every solver and the surrogate, honest budgets, a documented report."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mpcq
+from mpcq import bench
+from mpcq import dataset as ds
+from mpcq.surrogate import ARCHITECTURES, TrainConfig, train_surrogate
+
+
+def test_instance_set_kinds_and_labels(paper):
+    inst = bench.instance_set(paper, 2, 60, seed=0)
+    kinds = {k: int((inst["kind"] == k).sum()) for k in np.unique(inst["kind"])}
+    assert kinds == {"dropout": 20, "off_path": 20, "on_path": 20}
+    assert np.all(inst["masks"][inst["kind"] != "dropout"])
+    assert np.all((~inst["masks"][inst["kind"] == "dropout"]).sum(axis=1) == 1)
+    ref = mpcq.MPC(paper, 2, solver="enumerate")
+    for i in range(0, 60, 7):
+        assert ref.solve(inst["X"][i], inst["Xr"][i], inst["masks"][i]).first == inst["labels"][i]
+
+
+def test_bench_with_a_surrogate(tmp_path, paper):
+    train = tmp_path / "train.parquet"
+    ds.generate(ds.GenerationConfig(n=5000, steps=20, horizon=2, perturb=0.02), train, workers=1)
+    ARCHITECTURES["bench-tiny"] = dict(hidden=[64, 64], epochs=40, lr=5e-3, batch=128)
+    policy, _ = train_surrogate(train, TrainConfig(arch="bench-tiny"))
+    report = bench.run(
+        paper, [2], ["exact", "enumerate", "osqp-bnb"], {2: policy}, 45, 0, 3.0, "test", log=lambda _: None
+    )
+    entry = report["horizons"]["2"]
+    for name in ("exact", "enumerate", "osqp-bnb"):
+        e = entry["solvers"][name]
+        assert e["optimal_aware_accuracy"] == 1.0 and "error" not in e, (name, e)
+        assert e["measured"] > 0 and e["median_us"] > 0
+    assert entry["solvers"]["enumerate"]["exact_label_accuracy"] == 1.0
+    sur = entry["surrogate"]
+    assert sur["feasible"] == 1.0 and sur["optimal_aware_accuracy"] >= 0.9
+    assert set(sur["optimal_aware_by_kind"]) == {"on_path", "off_path", "dropout"}
+    assert 0.8 < sur["closed_loop"]["dropout0"]["ratio"] < 1.3
+    assert sur["closed_loop"]["dropout1"]["feasible"] == 1.0
+    files = bench.write_report(report, tmp_path / "report")
+    assert all(f.stat().st_size > 0 for f in files)
+    assert json.loads(files[0].read_text())["schema"] == bench.SCHEMA
+
+
+def test_slow_solver_is_reported_over_budget(paper):
+    entry = bench.bench_horizon(paper, 8, ["exact", "highs"], None, 6, 0, 0.05, log=lambda _: None)
+    assert entry["solvers"]["highs"]["error"].startswith("over budget")
+    assert "error" not in entry["solvers"]["exact"]
+    assert entry["surrogate"] == {"missing": True}
+
+
+def test_cli_bench_without_surrogate(tmp_path):
+    out = tmp_path / "rep"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mpcq",
+            "bench",
+            "--horizon",
+            "1,2",
+            "--instances",
+            "30",
+            "--solvers",
+            "exact,osqp-bnb",
+            "--budget",
+            "2",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "no surrogate for N=1" in res.stdout and "--train" in res.stdout
+    report = json.loads((out / "bench.json").read_text())
+    assert list(report["horizons"]) == ["1", "2"]
+    assert report["machine"]["cores"] >= 1 and report["command"].startswith("mpcq bench")
+    assert (out / "bench.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| exact |" in (out / "bench.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--horizon", "0"], "must be >= 1"),
+        (["--horizon", "a"], "integers separated by commas"),
+        (["--solvers", "exact,magic"], "unknown solver 'magic'"),
+        (["--surrogate", "nowhere", "--horizon", "3"], "no surrogate at nowhere"),
+    ],
+)
+def test_cli_bench_bad_input(tmp_path, args, words):
+    res = subprocess.run(
+        [sys.executable, "-m", "mpcq", "bench", "--instances", "10", *args],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert words in res.stderr
