@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -35,6 +33,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
+from mpcq.bench import machine, measure_solver  # noqa: E402
 from mpcq.scenario import Scenario  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
@@ -71,43 +70,9 @@ def instances(sc: Scenario, count: int, seed: int) -> tuple[np.ndarray, np.ndarr
     return x_ref + rng.uniform(-sc.h, sc.h, size=(count, sc.n)), x_ref
 
 
-def _measure(scenario, solver, horizon, X, Xr, budget, queue):
-    """Worker: solve X[i] in order until the budget is spent; report times, costs, nodes."""
-    try:
-        sc = sixteen_channels() if scenario == "m16" else mpcq.load_scenario(scenario)
-        mpc = mpcq.MPC(sc, horizon, solver=solver, time_limit=budget)
-        mpc.solve(X[0], Xr[0])  # warm-up: compile / canonicalise / load caches
-        times, costs, nodes, statuses = [], [], [], []
-        start = time.perf_counter()
-        for i in range(len(X)):
-            t0 = time.perf_counter()
-            sol = mpc.solve(X[i], Xr[i])
-            times.append(time.perf_counter() - t0)
-            costs.append(sol.cost)
-            nodes.append(sol.nodes)
-            statuses.append(sol.status)
-            if time.perf_counter() - start > budget:
-                break
-        queue.put(dict(times=times, costs=costs, nodes=nodes, statuses=statuses, method=mpc.method))
-    except mpcq.MpcqInputError as err:
-        queue.put(dict(error=str(err)))
-    except Exception as err:  # a peer that is not installed or fails: reported, not fatal
-        queue.put(dict(error=f"{type(err).__name__}: {err}"))
-
-
-def measure(scenario, solver, horizon, X, Xr, budget):
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=_measure, args=(scenario, solver, horizon, X, Xr, budget, queue))
-    proc.start()
-    try:
-        result = queue.get(timeout=3 * budget + 60)
-    except Exception:
-        result = dict(error="over budget")
-    proc.join(timeout=5)
-    if proc.is_alive():
-        proc.kill()
-    return result
+def measure(scenario: Scenario, solver: str, horizon: int, X, Xr, budget: float) -> dict:
+    """One solver on the instances in a killable one-thread worker (mpcq.bench's measurement)."""
+    return measure_solver(scenario, solver, horizon, X, Xr, None, budget)
 
 
 def _summary(result, reference_costs, reference_times):
@@ -146,33 +111,6 @@ def compile_times() -> dict:
             )
             out[label] = float(res.stdout.strip().splitlines()[-1])
     return out
-
-
-def machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    versions = {}
-    for pkg in ("numpy", "scipy", "numba", "cvxpy", "pyscipopt", "highspy", "osqp", "gurobipy", "daqp"):
-        try:
-            from importlib.metadata import version
-
-            versions[pkg] = version(pkg)
-        except Exception:
-            versions[pkg] = "not installed"
-    return dict(
-        cpu=cpu,
-        cores=os.cpu_count(),
-        python=platform.python_version(),
-        platform=platform.platform(),
-        threads_per_solver=1,
-        packages=versions,
-    )
 
 
 def closed_loop(horizon: int, steps: int, starts: int) -> dict:
@@ -244,13 +182,13 @@ def main() -> None:
     for N in horizons:
         X, Xr = instances(sc, args.instances, seed=args.seed + N)
         console.print(f"[bold]N = {N}[/bold]: exact")
-        exact = measure("paper", "exact", N, X, Xr, 10 * args.budget)
+        exact = measure(sc, "exact", N, X, Xr, 10 * args.budget)
         if "error" in exact:
             raise SystemExit(f"exact failed at N={N}: {exact['error']}")
         entry = {"exact": _summary(exact, exact["costs"], exact["times"])}
         for peer in PEERS:
             console.print(f"  {peer}")
-            res = measure("paper", peer, N, X, Xr, args.budget)
+            res = measure(sc, peer, N, X, Xr, args.budget)
             if "error" in res:
                 entry[peer] = dict(error=res["error"])
                 continue
@@ -263,10 +201,10 @@ def main() -> None:
     console.print("[bold]m = 16[/bold]")
     big = sixteen_channels()
     X, Xr = instances(big, args.instances, seed=args.seed + 16)
-    exact = measure("m16", "exact", 3, X, Xr, 10 * args.budget)
+    exact = measure(big, "exact", 3, X, Xr, 10 * args.budget)
     entry = {"exact": _summary(exact, exact["costs"], exact["times"])}
     for peer in ("osqp-bnb", "gurobi", "scip", "daqp"):
-        res = measure("m16", peer, 3, X, Xr, args.budget)
+        res = measure(big, peer, 3, X, Xr, args.budget)
         if "error" in res:
             entry[peer] = dict(error=res["error"])
             continue

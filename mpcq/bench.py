@@ -181,6 +181,9 @@ def chosen_costs(sc: Scenario, horizon: int, X, Xr, masks, labels) -> np.ndarray
 
 # ---------------------------------------------------------------------- the run
 def machine() -> dict:
+    """CPU, cores, Python, platform and the versions of the solver packages."""
+    from importlib.metadata import PackageNotFoundError, version
+
     cpu = "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -189,12 +192,31 @@ def machine() -> dict:
                 break
     except OSError:
         pass
+    packages = {}
+    for pkg in (
+        "mpcq",
+        "numpy",
+        "scipy",
+        "numba",
+        "torch",
+        "cvxpy",
+        "pyscipopt",
+        "highspy",
+        "osqp",
+        "gurobipy",
+        "daqp",
+    ):
+        try:
+            packages[pkg] = version(pkg)
+        except PackageNotFoundError:
+            packages[pkg] = "not installed"
     return dict(
         cpu=cpu,
         cores=os.cpu_count(),
         python=platform.python_version(),
         platform=platform.platform(),
         threads_per_solver=1,
+        packages=packages,
     )
 
 
