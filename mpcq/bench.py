@@ -370,8 +370,8 @@ def render_markdown(report: dict) -> str:
         f"Command: `{report['command']}` · {report['created']}",
         "",
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, one thread per solver. "
-        f"{report['instances']} instances per horizon (seed {report['seed']}): half on-path closed-loop "
-        "test states, a quarter off-path, a quarter with one channel dropped; solver budget "
+        f"{report['instances']} instances per horizon (seed {report['seed']}), a third each: on-path "
+        "closed-loop test states, off-path ones, on-path ones with one channel dropped; solver budget "
         f"{report['budget_s']} s per horizon. Latency: median of single calls.",
         "",
         "| | " + " | ".join(f"N={h}" for h in horizons) + " |",
