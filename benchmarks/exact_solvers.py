@@ -34,28 +34,11 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 from mpcq.bench import machine, measure_solver  # noqa: E402
-from mpcq.scenario import Scenario  # noqa: E402
+from mpcq.scenario import Scenario, ternary16  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 HORIZONS = (1, 2, 3, 5, 8, 10)
 PEERS = ("sphere", "enumerate", "osqp-bnb", "daqp", "gurobi", "scip", "highs")
-
-
-def sixteen_channels(seed: int = 0) -> Scenario:
-    """n = 3, m = 16 with a seeded random ternary B (the scenario of tests/test_exact.py)."""
-    rng = np.random.default_rng(seed)
-    B = rng.integers(-1, 2, size=(3, 16)).astype(float)
-    H = np.array([[-1.0, 0.5, 0.0], [-0.5, -1.0, 0.2], [0.0, -0.2, -1.5]])
-    return Scenario.from_matrices(
-        name="m16",
-        A=np.zeros((3, 3)),
-        B=B,
-        h=0.05,
-        H=H,
-        P=5 * np.eye(3),
-        Q=5 * np.eye(3),
-        R=0.05 * np.eye(16),
-    )
 
 
 def instances(sc: Scenario, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -199,7 +182,7 @@ def main() -> None:
         report["horizons"][N] = entry
 
     console.print("[bold]m = 16[/bold]")
-    big = sixteen_channels()
+    big = ternary16()
     X, Xr = instances(big, args.instances, seed=args.seed + 16)
     exact = measure(big, "exact", 3, X, Xr, 10 * args.budget)
     entry = {"exact": _summary(exact, exact["costs"], exact["times"])}

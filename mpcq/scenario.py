@@ -314,11 +314,29 @@ def paper_rotated() -> Scenario:
     )
 
 
-BUILTIN_SCENARIOS = {"paper": paper, "paper-rotated": paper_rotated}
+def ternary16(seed: int = 0) -> Scenario:
+    """n = 3 states, m = 16 channels with a seeded random ternary ``B``: 3^16 patterns, too many for
+    an alphabet (the large-channel benchmark of the exact solvers)."""
+    rng = np.random.default_rng(seed)
+    B = rng.integers(-1, 2, size=(3, 16)).astype(float)
+    H = np.array([[-1.0, 0.5, 0.0], [-0.5, -1.0, 0.2], [0.0, -0.2, -1.5]])
+    return Scenario.from_matrices(
+        name="ternary16",
+        A=np.zeros((3, 3)),
+        B=B,
+        h=0.05,
+        H=H,
+        P=5 * np.eye(3),
+        Q=5 * np.eye(3),
+        R=0.05 * np.eye(16),
+    )
+
+
+BUILTIN_SCENARIOS = {"paper": paper, "paper-rotated": paper_rotated, "ternary16": ternary16}
 
 
 def load_scenario(spec: str | Path | Scenario = "paper") -> Scenario:
-    """A built-in scenario by name (``paper``, ``paper-rotated``) or one read from a TOML file.
+    """A built-in scenario by name (``paper``, ``paper-rotated``, ``ternary16``) or one read from a TOML file.
 
     Parameters
     ----------

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mpcq
-from mpcq.scenario import Scenario
+from mpcq.scenario import ternary16
 
 from .conftest import random_scenario
 
@@ -14,23 +14,6 @@ from .conftest import random_scenario
 def draw(rng, count, n=2, spread=0.1):
     x_ref = rng.uniform(-1, 1, (count, n))
     return x_ref + rng.normal(scale=spread, size=(count, n)), x_ref
-
-
-def sixteen_channels(seed: int = 0) -> Scenario:
-    """n = 3, m = 16, a seeded random ternary B: 3^16 patterns, no alphabet."""
-    rng = np.random.default_rng(seed)
-    B = rng.integers(-1, 2, size=(3, 16)).astype(float)
-    H = np.array([[-1.0, 0.5, 0.0], [-0.5, -1.0, 0.2], [0.0, -0.2, -1.5]])
-    return Scenario.from_matrices(
-        name="m16",
-        A=np.zeros((3, 3)),
-        B=B,
-        h=0.05,
-        H=H,
-        P=5 * np.eye(3),
-        Q=5 * np.eye(3),
-        R=0.05 * np.eye(16),
-    )
 
 
 @pytest.mark.parametrize("horizon, count", [(1, 3000), (2, 3000), (3, 4000)])
@@ -87,7 +70,7 @@ def test_exact_agrees_with_scip_on_random_systems_at_horizon_5():
 
 
 def test_sixteen_channels_fall_back_to_sphere_decoding():
-    sc = sixteen_channels()
+    sc = ternary16()
     exact = mpcq.MPC(sc, 3)
     assert exact.method == "sphere"
     scip = mpcq.MPC(sc, 3, solver="scip")
