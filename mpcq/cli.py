@@ -412,6 +412,9 @@ def train_surrogate_cmd(
     if test is None and default_dataset_path(name, horizon, "test").exists():
         test = default_dataset_path(name, horizon, "test")
     out = out or Path("surrogates") / f"{name}-N{horizon}-{arch}"
+    from mpcq.dataset import load_dataset
+
+    load_dataset(data, scenario=scenario, horizon=horizon)  # refuse a mismatched dataset before training
     config = TrainConfig(arch=arch, epochs=epochs, seed=seed)
     config.resolved()
     with Progress(
@@ -433,9 +436,6 @@ def train_surrogate_cmd(
             )
 
         policy, history = train_surrogate(data, config, progress=show)
-    from mpcq.dataset import load_dataset
-
-    _, dmeta = load_dataset(data, scenario=scenario, horizon=horizon)
     if test is not None:
         from mpcq.dataset import vectors
         from mpcq.evaluate import decision_quality

@@ -230,6 +230,15 @@ def render_report(report: dict) -> str:
             f"{q['optimal_aware_accuracy']:.2%} | {q['mean_regret']:.4%} | {q['max_regret']:.2%} | "
             f"{q['feasible']:.0%} |"
         )
+    for name, q in report["decisions"].items():
+        lines += [
+            "",
+            f"Per-class optimal-aware accuracy ({name}):",
+            "",
+            "| label | rows | accuracy |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {k} | {v['rows']} | {v['optimal_aware']:.2%} |" for k, v in q["per_class"].items()]
     for key in ("closed_loop", "closed_loop_dropout1"):
         if key in report:
             c = report[key]
