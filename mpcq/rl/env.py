@@ -1,0 +1,150 @@
+"""``EmulationEnv``: the emulation task as a gymnasium environment.
+
+State ``s = [e, x_ref]`` with ``e = x_ref − x_qs`` (the paper's ``s_t = {e(t), x_ref(t)}``); an
+action is a direction label (``Discrete(K)``); a step applies the direction's cheapest available
+pattern, ``x_qs ← Ad x_qs + Bd u`` and ``x_ref ← Φ x_ref`` (exactly :func:`mpcq.simulate`'s
+dynamics), and pays ``r = −‖e‖²`` of the new error (the paper's metric ``G``). An episode is
+truncated after ``max_steps`` and terminated when ``‖e‖`` exceeds ``error_bound``.
+
+With channel dropout the channels available for the *next* action are drawn after every step
+(and at reset); ``info["action_mask"]`` and :meth:`EmulationEnv.action_masks` give the available
+directions. An unavailable action is not applied: the system makes the zero move and
+``info["invalid_action"]`` is True (a masked policy never does this).
+
+Examples
+--------
+>>> import gymnasium as gym, mpcq.rl
+>>> env = gym.make("mpcq/Emulation-v0", max_steps=5)
+>>> obs, info = env.reset(seed=0)
+>>> obs.shape, int(env.action_space.n), bool(info["action_mask"].all())
+((4,), 25, True)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from mpcq.errors import MpcqInputError
+from mpcq.scenario import Scenario, load_scenario
+from mpcq.simulate import ChannelDropout
+
+ENV_ID = "mpcq/Emulation-v0"
+
+
+class EmulationEnv(gym.Env):
+    """The quantised system emulating ``ẋ = Hx``, one direction per step.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+    max_steps : int
+        Steps before truncation (the paper's T).
+    error_bound : float
+        The episode terminates when ``‖e‖`` exceeds it.
+    start : str
+        ``"disk"``: initial points uniform in the unit disk (ball), for training; ``"circle"``:
+        uniform on the unit circle (sphere), for tests. ``reset(options={"x0": ...})`` overrides.
+    dropout : int or float
+        Channels dropped at random per step (int), or the probability that each drops (float).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        scenario: Scenario | str = "paper",
+        max_steps: int = 100,
+        error_bound: float = 1.0,
+        start: str = "disk",
+        dropout: int | float = 0,
+    ) -> None:
+        super().__init__()
+        self.scenario = load_scenario(scenario)
+        if start not in ("disk", "circle"):
+            raise MpcqInputError(f"start must be 'disk' or 'circle', got '{start}'")
+        if max_steps < 1 or not error_bound > 0:
+            raise MpcqInputError("max_steps must be >= 1 and error_bound > 0")
+        self.max_steps, self.error_bound, self.start = int(max_steps), float(error_bound), start
+        if isinstance(dropout, bool) or not isinstance(dropout, (int, float)):
+            raise MpcqInputError(f"dropout must be a channel count or a probability, got {dropout!r}")
+        self.dropout = (
+            ChannelDropout(count=dropout) if isinstance(dropout, int) else ChannelDropout(p=dropout)
+        )
+        sc = self.scenario
+        self._full = sc.alphabet()
+        K, n = len(self._full), sc.n
+        self.action_space = gym.spaces.Discrete(K)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * n,), dtype=np.float64)
+        self.x_qs = np.zeros(n)
+        self.x_ref = np.zeros(n)
+        self.mask: np.ndarray | None = None
+        self.steps = 0
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        n = self.scenario.n
+        if options and "x0" in options:
+            x0 = np.asarray(options["x0"], dtype=float)
+            if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+                raise MpcqInputError(f"options['x0'] must be {n} finite numbers")
+        else:
+            d = self.np_random.normal(size=n)
+            d /= np.linalg.norm(d)
+            x0 = d if self.start == "circle" else d * self.np_random.random() ** (1.0 / n)
+        self.x_ref = x0.copy()
+        self.x_qs = x0.copy()
+        self.steps = 0
+        self._draw_mask()
+        return self._obs(), self._info()
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        sc = self.scenario
+        label = int(action)
+        if not 0 <= label < self.action_space.n:
+            raise ValueError(f"action {action} is outside Discrete({self.action_space.n})")
+        al = sc.alphabet(self.mask)
+        invalid = not al.contains(label)
+        pattern = np.zeros(sc.m) if invalid else al.patterns[al.position(label)]
+        self.x_qs = sc.Ad @ self.x_qs + sc.Bd @ pattern
+        self.x_ref = sc.Phi @ self.x_ref
+        self.steps += 1
+        err = self.x_ref - self.x_qs
+        reward = -float(err @ err)
+        terminated = bool(np.linalg.norm(err) > self.error_bound)
+        truncated = self.steps >= self.max_steps
+        self._draw_mask()
+        info = self._info()
+        info["invalid_action"] = invalid
+        info["pattern"] = np.asarray(pattern, dtype=np.int8)
+        return self._obs(), reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ masks
+    def action_masks(self) -> np.ndarray:
+        """Bool (K,): the directions available for the next action."""
+        out = np.zeros(self.action_space.n, dtype=bool)
+        out[self.scenario.alphabet(self.mask).labels] = True
+        return out
+
+    def _draw_mask(self) -> None:
+        self.mask = self.dropout.sample(self.np_random, self.scenario.m) if self.dropout.active else None
+        if self.mask is not None and self.mask.all():
+            self.mask = None
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([self.x_ref - self.x_qs, self.x_ref])
+
+    def _info(self) -> dict:
+        return {
+            "action_mask": self.action_masks(),
+            "channel_mask": np.ones(self.scenario.m, bool) if self.mask is None else self.mask.copy(),
+        }
+
+
+def register() -> None:
+    """Register ``mpcq/Emulation-v0`` with gymnasium (idempotent)."""
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="mpcq.rl.env:EmulationEnv")

@@ -1,0 +1,81 @@
+"""The gymnasium environment: gymnasium's own checker, the simulator's dynamics, masks."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import mpcq
+import mpcq.rl  # noqa: F401  (registers mpcq/Emulation-v0)
+from mpcq.errors import MpcqInputError
+from mpcq.rl import EmulationEnv
+
+
+@pytest.mark.filterwarnings("ignore:.*Box observation space maximum value is infinity")
+@pytest.mark.filterwarnings("ignore:.*Box observation space minimum value is -infinity")
+@pytest.mark.parametrize("dropout", [0, 1])
+def test_check_env_passes(dropout):
+    check_env(EmulationEnv(max_steps=20, dropout=dropout), skip_render_check=True)
+    env = gym.make("mpcq/Emulation-v0", max_steps=3)
+    assert env.observation_space.shape == (4,)
+
+
+class Replay:
+    """A policy that plays back fixed labels (to drive simulate with the env's actions)."""
+
+    def __init__(self, labels):
+        self.labels = list(labels)
+
+    def act(self, x_qs, x_ref, available=None):
+        return self.labels.pop(0)
+
+
+def test_dynamics_equal_the_simulator(paper):
+    env = EmulationEnv(paper, max_steps=60, error_bound=10.0)
+    obs, _ = env.reset(options={"x0": [0.6, -0.8]})
+    rng = np.random.default_rng(0)
+    labels = rng.integers(0, 25, 60)
+    rewards = []
+    for label in labels:
+        obs, reward, terminated, truncated, _ = env.step(label)
+        rewards.append(reward)
+    traj = mpcq.simulate(paper, Replay(labels), x0=[0.6, -0.8], steps=60)
+    np.testing.assert_allclose(env.x_qs, traj.x_qs[-1], atol=1e-12)
+    np.testing.assert_allclose(env.x_ref, traj.x_ref[-1], atol=1e-12)
+    np.testing.assert_allclose(obs, np.concatenate([traj.errors[-1], traj.x_ref[-1]]), atol=1e-12)
+    np.testing.assert_allclose(-np.array(rewards), (traj.errors[1:] ** 2).sum(axis=1), atol=1e-12)
+    assert truncated and not terminated
+
+
+def test_masks_and_invalid_actions(paper):
+    env = EmulationEnv(paper, dropout=1)
+    obs, info = env.reset(seed=3)
+    for _ in range(50):
+        mask = info["action_mask"]
+        assert np.array_equal(mask, env.action_masks())
+        assert mask.sum() == len(paper.alphabet(info["channel_mask"]))
+        blocked = np.flatnonzero(~mask)
+        action = int(blocked[0]) if len(blocked) else 12
+        before = env.x_qs.copy()
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert info["invalid_action"] == bool(len(blocked))
+        if len(blocked):
+            np.testing.assert_allclose(env.x_qs, paper.Ad @ before)  # the zero move
+        if terminated or truncated:
+            obs, info = env.reset()
+
+
+def test_termination_and_seeding(paper):
+    env = EmulationEnv(paper, error_bound=0.1, start="circle")
+    a, _ = env.reset(seed=5)
+    b, _ = env.reset(seed=5)
+    np.testing.assert_array_equal(a, b)
+    assert np.isclose(np.linalg.norm(a[2:]), 1.0)
+    far = paper.alphabet().directions.argmin(axis=0)[0]  # keep moving the wrong way
+    for _ in range(10):
+        _, _, terminated, _, _ = env.step(far)
+        if terminated:
+            break
+    assert terminated
+    with pytest.raises(MpcqInputError):
+        EmulationEnv(paper, start="square")
