@@ -30,17 +30,7 @@ def load_surrogate(path, scenario=None):
 
 
 def load_policy(path, scenario=None):
-    """Load any trained policy folder (today: surrogates) as an object with ``act``/``act_batch``."""
-    import json
-    from pathlib import Path
+    """Load any trained policy folder (a surrogate or a DQN) as an object with ``act``/``act_batch``."""
+    from mpcq.surrogate import load_surrogate as _load
 
-    meta = Path(path) / "model.json"
-    kind = None
-    if meta.exists():
-        try:
-            kind = json.loads(meta.read_text()).get("kind")
-        except ValueError:
-            kind = None
-    if kind in (None, "mpcq-surrogate"):
-        return load_surrogate(path, scenario)
-    raise MpcqInputError(f"{path} holds a policy of kind '{kind}' that this mpcq cannot load")
+    return _load(path, scenario, kinds=("mpcq-surrogate", "mpcq-dqn"))

@@ -304,7 +304,9 @@ def build_network(inputs: int, hidden: list[int], outputs: int):
     return torch.nn.Sequential(*layers)
 
 
-def load_surrogate(path: str | Path, scenario: Scenario | str | None = None) -> SurrogatePolicy:
+def load_surrogate(
+    path: str | Path, scenario: Scenario | str | None = None, kinds: tuple[str, ...] = ("mpcq-surrogate",)
+) -> SurrogatePolicy:
     """Load a checkpoint folder written by ``mpcq train-surrogate --out PATH``.
 
     Raises a clear MpcqInputError for a missing, corrupt or mismatched checkpoint, and when
@@ -323,8 +325,10 @@ def load_surrogate(path: str | Path, scenario: Scenario | str | None = None) -> 
         meta = json.loads(meta_path.read_text())
     except (OSError, ValueError) as err:
         raise MpcqInputError(f"{meta_path} is not valid JSON ({err})") from None
-    if meta.get("kind") != "mpcq-surrogate":
-        raise MpcqInputError(f"{path} is not an mpcq surrogate checkpoint")
+    if meta.get("kind") not in kinds:
+        raise MpcqInputError(
+            f"{path} is not an mpcq {' or '.join(k.split('-', 1)[1] for k in kinds)} checkpoint"
+        )
     if meta.get("checkpoint_version") != CHECKPOINT_VERSION:
         raise MpcqInputError(
             f"{path} has checkpoint version {meta.get('checkpoint_version')}, "
