@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -549,7 +548,3 @@ def latency(policy: SurrogatePolicy, count: int = 2000, seed: int = 0) -> dict:
         "batch_per_s": float(len(big_X) / batch),
         "batch_size": len(big_X),
     }
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None

@@ -161,3 +161,24 @@ def test_first_move_costs_by_enumeration(paper, horizon):
             )
             assert table[b, label] == pytest.approx(best, rel=1e-12)
     assert full.zero_label in range(table.shape[1])
+
+
+def test_compiled_bound_equals_the_reference_bound():
+    """The kernel's affine LQ bound (prepare) is HorizonModel.tail_bound, for A != 0 too."""
+    from mpcq.horizon import HorizonModel
+    from mpcq.solvers import _kernels
+
+    from .conftest import random_scenario as scenario
+
+    sc = scenario(9, n=3, m=4)
+    model = HorizonModel(sc, 4)
+    solver = mpcq.MPC(sc, 4, solver="alphabet-bnb")._solver
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x_qs, x_ref = rng.normal(size=3), rng.normal(size=3)
+        err0, w, s, c = np.zeros(3), np.zeros((4, 3)), np.zeros((5, 3)), np.zeros(5)
+        _kernels.prepare(x_qs, x_ref, *solver._consts, err0, w, s, c)
+        S_ref, s_ref, c_ref = model.tail_bound(model.drift(x_ref))
+        np.testing.assert_allclose(w, model.drift(x_ref), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(s, s_ref, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(c, c_ref, rtol=1e-10, atol=1e-12)
