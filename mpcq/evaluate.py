@@ -82,12 +82,17 @@ def closed_loop(
     steps: int = 70,
     dropout: int = 0,
     seed: int = 0,
+    reference: Any = None,
 ) -> ClosedLoopComparison:
-    """Run ``policy`` and ``MPC(sc, horizon)`` from ``starts`` unit-circle points (2-D)."""
+    """Run ``policy`` and an exact MPC from ``starts`` unit-circle points (2-D), same dropout.
+
+    ``reference`` is the MPC to compare with (default ``MPC(sc, horizon)``; e.g. the reward-matched
+    ``MPC(reward_matched(sc), 3)`` for a DQN). Both run on ``sc``'s dynamics.
+    """
     from mpcq.mpc import MPC
     from mpcq.simulate import simulate, unit_circle_points
 
-    mpc = MPC(sc, horizon)
+    mpc = reference if reference is not None else MPC(sc, horizon)
     pol_runs, mpc_runs = [], []
     for i, x0 in enumerate(unit_circle_points(starts)):
         pol_runs.append(simulate(sc, policy, x0, steps, dropout=dropout, seed=seed + i))

@@ -156,7 +156,7 @@ class HorizonModel:
         for j in range(N - 1, -1, -1):
             s_next = S[j + 1]
             M = sc.R + sc.Bd.T @ s_next @ sc.Bd
-            L = sc.Bd @ np.linalg.solve(M, sc.Bd.T)
+            L = sc.Bd @ np.linalg.pinv(M, hermitian=True) @ sc.Bd.T  # pinv: R may be singular
             T[j] = s_next - s_next @ L @ s_next
             T[j] = (T[j] + T[j].T) / 2
             K[j] = np.eye(n) - s_next @ L
@@ -176,7 +176,7 @@ class HorizonModel:
             s_next = s[j + 1]
             M = sc.R + Bd.T @ S[j + 1] @ Bd
             t = K[j] @ s_next
-            c_prime = c[j + 1] - s_next @ Bd @ np.linalg.solve(M, Bd.T @ s_next)
+            c_prime = c[j + 1] - s_next @ Bd @ np.linalg.pinv(M, hermitian=True) @ (Bd.T @ s_next)
             s[j] = sc.Ad.T @ (T[j] @ w[j] + t)
             c[j] = w[j] @ T[j] @ w[j] + 2 * w[j] @ t + c_prime
         return S, s, c

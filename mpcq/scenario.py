@@ -111,6 +111,7 @@ class Scenario:
     Q: np.ndarray
     R: np.ndarray
     K: np.ndarray | None = None
+    allow_singular_R: bool = False
     _alphabets: dict = field(default_factory=dict, repr=False, compare=False)
 
     # ------------------------------------------------------------------ factories
@@ -127,8 +128,12 @@ class Scenario:
         H: Any | None = None,
         K: Any | None = None,
         name: str = "custom",
+        allow_singular_R: bool = False,
     ) -> Scenario:
         """Build and validate a scenario; ``H`` is given directly or as ``A + B K``.
+
+        ``allow_singular_R`` accepts a semidefinite ``R`` (e.g. ``R = 0``, the MPC whose objective
+        is the DQN's reward); only the solvers that do not factor ``R`` accept such a scenario.
 
         Raises
         ------
@@ -179,12 +184,16 @@ class Scenario:
                 f"it has eigenvalue {worst:.4g}"
             )
         weights = {}
-        for wname, value, size, strict in (("P", P, n, True), ("Q", Q, n, False), ("R", R, m, True)):
+        for wname, value, size, strict in (
+            ("P", P, n, True),
+            ("Q", Q, n, False),
+            ("R", R, m, not allow_singular_R),
+        ):
             w = _as_matrix(wname, value, name)
             _check_shape(wname, w, (size, size), name)
             _check_definite(wname, w, name, strict=strict)
             weights[wname] = (w + w.T) / 2
-        return cls(name=name, A=a, B=b, h=hf, H=hm, K=k, **weights)
+        return cls(name=name, A=a, B=b, h=hf, H=hm, K=k, allow_singular_R=bool(allow_singular_R), **weights)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, default_name: str = "custom") -> Scenario:
@@ -203,6 +212,7 @@ class Scenario:
             P=data["P"],
             Q=data["Q"],
             R=data["R"],
+            allow_singular_R=bool(data.get("allow_singular_R", False)),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -212,6 +222,8 @@ class Scenario:
             out[key] = getattr(self, key).tolist()
         if self.K is not None:
             out["K"] = self.K.tolist()
+        if self.allow_singular_R:
+            out["allow_singular_R"] = True
         return out
 
     def to_toml(self) -> str:
@@ -311,6 +323,21 @@ def paper_rotated() -> Scenario:
         P=base.P,
         Q=base.Q,
         R=base.R,
+    )
+
+
+def reward_matched(sc: Scenario) -> Scenario:
+    """The same system with the DQN's objective: ``Q = P = I``, ``R = 0`` (reward ``−‖e‖²``)."""
+    return Scenario.from_matrices(
+        name=f"{sc.name}-reward",
+        A=sc.A,
+        B=sc.B,
+        h=sc.h,
+        H=sc.H,
+        P=np.eye(sc.n),
+        Q=np.eye(sc.n),
+        R=np.zeros((sc.m, sc.m)),
+        allow_singular_R=True,
     )
 
 

@@ -195,3 +195,26 @@ def test_enumeration_refuses_clearly(paper):
     sols = [mpcq.MPC(big, horizon=1, solver=name).solve([0.1, 0.0], [0.0, 0.0]) for name in names]
     assert_agree(dict(zip(names, sols, strict=True)), "m = 16")
     assert sols[0].first == -1
+
+
+def test_reward_matched_scenario_with_singular_r(paper):
+    """Q = P = I, R = 0 (the DQN's objective): the solvers that do not factor R agree."""
+    from mpcq.scenario import Scenario, reward_matched
+
+    sc = reward_matched(paper)
+    assert sc.allow_singular_R and np.all(sc.R == 0)
+    assert Scenario.from_dict(sc.to_dict()).allow_singular_R
+    assert np.all(sc.alphabet().costs == 0)
+    rng = np.random.default_rng(4)
+    for horizon in (1, 2, 3):
+        mpcs = {name: mpcq.MPC(sc, horizon, solver=name) for name in ("exact", "enumerate", "scip", "highs")}
+        for trial in range(8):
+            x_qs, x_ref, mask = draw_instance(rng, sc, masked=trial % 2 == 1)
+            sols = {name: mpc.solve(x_qs, x_ref, available=mask) for name, mpc in mpcs.items()}
+            assert_agree(sols, ("reward", horizon, trial))
+            np.testing.assert_array_equal(sols["exact"].u, sols["enumerate"].u)
+    for name in ("sphere", "osqp-bnb"):
+        with pytest.raises(MpcqInputError, match="needs R positive definite"):
+            mpcq.MPC(sc, 2, solver=name)
+    with pytest.raises(MpcqInputError, match="R must be positive definite"):
+        Scenario.from_matrices(**{**sc.to_dict(), "allow_singular_R": False})

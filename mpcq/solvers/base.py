@@ -53,7 +53,17 @@ class Solver:
     #: True when the solver enumerates directions, so it needs 3^m patterns to be enumerable.
     needs_alphabet = False
 
+    #: True when the solver factors the Hessian, so it needs ``R`` positive definite.
+    needs_definite_R = False
+
     def __init__(self, model: HorizonModel) -> None:
+        if self.needs_definite_R and model.scenario.allow_singular_R:
+            from mpcq.errors import MpcqInputError
+
+            raise MpcqInputError(
+                f"solver '{self.name}' needs R positive definite; scenario "
+                f"'{model.scenario.name}' has a singular R: use exact, enumerate, scip or highs"
+            )
         self.model = model
 
     def solve(

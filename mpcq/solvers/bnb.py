@@ -77,7 +77,7 @@ def exact_solver(model: HorizonModel) -> Solver:
     from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
 
     sc = model.scenario
-    if sc.m <= MAX_ENUMERATED_CHANNELS and len(sc.alphabet()) <= MAX_ALPHABET:
+    if sc.m <= MAX_ENUMERATED_CHANNELS and (len(sc.alphabet()) <= MAX_ALPHABET or sc.allow_singular_R):
         return AlphabetBranchAndBound(model)
     from mpcq.solvers.sphere import SphereDecoding
 
@@ -99,7 +99,12 @@ class AlphabetBranchAndBound(Solver):
         N, n = model.N, model.n
         kmax = len(sc.alphabet())  # fails clearly when 3^m is too large
         S, T, Kc = model.riccati
-        Lm = np.array([sc.Bd @ np.linalg.solve(sc.R + sc.Bd.T @ S[j + 1] @ sc.Bd, sc.Bd.T) for j in range(N)])
+        Lm = np.array(
+            [
+                sc.Bd @ np.linalg.pinv(sc.R + sc.Bd.T @ S[j + 1] @ sc.Bd, hermitian=True) @ sc.Bd.T
+                for j in range(N)
+            ]
+        )
         self._consts = (model.drift_map.copy(), T, Kc, Lm, sc.Ad.copy())
         self._S, self._Q, self._P = S, sc.Q.copy(), sc.P.copy()
         self._packs: dict[bytes | None, _Packed] = {}

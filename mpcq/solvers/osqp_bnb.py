@@ -35,6 +35,7 @@ class OsqpBranchAndBound(Solver):
     """Depth-first branch and bound with OSQP relaxations and rigorous dual bounds."""
 
     name = "osqp-bnb"
+    needs_definite_R = True
 
     def __init__(self, model: HorizonModel, **osqp_settings: float) -> None:
         import osqp

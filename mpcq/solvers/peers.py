@@ -69,6 +69,7 @@ class DaqpBranchAndBound(Solver):
     """DAQP's mixed-integer QP (branch and bound over binary constraints)."""
 
     name = "daqp"
+    needs_definite_R = True
     #: weight of the exact-on-binaries regulariser λ(x² − x)
     REGULARISER = 1e-2
 

@@ -20,6 +20,7 @@ class SphereDecoding(Solver):
     """Depth-first sphere decoding over ``U ∈ {-1,0,1}^{Nm}`` with Schnorr–Euchner ordering."""
 
     name = "sphere"
+    needs_definite_R = True
 
     def __init__(self, model: HorizonModel) -> None:
         from mpcq.solvers import _sphere
