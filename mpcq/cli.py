@@ -586,7 +586,9 @@ def bench(
     ),
     budget: Annotated[float, typer.Option(help="Seconds per slow solver and horizon.")] = 10.0,
     seed: Annotated[int, typer.Option(help="Seed of the instance set.")] = 0,
-    out: Annotated[Path, typer.Option(help="Report folder.")] = Path("benchmarks/results/bench"),
+    out: Annotated[
+        Path | None, typer.Option(help="Report folder (default benchmarks/results/bench-N<horizons>).")
+    ] = None,
 ) -> None:
     """The surrogate against the exact solvers on one seeded instance set: latency, accuracy, regret."""
     from mpcq import bench as bench_mod
@@ -596,6 +598,7 @@ def bench(
     from mpcq.surrogate import load_surrogate
 
     horizons = _parse_horizons(horizon)
+    out = out or Path("benchmarks") / "results" / ("bench-N" + "-".join(map(str, horizons)))
     names = [name.strip() for name in solvers.split(",") if name.strip()]
     unknown = [name for name in names if name not in SOLVERS]
     if unknown:
