@@ -237,6 +237,10 @@ def _cell(e: dict) -> str:
 
 def render_markdown(report: dict) -> str:
     m = report["machine"]
+    header = [
+        "| solver | " + " | ".join(f"N={N}" for N in report["horizons"]) + " |",
+        "|---|" + "---|" * len(report["horizons"]),
+    ]
     lines = [
         "# Exact solvers, paper scenario",
         "",
@@ -248,8 +252,7 @@ def render_markdown(report: dict) -> str:
         "",
         "Median µs per solve (ratio of the peer's median to exact's):",
         "",
-        "| solver | " + " | ".join(f"N={N}" for N in report["horizons"]) + " |",
-        "|---|" + "---|" * len(report["horizons"]),
+        *header,
     ]
     for name in ("exact", *PEERS):
         cells = [_cell(entry.get(name, {"error": "-"})) for entry in report["horizons"].values()]
@@ -258,8 +261,7 @@ def render_markdown(report: dict) -> str:
         "",
         "p95 µs per solve and median nodes:",
         "",
-        "| solver | " + " | ".join(f"N={N}" for N in report["horizons"]) + " |",
-        "|---|" + "---|" * len(report["horizons"]),
+        *header,
     ]
     for name in ("exact", *PEERS):
         cells = []
