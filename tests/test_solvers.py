@@ -218,3 +218,10 @@ def test_reward_matched_scenario_with_singular_r(paper):
             mpcq.MPC(sc, 2, solver=name)
     with pytest.raises(MpcqInputError, match="R must be positive definite"):
         Scenario.from_matrices(**{**sc.to_dict(), "allow_singular_R": False})
+
+
+def test_uninterruptible_solvers_report_an_overrun(paper):
+    """enumerate (one vectorised pass) cannot stop midway; past its limit it says time_limit."""
+    sol = mpcq.MPC(paper, 3, solver="enumerate", time_limit=1e-7).solve([0.9, 0.0], [1.0, 0.0])
+    assert sol.status == "time_limit"
+    assert mpcq.MPC(paper, 3, solver="enumerate", time_limit=60).solve([0.9, 0.0], [1.0, 0.0]).optimal

@@ -6,7 +6,7 @@ import numpy as np
 
 from mpcq.errors import AlphabetTooLargeError
 from mpcq.horizon import HorizonModel, tie_tolerance
-from mpcq.solvers.base import OPTIMAL, Deadline, RawSolution, Solver, step_alphabets
+from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
 
 #: Refuse beyond this many direction sequences (memory grows as count × n floats).
 MAX_SEQUENCES = 4_000_000
@@ -50,5 +50,7 @@ class Enumerate(Solver):
         # C-order flattening makes the smallest index the lexicographically smallest sequence
         winner = int(np.flatnonzero(cost <= best + tie_tolerance(best))[0])
         positions = np.unravel_index(winner, [len(a) for a in alphabets])
-        u = np.array([al.patterns[p] for al, p in zip(alphabets, positions, strict=False)])
-        return RawSolution(u=u, status=OPTIMAL, nodes=count, bound=float(best))
+        u = np.array([al.patterns[p] for al, p in zip(alphabets, positions, strict=True)])
+        # one vectorised pass cannot be stopped midway: a pass that ran past the limit says so
+        status = TIME_LIMIT if deadline.expired() else OPTIMAL
+        return RawSolution(u=u, status=status, nodes=count, bound=float(best))

@@ -3,7 +3,8 @@ the model built once and only the data changed per solve.
 
 * ``gurobi``: the condensed MIQP ``min UᵀGU + 2fᵀU``, ``U`` integer in ``[-1, 1]``, gap limits 0,
   one thread. The pip package's restricted licence runs offline for models of this size.
-* ``daqp``: DAQP's branch and bound with ternary ``U = p − q`` as two binaries and ``p + q ≤ 1``. Its
+* ``daqp``: DAQP's branch and bound with ternary ``U = p − q`` as two binaries and ``p + q ≤ 1``. It
+  cannot be interrupted, so a solve that ran past the time limit is reported ``time_limit``. Its
   QP solver needs a positive definite Hessian, so ``λ(x² − x)`` (zero on binaries) is added to the
   objective, which leaves every integer point's cost unchanged.
 """
@@ -97,5 +98,7 @@ class DaqpBranchAndBound(Solver):
         lower = np.concatenate([np.zeros(2 * size), np.full(size, -1e30)])
         x, _, flag, _ = self._daqp.solve(self._H, lin, self._A, upper, lower, self._sense, **self._settings)
         status = OPTIMAL if flag == 1 else ERROR
+        if status == OPTIMAL and deadline.expired():  # DAQP cannot be stopped: say it ran over
+            status = TIME_LIMIT
         u = np.rint(x[:size] - x[size:]).reshape(model.N, model.m).astype(np.int8)
         return RawSolution(u=u, status=status)
