@@ -39,7 +39,7 @@ class DQNConfig:
     episodes: int = 300  #: training episodes (the paper's M)
     steps: int = 100  #: steps per episode (the paper's T)
     error_bound: float = 0.5  #: an episode ends early when ‖e‖ exceeds this
-    gamma: float = 0.9  #: discount factor
+    gamma: float = 0.3  #: discount (0.3: closed loop within 4-8 % of the reward-matched MPC; 0.9: 28x worse)
     lr: float = 1e-3  #: Adam learning rate
     buffer: int = 50_000  #: replay memory capacity (the paper's N)
     batch: int = 128  #: minibatch size
