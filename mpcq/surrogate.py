@@ -290,6 +290,29 @@ class SurrogatePolicy:
         return path
 
 
+def network_layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The (weight, bias) pairs of a ``torch.nn.Sequential`` MLP as float64 arrays."""
+    import torch
+
+    linears = [mod for mod in net if isinstance(mod, torch.nn.Linear)]
+    return [(lin.weight.detach().double().numpy(), lin.bias.detach().double().numpy()) for lin in linears]
+
+
+def checkpoint_header(kind: str, sc: Scenario) -> dict:
+    """The metadata every policy checkpoint starts with: kind, version, time, scenario, alphabet."""
+    from mpcq.dataset import scenario_fingerprint
+
+    al = sc.alphabet()
+    return {
+        "kind": kind,
+        "checkpoint_version": CHECKPOINT_VERSION,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "scenario": sc.to_dict(),
+        "scenario_fingerprint": scenario_fingerprint(sc),
+        "alphabet": {"size": len(al), "directions": al.directions.tolist()},
+    }
+
+
 def build_network(inputs: int, hidden: list[int], outputs: int):
     """A ReLU MLP as ``torch.nn.Sequential``."""
     import torch
@@ -401,7 +424,7 @@ def train_surrogate(
     """
     import torch
 
-    from mpcq.dataset import load_dataset, scenario_fingerprint, vectors
+    from mpcq.dataset import load_dataset, vectors
 
     cfg = config.resolved()
     table, dmeta = load_dataset(data)
@@ -477,16 +500,9 @@ def train_surrogate(
             break
     history.seconds = time.perf_counter() - start
     net.load_state_dict(best_state)
-    linears = [mod for mod in net if isinstance(mod, torch.nn.Linear)]
-    layers = [(lin.weight.detach().double().numpy(), lin.bias.detach().double().numpy()) for lin in linears]
-    al = sc.alphabet()
+    layers = network_layers(net)
     meta = {
-        "kind": "mpcq-surrogate",
-        "checkpoint_version": CHECKPOINT_VERSION,
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "scenario": sc.to_dict(),
-        "scenario_fingerprint": scenario_fingerprint(sc),
-        "alphabet": {"size": len(al), "directions": al.directions.tolist()},
+        **checkpoint_header("mpcq-surrogate", sc),
         "horizon": dmeta["horizon"],
         "features": features,
         "feature_definitions": {name: FEATURE_DEFINITIONS[name] for name in features},

@@ -187,18 +187,11 @@ def train_dqn(config: DQNConfig = DQNConfig(), progress: Callable[[int, int, flo
         if progress is not None:
             progress(episode + 1, config.episodes, ret)
     history.seconds = time.perf_counter() - start
-    linears = [mod for mod in q_net if isinstance(mod, torch.nn.Linear)]
-    layers = [(lin.weight.detach().double().numpy(), lin.bias.detach().double().numpy()) for lin in linears]
-    from mpcq.dataset import scenario_fingerprint
-    from mpcq.surrogate import CHECKPOINT_VERSION
+    from mpcq.surrogate import checkpoint_header, network_layers
 
-    al = sc.alphabet()
+    layers = network_layers(q_net)
     meta = {
-        "kind": "mpcq-dqn",
-        "checkpoint_version": CHECKPOINT_VERSION,
-        "scenario": sc.to_dict(),
-        "scenario_fingerprint": scenario_fingerprint(sc),
-        "alphabet": {"size": len(al), "directions": al.directions.tolist()},
+        **checkpoint_header("mpcq-dqn", sc),
         "horizon": 0,
         "features": ["e", "x_ref"],
         "normalisation": {"mean": [0.0] * dim, "scale": scale.tolist(), "rule": "[e, x_ref] / [h.., 1..]"},
