@@ -77,6 +77,26 @@ def _summary(result, reference_costs, reference_times):
     )
 
 
+def compare(sc: Scenario, horizon: int, peers, X, Xr, budget: float, log) -> dict:
+    """``exact`` (budget x10) and each peer on the same instances, summarised with ratios."""
+    log("  exact")
+    exact = measure(sc, "exact", horizon, X, Xr, 10 * budget)
+    if "error" in exact:
+        raise SystemExit(f"exact failed at N={horizon}: {exact['error']}")
+    entry = {"exact": _summary(exact, exact["costs"], exact["times"])}
+    for peer in peers:
+        log(f"  {peer}")
+        res = measure(sc, peer, horizon, X, Xr, budget)
+        if "error" in res:
+            entry[peer] = dict(error=res["error"])
+            continue
+        entry[peer] = _summary(res, exact["costs"], exact["times"])
+        entry[peer]["ratio_to_exact"] = (
+            entry[peer]["median_us"] / entry[peer]["exact_median_us_same_instances"]
+        )
+    return entry
+
+
 def compile_times() -> dict:
     """Seconds for the first solve in a fresh process: with an empty numba cache, then cached."""
     code = (
@@ -164,37 +184,13 @@ def main() -> None:
     )
     for N in horizons:
         X, Xr = instances(sc, args.instances, seed=args.seed + N)
-        console.print(f"[bold]N = {N}[/bold]: exact")
-        exact = measure(sc, "exact", N, X, Xr, 10 * args.budget)
-        if "error" in exact:
-            raise SystemExit(f"exact failed at N={N}: {exact['error']}")
-        entry = {"exact": _summary(exact, exact["costs"], exact["times"])}
-        for peer in PEERS:
-            console.print(f"  {peer}")
-            res = measure(sc, peer, N, X, Xr, args.budget)
-            if "error" in res:
-                entry[peer] = dict(error=res["error"])
-                continue
-            entry[peer] = _summary(res, exact["costs"], exact["times"])
-            entry[peer]["ratio_to_exact"] = (
-                entry[peer]["median_us"] / entry[peer]["exact_median_us_same_instances"]
-            )
-        report["horizons"][N] = entry
+        console.print(f"[bold]N = {N}[/bold]")
+        report["horizons"][N] = compare(sc, N, PEERS, X, Xr, args.budget, console.print)
 
     console.print("[bold]m = 16[/bold]")
     big = ternary16()
     X, Xr = instances(big, args.instances, seed=args.seed + 16)
-    exact = measure(big, "exact", 3, X, Xr, 10 * args.budget)
-    entry = {"exact": _summary(exact, exact["costs"], exact["times"])}
-    for peer in ("osqp-bnb", "gurobi", "scip", "daqp"):
-        res = measure(big, peer, 3, X, Xr, args.budget)
-        if "error" in res:
-            entry[peer] = dict(error=res["error"])
-            continue
-        entry[peer] = _summary(res, exact["costs"], exact["times"])
-        entry[peer]["ratio_to_exact"] = (
-            entry[peer]["median_us"] / entry[peer]["exact_median_us_same_instances"]
-        )
+    entry = compare(big, 3, ("osqp-bnb", "gurobi", "scip", "daqp"), X, Xr, args.budget, console.print)
     report["m16_horizon3"] = entry
     console.print("closed loop, batch, compile")
     report["closed_loop_warm_start"] = [closed_loop(N, 100, 8 if not args.quick else 2) for N in (3, 10)]
