@@ -152,33 +152,6 @@ def instance_set(sc: Scenario, horizon: int, count: int, seed: int) -> dict:
     return dict(X=X[order], Xr=Xr[order], masks=masks[order], kind=kind[order], labels=labels[order])
 
 
-def chosen_costs(sc: Scenario, horizon: int, X, Xr, masks, labels) -> np.ndarray:
-    """The best cost with each row's first move fixed to ``labels`` (exact tail solves)."""
-    from mpcq.mpc import MPC
-
-    tail = MPC(sc, horizon - 1) if horizon > 1 else None
-    nxt = np.empty_like(X)
-    stage = np.empty(len(X))
-    for i in range(len(X)):
-        al = sc.alphabet(masks[i])
-        if not al.contains(int(labels[i])):
-            stage[i] = np.inf
-            nxt[i] = X[i]
-            continue
-        pos = al.position(int(labels[i]))
-        err = X[i] - Xr[i]
-        stage[i] = err @ sc.Q @ err + al.costs[pos]
-        nxt[i] = sc.Ad @ X[i] + al.directions[pos]
-    ref = Xr @ sc.Phi.T
-    if tail is None:
-        final = nxt - ref
-        out = stage + np.einsum("bi,ij,bj->b", final, sc.P, final)
-    else:
-        res = tail.solve_batch(nxt, ref, available=masks)
-        out = stage + res.cost
-    return out
-
-
 # ---------------------------------------------------------------------- the run
 def machine() -> dict:
     """CPU, cores, Python, platform and the versions of the solver packages."""
@@ -299,10 +272,11 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
     t0 = time.perf_counter()
     pred = policy.act_batch(X, Xr, available=masks)
     batch = len(X) / (time.perf_counter() - t0)
-    chosen = chosen_costs(sc, horizon, X, Xr, masks, pred)
     from mpcq.mpc import MPC
 
-    best = MPC(sc, horizon).solve_batch(X, Xr, available=masks).cost
+    mpc = MPC(sc, horizon)
+    chosen = mpc.first_move_cost(X, Xr, pred, available=masks)
+    best = mpc.solve_batch(X, Xr, available=masks).cost
     tol = np.array([tie_tolerance(b) for b in best])
     optimal = chosen <= best + tol
     regret = np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)  # rounding: never < 0

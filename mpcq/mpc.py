@@ -241,38 +241,64 @@ class MPC:
         exactly by this controller's solver; ``available`` ((m,) or (B, m)) holds over the horizon.
         """
         sc = self.scenario
-        n, m, N = sc.n, sc.m, self.horizon
-        X = as_states(Xqs, n, "Xqs")
-        Xr = as_states(Xref, n, "Xref")
+        X = as_states(Xqs, sc.n, "Xqs")
+        Xr = as_states(Xref, sc.n, "Xref")
         B = len(X)
-        masks = batch_masks(available, B, m)
-        full = sc.alphabet()
-        K = len(full)
-        out = np.full((B, K), np.inf)
-        tail = None
-        if N > 1:
-            if self._tail is None:
-                self._tail = MPC(sc, N - 1, self.solver_name, self.time_limit)
-            tail = self._tail
+        masks = batch_masks(available, B, sc.m)
+        out = np.full((B, len(sc.alphabet())), np.inf)
         groups = [(None, np.arange(B))] if masks is None else _group_rows(masks)
         for mask, idx in groups:
             al = sc.alphabet(mask)
-            err = X[idx] - Xr[idx]
-            stage = np.einsum("bi,ij,bj->b", err, sc.Q, err)[:, None] + al.costs[None, :]
-            nxt = (X[idx] @ sc.Ad.T)[:, None, :] + al.directions[None, :, :]
-            ref = Xr[idx] @ sc.Phi.T
-            if tail is None:
-                final = nxt - ref[:, None, :]
-                rest = np.einsum("bki,ij,bkj->bk", final, sc.P, final)
-            else:
-                flat_ref = np.repeat(ref, len(al), axis=0)
-                sub_mask = None if mask is None else np.broadcast_to(mask, (len(flat_ref), m))
-                res = tail.solve_batch(nxt.reshape(-1, n), flat_ref, available=sub_mask)
-                if np.any(res.status != "optimal"):
-                    raise RuntimeError("a tail solve did not reach optimality; raise the time limit")
-                rest = res.cost.reshape(len(idx), len(al))
-            out[np.ix_(idx, al.labels)] = stage + rest
+            K = len(al)
+            rows = np.repeat(idx, K)  # every (instance, available direction) pair
+            cost = self._after_first_move(
+                X[rows],
+                Xr[rows],
+                np.tile(al.directions, (len(idx), 1)),
+                np.tile(al.costs, len(idx)),
+                None if masks is None else masks[rows],
+            )
+            out[np.ix_(idx, al.labels)] = cost.reshape(len(idx), K)
         return out
+
+    def first_move_cost(self, Xqs: Any, Xref: Any, labels: Any, available: Any = None) -> np.ndarray:
+        """``first_move_costs(...)[b, labels[b]]`` without solving for the other first moves."""
+        sc = self.scenario
+        X = as_states(Xqs, sc.n, "Xqs")
+        Xr = as_states(Xref, sc.n, "Xref")
+        B = len(X)
+        labels = np.asarray(labels, dtype=np.int64).reshape(B)
+        masks = batch_masks(available, B, sc.m)
+        dirs, costs = np.zeros((B, sc.n)), np.full(B, np.inf)
+        for b in range(B):
+            al = sc.alphabet(None if masks is None else masks[b])
+            if al.contains(int(labels[b])):
+                pos = al.position(int(labels[b]))
+                dirs[b], costs[b] = al.directions[pos], al.costs[pos]
+        out = np.full(B, np.inf)
+        ok = np.isfinite(costs)
+        out[ok] = self._after_first_move(
+            X[ok], Xr[ok], dirs[ok], costs[ok], None if masks is None else masks[ok]
+        )
+        return out
+
+    def _after_first_move(self, X, Xr, directions, move_costs, masks) -> np.ndarray:
+        """``J`` with the first move fixed, one candidate per row: its stage cost plus the exact
+        horizon-(N−1) optimum from the next states (the masks held over the tail)."""
+        sc = self.scenario
+        err = X - Xr
+        stage = np.einsum("bi,ij,bj->b", err, sc.Q, err) + move_costs
+        nxt = X @ sc.Ad.T + directions
+        ref = Xr @ sc.Phi.T
+        if self.horizon == 1:
+            final = nxt - ref
+            return stage + np.einsum("bi,ij,bj->b", final, sc.P, final)
+        if self._tail is None:
+            self._tail = MPC(sc, self.horizon - 1, self.solver_name, self.time_limit)
+        res = self._tail.solve_batch(nxt, ref, available=masks)
+        if np.any(res.status != "optimal"):
+            raise RuntimeError("a tail solve did not reach optimality; raise the time limit")
+        return stage + res.cost
 
     def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
         """The policy interface: the label of the optimal first move."""

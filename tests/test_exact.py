@@ -161,6 +161,11 @@ def test_first_move_costs_by_enumeration(paper, horizon):
             )
             assert table[b, label] == pytest.approx(best, rel=1e-12)
     assert full.zero_label in range(table.shape[1])
+    # one chosen first move per row, unavailable ones cost inf
+    labels = rng.integers(0, table.shape[1], 30)
+    np.testing.assert_allclose(
+        mpc.first_move_cost(X, Xr, labels, available=masks), table[np.arange(30), labels], rtol=1e-12
+    )
 
 
 def test_compiled_bound_equals_the_reference_bound():
