@@ -260,7 +260,7 @@ def bench_horizon(
 
 
 def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median_s: float) -> dict:
-    from mpcq.evaluate import closed_loop
+    from mpcq.evaluate import closed_loop, score
 
     X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
     policy.act(X[0], Xr[0])
@@ -277,9 +277,7 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
     mpc = MPC(sc, horizon)
     chosen = mpc.first_move_cost(X, Xr, pred, available=masks)
     best = mpc.solve_batch(X, Xr, available=masks).cost
-    tol = np.array([tie_tolerance(b) for b in best])
-    optimal = chosen <= best + tol
-    regret = np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)  # rounding: never < 0
+    optimal, regret = score(chosen, best)
     per_kind = {str(k): float(optimal[kind == k].mean()) for k in np.unique(kind)}
     loops = {}
     if sc.n == 2:

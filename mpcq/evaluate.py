@@ -20,6 +20,13 @@ from mpcq.horizon import tie_tolerance
 from mpcq.scenario import Scenario
 
 
+def score(chosen: np.ndarray, best: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each chosen first move is optimal (within the tie tolerance of ``J*``) and its
+    relative regret ``(J(chosen) − J*) / J*`` (clipped at 0 against rounding)."""
+    tol = np.array([tie_tolerance(b) for b in best])
+    return chosen <= best + tol, np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)
+
+
 def decision_quality(
     policy: Any,
     sc: Scenario,
@@ -36,9 +43,7 @@ def decision_quality(
     costs = MPC(sc, horizon).first_move_costs(x_qs, x_ref, available=masks)
     best = costs.min(axis=1)
     chosen = costs[np.arange(len(pred)), pred]
-    tol = np.array([tie_tolerance(b) for b in best])
-    optimal = chosen <= best + tol
-    regret = np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)  # rounding: never < 0
+    optimal, regret = score(chosen, best)
     K = costs.shape[1]
     per_class = {}
     for k in np.unique(labels):
