@@ -14,6 +14,9 @@ from rich.console import Console
 from rich.table import Table
 
 from mpcq.errors import MpcqInputError
+from mpcq.rl.dqn import DQNConfig
+
+DQN_DEFAULTS = DQNConfig()
 
 app = typer.Typer(
     help="Model predictive control of neuromimetic quantised systems.",
@@ -397,8 +400,6 @@ def train_surrogate_cmd(
     ] = None,
 ) -> None:
     """Train a classifier of the MPC's optimal first move on a generated dataset."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     from mpcq.scenario import load_scenario
     from mpcq.surrogate import TrainConfig, latency, train_surrogate
 
@@ -417,14 +418,7 @@ def train_surrogate_cmd(
     load_dataset(data, scenario=scenario, horizon=horizon)  # refuse a mismatched dataset before training
     config = TrainConfig(arch=arch, epochs=epochs, seed=seed)
     config.resolved()
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    ) as bar:
+    with _progress() as bar:
         task = bar.add_task("training", total=config.resolved()["epochs"], info="")
 
         def show(epoch: int, total: int, stats: dict) -> None:
@@ -478,55 +472,162 @@ def train_surrogate_cmd(
     console.print(summary)
 
 
-@app.command("evaluate-surrogate")
-def evaluate_surrogate_cmd(
-    model: Annotated[Path, typer.Argument(help="Checkpoint folder from train-surrogate.")],
+def _evaluate(model: Path, data: Path | None, out: Path | None, seed: int) -> None:
+    from mpcq import load_policy
+    from mpcq.evaluate import evaluate_policy
+
+    policy = load_policy(model)
+    if data is None and policy.horizon > 0:
+        default = default_dataset_path(policy.scenario.name, policy.horizon, "test")
+        if not default.exists():
+            raise MpcqInputError(
+                f"no dataset at {default}: make it with `mpcq generate --split test` or pass --data"
+            )
+        data = default
+    out = out or Path("benchmarks") / "results" / model.name
+    with console.status("evaluating (exact first-move costs, closed loop)"):
+        report = evaluate_policy(policy, data, out, seed=seed)
+    if report["decisions"]:
+        table = Table(title=f"{model} on {data}")
+        for col in ("rows", "exact-label", "optimal-aware", "mean regret", "max regret", "feasible"):
+            table.add_column(col)
+        for name, q in report["decisions"].items():
+            table.add_row(
+                f"{name} {q['rows']}",
+                f"{q['exact_label_accuracy']:.2%}",
+                f"{q['optimal_aware_accuracy']:.2%}",
+                f"{q['mean_regret']:.4%}",
+                f"{q['max_regret']:.2%}",
+                f"{q['feasible']:.0%}",
+            )
+        console.print(table)
+    if "closed_loop" in report:
+        console.print(closed_loop_table(report["closed_loop"], report["kind"]))
+    console.print(f"report: {out / 'report.md'}, figures: {out}/*.png")
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    model: Annotated[Path, typer.Argument(help="A policy folder from train-surrogate or train-dqn.")],
     data: Annotated[
-        Path | None, typer.Option(help="Labelled dataset (default the model's test split).")
+        Path | None,
+        typer.Option(help="Labelled dataset for a surrogate's decisions (default the model's test split)."),
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Report folder (default benchmarks/results/<model name>).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the closed-loop dropout draws.")] = 0,
 ) -> None:
-    """Accuracy, regret, confusion matrix and closed loop (with and without dropout) of a surrogate."""
-    from mpcq.evaluate import evaluate_policy
-    from mpcq.surrogate import load_surrogate
+    """Closed loop of any policy from the test points, with and without dropout (Figs. 2b, 3a, 3b).
 
-    policy = load_surrogate(model)
-    data = data or default_dataset_path(policy.scenario.name, policy.horizon, "test")
-    if not data.exists():
-        raise MpcqInputError(
-            f"no dataset at {data}: make it with `mpcq generate --split test` or pass --data"
-        )
-    out = out or Path("benchmarks") / "results" / model.name
-    with console.status("evaluating (exact first-move costs, closed loop)"):
-        report = evaluate_policy(policy, data, out, seed=seed)
-    table = Table(title=f"{model} on {data}")
-    for col in ("rows", "exact-label", "optimal-aware", "mean regret", "max regret", "feasible"):
+    A surrogate is also scored decision by decision (accuracy, regret, confusion) on a labelled
+    dataset and compared in closed loop with the exact MPC it learned; a DQN is compared with the
+    reward-matched exact MPC at N = 3 and the paper-weights one.
+    """
+    _evaluate(model, data, out, seed)
+
+
+@app.command("evaluate-surrogate", hidden=True)
+def evaluate_surrogate_cmd(
+    model: Annotated[Path, typer.Argument(help="Checkpoint folder from train-surrogate.")],
+    data: Annotated[Path | None, typer.Option(help="Labelled dataset.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the closed-loop dropout draws.")] = 0,
+) -> None:
+    """The former name of `mpcq evaluate`."""
+    _evaluate(model, data, out, seed)
+
+
+# ---------------------------------------------------------------------- DQN
+@app.command("train-dqn")
+def train_dqn_cmd(
+    scenario: ScenarioOpt = "paper",
+    episodes: Annotated[int, typer.Option(help="Training episodes (the paper's M).")] = DQN_DEFAULTS.episodes,
+    dropout: Annotated[
+        float, typer.Option(help="Per-channel dropout probability while training (0: none).")
+    ] = DQN_DEFAULTS.dropout,
+    loss: Annotated[str, typer.Option(help="cdqn (max of l_DQN and l_MSBE) or dqn.")] = DQN_DEFAULTS.loss,
+    gamma: Annotated[float, typer.Option(help="Discount factor.")] = DQN_DEFAULTS.gamma,
+    seed: Annotated[int, typer.Option(help="Seeds the environment, network, exploration, replay.")] = 0,
+    out: Annotated[
+        Path | None, typer.Option(help="Checkpoint folder (default surrogates/<scenario>-dqn).")
+    ] = None,
+) -> None:
+    """Train the paper's DQN (Algorithm 1) and compare its closed loop with the exact MPC."""
+    from mpcq.evaluate import closed_loop_report
+    from mpcq.plots import plot_learning_curves
+    from mpcq.rl.dqn import DQNConfig, train_dqn
+    from mpcq.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    config = DQNConfig(
+        scenario=scenario, episodes=episodes, dropout=dropout, loss=loss, gamma=gamma, seed=seed
+    )
+    config.check()
+    out = out or Path("surrogates") / f"{sc.name}-dqn"
+    with _progress() as bar:
+        task = bar.add_task("training", total=episodes, info="")
+
+        def show(episode: int, total: int, ret: float) -> None:
+            bar.update(task, completed=episode, info=f"episode {episode}/{total} return {ret:,.1f}")
+
+        policy, history = train_dqn(config, progress=show, scenario=sc)
+    yardstick = None
+    if sc.n == 2:
+        with console.status("closed loop against the exact MPC"):
+            loop, _ = closed_loop_report(policy)
+        policy.meta["metrics"]["closed_loop"] = loop
+        name, cost = next(iter(loop["dropout0"]["yardsticks"].items()))
+        yardstick = (name, cost)
+    policy.save(out)
+    plot_learning_curves(
+        {config.loss: np.array(history.returns)},
+        out / "learning_curve.png",
+        title=f"{config.loss} on {sc.name}, seed {seed}",
+        test_costs={config.loss: np.array(history.eval_costs)} if history.eval_costs else None,
+        test_episodes=np.array(history.eval_episodes),
+        yardstick=yardstick,
+    )
+    console.print(
+        f"trained {episodes} episodes in {history.seconds:.1f} s -> {out} (learning curve: "
+        f"{out / 'learning_curve.png'})"
+    )
+    if "closed_loop" in policy.meta["metrics"]:
+        console.print(closed_loop_table(policy.meta["metrics"]["closed_loop"], "DQN"))
+
+
+def closed_loop_table(loop: dict, who: str) -> Table:
+    """A rich table of :func:`mpcq.evaluate.closed_loop_report`'s result."""
+    keys = [k for k in loop if k.startswith("dropout") and k != "dropout_ratio"]
+    names = list(loop[keys[0]]["yardsticks"])
+    table = Table(title=f"closed loop Σ‖e‖², {loop['starts']} unit-circle starts × {loop['steps']} steps")
+    for col in ("dropped / step", who, *names, "ratio to first", "feasible"):
         table.add_column(col)
-    for name, q in report["decisions"].items():
+    for key in keys:
+        c = loop[key]
         table.add_row(
-            f"{name} {q['rows']}",
-            f"{q['exact_label_accuracy']:.2%}",
-            f"{q['optimal_aware_accuracy']:.2%}",
-            f"{q['mean_regret']:.4%}",
-            f"{q['max_regret']:.2%}",
-            f"{q['feasible']:.0%}",
+            str(c["dropout"]),
+            f"{c['policy_tracking_cost']:.4f}",
+            *(f"{c['yardsticks'][n]:.4f}" for n in names),
+            f"{c['ratio']:.3f}",
+            f"{c['feasible_fraction']:.0%}",
         )
-    console.print(table)
-    for key, label in (
-        ("closed_loop", "closed loop"),
-        ("closed_loop_dropout1", "closed loop, 1 channel dropped"),
-    ):
-        if key in report:
-            c = report[key]
-            console.print(
-                f"{label}: surrogate Σ‖e‖² {c['policy_tracking_cost']:.4f} vs exact MPC "
-                f"{c['mpc_tracking_cost']:.4f} (ratio {c['ratio']:.4f}), "
-                f"feasible {c['feasible_fraction']:.0%}"
-            )
-    console.print(f"report: {out / 'report.md'}, figures: {out}/*.png")
+    if "dropout_ratio" in loop:
+        table.caption = f"{who} cost with dropout / without: {loop['dropout_ratio']:.3f}"
+    return table
+
+
+def _progress():
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    )
 
 
 # ---------------------------------------------------------------------- bench

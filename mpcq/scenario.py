@@ -326,6 +326,28 @@ def paper_rotated() -> Scenario:
     )
 
 
+def paper_skewed() -> Scenario:
+    """The paper's Figs. 5/6 target ``H_o = [[-0.5,0],[-1,-2.5]]`` on channels ``B_o = O B``.
+
+    ``O = [[1,.5],[-.5,1]]``.
+
+    Not a similarity of ``paper`` (eigenvalues −0.5, −2.5 vs −1, −1): transfers to it need
+    ``--allow-nonsimilar``.
+    """
+    base = paper()
+    skew = np.array([[1.0, 0.5], [-0.5, 1.0]])
+    return Scenario.from_matrices(
+        name="paper-skewed",
+        A=base.A,
+        B=skew @ base.B,
+        h=base.h,
+        H=[[-0.5, 0.0], [-1.0, -2.5]],
+        P=base.P,
+        Q=base.Q,
+        R=base.R,
+    )
+
+
 def reward_matched(sc: Scenario) -> Scenario:
     """The same system with the DQN's objective: ``Q = P = I``, ``R = 0`` (reward ``−‖e‖²``)."""
     return Scenario.from_matrices(
@@ -359,11 +381,16 @@ def ternary16(seed: int = 0) -> Scenario:
     )
 
 
-BUILTIN_SCENARIOS = {"paper": paper, "paper-rotated": paper_rotated, "ternary16": ternary16}
+BUILTIN_SCENARIOS = {
+    "paper": paper,
+    "paper-rotated": paper_rotated,
+    "paper-skewed": paper_skewed,
+    "ternary16": ternary16,
+}
 
 
 def load_scenario(spec: str | Path | Scenario = "paper") -> Scenario:
-    """A built-in scenario by name (``paper``, ``paper-rotated``, ``ternary16``) or one read from a TOML file.
+    """A built-in scenario (``paper``, ``paper-rotated``, ``paper-skewed``, ``ternary16``) or a TOML file.
 
     Parameters
     ----------

@@ -126,7 +126,8 @@ def test_evaluate_report(trained):
     report = evaluate_policy(policy, test, root / "report", closed_loop_steps=30, starts=4)
     on = report["decisions"]["on_path"]
     assert on["optimal_aware_accuracy"] >= 0.97 and on["feasible"] == 1.0
-    assert 0.9 < report["closed_loop"]["ratio"] < 1.2
-    assert report["closed_loop_dropout1"]["feasible_fraction"] == 1.0
+    assert 0.9 < report["closed_loop"]["dropout0"]["ratio"] < 1.2
+    assert report["closed_loop"]["dropout1"]["feasible_fraction"] == 1.0
+    assert "exact MPC N=3" in report["closed_loop"]["dropout0"]["yardsticks"]
     for name in ("report.json", "report.md", "confusion.png", "closed_loop.png", "closed_loop_dropout.png"):
         assert (root / "report" / name).stat().st_size > 0

@@ -23,12 +23,16 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mpcq.errors import MpcqInputError
 from mpcq.scenario import Scenario, load_scenario
+
+if TYPE_CHECKING:
+    from mpcq.surrogate import SurrogatePolicy
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,7 @@ class DQNConfig:
     dropout: float = 0.0  #: per-channel dropout probability during training (0: none)
     seed: int = 0  #: seeds the environment, the network, exploration and replay sampling
     threads: int = 2  #: torch CPU threads
+    eval_every: int = 10  #: episodes between greedy test-cost evaluations (0: none); not part of training
 
     def check(self) -> None:
         if self.loss not in ("cdqn", "dqn"):
@@ -86,24 +91,71 @@ def state_scale(sc: Scenario) -> np.ndarray:
     return np.concatenate([np.full(sc.n, sc.h), np.ones(sc.n)])
 
 
+def load_weights(net, policy: SurrogatePolicy, scale: np.ndarray) -> None:
+    """Copy ``policy``'s layers into the torch MLP ``net`` (same shape, same input scaling)."""
+    import torch
+
+    linears = [mod for mod in net if isinstance(mod, torch.nn.Linear)]
+    shapes = [lin.weight.shape for lin in linears]
+    if [W.shape for W, _ in policy.layers] != [tuple(s) for s in shapes]:
+        raise MpcqInputError(
+            f"the initial network has layers {[W.shape for W, _ in policy.layers]}, "
+            f"this configuration needs {[tuple(s) for s in shapes]}"
+        )
+    if not np.allclose(policy.scale, scale) or np.any(policy.mean != 0):
+        raise MpcqInputError(
+            "the initial network scales its input differently; it is not a DQN of this scenario"
+        )
+    with torch.no_grad():
+        for lin, (W, b) in zip(linears, policy.layers, strict=True):
+            lin.weight.copy_(torch.as_tensor(W, dtype=torch.float32))
+            lin.bias.copy_(torch.as_tensor(b, dtype=torch.float32))
+
+
 @dataclass
 class DQNHistory:
-    """Per-episode return and length, and the wall time."""
+    """Per-episode return and length, the greedy test cost every ``eval_every`` episodes, wall time."""
 
-    returns: list
-    lengths: list
-    seconds: float
+    returns: list = field(default_factory=list)
+    lengths: list = field(default_factory=list)
+    eval_episodes: list = field(default_factory=list)
+    eval_costs: list = field(default_factory=list)
+    seconds: float = 0.0
 
 
-def train_dqn(config: DQNConfig = DQNConfig(), progress: Callable[[int, int, float], None] | None = None):
-    """Algorithm 1. Returns ``(policy, history)``; the policy follows the surrogate interface."""
+def train_dqn(
+    config: DQNConfig = DQNConfig(),
+    progress: Callable[[int, int, float], None] | None = None,
+    *,
+    scenario: Scenario | None = None,
+    init: SurrogatePolicy | None = None,
+) -> tuple[SurrogatePolicy, DQNHistory]:
+    """Algorithm 1. Returns ``(policy, history)``; the policy follows the surrogate interface.
+
+    Parameters
+    ----------
+    config : DQNConfig
+    progress : callable, optional
+        Called after each episode with ``(episode, episodes, return)``.
+    scenario : Scenario, optional
+        Train on this scenario instead of ``config.scenario`` (e.g. a transfer target).
+    init : SurrogatePolicy, optional
+        A DQN policy whose Q network initialises the online and target networks (transfer as
+        initialisation, Theorem 1); it must have ``config.hidden`` hidden units and the same
+        state scaling.
+
+    Examples
+    --------
+    >>> policy, history = train_dqn(DQNConfig(episodes=300, seed=0))  # doctest: +SKIP
+    >>> policy.act([0.5, 0.5], [0.52, 0.49])  # doctest: +SKIP
+    """
     import torch
 
     from mpcq.rl.env import EmulationEnv
-    from mpcq.surrogate import SurrogatePolicy, build_network
+    from mpcq.surrogate import build_network
 
     config.check()
-    sc = load_scenario(config.scenario)
+    sc = scenario if scenario is not None else load_scenario(config.scenario)
     rng = np.random.default_rng(config.seed)
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
@@ -118,6 +170,8 @@ def train_dqn(config: DQNConfig = DQNConfig(), progress: Callable[[int, int, flo
     K, dim = int(env.action_space.n), 2 * sc.n
     scale = state_scale(sc)
     q_net = build_network(dim, [config.hidden], K)
+    if init is not None:
+        load_weights(q_net, init, scale)
     target = build_network(dim, [config.hidden], K)
     target.load_state_dict(q_net.state_dict())
     opt = torch.optim.Adam(q_net.parameters(), lr=config.lr)
@@ -131,7 +185,7 @@ def train_dqn(config: DQNConfig = DQNConfig(), progress: Callable[[int, int, flo
     size = ptr = updates = 0
     total_steps = config.episodes * config.steps
     decay = max(1, int(config.eps_fraction * total_steps))
-    history = DQNHistory(returns=[], lengths=[], seconds=0.0)
+    history = DQNHistory()
     start = time.perf_counter()
     step = 0
     for episode in range(config.episodes):
@@ -184,12 +238,37 @@ def train_dqn(config: DQNConfig = DQNConfig(), progress: Callable[[int, int, flo
                 break
         history.returns.append(ret)
         history.lengths.append(length)
+        if config.eval_every and ((episode + 1) % config.eval_every == 0 or episode + 1 == config.episodes):
+            history.eval_episodes.append(episode + 1)
+            history.eval_costs.append(greedy_tracking_cost(q_policy(q_net, sc, config.hidden)))
         if progress is not None:
             progress(episode + 1, config.episodes, ret)
     history.seconds = time.perf_counter() - start
-    from mpcq.surrogate import checkpoint_header, network_layers
+    meta = {
+        "training": {
+            **asdict(config),
+            "scenario": sc.name,
+            "seconds": history.seconds,
+            "updates": updates,
+            "torch_version": torch.__version__,
+        },
+        "metrics": {
+            "returns": history.returns,
+            "lengths": history.lengths,
+            "eval_episodes": history.eval_episodes,
+            "eval_costs": history.eval_costs,
+        },
+        "initialised_from": None if init is None else init.meta.get("path", "a given network"),
+    }
+    return q_policy(q_net, sc, config.hidden, meta), history
 
-    layers = network_layers(q_net)
+
+def q_policy(q_net, sc: Scenario, hidden: int, extra: dict | None = None) -> SurrogatePolicy:
+    """The Q network ``q_net`` (inputs ``state_scale``-scaled) as a policy with DQN metadata."""
+    from mpcq.surrogate import SurrogatePolicy, checkpoint_header, network_layers
+
+    dim, K = 2 * sc.n, len(sc.alphabet())
+    scale = state_scale(sc)
     meta = {
         **checkpoint_header("mpcq-dqn", sc),
         "horizon": 0,
@@ -198,17 +277,18 @@ def train_dqn(config: DQNConfig = DQNConfig(), progress: Callable[[int, int, flo
         "architecture": {
             "type": "mlp",
             "activation": "relu",
-            "hidden": [config.hidden],
+            "hidden": [hidden],
             "inputs": dim,
             "outputs": K,
             "name": "paper-q",
         },
-        "training": {
-            **asdict(config),
-            "seconds": history.seconds,
-            "updates": updates,
-            "torch_version": torch.__version__,
-        },
-        "metrics": {"final_returns": history.returns[-10:]},
+        **(extra or {}),
     }
-    return SurrogatePolicy(sc, layers, np.zeros(dim), scale, ["e", "x_ref"], meta), history
+    return SurrogatePolicy(sc, network_layers(q_net), np.zeros(dim), scale, ["e", "x_ref"], meta)
+
+
+def greedy_tracking_cost(policy: SurrogatePolicy, starts: int = 12, steps: int = 70) -> float:
+    """Σ‖e‖² of the greedy policy from the unit-circle test points (no dropout): the test metric."""
+    from mpcq.evaluate import total_cost, tracking_runs
+
+    return total_cost(tracking_runs(policy, policy.scenario, starts=starts, steps=steps, dropout=0, seed=0))
