@@ -630,6 +630,169 @@ def _progress():
     )
 
 
+# ---------------------------------------------------------------------- transfer
+transfer_app = typer.Typer(
+    help="Transfer a learned policy to a related system (Section IV).", no_args_is_help=True
+)
+app.add_typer(transfer_app, name="transfer")
+
+OOpt = Annotated[str, typer.Option("--O", help="The change of coordinates z = O x, rows split by ';'.")]
+AllowOpt = Annotated[
+    bool, typer.Option("--allow-nonsimilar", help="Transfer (with a warning) even if H_o is not O H O⁻¹.")
+]
+
+
+def parse_matrix(text: str, name: str) -> np.ndarray:
+    """Parse ``"0,1;-1,0"`` into a matrix."""
+    rows = [parse_vector(row, name) for row in text.split(";") if row.strip()]
+    if not rows or len({len(r) for r in rows}) != 1:
+        raise MpcqInputError(f"{name} must be rows of equal length split by ';', e.g. 0,1;-1,0; got '{text}'")
+    return np.array(rows)
+
+
+def ensure_test_split(scenario, horizon: int, path: Path) -> Path:
+    """``path`` if it exists, else the paper's test split (840 rows) generated there for ``scenario``."""
+    from mpcq import dataset as ds
+
+    if path.exists():
+        return path
+    spec = scenario.name
+    from mpcq.scenario import BUILTIN_SCENARIOS
+
+    if spec not in BUILTIN_SCENARIOS:
+        spec_path = path.with_suffix(".scenario.toml")
+        spec_path.parent.mkdir(parents=True, exist_ok=True)
+        spec_path.write_text(scenario.to_toml())
+        spec = str(spec_path)
+    with console.status(f"generating the test split of {scenario.name} (exact MPC, N={horizon}) -> {path}"):
+        ds.generate(
+            ds.GenerationConfig(scenario=spec, horizon=horizon, split="test"), path, command=ds.command_line()
+        )
+    return path
+
+
+def _warnings_to_console():
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        console.print(f"[yellow]warning:[/yellow] {message}")
+
+    warnings.showwarning = show
+
+
+@transfer_app.command("map")
+def transfer_map_cmd(
+    model: Annotated[Path, typer.Argument(help="A policy folder (surrogate or DQN).")],
+    transform: OOpt = "0,1;-1,0",
+    target: Annotated[
+        str, typer.Option(help="Target scenario: a built-in name or a TOML file.")
+    ] = "paper-rotated",
+    mapper: Annotated[str, typer.Option(help="Nearest direction: kdtree or hebb-oja.")] = "kdtree",
+    allow_nonsimilar: AllowOpt = False,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Report folder (default benchmarks/results/transfer-<model>-<target>)."),
+    ] = None,
+) -> None:
+    """Zero-shot transfer (Lemma 1): the policy on the target through O, against the source (Fig. 4, 5)."""
+    from mpcq import load_policy
+    from mpcq.scenario import load_scenario
+    from mpcq.transfer import write_zero_shot, zero_shot_report
+
+    _warnings_to_console()
+    policy = load_policy(model)
+    tgt = load_scenario(target)
+    O_mat = parse_matrix(transform, "--O")
+    out = out or Path("benchmarks") / "results" / f"transfer-{model.name}-{tgt.name}"
+    data = {}
+    if policy.horizon > 0:
+        from mpcq.transfer import check_transfer
+
+        check_transfer(policy.scenario, O_mat, tgt, allow_nonsimilar=allow_nonsimilar)  # refuse before work
+        data = dict(
+            source_data=ensure_test_split(
+                policy.scenario,
+                policy.horizon,
+                default_dataset_path(policy.scenario.name, policy.horizon, "test"),
+            ),
+            target_data=ensure_test_split(
+                tgt, policy.horizon, default_dataset_path(tgt.name, policy.horizon, "test")
+            ),
+        )
+    with console.status("closed loops on the source and the target"):
+        report, extras = zero_shot_report(
+            policy, O_mat, tgt, mapper=mapper, allow_nonsimilar=allow_nonsimilar, **data
+        )
+    files = write_zero_shot(report, extras, out)
+    console.print("\n".join(_zero_shot_summary(report)))
+    console.print("written: " + ", ".join(str(f) for f in files))
+
+
+def _zero_shot_summary(report: dict) -> list[str]:
+    c = report["check"]
+    lines = [
+        f"similar: {c['similar']} (eigenvalues H {', '.join(c['source_eigenvalues'])}; H_o "
+        f"{', '.join(c['target_eigenvalues'])}); channels {c['channels']}; alphabet invariant "
+        f"{c['alphabet_invariant']}; exact snap {c['exact_snap']}"
+    ]
+    if "decisions" in report:
+        d = report["decisions"]
+        lines.append(
+            f"optimal-aware accuracy: source {d['source']['optimal_aware_accuracy']:.2%}, target "
+            f"{d['target']['optimal_aware_accuracy']:.2%}"
+        )
+    loop = report["closed_loop"]
+    lines.append(
+        f"closed loop Σ‖e‖²: source {loop['source']['dropout0']['policy_tracking_cost']:.4f}, target "
+        f"{loop['target']['dropout0']['policy_tracking_cost']:.4f} (ratio {loop['cost_ratio']:.4f}); "
+        f"target yardsticks: "
+        + ", ".join(f"{k} {v:.4f}" for k, v in loop["target"]["dropout0"]["yardsticks"].items())
+    )
+    return lines
+
+
+@transfer_app.command("finetune")
+def transfer_finetune_cmd(
+    model: Annotated[Path, typer.Argument(help="A DQN folder from train-dqn.")],
+    transform: OOpt = "1,0.5;-0.5,1",
+    target: Annotated[
+        str, typer.Option(help="Target scenario: a built-in name or a TOML file.")
+    ] = "paper-skewed",
+    episodes: Annotated[int, typer.Option(help="Fine-tuning episodes per run.")] = 20,
+    seeds: Annotated[int, typer.Option(help="Seeds per arm (0..seeds-1).")] = 5,
+    allow_nonsimilar: AllowOpt = False,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Report folder (default benchmarks/results/finetune-<model>-<target>)."),
+    ] = None,
+) -> None:
+    """Transfer as initialisation (Theorem 1): fine-tune from transferred vs random weights (Fig. 6)."""
+    from mpcq import load_policy
+    from mpcq.scenario import load_scenario
+    from mpcq.transfer import finetune_comparison, finetune_lines, write_finetune
+
+    _warnings_to_console()
+    if episodes < 1 or seeds < 1:
+        raise MpcqInputError("--episodes and --seeds must be >= 1")
+    policy = load_policy(model)
+    tgt = load_scenario(target)
+    out = out or Path("benchmarks") / "results" / f"finetune-{model.name}-{tgt.name}"
+    with _progress() as bar:
+        task = bar.add_task("fine-tuning", total=2 * seeds, info="")
+        report, extras = finetune_comparison(
+            policy,
+            parse_matrix(transform, "--O"),
+            tgt,
+            episodes=episodes,
+            seeds=seeds,
+            allow_nonsimilar=allow_nonsimilar,
+            progress=lambda done, total: bar.update(task, completed=done, info=f"run {done}/{total}"),
+        )
+    files = write_finetune(report, extras, out)
+    console.print("\n".join(finetune_lines(report)[4:]))
+    console.print("written: " + ", ".join(str(f) for f in files))
+
+
 # ---------------------------------------------------------------------- bench
 def _parse_horizons(text: str) -> list[int]:
     try:
@@ -808,6 +971,32 @@ def quickstart(
         f"done in {time.perf_counter() - start:.0f} s. Datasets: datasets/, model: {path}, evaluation: "
         f"{out / 'evaluation'}/report.md, benchmark: " + ", ".join(str(f) for f in files)
     )
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option(help="Folder for the figures, report.md, data and models.")] = Path(
+        "figures"
+    ),
+    quick: Annotated[
+        bool, typer.Option(help="Tiny sizes to check the pipeline (numbers mean nothing).")
+    ] = False,
+) -> None:
+    """Regenerate every figure of the paper from scratch and a report beside the paper's numbers."""
+    from mpcq.reproduce import STEPS
+    from mpcq.reproduce import reproduce as run_all
+
+    with _progress() as bar:
+        task = bar.add_task("reproducing", total=STEPS, info="")
+        state = {"done": 0}
+
+        def step(text: str) -> None:
+            bar.update(task, completed=state["done"], info=text)
+            state["done"] += 1
+
+        numbers = run_all(out, step, quick=quick)
+    console.print((out / "report.md").read_text().split("\n\n**")[0])
+    console.print(f"done in {numbers['seconds'] / 60:.1f} min: {out / 'report.md'}, figures {out}/fig*.png")
 
 
 def main() -> None:

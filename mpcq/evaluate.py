@@ -272,9 +272,26 @@ def evaluate_policy(
     return report
 
 
-def _decisions(policy: Any, data: str | Path, out: Path) -> dict:
+def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> tuple:
+    """The labelled rows of a dataset checked against ``sc`` and ``horizon``.
+
+    Returns ``(x_qs, x_ref, labels, masks or None, perturbed, metadata)``.
+    """
     from mpcq.dataset import load_dataset, vectors
 
+    table, meta = load_dataset(data, scenario=sc, horizon=horizon)
+    labels = table.column("label").to_numpy()
+    keep = labels >= 0
+    masks = vectors(table, "mask")[keep] if "mask" in table.column_names else None
+    perturbed = (
+        table.column("perturbed").to_numpy()[keep]
+        if "perturbed" in table.column_names
+        else np.zeros(int(keep.sum()), bool)
+    )
+    return vectors(table, "x_qs")[keep], vectors(table, "x_ref")[keep], labels[keep], masks, perturbed, meta
+
+
+def _decisions(policy: Any, data: str | Path, out: Path) -> dict:
     sc = policy.scenario
     if policy.horizon < 1:
         from mpcq.errors import MpcqInputError
@@ -283,16 +300,7 @@ def _decisions(policy: Any, data: str | Path, out: Path) -> dict:
             "this policy learned no MPC law (a DQN), so there are no optimal labels to score it on: "
             "drop --data to evaluate its closed loop"
         )
-    table, meta = load_dataset(data, scenario=sc, horizon=policy.horizon)
-    labels = table.column("label").to_numpy()
-    keep = labels >= 0
-    x_qs, x_ref = vectors(table, "x_qs")[keep], vectors(table, "x_ref")[keep]
-    masks = vectors(table, "mask")[keep] if "mask" in table.column_names else None
-    perturbed = (
-        table.column("perturbed").to_numpy()[keep]
-        if "perturbed" in table.column_names
-        else np.zeros(int(keep.sum()), bool)
-    )
+    x_qs, x_ref, labels, masks, perturbed, meta = labelled_states(data, sc, policy.horizon)
     decisions = {}
     for name, rows in (("on_path", ~perturbed), ("off_path", perturbed)):
         if rows.any():
@@ -302,7 +310,7 @@ def _decisions(policy: Any, data: str | Path, out: Path) -> dict:
                 policy.horizon,
                 x_qs[rows],
                 x_ref[rows],
-                labels[keep][rows],
+                labels[rows],
                 None if masks is None else masks[rows],
             )
     first = next(iter(decisions.values()))

@@ -137,3 +137,94 @@ def test_existing_output_survives_a_failed_run(tmp_path):
         run("simulate", "--points", "1", "--steps", "5", "--dropout", "9", "--out", str(out)).returncode == 2
     )
     assert (out / "trajectories.parquet").read_bytes() == before
+
+
+@pytest.fixture(scope="module")
+def dqn_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dqn")
+    proc = run("train-dqn", "--episodes", "4", "--seed", "1", "--out", str(root / "dqn"))
+    assert proc.returncode == 0, proc.stderr
+    return root / "dqn"
+
+
+def test_train_dqn_and_evaluate_any_policy(dqn_folder, tmp_path):
+    for name in ("model.json", "weights.pt", "learning_curve.png"):
+        assert (dqn_folder / name).exists()
+    meta = json.loads((dqn_folder / "model.json").read_text())
+    assert meta["kind"] == "mpcq-dqn" and len(meta["metrics"]["returns"]) == 4
+    assert meta["metrics"]["eval_episodes"] == [0, 4]
+    proc = run("evaluate", str(dqn_folder), "--out", str(tmp_path / "eval"))
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((tmp_path / "eval" / "report.json").read_text())
+    loop = report["closed_loop"]
+    assert list(loop["dropout0"]["yardsticks"]) == ["reward-matched MPC N=3", "paper-weights MPC N=3"]
+    assert loop["dropout1"]["feasible_fraction"] == 1.0 and "dropout_ratio" in loop
+    for name in ("report.md", "closed_loop.png", "closed_loop_dropout.png"):
+        assert (tmp_path / "eval" / name).exists()
+    assert_clean_failure(
+        run("evaluate", str(dqn_folder), "--data", str(tmp_path / "x.parquet")), "no MPC law"
+    )
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["train-dqn", "--loss", "huber"], "loss must be cdqn or dqn"),
+        (["train-dqn", "--dropout", "1.5"], "dropout must be a probability"),
+        (["transfer", "map", "DQN", "--O", "1,2"], "O must be 2x2"),
+        (["transfer", "map", "DQN", "--O", "1,0;0"], "rows of equal length"),
+        (["transfer", "map", "DQN", "--target", "paper-skewed", "--O", "1,0.5;-0.5,1"], "eigenvalues of H_o"),
+        (["transfer", "map", "DQN", "--O", "1,2;2,4"], "singular"),
+        (["transfer", "finetune", "DQN", "--seeds", "0"], "must be >= 1"),
+    ],
+)
+def test_bad_dqn_and_transfer_arguments_exit_2(dqn_folder, args, words):
+    assert_clean_failure(run(*[str(dqn_folder) if a == "DQN" else a for a in args]), words)
+
+
+def test_transfer_map_and_finetune(dqn_folder, tmp_path):
+    proc = run("transfer", "map", str(dqn_folder), "--out", str(tmp_path / "map"))
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((tmp_path / "map" / "zero_shot.json").read_text())
+    assert report["check"]["similar"] and report["check"]["exact_snap"]
+    assert report["closed_loop"]["cost_ratio"] == pytest.approx(1.0, rel=1e-9)  # Lemma 1, invariant O
+    for name in ("transfer_closed_loop.png", "alphabets.png", "zero_shot.md"):
+        assert (tmp_path / "map" / name).exists()
+    proc = run(
+        "transfer", "finetune", str(dqn_folder), "--episodes", "2", "--seeds", "1", "--allow-nonsimilar",
+        "--out", str(tmp_path / "ft"),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "not O H O⁻¹" in proc.stdout  # the warning is shown, not hidden
+    ft = json.loads((tmp_path / "ft" / "finetune.json").read_text())
+    assert set(ft["summary"]) == {"transferred", "random"} and ft["eval_episodes"] == [0, 2]
+    for name in ("finetune_random.png", "finetune_transferred.png", "finetune_curves.png", "finetune.md"):
+        assert (tmp_path / "ft" / name).exists()
+
+
+def test_reproduce_quick_writes_every_figure_and_the_report(tmp_path):
+    proc = run("reproduce", "--quick", "--out", str(tmp_path / "fig"))
+    assert proc.returncode == 0, proc.stderr
+    numbers = json.loads((tmp_path / "fig" / "numbers.json").read_text())
+    expected = {
+        "1a",
+        "1b",
+        "partition",
+        "2a",
+        "2b",
+        "3a",
+        "3b",
+        "4a",
+        "4b",
+        "5a",
+        "5b",
+        "6a",
+        "6b",
+        "6curves",
+        "Q",
+    }
+    assert set(numbers["figures"]) == expected
+    for name in numbers["figures"].values():
+        assert (tmp_path / "fig" / name).stat().st_size > 10_000
+    text = (tmp_path / "fig" / "report.md").read_text()
+    assert "90.7 %" in text and "94.1 %" in text and "mean nothing" in text

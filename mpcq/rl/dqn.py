@@ -57,7 +57,9 @@ class DQNConfig:
     dropout: float = 0.0  #: per-channel dropout probability during training (0: none)
     seed: int = 0  #: seeds the environment, the network, exploration and replay sampling
     threads: int = 2  #: torch CPU threads
-    eval_every: int = 10  #: episodes between greedy test-cost evaluations (0: none); not part of training
+    eval_every: int = (
+        10  #: episodes between greedy test-cost evaluations, from 0 (0: none); no training effect
+    )
 
     def check(self) -> None:
         if self.loss not in ("cdqn", "dqn"):
@@ -186,6 +188,9 @@ def train_dqn(
     total_steps = config.episodes * config.steps
     decay = max(1, int(config.eps_fraction * total_steps))
     history = DQNHistory()
+    if config.eval_every:  # the greedy cost of the initial network (random or transferred)
+        history.eval_episodes.append(0)
+        history.eval_costs.append(greedy_tracking_cost(q_policy(q_net, sc, config.hidden)))
     start = time.perf_counter()
     step = 0
     for episode in range(config.episodes):
