@@ -123,6 +123,21 @@ def _arrows(ax, directions: np.ndarray, color: str, label: str, width: float = 0
     )  # fmt: skip
 
 
+def _direction_plane(fig, ax, lim: float, title: str, path: str | Path, *, grid: bool) -> Path:
+    """Finish and save a square plot of the direction plane ``(d_1, d_2)``."""
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    if grid:
+        ax.grid(alpha=0.3)
+    ax.set_xlabel("$d_1$")
+    ax.set_ylabel("$d_2$")
+    ax.legend(loc="upper right", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return save_figure(fig, path)
+
+
 def plot_directions(
     directions: np.ndarray, path: str | Path, *, mapped: np.ndarray | None = None, title: str = ""
 ) -> Path:
@@ -137,16 +152,7 @@ def plot_directions(
         extent = max(extent, np.abs(mapped).max())
     ax.plot(0, 0, "ko", ms=3)
     lim = 1.15 * extent
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    ax.set_xlabel("$d_1$")
-    ax.set_ylabel("$d_2$")
-    ax.legend(loc="upper right", fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=10)
-    return save_figure(fig, path)
+    return _direction_plane(fig, ax, lim, title, path, grid=True)
 
 
 def plot_partition(directions: np.ndarray, path: str | Path, title: str = "") -> Path:
@@ -164,15 +170,7 @@ def plot_partition(directions: np.ndarray, path: str | Path, title: str = "") ->
     voronoi_plot_2d(Voronoi(moving), ax=ax, show_points=False, show_vertices=False, line_colors="tab:red")
     _arrows(ax, dirs, "k", "non-zero directions")
     lim = 1.4 * np.abs(moving).max()
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
-    ax.set_aspect("equal")
-    ax.set_xlabel("$d_1$")
-    ax.set_ylabel("$d_2$")
-    ax.legend(loc="upper right", fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=10)
-    return save_figure(fig, path)
+    return _direction_plane(fig, ax, lim, title, path, grid=False)
 
 
 def two_step_example(

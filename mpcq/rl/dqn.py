@@ -57,9 +57,7 @@ class DQNConfig:
     dropout: float = 0.0  #: per-channel dropout probability during training (0: none)
     seed: int = 0  #: seeds the environment, the network, exploration and replay sampling
     threads: int = 2  #: torch CPU threads
-    eval_every: int = (
-        10  #: episodes between greedy test-cost evaluations, from 0 (0: none); no training effect
-    )
+    eval_every: int = 10  #: episodes between greedy test-cost evaluations, from 0 (0: none)
 
     def check(self) -> None:
         if self.loss not in ("cdqn", "dqn"):
