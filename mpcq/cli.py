@@ -656,18 +656,22 @@ def ensure_test_split(scenario, horizon: int, path: Path) -> Path:
 
     if path.exists():
         return path
-    spec = scenario.name
-    from mpcq.scenario import BUILTIN_SCENARIOS
+    from mpcq.io import atomic_path
+    from mpcq.scenario import BUILTIN_SCENARIOS, load_scenario
 
-    if spec not in BUILTIN_SCENARIOS:
+    spec = scenario.name
+    if spec not in BUILTIN_SCENARIOS or ds.scenario_fingerprint(
+        load_scenario(spec)
+    ) != ds.scenario_fingerprint(scenario):
         spec_path = path.with_suffix(".scenario.toml")
-        spec_path.parent.mkdir(parents=True, exist_ok=True)
-        spec_path.write_text(scenario.to_toml())
+        with atomic_path(spec_path) as tmp:
+            tmp.write_text(scenario.to_toml())
         spec = str(spec_path)
+    config = ds.GenerationConfig(
+        scenario=spec, horizon=horizon, split="test", n=ds.TEST_N, steps=ds.TEST_STEPS
+    )
     with console.status(f"generating the test split of {scenario.name} (exact MPC, N={horizon}) -> {path}"):
-        ds.generate(
-            ds.GenerationConfig(scenario=spec, horizon=horizon, split="test"), path, command=ds.command_line()
-        )
+        ds.generate(config, path, command=ds.command_line())
     return path
 
 
