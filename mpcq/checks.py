@@ -57,6 +57,12 @@ def as_states(value: Any, n: int, name: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def mask_groups(masks: np.ndarray):
+    """Yield ``(mask, rows)`` for each distinct row of ``masks`` (B, m), so per-mask work runs once."""
+    for mask in np.unique(masks, axis=0):
+        yield mask, np.all(masks == mask, axis=1)
+
+
 def batch_masks(available: Any, batch: int, m: int) -> np.ndarray | None:
     """One channel mask per instance, (B, m) bool, or ``None`` when all channels are available."""
     if available is None:

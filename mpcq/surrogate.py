@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mpcq.alphabet import normalise_mask
-from mpcq.checks import as_state, as_states, batch_masks
+from mpcq.checks import as_state, as_states, batch_masks, mask_groups
 from mpcq.errors import MpcqInputError
 from mpcq.io import atomic_path
 from mpcq.scenario import Scenario, load_scenario
@@ -248,8 +248,7 @@ class SurrogatePolicy:
         scores = self.logits(X, Xr)
         masks = batch_masks(available, len(X), m)
         if masks is not None:
-            for mask in np.unique(masks, axis=0):
-                rows = np.all(masks == mask, axis=1)
+            for mask, rows in mask_groups(masks):
                 scores[np.ix_(rows, self._unavailable(mask))] = -np.inf
         return np.argmax(scores, axis=1)
 

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from mpcq.alphabet import normalise_mask
-from mpcq.checks import as_state, as_states, batch_masks
+from mpcq.checks import as_state, as_states, batch_masks, mask_groups
 from mpcq.errors import MpcqInputError
 from mpcq.scenario import Scenario
 
@@ -308,8 +308,7 @@ class MappedPolicy:
         if masks is None:
             return self.nearest(moved)
         out = np.empty(len(Z), dtype=np.int64)
-        for mask in np.unique(masks, axis=0):
-            rows = np.all(masks == mask, axis=1)
+        for mask, rows in mask_groups(masks):
             out[rows] = self.nearest(moved[rows], mask)
         return out
 
