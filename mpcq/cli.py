@@ -667,9 +667,7 @@ def ensure_test_split(scenario, horizon: int, path: Path) -> Path:
         with atomic_path(spec_path) as tmp:
             tmp.write_text(scenario.to_toml())
         spec = str(spec_path)
-    config = ds.GenerationConfig(
-        scenario=spec, horizon=horizon, split="test", n=ds.TEST_N, steps=ds.TEST_STEPS
-    )
+    config = ds.test_split_config(spec, horizon)
     with console.status(f"generating the test split of {scenario.name} (exact MPC, N={horizon}) -> {path}"):
         ds.generate(config, path, command=ds.command_line())
     return path
@@ -817,20 +815,14 @@ def _train_for(scenario: str, horizon: int, seed: int) -> Path:
     from mpcq.surrogate import TrainConfig, train_surrogate
 
     name = load_scenario(scenario).name
-    for split, n, steps, perturb in (
-        ("train", 10_000, 50, ds.DEFAULT_TRAIN_PERTURB),
-        ("test", ds.TEST_N, ds.TEST_STEPS, 0.0),
-    ):
-        path = default_dataset_path(name, horizon, split)
+    train = ds.GenerationConfig(
+        n=10_000, scenario=scenario, horizon=horizon, steps=50, perturb=ds.DEFAULT_TRAIN_PERTURB, seed=0
+    )
+    for config in (train, ds.test_split_config(scenario, horizon, seed=0)):
+        path = default_dataset_path(name, horizon, config.split)
         if not path.exists():
             console.print(f"generating {path}")
-            ds.generate(
-                ds.GenerationConfig(
-                    n=n, scenario=scenario, horizon=horizon, split=split, steps=steps, perturb=perturb, seed=0
-                ),
-                path,
-                command=ds.command_line(),
-            )
+            ds.generate(config, path, command=ds.command_line())
     out = Path("surrogates") / f"{name}-N{horizon}-default"
     console.print(f"training {out}")
     policy, _ = train_surrogate(default_dataset_path(name, horizon, "train"), TrainConfig(seed=seed))

@@ -152,6 +152,13 @@ class GenerationConfig:
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def test_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) -> GenerationConfig:
+    """The paper's test protocol: :data:`TEST_N` rows from unit-circle starts, :data:`TEST_STEPS` each."""
+    return GenerationConfig(
+        scenario=scenario, horizon=horizon, split="test", n=TEST_N, steps=TEST_STEPS, **fields
+    )
+
+
 def scenario_fingerprint(sc: Scenario) -> str:
     """Hash of a scenario's matrices and sample time (names do not matter)."""
     data = {k: v for k, v in sc.to_dict().items() if k != "name"}

@@ -11,6 +11,7 @@ user's ``datasets/`` and ``surrogates/`` are never touched.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 import warnings
 from collections.abc import Callable
@@ -59,7 +60,6 @@ def reproduce(
     from mpcq.scenario import load_scenario
     from mpcq.surrogate import TrainConfig, train_surrogate
     from mpcq.transfer import (
-        absorb,
         finetune_comparison,
         write_finetune,
         write_zero_shot,
@@ -76,6 +76,11 @@ def reproduce(
 
     def figure(key: str, path: Path) -> None:
         figures[key] = path.name
+
+    def publish(key: str, source: Path, name: str) -> None:
+        """A figure a report wrote into its own folder, also under the paper's name in ``out``."""
+        shutil.copyfile(source, out / name)
+        figure(key, out / name)
 
     progress("Fig. 1: directions, two-step pairs, nearest-direction partition")
     figure(
@@ -94,15 +99,9 @@ def reproduce(
     ds.generate(
         ds.GenerationConfig(n=size["rows"], perturb=ds.DEFAULT_TRAIN_PERTURB), train, command="mpcq reproduce"
     )
-    ds.generate(
-        ds.GenerationConfig(split="test", n=ds.TEST_N, steps=ds.TEST_STEPS), test, command="mpcq reproduce"
-    )
+    ds.generate(ds.test_split_config("paper", 3), test, command="mpcq reproduce")
     rotated_test = data / "paper-rotated-N3-test.parquet"
-    ds.generate(
-        ds.GenerationConfig(scenario="paper-rotated", split="test", n=ds.TEST_N, steps=ds.TEST_STEPS),
-        rotated_test,
-        command="mpcq reproduce",
-    )
+    ds.generate(ds.test_split_config("paper-rotated", 3), rotated_test, command="mpcq reproduce")
     numbers["train_rows"], numbers["test_rows"] = (
         len(labelled_states(train, sc, 3)[2]),
         len(labelled_states(test, sc, 3)[2]),
@@ -166,10 +165,7 @@ def reproduce(
         report, extras = zero_shot_report(policy, ROTATE, "paper-rotated", **extra)
         folder = out / f"transfer-{name}-rotated"
         write_zero_shot(report, extras, folder)
-        (out / f"fig{key}_transfer_{name}.png").write_bytes(
-            (folder / "transfer_closed_loop.png").read_bytes()
-        )
-        figure(key, out / f"fig{key}_transfer_{name}.png")
+        publish(key, folder / "transfer_closed_loop.png", f"fig{key}_transfer_{name}.png")
         numbers[f"transfer_{name}"] = {
             "cost_ratio": report["closed_loop"]["cost_ratio"],
             "check": report["check"],
@@ -189,13 +185,8 @@ def reproduce(
         report, extras = zero_shot_report(dqn, SKEW, "paper-skewed", allow_nonsimilar=True)
     folder = out / "transfer-dqn-skewed"
     write_zero_shot(report, extras, folder)
-    for src, dst in (
-        ("alphabets.png", "fig5a_directions.png"),
-        ("transfer_closed_loop.png", "fig5b_transfer.png"),
-    ):
-        (out / dst).write_bytes((folder / src).read_bytes())
-    figure("5a", out / "fig5a_directions.png")
-    figure("5b", out / "fig5b_transfer.png")
+    publish("5a", folder / "alphabets.png", "fig5a_directions.png")
+    publish("5b", folder / "transfer_closed_loop.png", "fig5b_transfer.png")
     numbers["transfer_skewed"] = {
         "warning": str(caught[0].message) if caught else None,
         "cost": report["closed_loop"]["target"]["dropout0"]["policy_tracking_cost"],
@@ -213,18 +204,12 @@ def reproduce(
             seeds=size["seeds"],
             allow_nonsimilar=True,
         )
-        absorbed = absorb(dqn, SKEW, "paper-skewed", allow_nonsimilar=True)
     folder = out / "finetune-dqn-skewed"
     write_finetune(report, extras, folder)
-    for src, dst in (
-        ("finetune_random.png", "fig6a_finetune_random.png"),
-        ("finetune_transferred.png", "fig6b_finetune_transferred.png"),
-        ("finetune_curves.png", "fig6_curves.png"),
-    ):
-        (out / dst).write_bytes((folder / src).read_bytes())
-    for key, name in (("6a", "fig6a_finetune_random.png"), ("6b", "fig6b_finetune_transferred.png")):
-        figure(key, out / name)
-    figure("6curves", out / "fig6_curves.png")
+    publish("6a", folder / "finetune_random.png", "fig6a_finetune_random.png")
+    publish("6b", folder / "finetune_transferred.png", "fig6b_finetune_transferred.png")
+    publish("6curves", folder / "finetune_curves.png", "fig6_curves.png")
+    absorbed = extras["init"]  # the transferred network both fine-tuning arms compare against
     figure("Q", plot_first_layer(dqn.layers[0][0], absorbed.layers[0][0], out / "fig_q_parameters.png"))
     numbers["finetune"] = {
         "summary": report["summary"],
