@@ -5,7 +5,8 @@ and decided by the surrogate. Each solver runs in its own worker process with on
 budget; a solver that cannot finish even one instance within it is reported ``over budget``, one
 that finishes some is measured on those (and compared with ``exact`` on the same ones).
 
-Report schema (``bench.json``): ``{"schema": "mpcq-bench/1", "command", "created", "machine",
+The report is one :class:`BenchReport` (``to_dict``, ``to_markdown``, ``plot``, ``write``). Its
+schema (``bench.json``): ``{"schema": "mpcq-bench/2", "command", "created", "machine",
 "scenario", "instances", "seed", "budget_s", "horizons": {N: {"instances": {kind: count},
 "solvers": {name: SolverEntry}, "surrogate": SurrogateEntry | {"missing": hint}}}}`` where a
 SolverEntry holds ``measured`` (instances solved in the budget), ``median_us``, ``p95_us``,
@@ -13,29 +14,61 @@ SolverEntry holds ``measured`` (instances solved in the budget), ``median_us``, 
 exact's), ``exact_label_accuracy`` (same first label as exact's canonical one), ``ratio_to_exact``
 (median over median, same instances) or ``error`` (``"over budget"`` or why it could not run); a
 SurrogateEntry holds the same latency fields, ``exact_label_accuracy``, ``optimal_aware_accuracy``,
-``mean_regret``, ``max_regret``, ``feasible``, per-kind accuracies, and ``closed_loop`` (tracking
-cost against exact MPC from the 12 test starts, with and without one channel dropped per step).
+``mean_regret``, ``max_regret``, ``feasible``, per-kind accuracies, and ``closed_loop`` (an
+:class:`~mpcq.evaluate.ClosedLoopReport`: tracking cost against the exact MPC under the paper's
+closed-loop test, with and without one channel dropped per step).
 """
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
 import platform
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mpcq.errors import MpcqInputError
 from mpcq.horizon import tie_tolerance
+from mpcq.io import check_schema, read_report, write_json
 from mpcq.scenario import Scenario
 
-SCHEMA = "mpcq-bench/1"
+__all__ = ["DEFAULT_SOLVERS", "SCHEMA", "BenchConfig", "BenchReport", "instance_set", "machine", "run"]
+
+SCHEMA = "mpcq-bench/2"
 DEFAULT_SOLVERS = ("exact", "scip", "highs", "osqp-bnb", "gurobi", "daqp")
 OPTIONAL = {"gurobi": "gurobipy", "daqp": "daqp"}
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What ``mpcq bench`` measures; validated when built."""
+
+    horizons: tuple[int, ...] = (3,)  #: horizons N, each with its own instance set
+    solvers: tuple[str, ...] = DEFAULT_SOLVERS  #: solvers beside ``exact`` (always measured)
+    instances: int = 1000  #: instances per horizon, a third of each kind
+    seed: int = 0  #: seed of the instance sets
+    budget: float = 10.0  #: seconds per slow solver and horizon (``exact`` gets 10×)
+
+    def __post_init__(self) -> None:
+        from mpcq.solvers import SOLVERS
+
+        object.__setattr__(self, "horizons", tuple(int(h) for h in self.horizons))
+        object.__setattr__(self, "solvers", tuple(self.solvers))
+        if not self.horizons or min(self.horizons) < 1:
+            raise MpcqInputError(f"horizons must be integers >= 1, got {self.horizons}")
+        unknown = [name for name in self.solvers if name not in SOLVERS]
+        if unknown:
+            raise MpcqInputError(f"unknown solver '{unknown[0]}'; choose from {', '.join(SOLVERS)}")
+        if self.instances < 4:
+            raise MpcqInputError(f"instances must be >= 4, got {self.instances}")
+        if not (np.isfinite(self.budget) and self.budget > 0):
+            raise MpcqInputError(f"budget must be a positive number of seconds, got {self.budget}")
 
 
 # ---------------------------------------------------------------------- solver measurement
@@ -194,17 +227,11 @@ def machine() -> dict:
 
 
 def bench_horizon(
-    sc: Scenario,
-    horizon: int,
-    solvers: list[str],
-    policy: Any,
-    instances: int,
-    seed: int,
-    budget: float,
-    log=print,
+    sc: Scenario, horizon: int, config: BenchConfig, policy: Any = None, log: Callable[[str], None] = print
 ) -> dict:
     """Everything ``mpcq bench`` reports for one horizon."""
-    inst = instance_set(sc, horizon, instances, seed)
+    budget = config.budget
+    inst = instance_set(sc, horizon, config.instances, config.seed)
     X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
     entry: dict[str, Any] = {
         "instances": {str(k): int((kind == k).sum()) for k in np.unique(kind)},
@@ -216,7 +243,7 @@ def bench_horizon(
         raise RuntimeError(f"exact failed at N={horizon}: {exact['error']}")
     j_star = np.array(exact["costs"])
     exact_times = np.array(exact["times"])
-    for name in ["exact", *[s for s in solvers if s != "exact"]]:
+    for name in ["exact", *[s for s in config.solvers if s != "exact"]]:
         if name in OPTIONAL:
             import importlib.util
 
@@ -260,7 +287,9 @@ def bench_horizon(
 
 
 def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median_s: float) -> dict:
-    from mpcq.evaluate import closed_loop, score
+    """The surrogate's latency, decisions on the instance set and closed loop against the exact MPC."""
+    from mpcq.evaluate import closed_loop_report, score
+    from mpcq.mpc import MPC
 
     X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
     policy.act(X[0], Xr[0])
@@ -272,20 +301,12 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
     t0 = time.perf_counter()
     pred = policy.act_batch(X, Xr, available=masks)
     batch = len(X) / (time.perf_counter() - t0)
-    from mpcq.mpc import MPC
-
     mpc = MPC(sc, horizon)
     chosen = mpc.first_move_cost(X, Xr, pred, available=masks)
     best = mpc.solve_batch(X, Xr, available=masks).cost
     optimal, regret = score(chosen, best)
     per_kind = {str(k): float(optimal[kind == k].mean()) for k in np.unique(kind)}
-    loops = {}
-    if sc.n == 2:
-        for dropout in (0, 1):
-            comp = closed_loop(policy, sc, horizon, starts=12, steps=70, dropout=dropout, seed=0)
-            loops[f"dropout{dropout}"] = dict(
-                policy=comp.policy_cost, mpc=comp.mpc_cost, ratio=comp.ratio, feasible=comp.feasible
-            )
+    loop = closed_loop_report(policy, sc).to_dict() if sc.n == 2 else None
     return dict(
         model=str(policy.meta.get("path", "")),
         hidden=policy.meta["architecture"]["hidden"],
@@ -299,21 +320,8 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
         max_regret=float(np.max(regret)),
         feasible=float(np.isfinite(chosen).mean()),
         speedup_over_exact=float(exact_median_s / np.median(times)),
-        closed_loop=loops,
+        closed_loop=loop,
     )
-
-
-def write_report(report: dict, out: Path) -> list[Path]:
-    """``bench.json``, ``bench.md`` and ``bench.png`` in ``out``."""
-    from mpcq.io import atomic_path
-
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out / "bench.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1) + "\n")
-    with atomic_path(out / "bench.md") as tmp:
-        tmp.write_text(render_markdown(report))
-    figure = plot_bench(report, out / "bench.png")
-    return [out / "bench.json", out / "bench.md", figure]
 
 
 def cell(e: dict) -> str:
@@ -333,169 +341,240 @@ def cell(e: dict) -> str:
     return text
 
 
-def render_markdown(report: dict) -> str:
-    m = report["machine"]
-    horizons = list(report["horizons"])
-    lines = [
-        f"# mpcq bench: {report['scenario']}",
-        "",
-        f"Command: `{report['command']}` · {report['created']}",
-        "",
-        f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, one thread per solver. "
-        f"{report['instances']} instances per horizon (seed {report['seed']}), a third each: on-path "
-        "closed-loop test states, off-path ones, on-path ones with one channel dropped; solver budget "
-        f"{report['budget_s']} s per horizon. Latency: median of single calls.",
-        "",
-        "| | " + " | ".join(f"N={h}" for h in horizons) + " |",
-        "|---|" + "---|" * len(horizons),
-    ]
-    names = list(next(iter(report["horizons"].values()))["solvers"])
-    for name in names:
-        lines.append(
-            f"| {name} | "
-            + " | ".join(cell(report["horizons"][h]["solvers"].get(name, {"error": "-"})) for h in horizons)
-            + " |"
-        )
-    sur = [report["horizons"][h].get("surrogate", {}) for h in horizons]
-    lines.append(
-        "| surrogate | "
-        + " | ".join("no model" if s.get("missing") else f"{s['median_us']:.1f} µs" for s in sur)
-        + " |"
-    )
-    lines.append(
-        "| surrogate optimal-aware accuracy | "
-        + " | ".join("–" if s.get("missing") else f"{s['optimal_aware_accuracy']:.2%}" for s in sur)
-        + " |"
-    )
-    lines.append(
-        "| surrogate mean / max regret | "
-        + " | ".join(
-            "–" if s.get("missing") else f"{s['mean_regret']:.4%} / {s['max_regret']:.2%}" for s in sur
-        )
-        + " |"
-    )
-    lines.append(
-        "| surrogate closed loop / exact MPC (no dropout; 1 channel dropped) | "
-        + " | ".join(
-            "–"
-            if s.get("missing") or not s["closed_loop"]
-            else f"{s['closed_loop']['dropout0']['ratio']:.3f}; {s['closed_loop']['dropout1']['ratio']:.3f}"
-            for s in sur
-        )
-        + " |"
-    )
-    lines.append(
-        "| exact / surrogate latency | "
-        + " | ".join("–" if s.get("missing") else f"{s['speedup_over_exact']:.2f}×" for s in sur)
-        + " |"
-    )
-    lines += [
-        "",
-        "Statuses and accuracy of the solvers (optimal-aware: cost within the tie tolerance of "
-        "exact's; exact-label: the same first move as exact's canonical one):",
-        "",
-    ]
-    for h in horizons:
-        for name, e in report["horizons"][h]["solvers"].items():
-            if "median_us" in e:
-                lines.append(
-                    f"* N={h} {name}: {e['measured']} solved, statuses {e['status_counts']}, "
-                    f"optimal-aware {e['optimal_aware_accuracy']:.2%}, exact-label "
-                    f"{e['exact_label_accuracy']:.2%}, batched {e['batch_per_s']:,.0f}/s"
-                )
-    missing = [h for h, s in zip(horizons, sur, strict=True) if s.get("missing")]
-    if missing:
-        lines += [
+def _loop_ratio(loop: dict | None, dropout: int) -> float | None:
+    if not loop:
+        return None
+    for row in loop["rows"]:
+        if row["dropout"] == dropout:
+            return row["ratio"]
+    return None
+
+
+@dataclass(frozen=True)
+class BenchReport:
+    """The whole benchmark: per horizon (``horizons[str(N)]``) the solver entries and the surrogate's
+    (layout in the module docs)."""
+
+    command: str
+    created: str
+    machine: dict
+    scenario: str
+    instances: int
+    seed: int
+    budget_s: float
+    horizons: dict = field(default_factory=dict)
+
+    SCHEMA = SCHEMA
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": self.SCHEMA,
+            "command": self.command,
+            "created": self.created,
+            "machine": self.machine,
+            "scenario": self.scenario,
+            "instances": self.instances,
+            "seed": self.seed,
+            "budget_s": self.budget_s,
+            "horizons": self.horizons,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> BenchReport:
+        check_schema(data, cls.SCHEMA, "bench report")
+        return cls(**{k: v for k, v in data.items() if k != "schema"})
+
+    @classmethod
+    def read(cls, path: str | Path) -> BenchReport:
+        """A ``bench.json`` written by :meth:`write` (refused in one line if its schema differs)."""
+        return cls.from_dict(read_report(path, cls.SCHEMA, "bench report"))
+
+    def to_markdown(self) -> str:
+        m = self.machine
+        horizons = list(self.horizons)
+        lines = [
+            f"# mpcq bench: {self.scenario}",
             "",
-            f"No surrogate for N = {', '.join(map(str, missing))}: `mpcq generate --n 10000 "
-            "--horizon N && mpcq generate --split test --horizon N && mpcq train-surrogate --horizon N`, "
-            "or run `mpcq bench` with `--train`.",
+            f"Command: `{self.command}` · {self.created}",
+            "",
+            f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, one thread per solver. "
+            f"{self.instances} instances per horizon (seed {self.seed}), a third each: on-path "
+            "closed-loop test states, off-path ones, on-path ones with one channel dropped; solver budget "
+            f"{self.budget_s} s per horizon. Latency: median of single calls.",
+            "",
+            "| | " + " | ".join(f"N={h}" for h in horizons) + " |",
+            "|---|" + "---|" * len(horizons),
         ]
-    lines.append("")
-    return "\n".join(lines)
+        names = list(next(iter(self.horizons.values()))["solvers"])
+        for name in names:
+            lines.append(
+                f"| {name} | "
+                + " | ".join(cell(self.horizons[h]["solvers"].get(name, {"error": "-"})) for h in horizons)
+                + " |"
+            )
+        sur = [self.horizons[h].get("surrogate", {}) for h in horizons]
 
+        def row(title: str, show: Callable[[dict], str]) -> str:
+            return f"| {title} | " + " | ".join("–" if s.get("missing") else show(s) for s in sur) + " |"
 
-def plot_bench(report: dict, path: Path) -> Path:
-    """Latency of every solver and the surrogate against the horizon (log), and the surrogate's
-    accuracy and regret: where a learned surrogate starts to pay off."""
-    from mpcq.plots import _pyplot, save_figure
+        def loops(s: dict) -> str:
+            if not s["closed_loop"]:
+                return "–"
+            return f"{_loop_ratio(s['closed_loop'], 0):.3f}; {_loop_ratio(s['closed_loop'], 1):.3f}"
 
-    plt = _pyplot()
-    keys = list(report["horizons"])
-    horizons = [int(k) for k in keys]
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
-    for name in report["horizons"][keys[0]]["solvers"]:
-        xs, ys, over = [], [], []
-        for h, key in zip(horizons, keys, strict=True):
-            e = report["horizons"][key]["solvers"].get(name, {})
-            if "median_us" in e and "error" not in e:
-                xs.append(h)
-                ys.append(e["median_us"] * 1e-6)
-            elif e and "not installed" not in e.get("error", ""):
-                over.append(h)
-        if xs:
-            (line,) = ax.plot(xs, ys, marker="o", label=name)
-            for h in over:  # measured up to some horizon, then over its budget
-                ax.annotate("over budget", (h, ys[-1]), fontsize=7, color=line.get_color())
-    sur = [(h, report["horizons"][key].get("surrogate", {})) for h, key in zip(horizons, keys, strict=True)]
-    have = [(h, s) for h, s in sur if not s.get("missing")]
-    if have:
-        ax.plot(
-            [h for h, _ in have],
-            [s["median_us"] * 1e-6 for _, s in have],
-            marker="s",
-            color="k",
-            lw=2,
-            label="surrogate",
-        )
-        bx.plot(
-            [h for h, _ in have],
-            [s["optimal_aware_accuracy"] for _, s in have],
-            marker="s",
-            color="k",
-            label="optimal-aware accuracy",
-        )
-        bx.set_ylabel("optimal-aware accuracy")
-        rx = bx.twinx()
-        rx.plot([h for h, _ in have], [s["mean_regret"] for _, s in have], marker="^", color="tab:red")
-        rx.set_ylabel("mean regret (relative)", color="tab:red")
-    ax.set_yscale("log")
-    ax.set_xlabel("horizon N")
-    ax.set_ylabel("seconds per decision (median)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
-    ax.set_title(f"{report['scenario']}: latency", fontsize=10)
-    bx.set_xlabel("horizon N")
-    bx.set_title("surrogate decisions", fontsize=10)
-    bx.grid(alpha=0.3)
-    return save_figure(fig, path)
+        lines += [
+            "| surrogate | "
+            + " | ".join("no model" if s.get("missing") else f"{s['median_us']:.1f} µs" for s in sur)
+            + " |",
+            row("surrogate optimal-aware accuracy", lambda s: f"{s['optimal_aware_accuracy']:.2%}"),
+            row("surrogate mean / max regret", lambda s: f"{s['mean_regret']:.4%} / {s['max_regret']:.2%}"),
+            row("surrogate closed loop / exact MPC (no dropout; 1 channel dropped)", loops),
+            row("exact / surrogate latency", lambda s: f"{s['speedup_over_exact']:.2f}×"),
+            "",
+            "Statuses and accuracy of the solvers (optimal-aware: cost within the tie tolerance of "
+            "exact's; exact-label: the same first move as exact's canonical one):",
+            "",
+        ]
+        for h in horizons:
+            for name, e in self.horizons[h]["solvers"].items():
+                if "median_us" in e:
+                    lines.append(
+                        f"* N={h} {name}: {e['measured']} solved, statuses {e['status_counts']}, "
+                        f"optimal-aware {e['optimal_aware_accuracy']:.2%}, exact-label "
+                        f"{e['exact_label_accuracy']:.2%}, batched {e['batch_per_s']:,.0f}/s"
+                    )
+        missing = [h for h, s in zip(horizons, sur, strict=True) if s.get("missing")]
+        if missing:
+            lines += [
+                "",
+                f"No surrogate for N = {', '.join(map(str, missing))}: `mpcq generate --n 10000 "
+                "--horizon N && mpcq generate --split test --horizon N && mpcq train-surrogate --horizon N`, "
+                "or run `mpcq bench` with `--train`.",
+            ]
+        lines.append("")
+        return "\n".join(lines)
+
+    def plot(self, path: Path) -> Path:
+        """Latency of every solver and the surrogate against the horizon (log), and the surrogate's
+        accuracy and regret: where a learned surrogate starts to pay off. With one horizon, a bar
+        chart of the latencies (log) and the surrogate's accuracy instead."""
+        from mpcq.plots import _pyplot, save_figure
+
+        plt = _pyplot()
+        keys = list(self.horizons)
+        horizons = [int(k) for k in keys]
+        fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+        sur = [(h, self.horizons[key].get("surrogate", {})) for h, key in zip(horizons, keys, strict=True)]
+        have = [(h, s) for h, s in sur if not s.get("missing")]
+        if len(keys) == 1:
+            self._plot_bars(ax, bx, keys[0])
+        else:
+            self._plot_lines(ax, bx, keys, horizons, have)
+        ax.set_yscale("log")
+        ax.set_ylabel("seconds per decision (median)")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_title(f"{self.scenario}: latency", fontsize=10)
+        bx.set_title("surrogate decisions", fontsize=10)
+        bx.grid(alpha=0.3)
+        return save_figure(fig, path)
+
+    def _plot_bars(self, ax, bx, key: str) -> None:
+        entry = self.horizons[key]
+        names, values, notes = [], [], []
+        for name, e in entry["solvers"].items():
+            if "median_us" in e:
+                names.append(name)
+                values.append(e["median_us"] * 1e-6)
+                notes.append("over budget" if "error" in e else "")
+        s = entry.get("surrogate", {})
+        if not s.get("missing"):
+            names.append("surrogate")
+            values.append(s["median_us"] * 1e-6)
+            notes.append("")
+        colors = ["k" if name == "surrogate" else f"C{i}" for i, name in enumerate(names)]
+        bars = ax.bar(names, values, color=colors)
+        for bar, note in zip(bars, notes, strict=True):
+            if note:
+                ax.annotate(
+                    note, (bar.get_x() + bar.get_width() / 2, bar.get_height()), ha="center", fontsize=7
+                )
+        ax.tick_params(axis="x", labelrotation=30, labelsize=8)
+        ax.set_xlabel(f"N = {key}")
+        if not s.get("missing"):
+            shares = [s["optimal_aware_accuracy"], s["exact_label_accuracy"], s["feasible"]]
+            bx.bar(["optimal-aware", "exact-label", "feasible"], shares, color=["k", "0.5", "tab:green"])
+            for i, v in enumerate(shares):
+                bx.annotate(f"{v:.2%}", (i, v), ha="center", va="bottom", fontsize=8)
+            bx.set_ylim(min(shares) - 0.05, 1.01)
+            bx.set_xlabel(f"mean regret {s['mean_regret']:.4%}, max {s['max_regret']:.2%}")
+        else:
+            bx.text(0.5, 0.5, "no surrogate", ha="center", transform=bx.transAxes)
+
+    def _plot_lines(self, ax, bx, keys: list, horizons: list, have: list) -> None:
+        for name in self.horizons[keys[0]]["solvers"]:
+            xs, ys, over = [], [], []
+            for h, key in zip(horizons, keys, strict=True):
+                e = self.horizons[key]["solvers"].get(name, {})
+                if "median_us" in e and "error" not in e:
+                    xs.append(h)
+                    ys.append(e["median_us"] * 1e-6)
+                elif e and "not installed" not in e.get("error", ""):
+                    over.append(h)
+            if xs:
+                (line,) = ax.plot(xs, ys, marker="o", label=name)
+                for h in over:  # measured up to some horizon, then over its budget
+                    ax.annotate("over budget", (h, ys[-1]), fontsize=7, color=line.get_color())
+        if have:
+            ax.plot(
+                [h for h, _ in have],
+                [s["median_us"] * 1e-6 for _, s in have],
+                marker="s",
+                color="k",
+                lw=2,
+                label="surrogate",
+            )
+            bx.plot(
+                [h for h, _ in have],
+                [s["optimal_aware_accuracy"] for _, s in have],
+                marker="s",
+                color="k",
+                label="optimal-aware accuracy",
+            )
+            bx.set_ylabel("optimal-aware accuracy")
+            rx = bx.twinx()
+            rx.plot([h for h, _ in have], [s["mean_regret"] for _, s in have], marker="^", color="tab:red")
+            rx.set_ylabel("mean regret (relative)", color="tab:red")
+        ax.set_xlabel("horizon N")
+        ax.legend(fontsize=7)
+        bx.set_xlabel("horizon N")
+
+    def write(self, out: Path) -> list[Path]:
+        """``bench.json``, ``bench.md`` and ``bench.png`` in ``out``."""
+        from mpcq.io import atomic_path
+
+        out = Path(out)
+        write_json(out / "bench.json", self.to_dict())
+        with atomic_path(out / "bench.md") as tmp:
+            tmp.write_text(self.to_markdown())
+        return [out / "bench.json", out / "bench.md", self.plot(out / "bench.png")]
 
 
 def run(
     sc: Scenario,
-    horizons: list[int],
-    solvers: list[str],
-    policies: dict,
-    instances: int,
-    seed: int,
-    budget: float,
-    command: str,
-    log=print,
-) -> dict:
-    """The whole benchmark; ``policies[N]`` is a policy or None."""
-    report = dict(
-        schema=SCHEMA,
+    config: BenchConfig,
+    policies: dict | None = None,
+    command: str = "mpcq bench",
+    log: Callable[[str], None] = print,
+) -> BenchReport:
+    """The whole benchmark; ``policies[N]`` is the surrogate for horizon N (or missing)."""
+    policies = policies or {}
+    return BenchReport(
         command=command,
         created=datetime.now(UTC).isoformat(timespec="seconds"),
         machine=machine(),
         scenario=sc.name,
-        instances=instances,
-        seed=seed,
-        budget_s=budget,
-        horizons={},
+        instances=config.instances,
+        seed=config.seed,
+        budget_s=config.budget,
+        horizons={str(N): bench_horizon(sc, N, config, policies.get(N), log=log) for N in config.horizons},
     )
-    for N in horizons:
-        report["horizons"][str(N)] = bench_horizon(
-            sc, N, solvers, policies.get(N), instances, seed, budget, log=log
-        )
-    return report

@@ -10,16 +10,27 @@ from mpcq.alphabet import normalise_mask
 from mpcq.errors import MpcqInputError
 
 
-def as_state(value: Any, n: int, name: str) -> np.ndarray:
-    """A finite float vector of length ``n``."""
+def too_large(name: str, largest: float, limit: float) -> str:
+    """The message for a state whose MPC cost would overflow (see ``HorizonModel.state_limit``)."""
+    return (
+        f"{name} is too large (entries up to {largest:.3g}): the MPC cost J, quadratic in the states, "
+        f"would overflow; scale the states so that every |entry| <= {limit:.2g} (safe for this "
+        "scenario and horizon)"
+    )
+
+
+def as_state(value: Any, n: int, name: str, limit: float = np.inf) -> np.ndarray:
+    """A finite float vector of length ``n`` with entries below ``limit`` in magnitude."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise MpcqInputError(f"{name} must be a vector of {n} numbers") from None
     if arr.shape != (n,):
         raise MpcqInputError(f"{name} must have shape ({n},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise MpcqInputError(f"{name} contains NaN or infinite entries")
+    if not (np.abs(arr) < limit).all():  # also False for NaN and ±inf
+        if not np.all(np.isfinite(arr)):
+            raise MpcqInputError(f"{name} contains NaN or infinite entries")
+        raise MpcqInputError(too_large(name, float(np.abs(arr).max()), limit))
     return arr
 
 
@@ -43,8 +54,8 @@ def step_masks(available: Any, horizon: int, m: int) -> np.ndarray | None:
     return np.array([np.ones(m, bool) if row is None else row for row in rows])
 
 
-def as_states(value: Any, n: int, name: str) -> np.ndarray:
-    """A finite float array of shape (B, n)."""
+def as_states(value: Any, n: int, name: str, limit: float = np.inf) -> np.ndarray:
+    """A finite float array of shape (B, n) with entries below ``limit`` in magnitude."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -54,6 +65,9 @@ def as_states(value: Any, n: int, name: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
         raise MpcqInputError(f"{name} contains NaN or infinite entries (row {bad})")
+    if limit < np.inf and not (np.abs(arr) < limit).all():
+        bad = int(np.flatnonzero((np.abs(arr) >= limit).any(axis=1))[0])
+        raise MpcqInputError(too_large(f"{name} (row {bad})", float(np.abs(arr[bad]).max()), limit))
     return np.ascontiguousarray(arr)
 
 

@@ -23,7 +23,6 @@ import json
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -36,6 +35,7 @@ import numpy as np
 from mpcq.errors import MpcqInputError
 from mpcq.io import atomic_path
 from mpcq.scenario import Scenario, load_scenario
+from mpcq.simulate import PAPER_TEST_PROTOCOL
 
 #: Version of the column layout and metadata; bumped on any incompatible change.
 SCHEMA_VERSION = 1
@@ -48,8 +48,10 @@ SINGLE_FILE_ROWS = 2_000_000
 #: ``mpcq generate``'s default --perturb for the train split: half the rows off the closed-loop
 #: path, so a policy learns what to do once it has erred (0 for the test split).
 DEFAULT_TRAIN_PERTURB = 0.02
-#: The test split's defaults: 12 unit-circle starts × 70 steps = the paper's 840 samples.
-TEST_N, TEST_STEPS = 840, 70
+#: The test split's defaults: the paper's closed-loop test, 12 unit-circle starts × 70 steps = 840 rows.
+TEST_N, TEST_STEPS = PAPER_TEST_PROTOCOL.samples, PAPER_TEST_PROTOCOL.steps
+#: The train split's defaults (``mpcq generate``): 10 000 rows, 50 steps per trajectory.
+TRAIN_N, TRAIN_STEPS = 10_000, 50
 
 FEATURES = {
     "x_qs": "quantised state x_qs(k)",
@@ -72,7 +74,7 @@ class GenerationConfig:
     Attributes
     ----------
     n : int
-        Number of rows.
+        Number of rows (default :data:`TRAIN_N` for the train split, :data:`TEST_N` for the test one).
     scenario : str
         Built-in name or TOML path (the resolved scenario is recorded, not the path).
     horizon : int
@@ -86,12 +88,13 @@ class GenerationConfig:
         on the unit circle with a seeded phase (uniform on the sphere for n > 2), the paper's test
         protocol; its generators are separate from the training split's for the same seed.
     steps : int
-        Closed-loop steps per trajectory (rows per trajectory, doubled with ``perturb``).
+        Closed-loop steps per trajectory (rows per trajectory, doubled with ``perturb``; default
+        :data:`TRAIN_STEPS` or :data:`TEST_STEPS`).
     perturb : float
         If > 0, every on-path row is followed by an off-path row: ``x_qs`` pushed by Gaussian noise
         ``N(0, s² I)`` with ``s`` uniform in ``[perturb, 4·perturb]`` and labelled by the solver (the
         trajectory itself stays on path).
-        ``mpcq generate`` uses :data:`DEFAULT_TRAIN_PERTURB` for the train split.
+        Default :data:`DEFAULT_TRAIN_PERTURB` for the train split, 0 for the test split.
     dropout : int
         Channels dropped at random at every step (the mask is recorded).
     time_limit : float or None
@@ -100,24 +103,32 @@ class GenerationConfig:
         Keep rows whose solve was not optimal (label -1, with their status) instead of dropping them.
     """
 
-    n: int = 10_000
+    n: int | None = None
     scenario: str = "paper"
     horizon: int = 3
     solver: str = "exact"
     seed: int = 0
     split: str = "train"
-    steps: int = 50
-    perturb: float = 0.0
+    steps: int | None = None
+    perturb: float | None = None
     dropout: int = 0
     time_limit: float | None = None
     keep_unsolved: bool = False
     scenario_data: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.n, int) or self.n < 1:
-            raise MpcqInputError(f"--n must be a positive integer, got {self.n!r}")
         if self.split not in ("train", "test"):
             raise MpcqInputError(f"--split must be train or test, got '{self.split}'")
+        test = self.split == "test"
+        for key, train_default, test_default in (
+            ("n", TRAIN_N, TEST_N),
+            ("steps", TRAIN_STEPS, TEST_STEPS),
+            ("perturb", DEFAULT_TRAIN_PERTURB, 0.0),
+        ):
+            if getattr(self, key) is None:
+                object.__setattr__(self, key, test_default if test else train_default)
+        if not isinstance(self.n, int) or self.n < 1:
+            raise MpcqInputError(f"--n must be a positive integer, got {self.n!r}")
         if not isinstance(self.steps, int) or self.steps < 1:
             raise MpcqInputError(f"--steps must be a positive integer, got {self.steps!r}")
         if not (math.isfinite(self.perturb) and self.perturb >= 0):
@@ -152,17 +163,15 @@ class GenerationConfig:
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def train_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) -> GenerationConfig:
+    """``mpcq generate``'s training split: :data:`TRAIN_N` rows, :data:`TRAIN_STEPS` steps per
+    trajectory from starts in the unit disk, every step also off the path (:data:`DEFAULT_TRAIN_PERTURB`)."""
+    return GenerationConfig(scenario=scenario, horizon=horizon, split="train", **fields)
+
+
 def test_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) -> GenerationConfig:
     """The paper's test protocol: :data:`TEST_N` rows from unit-circle starts, :data:`TEST_STEPS` each."""
-    return GenerationConfig(
-        scenario=scenario, horizon=horizon, split="test", n=TEST_N, steps=TEST_STEPS, **fields
-    )
-
-
-def scenario_fingerprint(sc: Scenario) -> str:
-    """Hash of a scenario's matrices and sample time (names do not matter)."""
-    data = {k: v for k, v in sc.to_dict().items() if k != "name"}
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+    return GenerationConfig(scenario=scenario, horizon=horizon, split="test", **fields)
 
 
 # ---------------------------------------------------------------------- schema
@@ -365,7 +374,7 @@ def metadata(
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": command,
         "scenario": sc.to_dict(),
-        "scenario_fingerprint": scenario_fingerprint(sc),
+        "scenario_fingerprint": sc.fingerprint,
         "horizon": config.horizon,
         "weights": {"P": sc.P.tolist(), "Q": sc.Q.tolist(), "R": sc.R.tolist()},
         "alphabet": {
@@ -679,7 +688,7 @@ def load_dataset(path: str | Path, *, scenario: Scenario | str | None = None, ho
     meta = read_metadata(path)
     if scenario is not None:
         sc = load_scenario(scenario)
-        if meta["scenario_fingerprint"] != scenario_fingerprint(sc):
+        if meta["scenario_fingerprint"] != sc.fingerprint:
             raise MpcqInputError(
                 f"{path} was generated for scenario '{meta['scenario']['name']}', not for "
                 f"'{sc.name}' (their matrices differ); generate a dataset for this scenario"
@@ -723,8 +732,3 @@ def info(path: str | Path) -> dict:
         "status_counts": status,
         "columns": table.column_names,
     }
-
-
-def command_line() -> str:
-    """The command that is running, for provenance."""
-    return " ".join(["mpcq", *sys.argv[1:]]) if sys.argv else "mpcq"

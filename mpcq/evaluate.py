@@ -4,20 +4,40 @@
 * *Optimal-aware accuracy* (DESIGN.md §1): the best cost with the policy's first move is within
   ``1e-9 (1 + |J*|)`` of ``J*``.
 * *Regret* of a decision: (best cost with its first move − J*) / J*, computed by the exact solver.
-* *Closed loop*: the policy and the exact MPC steer the quantised system from the unit-circle test
-  points for the same number of steps, under the same dropout sequence; tracking cost Σ‖e‖².
+* *Closed loop*: the policy and its exact-MPC yardsticks steer the quantised system under one
+  :class:`~mpcq.simulate.ClosedLoopProtocol` (the paper's: 12 unit-circle starts × 70 steps), under
+  the same dropout sequence; tracking cost Σ‖e‖².
+
+Each result is one typed report with one renderer: :class:`DecisionQuality`,
+:class:`ClosedLoopReport` and :class:`EvaluationReport` (``mpcq evaluate``), each with
+``to_dict()`` (JSON, with a ``schema`` tag where it is written as a file) and ``to_markdown()``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mpcq.horizon import tie_tolerance
+from mpcq.io import check_schema, write_json
+from mpcq.policy import Policy, describe
 from mpcq.scenario import Scenario
+from mpcq.simulate import PAPER_TEST_PROTOCOL, ClosedLoopProtocol, Trajectory
+
+__all__ = [
+    "ClosedLoopReport",
+    "ClosedLoopRow",
+    "DecisionQuality",
+    "EvaluationReport",
+    "closed_loop_report",
+    "decision_quality",
+    "evaluate_policy",
+    "score",
+    "yardsticks",
+]
 
 
 def score(chosen: np.ndarray, best: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -27,15 +47,73 @@ def score(chosen: np.ndarray, best: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return chosen <= best + tol, np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)
 
 
+# ---------------------------------------------------------------------- decisions
+@dataclass(frozen=True)
+class DecisionQuality:
+    """How a policy's decisions on labelled states compare with the exact MPC's."""
+
+    rows: int
+    exact_label_accuracy: float
+    optimal_aware_accuracy: float
+    feasible: float  #: fraction of decisions that used available channels only
+    mean_regret: float
+    max_regret: float
+    per_class: dict = field(default_factory=dict)  #: label -> {"rows", "optimal_aware"}
+    confusion: list = field(default_factory=list, repr=False)  #: K × K counts, dataset label × prediction
+
+    SUMMARY = ("rows", "exact_label_accuracy", "optimal_aware_accuracy", "mean_regret", "max_regret")
+
+    def summary(self) -> dict[str, float]:
+        """The scalar figures (what checkpoints and transfer reports record)."""
+        return {key: getattr(self, key) for key in self.SUMMARY}
+
+    def to_dict(self) -> dict:
+        return {
+            **self.summary(),
+            "feasible": self.feasible,
+            "per_class": {str(k): v for k, v in self.per_class.items()},
+            "confusion": self.confusion,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> DecisionQuality:
+        return cls(
+            **{k: data[k] for k in (*cls.SUMMARY, "feasible")},
+            per_class={int(k): v for k, v in data.get("per_class", {}).items()},
+            confusion=data.get("confusion", []),
+        )
+
+    @staticmethod
+    def table(named: dict[str, DecisionQuality]) -> list[str]:
+        """Markdown table, one row per named set of decisions."""
+        lines = [
+            "| rows | exact-label acc. | optimal-aware acc. | mean regret | max regret | feasible |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, q in named.items():
+            lines.append(
+                f"| {name} ({q.rows}) | {q.exact_label_accuracy:.2%} | {q.optimal_aware_accuracy:.2%} | "
+                f"{q.mean_regret:.4%} | {q.max_regret:.2%} | {q.feasible:.0%} |"
+            )
+        return lines
+
+    def per_class_table(self) -> list[str]:
+        return [
+            "| label | rows | accuracy |",
+            "|---|---|---|",
+            *(f"| {k} | {v['rows']} | {v['optimal_aware']:.2%} |" for k, v in self.per_class.items()),
+        ]
+
+
 def decision_quality(
-    policy: Any,
+    policy: Policy,
     sc: Scenario,
     horizon: int,
     x_qs: np.ndarray,
     x_ref: np.ndarray,
     labels: np.ndarray,
     masks: np.ndarray | None = None,
-) -> dict:
+) -> DecisionQuality:
     """Accuracy and regret of ``policy.act_batch`` on states with known optimal ``labels``."""
     from mpcq.mpc import MPC
 
@@ -51,225 +129,16 @@ def decision_quality(
         per_class[int(k)] = {"rows": int(rows.sum()), "optimal_aware": float(optimal[rows].mean())}
     confusion = np.zeros((K, K), dtype=np.int64)
     np.add.at(confusion, (labels, pred), 1)
-    return {
-        "rows": int(len(pred)),
-        "exact_label_accuracy": float((pred == labels).mean()),
-        "optimal_aware_accuracy": float(optimal.mean()),
-        "feasible": float(np.isfinite(chosen).mean()),
-        "mean_regret": float(np.mean(regret)),
-        "max_regret": float(np.max(regret)),
-        "per_class": per_class,
-        "confusion": confusion.tolist(),
-    }
-
-
-@dataclass
-class ClosedLoopComparison:
-    """Tracking costs of a policy and the exact MPC from the same starts, same dropout."""
-
-    policy_cost: float
-    mpc_cost: float
-    feasible: float
-    policy_trajectories: list
-    mpc_trajectories: list
-
-    @property
-    def ratio(self) -> float:
-        return self.policy_cost / self.mpc_cost
-
-
-def tracking_runs(controller: Any, sc: Scenario, *, starts: int, steps: int, dropout: int, seed: int) -> list:
-    """Closed-loop runs of ``controller`` (a policy or an MPC) from ``starts`` unit-circle points.
-
-    Start ``i`` draws its dropout from ``seed + i``, so two controllers see the same masks.
-    """
-    from mpcq.simulate import simulate, unit_circle_points
-
-    return [
-        simulate(sc, controller, x0, steps, dropout=dropout, seed=seed + i)
-        for i, x0 in enumerate(unit_circle_points(starts))
-    ]
-
-
-def total_cost(runs: list) -> float:
-    """Σ‖e‖² over all runs."""
-    return float(sum(t.tracking_cost for t in runs))
-
-
-def feasible_fraction(runs: list) -> float:
-    """The fraction of runs whose every move used available channels only."""
-    return float(np.mean([t.masks is None or bool(np.all(t.patterns[~t.masks] == 0)) for t in runs]))
-
-
-def closed_loop(
-    policy: Any,
-    sc: Scenario,
-    horizon: int,
-    *,
-    starts: int = 12,
-    steps: int = 70,
-    dropout: int = 0,
-    seed: int = 0,
-    reference: Any = None,
-) -> ClosedLoopComparison:
-    """Run ``policy`` and an exact MPC from ``starts`` unit-circle points (2-D), same dropout.
-
-    ``reference`` is the MPC to compare with (default ``MPC(sc, horizon)``; e.g. the reward-matched
-    ``MPC(reward_matched(sc), 3)`` for a DQN). Both run on ``sc``'s dynamics.
-    """
-    from mpcq.mpc import MPC
-
-    mpc = reference if reference is not None else MPC(sc, horizon)
-    runs = dict(starts=starts, steps=steps, dropout=dropout, seed=seed)
-    pol_runs = tracking_runs(policy, sc, **runs)
-    mpc_runs = tracking_runs(mpc, sc, **runs)
-    return ClosedLoopComparison(
-        policy_cost=total_cost(pol_runs),
-        mpc_cost=total_cost(mpc_runs),
-        feasible=feasible_fraction(pol_runs),
-        policy_trajectories=pol_runs,
-        mpc_trajectories=mpc_runs,
+    return DecisionQuality(
+        rows=int(len(pred)),
+        exact_label_accuracy=float((pred == labels).mean()),
+        optimal_aware_accuracy=float(optimal.mean()),
+        feasible=float(np.isfinite(chosen).mean()),
+        mean_regret=float(np.mean(regret)),
+        max_regret=float(np.max(regret)),
+        per_class=per_class,
+        confusion=confusion.tolist(),
     )
-
-
-def yardsticks(policy: Any, sc: Scenario | None = None) -> dict[str, Any]:
-    """The exact MPCs a policy's closed loop is compared with, the first being its own objective.
-
-    A surrogate learned the MPC law of its horizon, so that MPC is its yardstick. A DQN (horizon 0)
-    is rewarded with ``−‖e‖²``: its yardstick is the *reward-matched* MPC (``Q = P = I``, ``R = 0``)
-    at N = 3; the paper-weights MPC at N = 3 is reported beside it (it spends fewer channels and
-    tracks worse, so it is no yardstick for a policy rewarded on ``‖e‖²`` alone).
-    """
-    from mpcq.mpc import MPC
-    from mpcq.scenario import reward_matched
-
-    sc = sc or policy.scenario
-    if policy.horizon > 0:
-        return {f"exact MPC N={policy.horizon}": MPC(sc, policy.horizon)}
-    return {
-        "reward-matched MPC N=3": MPC(reward_matched(sc), 3),
-        "paper-weights MPC N=3": MPC(sc, 3),
-    }
-
-
-def closed_loop_report(
-    policy: Any,
-    sc: Scenario | None = None,
-    *,
-    starts: int = 12,
-    steps: int = 70,
-    seed: int = 0,
-    dropouts: tuple[int, ...] = (0, 1),
-) -> tuple[dict, dict]:
-    """Closed loop of ``policy`` and its :func:`yardsticks` with each number of dropped channels.
-
-    Returns ``(report, trajectories)``: ``report["dropout<k>"]`` holds the policy's Σ‖e‖², each
-    yardstick's, the ratio to the first yardstick and the fraction of runs whose every move was
-    available; ``report["dropout_ratio"]`` is the policy's cost with the most dropped channels over
-    its cost without. ``trajectories[k]`` are the policy's runs.
-    """
-    sc = sc or policy.scenario
-    refs = yardsticks(policy, sc)
-    report: dict[str, Any] = {"starts": starts, "steps": steps, "seed": seed}
-    trajectories = {}
-    for dropout in dropouts:
-        if dropout >= sc.m:
-            continue
-        runs = dict(starts=starts, steps=steps, dropout=dropout, seed=seed)
-        pol = tracking_runs(policy, sc, **runs)
-        costs = {name: total_cost(tracking_runs(mpc, sc, **runs)) for name, mpc in refs.items()}
-        report[f"dropout{dropout}"] = {
-            "dropout": dropout,
-            "policy_tracking_cost": total_cost(pol),
-            "yardsticks": costs,
-            "ratio": total_cost(pol) / next(iter(costs.values())),
-            "feasible_fraction": feasible_fraction(pol),
-        }
-        trajectories[dropout] = pol
-    done = [k for k in dropouts if f"dropout{k}" in report]
-    if len(done) > 1:
-        report["dropout_ratio"] = (
-            report[f"dropout{max(done)}"]["policy_tracking_cost"]
-            / report[f"dropout{min(done)}"]["policy_tracking_cost"]
-        )
-    return report, trajectories
-
-
-def plot_confusion(confusion: np.ndarray, path: str | Path, title: str = "") -> Path:
-    """Confusion matrix (row-normalised, log colour scale) of labels vs predictions."""
-    from mpcq.plots import _pyplot, save_figure
-
-    plt = _pyplot()
-    conf = np.asarray(confusion, float)
-    used = np.flatnonzero(conf.sum(axis=0) + conf.sum(axis=1))
-    sub = conf[np.ix_(used, used)]
-    norm = sub / np.maximum(sub.sum(axis=1, keepdims=True), 1)
-    fig, ax = plt.subplots(figsize=(6, 5))
-    from matplotlib.colors import LogNorm
-
-    im = ax.imshow(np.where(norm > 0, norm, np.nan), cmap="viridis", norm=LogNorm(vmin=1e-3, vmax=1))
-    ax.set_xticks(range(len(used)), [str(k) for k in used], fontsize=7)
-    ax.set_yticks(range(len(used)), [str(k) for k in used], fontsize=7)
-    ax.set_xlabel("predicted label")
-    ax.set_ylabel("optimal label (dataset)")
-    fig.colorbar(im, ax=ax, label="fraction of the row")
-    ax.set_title(title, fontsize=10)
-    return save_figure(fig, path)
-
-
-def evaluate_policy(
-    policy: Any,
-    data: str | Path | None,
-    out: str | Path,
-    *,
-    closed_loop_steps: int = 70,
-    starts: int = 12,
-    seed: int = 0,
-) -> dict:
-    """The report of ``mpcq evaluate``: decisions on ``data`` (if given) and the closed loop.
-
-    Decisions (accuracy, regret, confusion) need a labelled dataset and a policy that learned an MPC
-    law (a surrogate). The closed loop runs the policy from the unit-circle test points with no
-    channel and with one channel dropped per step, against its :func:`yardsticks`. Writes
-    ``report.json``, ``report.md``, ``confusion.png`` (with data) and, for 2-D scenarios,
-    ``closed_loop.png`` and ``closed_loop_dropout.png`` (the paper's Fig. 2(b) for a surrogate,
-    Figs. 3(a) and 3(b) for a DQN) into ``out``; returns the report.
-    """
-    import json
-
-    from mpcq.io import atomic_path
-    from mpcq.plots import plot_emulation
-
-    out = Path(out)
-    sc = policy.scenario
-    kind = "DQN" if policy.meta.get("kind") == "mpcq-dqn" else "surrogate"
-    report: dict[str, Any] = {
-        "kind": kind,
-        "model": policy.meta.get("architecture"),
-        "data": None if data is None else str(data),
-        "horizon": policy.horizon,
-        "scenario": sc.name,
-        "decisions": {},
-    }
-    if data is not None:
-        report.update(_decisions(policy, data, out))
-    if sc.n == 2:
-        loop, runs = closed_loop_report(policy, starts=starts, steps=closed_loop_steps, seed=seed)
-        report["closed_loop"] = loop
-        what = f"{kind} (N={policy.horizon})" if policy.horizon else kind
-        for dropout, fig in ((0, "closed_loop.png"), (1, "closed_loop_dropout.png")):
-            if dropout in runs:
-                plot_emulation(
-                    runs[dropout],
-                    out / fig,
-                    title=f"{what} closed loop on {sc.name}"
-                    + (", one channel dropped per step" if dropout else ""),
-                )
-    with atomic_path(out / "report.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
-    with atomic_path(out / "report.md") as tmp:
-        tmp.write_text(render_report(report))
-    return report
 
 
 def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> tuple:
@@ -291,92 +160,327 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> tuple:
     return vectors(table, "x_qs")[keep], vectors(table, "x_ref")[keep], labels[keep], masks, perturbed, meta
 
 
-def _decisions(policy: Any, data: str | Path, out: Path) -> dict:
-    sc = policy.scenario
-    if policy.horizon < 1:
-        from mpcq.errors import MpcqInputError
-
-        raise MpcqInputError(
-            "this policy learned no MPC law (a DQN), so there are no optimal labels to score it on: "
-            "drop --data to evaluate its closed loop"
-        )
-    x_qs, x_ref, labels, masks, perturbed, meta = labelled_states(data, sc, policy.horizon)
-    decisions = {}
+def dataset_quality(policy: Policy, data: str | Path) -> dict[str, DecisionQuality]:
+    """A surrogate's decisions on a labelled dataset, split into on-path and off-path rows."""
+    x_qs, x_ref, labels, masks, perturbed, _ = labelled_states(data, policy.scenario, policy.horizon)
+    out = {}
     for name, rows in (("on_path", ~perturbed), ("off_path", perturbed)):
         if rows.any():
-            decisions[name] = decision_quality(
+            out[name] = decision_quality(
                 policy,
-                sc,
+                policy.scenario,
                 policy.horizon,
                 x_qs[rows],
                 x_ref[rows],
                 labels[rows],
                 None if masks is None else masks[rows],
             )
-    first = next(iter(decisions.values()))
-    plot_confusion(
-        np.array(first["confusion"]),
-        out / "confusion.png",
-        title=f"{sc.name}, N={policy.horizon}: {Path(str(data)).name}",
+    return out
+
+
+# ---------------------------------------------------------------------- closed loop
+def total_cost(runs: list[Trajectory]) -> float:
+    """Σ‖e‖² over all runs."""
+    return float(sum(t.tracking_cost for t in runs))
+
+
+def feasible_fraction(runs: list[Trajectory]) -> float:
+    """The fraction of runs whose every move used available channels only."""
+    return float(np.mean([t.masks is None or bool(np.all(t.patterns[~t.masks] == 0)) for t in runs]))
+
+
+def yardsticks(policy: Policy, sc: Scenario | None = None) -> dict[str, Any]:
+    """The exact MPCs a policy's closed loop is compared with, the first being its own objective.
+
+    A surrogate (or an MPC) follows the MPC law of its horizon, so that MPC is its yardstick. A DQN
+    is rewarded with ``−‖e‖²``: its yardstick is the *reward-matched* MPC (``Q = P = I``, ``R = 0``)
+    at N = 3; the paper-weights MPC at N = 3 is reported beside it (it spends fewer channels and
+    tracks worse, so it is no yardstick for a policy rewarded on ``‖e‖²`` alone).
+    """
+    from mpcq.mpc import MPC
+    from mpcq.scenario import reward_matched
+
+    sc = sc or policy.scenario
+    if policy.kind != "dqn":
+        return {f"exact MPC N={policy.horizon}": MPC(sc, policy.horizon)}
+    return {
+        "reward-matched MPC N=3": MPC(reward_matched(sc), 3),
+        "paper-weights MPC N=3": MPC(sc, 3),
+    }
+
+
+@dataclass(frozen=True)
+class ClosedLoopRow:
+    """The closed loop with ``dropout`` channels dropped at random per step."""
+
+    dropout: int
+    policy_cost: float  #: the policy's Σ‖e‖² over all starts
+    yardsticks: dict[str, float]  #: each yardstick MPC's Σ‖e‖², same starts and masks
+    feasible: float  #: fraction of the policy's runs whose every move was available
+
+    @property
+    def ratio(self) -> float:
+        """The policy's cost over its first (own-objective) yardstick's."""
+        return self.policy_cost / next(iter(self.yardsticks.values()))
+
+    def to_dict(self) -> dict:
+        return {
+            "dropout": self.dropout,
+            "policy_cost": self.policy_cost,
+            "yardsticks": dict(self.yardsticks),
+            "ratio": self.ratio,
+            "feasible": self.feasible,
+        }
+
+
+@dataclass(frozen=True)
+class ClosedLoopReport:
+    """A policy's closed loop against its :func:`yardsticks`, with and without dropout.
+
+    ``trajectories[k]`` are the policy's runs with ``k`` channels dropped (not serialised).
+    """
+
+    policy: str  #: how the policy is named in tables (see :func:`mpcq.policy.describe`)
+    scenario: str
+    protocol: ClosedLoopProtocol
+    rows: tuple[ClosedLoopRow, ...]
+    trajectories: dict = field(default_factory=dict, repr=False, compare=False)
+
+    SCHEMA = "mpcq-closed-loop/1"
+
+    def at(self, dropout: int) -> ClosedLoopRow:
+        """The row with ``dropout`` channels dropped per step."""
+        for row in self.rows:
+            if row.dropout == dropout:
+                return row
+        raise KeyError(f"no closed loop with {dropout} channels dropped")
+
+    @property
+    def nominal(self) -> ClosedLoopRow:
+        """The row without dropout."""
+        return self.at(0)
+
+    @property
+    def dropout_ratio(self) -> float | None:
+        """The policy's cost with the most dropped channels over its cost without (if both ran)."""
+        if len(self.rows) < 2:
+            return None
+        return self.rows[-1].policy_cost / self.rows[0].policy_cost
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": self.SCHEMA,
+            "policy": self.policy,
+            "scenario": self.scenario,
+            "starts": self.protocol.starts,
+            "steps": self.protocol.steps,
+            "seed": self.protocol.seed,
+            "rows": [row.to_dict() for row in self.rows],
+            "dropout_ratio": self.dropout_ratio,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ClosedLoopReport:
+        check_schema(data, cls.SCHEMA, "closed-loop report")
+        return cls(
+            policy=data["policy"],
+            scenario=data["scenario"],
+            protocol=ClosedLoopProtocol(data["starts"], data["steps"], data["seed"]),
+            rows=tuple(
+                ClosedLoopRow(r["dropout"], r["policy_cost"], dict(r["yardsticks"]), r["feasible"])
+                for r in data["rows"]
+            ),
+        )
+
+    def to_markdown(self) -> str:
+        who = self.policy
+        names = list(self.rows[0].yardsticks)
+        lines = [
+            f"Closed loop on {self.scenario}: {self.protocol.starts} unit-circle starts × "
+            f"{self.protocol.steps} steps, tracking cost Σ‖e‖²; with dropout, the same random masks "
+            "for every controller.",
+            "",
+            f"| channels dropped per step | {who} | "
+            + " | ".join(names)
+            + f" | {who} / {names[0]} | feasible |",
+            "|---|---|" + "---|" * len(names) + "---|---|",
+        ]
+        for row in self.rows:
+            lines.append(
+                f"| {row.dropout} | {row.policy_cost:.4f} | "
+                + " | ".join(f"{row.yardsticks[n]:.4f}" for n in names)
+                + f" | {row.ratio:.3f} | {row.feasible:.0%} |"
+            )
+        if self.dropout_ratio is not None:
+            lines += ["", f"{who} cost with dropout / without: {self.dropout_ratio:.3f}."]
+        return "\n".join(lines)
+
+
+def closed_loop_report(
+    policy: Policy,
+    sc: Scenario | None = None,
+    *,
+    protocol: ClosedLoopProtocol = PAPER_TEST_PROTOCOL,
+    dropouts: tuple[int, ...] = (0, 1),
+) -> ClosedLoopReport:
+    """Closed loop of ``policy`` and its :func:`yardsticks` with each number of dropped channels
+    (those that leave at least one channel), all on ``sc`` (default the policy's scenario)."""
+    sc = sc or policy.scenario
+    refs = yardsticks(policy, sc)
+    rows, trajectories = [], {}
+    for dropout in dropouts:
+        if dropout >= sc.m:
+            continue
+        runs = protocol.run(policy, sc, dropout)
+        costs = {name: total_cost(protocol.run(mpc, sc, dropout)) for name, mpc in refs.items()}
+        rows.append(ClosedLoopRow(dropout, total_cost(runs), costs, feasible_fraction(runs)))
+        trajectories[dropout] = runs
+    return ClosedLoopReport(describe(policy), sc.name, protocol, tuple(rows), trajectories)
+
+
+# ---------------------------------------------------------------------- mpcq evaluate
+@dataclass(frozen=True)
+class EvaluationReport:
+    """``mpcq evaluate``: a policy's decisions on a labelled dataset (surrogates) and its closed loop."""
+
+    policy: str
+    kind: str
+    scenario: str
+    horizon: int
+    model: Any  #: the checkpoint's architecture record
+    data: str | None = None
+    data_split: str | None = None
+    decisions: dict[str, DecisionQuality] = field(default_factory=dict)
+    closed_loop: ClosedLoopReport | None = None
+
+    SCHEMA = "mpcq-evaluation/1"
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": self.SCHEMA,
+            "policy": self.policy,
+            "kind": self.kind,
+            "scenario": self.scenario,
+            "horizon": self.horizon,
+            "model": self.model,
+            "data": self.data,
+            "data_split": self.data_split,
+            "decisions": {name: q.to_dict() for name, q in self.decisions.items()},
+            "closed_loop": None if self.closed_loop is None else self.closed_loop.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> EvaluationReport:
+        check_schema(data, cls.SCHEMA, "evaluation report")
+        loop = data.get("closed_loop")
+        return cls(
+            policy=data["policy"],
+            kind=data["kind"],
+            scenario=data["scenario"],
+            horizon=data["horizon"],
+            model=data["model"],
+            data=data["data"],
+            data_split=data["data_split"],
+            decisions={k: DecisionQuality.from_dict(v) for k, v in data["decisions"].items()},
+            closed_loop=None if loop is None else ClosedLoopReport.from_dict(loop),
+        )
+
+    def to_markdown(self) -> str:
+        lines = [f"# {self.policy} evaluation: {self.scenario}", "", f"Model: {self.model}."]
+        if self.decisions:
+            lines += ["", f"Data: `{self.data}` ({self.data_split} split).", ""]
+            lines += DecisionQuality.table(self.decisions)
+        for name, q in self.decisions.items():
+            lines += ["", f"Per-class optimal-aware accuracy ({name}):", "", *q.per_class_table()]
+        if self.closed_loop is not None:
+            lines += ["", self.closed_loop.to_markdown()]
+        return "\n".join(lines) + "\n"
+
+
+def plot_confusion(confusion: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """Confusion matrix (row-normalised, log colour scale) of labels vs predictions."""
+    from matplotlib.colors import LogNorm
+
+    from mpcq.plots import _pyplot, save_figure
+
+    plt = _pyplot()
+    conf = np.asarray(confusion, float)
+    used = np.flatnonzero(conf.sum(axis=0) + conf.sum(axis=1))
+    sub = conf[np.ix_(used, used)]
+    norm = sub / np.maximum(sub.sum(axis=1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(6, 5))
+    im = ax.imshow(np.where(norm > 0, norm, np.nan), cmap="viridis", norm=LogNorm(vmin=1e-3, vmax=1))
+    ax.set_xticks(range(len(used)), [str(k) for k in used], fontsize=7)
+    ax.set_yticks(range(len(used)), [str(k) for k in used], fontsize=7)
+    ax.set_xlabel("predicted label")
+    ax.set_ylabel("optimal label (dataset)")
+    fig.colorbar(im, ax=ax, label="fraction of the row")
+    ax.set_title(title, fontsize=10)
+    return save_figure(fig, path)
+
+
+def evaluate_policy(
+    policy: Policy,
+    data: str | Path | None,
+    out: str | Path,
+    *,
+    protocol: ClosedLoopProtocol = PAPER_TEST_PROTOCOL,
+) -> EvaluationReport:
+    """The report of ``mpcq evaluate``: decisions on ``data`` (if given) and the closed loop.
+
+    Decisions (accuracy, regret, confusion) need a labelled dataset and a policy that learned an MPC
+    law (a surrogate). The closed loop runs the policy under ``protocol`` with no channel and with
+    one channel dropped per step, against its :func:`yardsticks`. Writes ``report.json``,
+    ``report.md``, ``confusion.png`` (with data) and, for 2-D scenarios, ``closed_loop.png`` and
+    ``closed_loop_dropout.png`` (the paper's Fig. 2(b) for a surrogate, Figs. 3(a) and 3(b) for a
+    DQN) into ``out``; returns the report.
+    """
+    from mpcq.errors import MpcqInputError
+    from mpcq.io import atomic_path
+    from mpcq.plots import plot_emulation
+
+    out = Path(out)
+    sc = policy.scenario
+    decisions: dict[str, DecisionQuality] = {}
+    split = None
+    if data is not None:
+        if policy.kind != "surrogate":
+            raise MpcqInputError(
+                f"this policy ({describe(policy)}) learned no MPC law, so there are no optimal labels "
+                "to score it on: drop --data to evaluate its closed loop"
+            )
+        decisions = dataset_quality(policy, data)
+        from mpcq.dataset import read_metadata
+
+        split = read_metadata(data)["split"]
+        plot_confusion(
+            np.array(next(iter(decisions.values())).confusion),
+            out / "confusion.png",
+            title=f"{sc.name}, N={policy.horizon}: {Path(str(data)).name}",
+        )
+    loop = None
+    if sc.n == 2:
+        loop = closed_loop_report(policy, protocol=protocol)
+        for dropout, fig in ((0, "closed_loop.png"), (1, "closed_loop_dropout.png")):
+            if dropout in loop.trajectories:
+                plot_emulation(
+                    loop.trajectories[dropout],
+                    out / fig,
+                    title=f"{describe(policy)} closed loop on {sc.name}"
+                    + (", one channel dropped per step" if dropout else ""),
+                )
+    report = EvaluationReport(
+        policy=describe(policy),
+        kind=policy.kind,
+        scenario=sc.name,
+        horizon=policy.horizon,
+        model=getattr(policy, "meta", {}).get("architecture"),
+        data=None if data is None else str(data),
+        data_split=split,
+        decisions=decisions,
+        closed_loop=loop,
     )
-    return {"data_split": meta["split"], "decisions": decisions}
-
-
-def render_report(report: dict) -> str:
-    """Markdown summary of :func:`evaluate_policy`'s report."""
-    horizon = f", N = {report['horizon']}" if report["horizon"] else ""
-    lines = [
-        f"# {report['kind']} evaluation: {report['scenario']}{horizon}",
-        "",
-        f"Model: {report['model']}.",
-    ]
-    if report["decisions"]:
-        lines += [
-            "",
-            f"Data: `{report['data']}` ({report['data_split']} split).",
-            "",
-            "| rows | exact-label acc. | optimal-aware acc. | mean regret | max regret | feasible |",
-            "|---|---|---|---|---|---|",
-        ]
-    for name, q in report["decisions"].items():
-        lines.append(
-            f"| {name} ({q['rows']}) | {q['exact_label_accuracy']:.2%} | "
-            f"{q['optimal_aware_accuracy']:.2%} | {q['mean_regret']:.4%} | {q['max_regret']:.2%} | "
-            f"{q['feasible']:.0%} |"
-        )
-    for name, q in report["decisions"].items():
-        lines += [
-            "",
-            f"Per-class optimal-aware accuracy ({name}):",
-            "",
-            "| label | rows | accuracy |",
-            "|---|---|---|",
-        ]
-        lines += [f"| {k} | {v['rows']} | {v['optimal_aware']:.2%} |" for k, v in q["per_class"].items()]
-    if "closed_loop" in report:
-        lines += ["", *closed_loop_lines(report["closed_loop"], report["kind"])]
-    lines.append("")
-    return "\n".join(lines)
-
-
-def closed_loop_lines(loop: dict, who: str = "policy") -> list[str]:
-    """Markdown table of :func:`closed_loop_report`'s result."""
-    keys = [k for k in loop if k.startswith("dropout") and k != "dropout_ratio"]
-    names = list(loop[keys[0]]["yardsticks"])
-    lines = [
-        f"Closed loop: {loop['starts']} unit-circle starts × {loop['steps']} steps, tracking cost "
-        "Σ‖e‖²; with dropout, the same random masks for every controller.",
-        "",
-        f"| channels dropped per step | {who} | " + " | ".join(names) + f" | {who} / {names[0]} | feasible |",
-        "|---|---|" + "---|" * len(names) + "---|---|",
-    ]
-    for key in keys:
-        c = loop[key]
-        lines.append(
-            f"| {c['dropout']} | {c['policy_tracking_cost']:.4f} | "
-            + " | ".join(f"{c['yardsticks'][n]:.4f}" for n in names)
-            + f" | {c['ratio']:.3f} | {c['feasible_fraction']:.0%} |"
-        )
-    if "dropout_ratio" in loop:
-        lines += ["", f"{who} cost with dropout / without: {loop['dropout_ratio']:.3f}."]
-    return lines
+    write_json(out / "report.json", report.to_dict())
+    with atomic_path(out / "report.md") as tmp:
+        tmp.write_text(report.to_markdown())
+    return report

@@ -22,6 +22,10 @@ import numpy as np
 from mpcq.errors import MpcqInputError
 from mpcq.scenario import Scenario
 
+#: The largest MPC cost ``J`` the solvers are handed: far below the float maximum (~1.8e308), so the
+#: sums, bounds and tie tolerances they form on the way stay finite. See ``HorizonModel.state_limit``.
+COST_LIMIT = 1e300
+
 
 def tie_tolerance(best_cost: float) -> float:
     """Two costs within this of ``J*`` are equally optimal (DESIGN.md §1)."""
@@ -79,6 +83,25 @@ class HorizonModel:
         """State weights ``Q, …, Q, P`` for ``j = 0..N`` as (N+1, n, n)."""
         sc = self.scenario
         return np.array([sc.Q] * self.N + [sc.P])
+
+    @cached_property
+    def state_limit(self) -> float:
+        """The largest ``|x|_∞`` of ``x_qs`` and ``x_ref`` that is safe: ``J`` stays below ``COST_LIMIT``.
+
+        With ``|x_qs|_∞, |x_ref|_∞ ≤ s`` the input-free error ``z_j = Ad^j ξ − Φ^j ρ`` has
+        ``‖z_j‖₂ ≤ √n s (‖Ad^j‖₂ + ‖Φ^j‖₂)``, so ``J(0) = Σ_j z_jᵀ W_j z_j ≤ κ s²`` with
+        ``κ = n Σ_j ‖W_j‖₂ (‖Ad^j‖₂ + ‖Φ^j‖₂)²``. The optimum is at most ``J(0)``, and the sums and
+        bounds the solvers form on the way are of the same order, so below the limit
+        ``sqrt(COST_LIMIT / κ)`` (about 1e149 for the paper's scenario) they keep a factor of 1e8
+        from overflowing; :class:`mpcq.MPC` refuses states beyond it.
+        """
+        with np.errstate(over="ignore", invalid="ignore"):
+            stacks = (self.weights, self.ad_powers, self.phi_powers)
+            weight, ad, phi = (np.linalg.norm(stack, 2, axis=(1, 2)) for stack in stacks)
+            kappa = self.n * float(np.sum(weight * (ad + phi) ** 2))
+            if not kappa > 0:  # zero weights: J is 0 for every state
+                return float("inf") if kappa == 0 else 0.0
+            return float(np.sqrt(COST_LIMIT / kappa))
 
     # ------------------------------------------------------------------ exact cost
     def cost(self, x_qs: np.ndarray, x_ref: np.ndarray, U: np.ndarray) -> np.ndarray | float:

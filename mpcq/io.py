@@ -8,8 +8,14 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from mpcq.errors import MpcqInputError
+
+
+def command_line() -> str:
+    """The command that is running, for provenance."""
+    return " ".join(["mpcq", *sys.argv[1:]]) if sys.argv else "mpcq"
 
 
 @contextlib.contextmanager
@@ -54,3 +60,40 @@ def native_output_silenced() -> Iterator[None]:
         os.dup2(saved, 1)
         os.close(saved)
         os.close(devnull)
+
+
+def write_json(path: str | Path, data: dict) -> Path:
+    """Write ``data`` as indented JSON, atomically (see :func:`atomic_path`)."""
+    import json
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1, default=str) + "\n")
+    return Path(path)
+
+
+def check_schema(data: Any, schema: str, what: str) -> None:
+    """Refuse (one line) a JSON report whose ``schema`` tag is not ``schema`` (e.g. ``mpcq-bench/2``)."""
+    found = data.get("schema") if isinstance(data, dict) else None
+    if found != schema:
+        raise MpcqInputError(
+            f"this {what} has schema {found!r}, this mpcq reads {schema!r}; "
+            "regenerate it with the command that wrote it"
+        )
+
+
+def read_report(path: str | Path, schema: str, what: str = "report") -> dict:
+    """A JSON report from ``path``, checked to carry ``schema``; one clear line if it cannot be read."""
+    import json
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise MpcqInputError(f"no {what} at {path}") from None
+    except (OSError, ValueError) as err:
+        raise MpcqInputError(f"{path} is not a readable JSON {what} ({err})") from None
+    try:
+        check_schema(data, schema, what)
+    except MpcqInputError as err:
+        raise MpcqInputError(f"{path}: {err}") from None
+    return data

@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 
 from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
-from mpcq.checks import as_state, as_states, batch_masks, step_masks
+from mpcq.checks import as_state, as_states, batch_masks, mask_groups, step_masks
 from mpcq.errors import MpcqInputError
 from mpcq.horizon import HorizonModel
 from mpcq.scenario import Scenario, load_scenario
 from mpcq.solvers import solver_factory
-from mpcq.solvers.base import Deadline
+from mpcq.solvers.base import OPTIMAL, Deadline, reported_status, reported_statuses
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,9 @@ class Solution:
     first : int
         Full-alphabet label of ``u[0]``'s direction (-1 when the alphabet cannot be enumerated).
     status : str
-        ``"optimal"`` (proven), ``"time_limit"`` (best found when the time ran out, not proven)
-        or ``"error"``.
+        ``"optimal"`` (proven, and ``cost`` is finite), ``"time_limit"`` (best found when the time
+        ran out, not proven) or ``"error"`` (including a solver that claimed optimality for a
+        non-finite cost).
     solve_time : float
         Wall-clock seconds spent in the solver.
     solver : str
@@ -84,9 +85,8 @@ class BatchSolution:
 
 
 def _group_rows(masks: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    uniq, inverse = np.unique(masks, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
-    return [(uniq[g], np.flatnonzero(inverse == g)) for g in range(len(uniq))]
+    """``(mask, row indices)`` for each distinct row of ``masks`` (B, m), in sorted mask order."""
+    return [(mask, np.flatnonzero(rows)) for mask, rows in mask_groups(masks)]
 
 
 class MPC:
@@ -108,6 +108,11 @@ class MPC:
         ``"time_limit"``, never ``"optimal"``.
     **options
         Passed to the solver (e.g. SCIP parameters, HiGHS or OSQP options).
+
+    States so large that the cost ``J`` (quadratic in them) would overflow are refused with
+    :class:`~mpcq.errors.MpcqInputError`: every entry of ``x_qs`` and ``x_ref`` must be below
+    :attr:`HorizonModel.state_limit <mpcq.horizon.HorizonModel.state_limit>` (about 1e149 for the
+    paper's scenario). A solve never reports a non-finite cost as ``"optimal"``.
     """
 
     def __init__(
@@ -125,6 +130,7 @@ class MPC:
         self.time_limit = time_limit
         self.solver_name = solver
         self._solver = solver_factory(solver)(self.model, **options)
+        self._state_limit = self.model.state_limit
         self._tail: MPC | None = None  # horizon N-1 controller for first_move_costs
 
     @property
@@ -157,22 +163,28 @@ class MPC:
             A feasible pattern sequence to start from (e.g. the shifted previous solution).
         """
         n, m, N = self.scenario.n, self.scenario.m, self.horizon
-        xi = as_state(x_qs, n, "x_qs")
-        rho = as_state(x_ref, n, "x_ref")
+        xi = as_state(x_qs, n, "x_qs", self._state_limit)
+        rho = as_state(x_ref, n, "x_ref", self._state_limit)
         masks = step_masks(available, N, m)
         if warm_start is not None:
             warm_start = self._check_warm_start(warm_start, masks)
+        return self._solve(xi, rho, masks, warm_start)
+
+    def _solve(self, xi, rho, masks, warm_start) -> Solution:
+        """:meth:`solve` on checked inputs (``masks`` from ``step_masks``)."""
+        N, m = self.horizon, self.scenario.m
         start = time.perf_counter()
         raw = self._solver.solve(xi, rho, masks, Deadline(self.time_limit), warm_start)
         elapsed = time.perf_counter() - start
         u = np.asarray(raw.u, dtype=np.int8).reshape(N, m)
         if masks is not None and np.any(u[~masks] != 0):
             raise RuntimeError(f"solver {self.solver_name} used a dropped channel")
+        cost = float(self.model.cost(xi, rho, u)) if raw.cost is None else raw.cost
         return Solution(
             u=u,
-            cost=float(self.model.cost(xi, rho, u)) if raw.cost is None else raw.cost,
+            cost=cost,
             first=self._label(u[0]) if raw.first is None else raw.first,
-            status=raw.status,
+            status=reported_status(raw.status, cost),
             solve_time=elapsed,
             solver=self.solver_name,
             nodes=raw.nodes,
@@ -191,18 +203,22 @@ class MPC:
         (no time limit applies there unless one was set, in which case instances are solved one by
         one with it); other solvers loop over :meth:`solve`.
         """
-        n, m, N = self.scenario.n, self.scenario.m, self.horizon
-        X = as_states(Xqs, n, "Xqs")
-        Xr = as_states(Xref, n, "Xref")
+        n, m = self.scenario.n, self.scenario.m
+        X = as_states(Xqs, n, "Xqs", self._state_limit)
+        Xr = as_states(Xref, n, "Xref", self._state_limit)
         if len(X) != len(Xr):
             raise MpcqInputError(f"Xqs and Xref must have the same length, got {len(X)} and {len(Xr)}")
+        return self._solve_batch(X, Xr, batch_masks(available, len(X), m))
+
+    def _solve_batch(self, X: np.ndarray, Xr: np.ndarray, masks: np.ndarray | None) -> BatchSolution:
+        """:meth:`solve_batch` on checked inputs (``masks`` from ``batch_masks``)."""
+        m, N = self.scenario.m, self.horizon
         B = len(X)
-        masks = batch_masks(available, B, m)
         start = time.perf_counter()
         U = np.zeros((B, N, m), dtype=np.int8)
         cost = np.zeros(B)
         nodes = np.zeros(B, dtype=np.int64)
-        status = np.full(B, "optimal", dtype=object)
+        status = np.full(B, OPTIMAL, dtype=object)
         fast = hasattr(self._solver, "solve_many") and self.time_limit is None
         if fast:
             groups = [(None, np.arange(B))] if masks is None else _group_rows(masks)
@@ -211,8 +227,10 @@ class MPC:
                 U[idx], cost[idx], nodes[idx] = self._solver.solve_many(X[idx], Xr[idx], horizon_mask)
         else:
             for i in range(B):
-                sol = self.solve(X[i], Xr[i], None if masks is None else masks[i])
+                step = None if masks is None else step_masks(masks[i], N, m)
+                sol = self._solve(X[i], Xr[i], step, None)
                 U[i], cost[i], nodes[i], status[i] = sol.u, sol.cost, sol.nodes, sol.status
+        status = reported_statuses(status, cost)
         elapsed = time.perf_counter() - start
         first = (
             np.asarray(self.scenario.alphabet().label_of_pattern(U[:, 0]))
@@ -241,8 +259,7 @@ class MPC:
         exactly by this controller's solver; ``available`` ((m,) or (B, m)) holds over the horizon.
         """
         sc = self.scenario
-        X = as_states(Xqs, sc.n, "Xqs")
-        Xr = as_states(Xref, sc.n, "Xref")
+        X, Xr = self._batch_states(Xqs, Xref)
         B = len(X)
         masks = batch_masks(available, B, sc.m)
         out = np.full((B, len(sc.alphabet())), np.inf)
@@ -264,8 +281,7 @@ class MPC:
     def first_move_cost(self, Xqs: Any, Xref: Any, labels: Any, available: Any = None) -> np.ndarray:
         """``first_move_costs(...)[b, labels[b]]`` without solving for the other first moves."""
         sc = self.scenario
-        X = as_states(Xqs, sc.n, "Xqs")
-        Xr = as_states(Xref, sc.n, "Xref")
+        X, Xr = self._batch_states(Xqs, Xref)
         B = len(X)
         labels = np.asarray(labels, dtype=np.int64).reshape(B)
         masks = batch_masks(available, B, sc.m)
@@ -282,6 +298,15 @@ class MPC:
         )
         return out
 
+    def _batch_states(self, Xqs: Any, Xref: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Checked ``(Xqs, Xref)`` for the first-move entry points, of one length."""
+        n = self.scenario.n
+        X = as_states(Xqs, n, "Xqs", self._state_limit)
+        Xr = as_states(Xref, n, "Xref", self._state_limit)
+        if len(X) != len(Xr):
+            raise MpcqInputError(f"Xqs and Xref must have the same length, got {len(X)} and {len(Xr)}")
+        return X, Xr
+
     def _after_first_move(self, X, Xr, directions, move_costs, masks) -> np.ndarray:
         """``J`` with the first move fixed, one candidate per row: its stage cost plus the exact
         horizon-(N−1) optimum from the next states (the masks held over the tail)."""
@@ -295,14 +320,26 @@ class MPC:
             return stage + np.einsum("bi,ij,bj->b", final, sc.P, final)
         if self._tail is None:
             self._tail = MPC(sc, self.horizon - 1, self.solver_name, self.time_limit)
-        res = self._tail.solve_batch(nxt, ref, available=masks)
-        if np.any(res.status != "optimal"):
-            raise RuntimeError("a tail solve did not reach optimality; raise the time limit")
+        # the states were checked at the entry point; the tail's own (conservative) limit may be
+        # smaller than Ad x + d, so its checks are not repeated
+        res = self._tail._solve_batch(nxt, ref, batch_masks(masks, len(nxt), sc.m))
+        if np.any(res.status != OPTIMAL):
+            bad = sorted(set(res.status[res.status != OPTIMAL]))
+            raise RuntimeError(
+                f"a tail solve did not reach optimality (status {', '.join(bad)}); raise the time limit"
+            )
         return stage + res.cost
+
+    #: the :class:`mpcq.policy.Policy` kind: the exact MPC itself
+    kind = "mpc"
 
     def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
         """The policy interface: the label of the optimal first move."""
         return self.solve(x_qs, x_ref, available).first
+
+    def act_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
+        """The policy interface for many states: labels (B,) of the optimal first moves."""
+        return self.solve_batch(Xqs, Xref, available).first
 
     def cost(self, x_qs: Any, x_ref: Any, u: Any) -> float:
         """``J`` of the pattern sequence ``u`` (N, m) from ``x_qs``, ``x_ref``."""

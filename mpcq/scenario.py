@@ -226,6 +226,16 @@ class Scenario:
             out["allow_singular_R"] = True
         return out
 
+    @cached_property
+    def fingerprint(self) -> str:
+        """Hash of the matrices and sample time (the name does not matter): what datasets and
+        models record to refuse a scenario they were not made for."""
+        import hashlib
+        import json
+
+        data = {k: v for k, v in self.to_dict().items() if k != "name"}
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
     def to_toml(self) -> str:
         """The scenario in the TOML format that :func:`load_scenario` reads."""
         lines = [f'name = "{self.name}"', f"h = {self.h!r}"]

@@ -180,6 +180,47 @@ def simulate(
     )
 
 
+@dataclass(frozen=True)
+class ClosedLoopProtocol:
+    """How closed loops are tested: ``starts`` points evenly on the unit circle, ``steps`` steps from
+    each; start ``i`` draws its dropout masks from ``seed + i``, so every controller sees the same.
+
+    :data:`PAPER_TEST_PROTOCOL` is the paper's: 12 starts × 70 steps (its 840 test samples).
+
+    Examples
+    --------
+    >>> import mpcq
+    >>> runs = ClosedLoopProtocol(starts=2, steps=5).run(mpcq.MPC("paper", 2), "paper")
+    >>> len(runs), runs[0].x_qs.shape
+    (2, (6, 2))
+    """
+
+    starts: int = 12
+    steps: int = 70
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.starts < 1 or self.steps < 1:
+            raise MpcqInputError(f"a closed-loop test needs starts and steps >= 1, got {self}")
+
+    @property
+    def samples(self) -> int:
+        """States visited: ``starts × steps``."""
+        return self.starts * self.steps
+
+    def run(self, controller: Any, scenario: Scenario | str, dropout: Any = 0) -> list[Trajectory]:
+        """Closed-loop runs of ``controller`` (a policy or an MPC) from the unit-circle starts."""
+        sc = load_scenario(scenario)
+        return [
+            simulate(sc, controller, x0, self.steps, dropout=dropout, seed=self.seed + i)
+            for i, x0 in enumerate(unit_circle_points(self.starts))
+        ]
+
+
+#: The paper's closed-loop test: 12 unit-circle starts × 70 steps, seed 0.
+PAPER_TEST_PROTOCOL = ClosedLoopProtocol()
+
+
 def unit_circle_points(count: int, phase: float = 0.0) -> np.ndarray:
     """``count`` points evenly spaced on the unit circle (the paper's test initial points)."""
     angles = phase + 2 * np.pi * np.arange(count) / count

@@ -34,15 +34,20 @@ Examples
 from __future__ import annotations
 
 import warnings
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mpcq.alphabet import normalise_mask
 from mpcq.checks import as_state, as_states, batch_masks, mask_groups
 from mpcq.errors import MpcqInputError
+from mpcq.policy import describe
 from mpcq.scenario import Scenario
+from mpcq.simulate import PAPER_TEST_PROTOCOL, ClosedLoopProtocol
+
+if TYPE_CHECKING:
+    from mpcq.evaluate import ClosedLoopReport
 
 MAPPERS = ("kdtree", "hebb-oja")
 #: relative tolerance of the similarity ``H_o ≈ O H O⁻¹`` (and of ``A``, ``B`` matches)
@@ -274,6 +279,7 @@ class MappedPolicy:
         self.O_inv = np.linalg.inv(O)
         self.scenario = target
         self.check = check
+        self.kind = policy.kind  # a mapped surrogate is judged as a surrogate, a mapped DQN as a DQN
         self.horizon = policy.horizon
         self.nearest = NearestDirection(target, mapper)
         self._source_dirs = policy.scenario.alphabet().directions
@@ -325,7 +331,8 @@ def map_policy(
 
     Parameters
     ----------
-    policy : SurrogatePolicy or any object with ``scenario``, ``horizon``, ``meta``, ``act``, ``act_batch``
+    policy : Policy
+        Any :class:`~mpcq.policy.Policy` (a surrogate, a DQN) with ``meta``.
     O : array (n, n)
         The change of coordinates ``z = O x``.
     target_scenario : Scenario or str
@@ -374,11 +381,11 @@ def absorb(policy: Any, O: Any, target_scenario: Scenario | str, *, allow_nonsim
     Without channel masks its greedy policy is the :func:`map_policy` of ``policy`` whenever the
     snap is exact. Returns a DQN policy for the target (a :class:`~mpcq.surrogate.SurrogatePolicy`).
     """
+    from mpcq.policy import MLPPolicy, checkpoint_header
     from mpcq.rl.dqn import state_scale
     from mpcq.scenario import load_scenario
-    from mpcq.surrogate import SurrogatePolicy, checkpoint_header
 
-    if policy.meta.get("kind") != "mpcq-dqn":
+    if policy.kind != "dqn":
         raise MpcqInputError(
             "transfer as initialisation needs a DQN (features [e, x_ref], a linear first layer); "
             "use zero-shot `mpcq transfer map` for a surrogate"
@@ -410,10 +417,125 @@ def absorb(policy: Any, O: Any, target_scenario: Scenario | str, *, allow_nonsim
             **check.to_dict(),
         },
     }
-    return SurrogatePolicy(target, layers, np.zeros(2 * target.n), tgt_scale, ["e", "x_ref"], meta)
+    return MLPPolicy(target, layers, np.zeros(2 * target.n), tgt_scale, ["e", "x_ref"], meta)
 
 
 # ---------------------------------------------------------------------- reports (mpcq transfer, reproduce)
+@dataclass(frozen=True)
+class ZeroShotReport:
+    """Lemma 1 measured (:func:`zero_shot_report`): the mapped policy on the target against the
+    source policy on the source; ``mapped`` is the target policy (not serialised)."""
+
+    policy: str
+    source: str
+    target: str
+    O: list
+    mapper: str
+    check: dict  #: :meth:`TransferCheck.to_dict`
+    source_loop: ClosedLoopReport
+    target_loop: ClosedLoopReport
+    decisions: dict = field(default_factory=dict)  #: side -> {"data", DecisionQuality.summary()}
+    mapped: Any = field(default=None, repr=False, compare=False)
+
+    SCHEMA = "mpcq-zero-shot/1"
+
+    @property
+    def cost_ratio(self) -> float:
+        """Tracking cost on the target over that on the source, no dropout."""
+        return self.target_loop.nominal.policy_cost / max(self.source_loop.nominal.policy_cost, 1e-300)
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": self.SCHEMA,
+            "policy": self.policy,
+            "source": self.source,
+            "target": self.target,
+            "O": self.O,
+            "mapper": self.mapper,
+            "check": self.check,
+            "decisions": self.decisions,
+            "closed_loop": {"source": self.source_loop.to_dict(), "target": self.target_loop.to_dict()},
+            "cost_ratio": self.cost_ratio,
+        }
+
+    def to_markdown(self) -> str:
+        c = self.check
+        lines = [
+            f"# Zero-shot transfer (Lemma 1): {self.policy} {self.source} → {self.target}",
+            "",
+            f"O = {self.O}, nearest direction by {self.mapper}.",
+            "",
+            f"- similarity H_o ≈ O H O⁻¹: {'yes' if c['similar'] else 'NO'} (relative error "
+            f"{c['similarity_error']:.3g}; eigenvalues of H {', '.join(c['source_eigenvalues'])}, of H_o "
+            f"{', '.join(c['target_eigenvalues'])})",
+            f"- target channels: {c['channels']} (B_o = {'B' if c['channels'] == 'same' else 'O B'}); "
+            f"O maps the alphabet onto itself: {'yes' if c['alphabet_invariant'] else 'no'}; onto the "
+            f"target's (exact snap): {'yes' if c['exact_snap'] else 'no'}; target weights are the "
+            f"source's through O: {'yes' if c['weights_equivariant'] else 'no'}",
+        ]
+        if self.decisions:
+            lines += [
+                "",
+                "| system | test rows | optimal-aware accuracy | exact-label accuracy | mean regret |",
+                "|---|---|---|---|---|",
+            ]
+            for side in ("source", "target"):
+                q = self.decisions[side]
+                lines.append(
+                    f"| {side} (`{q['data']}`) | {q['rows']} | {q['optimal_aware_accuracy']:.2%} | "
+                    f"{q['exact_label_accuracy']:.2%} | {q['mean_regret']:.4%} |"
+                )
+            gap = (
+                self.decisions["target"]["optimal_aware_accuracy"]
+                - (self.decisions["source"]["optimal_aware_accuracy"])
+            )
+            lines += ["", f"Target minus source accuracy: {100 * gap:+.2f} points."]
+        for side, loop in (("source", self.source_loop), ("target", self.target_loop)):
+            lines += ["", f"**{side}** ({loop.scenario}):", "", loop.to_markdown()]
+        lines += ["", f"Tracking cost on the target / on the source (no dropout): {self.cost_ratio:.4f}."]
+        return "\n".join(lines) + "\n"
+
+    def write(self, out: Any) -> list:
+        """``zero_shot.json``, ``zero_shot.md`` and the figures into ``out``.
+
+        Figures: ``transfer_closed_loop.png`` (the paper's Fig. 4: the mapped policy on the target),
+        ``transfer_closed_loop_dropout.png`` and ``alphabets.png`` (Fig. 5(a): the source
+        directions in black, the target's in red).
+        """
+        from pathlib import Path
+
+        from mpcq.io import atomic_path, write_json
+        from mpcq.plots import plot_directions, plot_emulation
+
+        out = Path(out)
+        files = []
+        runs = self.target_loop.trajectories
+        for dropout, name, title in (
+            (0, "transfer_closed_loop.png", f"{self.policy} for {self.source} mapped to {self.target}"),
+            (
+                1,
+                "transfer_closed_loop_dropout.png",
+                f"mapped {self.policy} on {self.target}, one channel dropped per step",
+            ),
+        ):
+            if dropout in runs:
+                files.append(plot_emulation(runs[dropout], out / name, title=title))
+        if self.mapped is not None:
+            files.append(
+                plot_directions(
+                    self.mapped.source.scenario.alphabet().directions,
+                    out / "alphabets.png",
+                    mapped=self.mapped.scenario.alphabet().directions,
+                    title=f"directions of {self.source} (black) and {self.target} (red)",
+                )
+            )
+        files.append(write_json(out / "zero_shot.json", self.to_dict()))
+        with atomic_path(out / "zero_shot.md") as tmp:
+            tmp.write_text(self.to_markdown())
+        files.append(out / "zero_shot.md")
+        return files
+
+
 def zero_shot_report(
     policy: Any,
     O: Any,
@@ -423,48 +545,35 @@ def zero_shot_report(
     allow_nonsimilar: bool = False,
     source_data: Any = None,
     target_data: Any = None,
-    starts: int = 12,
-    steps: int = 70,
-) -> tuple[dict, dict]:
+    protocol: ClosedLoopProtocol = PAPER_TEST_PROTOCOL,
+) -> ZeroShotReport:
     """Lemma 1 measured: the mapped policy on the target against the source policy on the source.
 
     With labelled test sets of both systems (``source_data``, ``target_data``) and a surrogate,
     the decisions are scored against the exact MPC of each system (optimal-aware accuracy). The
-    closed loops run from the unit-circle test points with and without one dropped channel per step.
-    Returns ``(report, extras)``; ``extras`` holds the mapped policy and the closed-loop runs.
+    closed loops run under ``protocol`` with and without one dropped channel per step.
     """
     from mpcq.evaluate import closed_loop_report, decision_quality, labelled_states
 
     mapped = map_policy(policy, O, target, mapper, allow_nonsimilar=allow_nonsimilar)
-    report: dict[str, Any] = {
-        "kind": "DQN" if policy.meta.get("kind") == "mpcq-dqn" else "surrogate",
-        "horizon": policy.horizon,
-        "source": policy.scenario.name,
-        "target": mapped.scenario.name,
-        "O": mapped.O.tolist(),
-        "mapper": mapper,
-        "check": mapped.check.to_dict(),
-    }
-    if policy.horizon > 0 and source_data is not None and target_data is not None:
-        report["decisions"] = {}
+    decisions = {}
+    if policy.kind == "surrogate" and source_data is not None and target_data is not None:
         for side, pol, data in (("source", policy, source_data), ("target", mapped, target_data)):
             x_qs, x_ref, labels, masks, _, _ = labelled_states(data, pol.scenario, pol.horizon)
             q = decision_quality(pol, pol.scenario, pol.horizon, x_qs, x_ref, labels, masks)
-            report["decisions"][side] = {
-                "data": str(data),
-                **{
-                    k: q[k] for k in ("rows", "exact_label_accuracy", "optimal_aware_accuracy", "mean_regret")
-                },
-            }
-    extras: dict[str, Any] = {"mapped": mapped}
-    loops = {}
-    for side, pol in (("source", policy), ("target", mapped)):
-        loops[side], extras[side] = closed_loop_report(pol, starts=starts, steps=steps)
-    loops["cost_ratio"] = loops["target"]["dropout0"]["policy_tracking_cost"] / max(
-        loops["source"]["dropout0"]["policy_tracking_cost"], 1e-300
+            decisions[side] = {"data": str(data), **q.summary()}
+    return ZeroShotReport(
+        policy=describe(policy),
+        source=policy.scenario.name,
+        target=mapped.scenario.name,
+        O=mapped.O.tolist(),
+        mapper=mapper,
+        check=mapped.check.to_dict(),
+        source_loop=closed_loop_report(policy, protocol=protocol),
+        target_loop=closed_loop_report(mapped, protocol=protocol),
+        decisions=decisions,
+        mapped=mapped,
     )
-    report["closed_loop"] = loops
-    return report, extras
 
 
 def finetune_config(episodes: int = 20, seed: int = 0) -> Any:
@@ -480,6 +589,138 @@ def finetune_config(episodes: int = 20, seed: int = 0) -> Any:
     )
 
 
+@dataclass(frozen=True)
+class FinetuneReport:
+    """Theorem 1 measured (:func:`finetune_comparison`): fine-tuning from transferred vs random
+    weights. ``policies`` holds the seed-0 policy of each arm and the transferred start ``init``
+    (not serialised)."""
+
+    source: str
+    target: str
+    O: list
+    episodes: int
+    seeds: int
+    config: dict  #: the DQN configuration of both arms (seed aside)
+    zero_shot_cost: float  #: greedy test cost of the transferred network before any fine-tuning
+    yardstick: dict  #: {"name", "cost"} of the target's reward-matched MPC
+    eval_episodes: list
+    arms: dict  #: arm -> {"final", "curves", "returns", "seconds"} per seed
+    protocol: ClosedLoopProtocol = PAPER_TEST_PROTOCOL
+    policies: dict = field(default_factory=dict, repr=False, compare=False)
+
+    SCHEMA = "mpcq-finetune/1"
+
+    @property
+    def summary(self) -> dict:
+        """arm -> mean, std, min, max of the final greedy test cost over seeds."""
+        return {
+            arm: {
+                "mean": float(np.mean(v["final"])),
+                "std": float(np.std(v["final"])),
+                "min": float(np.min(v["final"])),
+                "max": float(np.max(v["final"])),
+            }
+            for arm, v in self.arms.items()
+        }
+
+    @property
+    def transferred_lower(self) -> bool:
+        s = self.summary
+        return s["transferred"]["mean"] < s["random"]["mean"]
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": self.SCHEMA,
+            "source": self.source,
+            "target": self.target,
+            "O": self.O,
+            "episodes": self.episodes,
+            "seeds": self.seeds,
+            "config": self.config,
+            "starts": self.protocol.starts,
+            "steps": self.protocol.steps,
+            "zero_shot_cost": self.zero_shot_cost,
+            "yardstick": self.yardstick,
+            "eval_episodes": self.eval_episodes,
+            "arms": self.arms,
+            "summary": self.summary,
+            "transferred_lower": self.transferred_lower,
+        }
+
+    def to_markdown(self) -> str:
+        s = self.summary
+        t, r = s["transferred"], s["random"]
+        verdict = (
+            f"Transferred weights reach a lower mean tracking cost after {self.episodes} episodes: "
+            f"{t['mean']:.4f} vs {r['mean']:.4f} ({r['mean'] / t['mean']:.3g}× lower)."
+            if self.transferred_lower
+            else "Transferred weights did NOT reach a lower mean tracking cost after "
+            f"{self.episodes} episodes: "
+            f"{t['mean']:.4f} vs {r['mean']:.4f} (worse by {t['mean'] / r['mean']:.3g}×)."
+        )
+        cfg = self.config
+        lines = [
+            f"# Transfer as initialisation (Theorem 1): {self.source} → {self.target}",
+            "",
+            f"O = {self.O}. Both arms: {self.episodes} episodes × {cfg['steps']} steps, ε from "
+            f"{cfg['eps_start']} to {cfg['eps_end']}, learning from {cfg['learning_starts']} transitions, "
+            f"target copies every {cfg['target_every']} updates, seeds 0–{self.seeds - 1}. Greedy test "
+            f"tracking cost Σ‖e‖² from {self.protocol.starts} unit-circle starts × {self.protocol.steps} "
+            "steps on the target.",
+            "",
+            "| initial weights | mean | std | min | max |",
+            "|---|---|---|---|---|",
+            *(
+                f"| {arm} | {v['mean']:.4f} | {v['std']:.4f} | {v['min']:.4f} | {v['max']:.4f} |"
+                for arm, v in s.items()
+            ),
+            "",
+            f"The transferred network before any fine-tuning (zero-shot): {self.zero_shot_cost:.4f}; "
+            f"{self.yardstick['name']} on the target: {self.yardstick['cost']:.4f}.",
+            "",
+            verdict,
+        ]
+        return "\n".join(lines) + "\n"
+
+    def write(self, out: Any) -> list:
+        """``finetune.json``, ``finetune.md``, ``finetune_curves.png`` and the paper's Fig. 6(a)/(b)
+        (seed-0 closed loops after fine-tuning from random and from transferred weights) into ``out``."""
+        from pathlib import Path
+
+        from mpcq.io import atomic_path, write_json
+        from mpcq.plots import plot_emulation, plot_learning_curves
+
+        out = Path(out)
+        files = []
+        for arm, fig, what in (
+            ("random", "finetune_random.png", "random initialisation"),
+            ("transferred", "finetune_transferred.png", "transferred initialisation"),
+        ):
+            policy = self.policies.get(arm)
+            if policy is not None:
+                runs = self.protocol.run(policy, policy.scenario)
+                files.append(
+                    plot_emulation(
+                        runs, out / fig, title=f"{self.target}: {self.episodes} episodes from {what}"
+                    )
+                )
+        files.append(
+            plot_learning_curves(
+                {arm: np.array(v["returns"]) for arm, v in self.arms.items()},
+                out / "finetune_curves.png",
+                title=f"fine-tuning on {self.target}: transferred vs random initial weights, "
+                f"mean ± std over {self.seeds} seeds",
+                test_costs={arm: np.array(v["curves"]) for arm, v in self.arms.items()},
+                test_episodes=np.array(self.eval_episodes),
+                yardstick=(self.yardstick["name"], self.yardstick["cost"]),
+            )
+        )
+        files.append(write_json(out / "finetune.json", self.to_dict()))
+        with atomic_path(out / "finetune.md") as tmp:
+            tmp.write_text(self.to_markdown())
+        return [*files, out / "finetune.md"]
+
+
 def finetune_comparison(
     policy: Any,
     O: Any,
@@ -489,16 +730,15 @@ def finetune_comparison(
     seeds: int = 5,
     allow_nonsimilar: bool = False,
     progress: Any = None,
-) -> tuple[dict, dict]:
+) -> FinetuneReport:
     """Theorem 1 measured: fine-tuning from :func:`absorb`'s weights vs from random weights.
 
     For each seed both arms train ``episodes`` episodes with :func:`finetune_config` on the target;
-    the report gives the greedy test tracking cost (12 unit-circle starts × 70 steps) of each run,
+    the report gives the greedy test tracking cost (the paper's closed-loop test) of each run,
     mean ± std per arm, the curves (cost every 2 episodes from episode 0) and the reward-matched
-    MPC's cost on the target. ``progress(done, total)`` is called after each run. Returns
-    ``(report, extras)`` with the seed-0 policies of both arms.
+    MPC's cost on the target. ``progress(done, total)`` is called after each run.
     """
-    from mpcq.evaluate import total_cost, tracking_runs, yardsticks
+    from mpcq.evaluate import total_cost, yardsticks
     from mpcq.rl.dqn import greedy_tracking_cost, train_dqn
     from mpcq.scenario import load_scenario
 
@@ -508,221 +748,31 @@ def finetune_comparison(
         "transferred": {"final": [], "curves": [], "returns": [], "seconds": []},
         "random": {"final": [], "curves": [], "returns": [], "seconds": []},
     }
-    extras: dict[str, Any] = {"init": init}
+    policies: dict[str, Any] = {"init": init}
     episodes_axis: list[int] = []
     for seed in range(seeds):
         for arm, start in (("transferred", init), ("random", None)):
-            config = finetune_config(episodes, seed)
-            trained, history = train_dqn(config, scenario=target, init=start)
+            trained, history = train_dqn(finetune_config(episodes, seed), scenario=target, init=start)
             arms[arm]["final"].append(history.eval_costs[-1])
             arms[arm]["curves"].append(history.eval_costs)
             arms[arm]["returns"].append(history.returns)
             arms[arm]["seconds"].append(history.seconds)
             episodes_axis = history.eval_episodes
             if seed == 0:
-                extras[arm] = trained
+                policies[arm] = trained
             if progress is not None:
                 progress(2 * seed + (arm == "random") + 1, 2 * seeds)
     name, mpc = next(iter(yardsticks(init, target).items()))
-    yard = total_cost(tracking_runs(mpc, target, starts=12, steps=70, dropout=0, seed=0))
-    summary = {
-        arm: {
-            "mean": float(np.mean(v["final"])),
-            "std": float(np.std(v["final"])),
-            "min": float(np.min(v["final"])),
-            "max": float(np.max(v["final"])),
-        }
-        for arm, v in arms.items()
-    }
-    report = {
-        "source": policy.scenario.name,
-        "target": target.name,
-        "O": np.asarray(O, float).tolist(),
-        "episodes": episodes,
-        "seeds": seeds,
-        "config": {k: v for k, v in vars(finetune_config(episodes)).items() if k != "seed"},
-        "zero_shot_cost": greedy_tracking_cost(init),
-        "yardstick": {"name": name, "cost": yard},
-        "eval_episodes": episodes_axis,
-        "arms": arms,
-        "summary": summary,
-        "transferred_lower": summary["transferred"]["mean"] < summary["random"]["mean"],
-    }
-    return report, extras
-
-
-def write_zero_shot(report: dict, extras: dict, out: Any) -> list:
-    """``zero_shot.json``, ``zero_shot.md`` and the figures of a :func:`zero_shot_report` into ``out``.
-
-    Figures: ``transfer_closed_loop.png`` (the paper's Fig. 4: the mapped policy on the target),
-    ``transfer_closed_loop_dropout.png`` and ``alphabets.png`` (Fig. 5(a): the source directions in
-    black, the target's in red).
-    """
-    import json
-    from pathlib import Path
-
-    from mpcq.io import atomic_path
-    from mpcq.plots import plot_directions, plot_emulation
-
-    out = Path(out)
-    mapped = extras["mapped"]
-    files = []
-    if 0 in extras["target"]:
-        files.append(
-            plot_emulation(
-                extras["target"][0],
-                out / "transfer_closed_loop.png",
-                title=f"{report['kind']} for {report['source']} mapped to {report['target']}",
-            )
-        )
-    if 1 in extras["target"]:
-        files.append(
-            plot_emulation(
-                extras["target"][1],
-                out / "transfer_closed_loop_dropout.png",
-                title=f"mapped {report['kind']} on {report['target']}, one channel dropped per step",
-            )
-        )
-    files.append(
-        plot_directions(
-            mapped.source.scenario.alphabet().directions,
-            out / "alphabets.png",
-            mapped=mapped.scenario.alphabet().directions,
-            title=f"directions of {report['source']} (black) and {report['target']} (red)",
-        )
+    return FinetuneReport(
+        source=policy.scenario.name,
+        target=target.name,
+        O=np.asarray(O, float).tolist(),
+        episodes=episodes,
+        seeds=seeds,
+        config={k: v for k, v in vars(finetune_config(episodes)).items() if k != "seed"},
+        zero_shot_cost=greedy_tracking_cost(init),
+        yardstick={"name": name, "cost": total_cost(PAPER_TEST_PROTOCOL.run(mpc, target))},
+        eval_episodes=episodes_axis,
+        arms=arms,
+        policies=policies,
     )
-    with atomic_path(out / "zero_shot.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
-    files.append(out / "zero_shot.json")
-    with atomic_path(out / "zero_shot.md") as tmp:
-        tmp.write_text("\n".join(zero_shot_lines(report)) + "\n")
-    files.append(out / "zero_shot.md")
-    return files
-
-
-def zero_shot_lines(report: dict) -> list[str]:
-    """Markdown of a :func:`zero_shot_report`."""
-    from mpcq.evaluate import closed_loop_lines
-
-    c = report["check"]
-    lines = [
-        f"# Zero-shot transfer (Lemma 1): {report['kind']} {report['source']} → {report['target']}",
-        "",
-        f"O = {report['O']}, nearest direction by {report['mapper']}.",
-        "",
-        f"- similarity H_o ≈ O H O⁻¹: {'yes' if c['similar'] else 'NO'} (relative error "
-        f"{c['similarity_error']:.3g}; eigenvalues of H {', '.join(c['source_eigenvalues'])}, of H_o "
-        f"{', '.join(c['target_eigenvalues'])})",
-        f"- target channels: {c['channels']} (B_o = {'B' if c['channels'] == 'same' else 'O B'}); O maps "
-        f"the alphabet onto itself: {'yes' if c['alphabet_invariant'] else 'no'}; onto the target's "
-        "(exact snap): "
-        f"{'yes' if c['exact_snap'] else 'no'}; target weights are the source's through O: "
-        f"{'yes' if c['weights_equivariant'] else 'no'}",
-    ]
-    if "decisions" in report:
-        lines += [
-            "",
-            "| system | test rows | optimal-aware accuracy | exact-label accuracy | mean regret |",
-            "|---|---|---|---|---|",
-        ]
-        for side in ("source", "target"):
-            q = report["decisions"][side]
-            lines.append(
-                f"| {side} (`{q['data']}`) | {q['rows']} | {q['optimal_aware_accuracy']:.2%} | "
-                f"{q['exact_label_accuracy']:.2%} | {q['mean_regret']:.4%} |"
-            )
-        gap = (
-            report["decisions"]["target"]["optimal_aware_accuracy"]
-            - report["decisions"]["source"]["optimal_aware_accuracy"]
-        )
-        lines += ["", f"Target minus source accuracy: {100 * gap:+.2f} points."]
-    for side in ("source", "target"):
-        lines += [
-            "",
-            f"**{side}** ({report[side]}):",
-            "",
-            *closed_loop_lines(report["closed_loop"][side], report["kind"]),
-        ]
-    lines += [
-        "",
-        "Tracking cost on the target / on the source (no dropout): "
-        f"{report['closed_loop']['cost_ratio']:.4f}.",
-    ]
-    return lines
-
-
-def write_finetune(report: dict, extras: dict, out: Any) -> list:
-    """``finetune.json``, ``finetune.md``, ``finetune_curves.png`` and the paper's Fig. 6(a)/(b)
-    (seed-0 closed loops after fine-tuning from random and from transferred weights) into ``out``."""
-    import json
-    from pathlib import Path
-
-    from mpcq.evaluate import tracking_runs
-    from mpcq.io import atomic_path
-    from mpcq.plots import plot_emulation, plot_learning_curves
-
-    out = Path(out)
-    files = []
-    for arm, fig, what in (
-        ("random", "finetune_random.png", "random initialisation"),
-        ("transferred", "finetune_transferred.png", "transferred initialisation"),
-    ):
-        policy = extras[arm]
-        runs = tracking_runs(policy, policy.scenario, starts=12, steps=70, dropout=0, seed=0)
-        files.append(
-            plot_emulation(
-                runs, out / fig, title=f"{report['target']}: {report['episodes']} episodes from {what}"
-            )
-        )
-    arms = report["arms"]
-    files.append(
-        plot_learning_curves(
-            {arm: np.array(v["returns"]) for arm, v in arms.items()},
-            out / "finetune_curves.png",
-            title=f"fine-tuning on {report['target']}: transferred vs random initial weights, "
-            f"mean ± std over {report['seeds']} seeds",
-            test_costs={arm: np.array(v["curves"]) for arm, v in arms.items()},
-            test_episodes=np.array(report["eval_episodes"]),
-            yardstick=(report["yardstick"]["name"], report["yardstick"]["cost"]),
-        )
-    )
-    with atomic_path(out / "finetune.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
-    with atomic_path(out / "finetune.md") as tmp:
-        tmp.write_text("\n".join(finetune_lines(report)) + "\n")
-    return [*files, out / "finetune.json", out / "finetune.md"]
-
-
-def finetune_lines(report: dict) -> list[str]:
-    """Markdown of a :func:`finetune_comparison`."""
-    s = report["summary"]
-    t, r = s["transferred"], s["random"]
-    verdict = (
-        f"Transferred weights reach a lower mean tracking cost after {report['episodes']} episodes: "
-        f"{t['mean']:.4f} vs {r['mean']:.4f} ({r['mean'] / t['mean']:.3g}× lower)."
-        if report["transferred_lower"]
-        else "Transferred weights did NOT reach a lower mean tracking cost after "
-        f"{report['episodes']} episodes: "
-        f"{t['mean']:.4f} vs {r['mean']:.4f} (worse by {t['mean'] / r['mean']:.3g}×)."
-    )
-    cfg = report["config"]
-    return [
-        f"# Transfer as initialisation (Theorem 1): {report['source']} → {report['target']}",
-        "",
-        f"O = {report['O']}. Both arms: {report['episodes']} episodes × {cfg['steps']} steps, ε from "
-        f"{cfg['eps_start']} to {cfg['eps_end']}, learning from {cfg['learning_starts']} transitions, "
-        f"target copies every {cfg['target_every']} updates, seeds 0–{report['seeds'] - 1}. Greedy test "
-        "tracking cost Σ‖e‖² from 12 unit-circle starts × 70 steps on the target.",
-        "",
-        "| initial weights | mean | std | min | max |",
-        "|---|---|---|---|---|",
-        *(
-            f"| {arm} | {v['mean']:.4f} | {v['std']:.4f} | {v['min']:.4f} | {v['max']:.4f} |"
-            for arm, v in s.items()
-        ),
-        "",
-        f"The transferred network before any fine-tuning (zero-shot): {report['zero_shot_cost']:.4f}; "
-        f"{report['yardstick']['name']} on the target: {report['yardstick']['cost']:.4f}.",
-        "",
-        verdict,
-    ]

@@ -10,7 +10,8 @@ import pytest
 import mpcq
 from mpcq import bench
 from mpcq import dataset as ds
-from mpcq.surrogate import ARCHITECTURES, TrainConfig, train_surrogate
+from mpcq.evaluate import ClosedLoopReport
+from mpcq.surrogate import TrainConfig, train_surrogate
 
 
 def test_instance_set_kinds_and_labels(paper):
@@ -27,12 +28,12 @@ def test_instance_set_kinds_and_labels(paper):
 def test_bench_with_a_surrogate(tmp_path, paper):
     train = tmp_path / "train.parquet"
     ds.generate(ds.GenerationConfig(n=5000, steps=20, horizon=2, perturb=0.02), train, workers=1)
-    ARCHITECTURES["bench-tiny"] = dict(hidden=[64, 64], epochs=40, lr=5e-3, batch=128)
-    policy, _ = train_surrogate(train, TrainConfig(arch="bench-tiny"))
-    report = bench.run(
-        paper, [2], ["exact", "enumerate", "osqp-bnb"], {2: policy}, 45, 0, 3.0, "test", log=lambda _: None
+    policy, _ = train_surrogate(train, TrainConfig(hidden=(64, 64), epochs=40, lr=5e-3, batch=128))
+    config = bench.BenchConfig(
+        horizons=(2,), solvers=("exact", "enumerate", "osqp-bnb"), instances=45, budget=3.0
     )
-    entry = report["horizons"]["2"]
+    report = bench.run(paper, config, {2: policy}, "test", log=lambda _: None)
+    entry = report.horizons["2"]
     for name in ("exact", "enumerate", "osqp-bnb"):
         e = entry["solvers"][name]
         assert e["optimal_aware_accuracy"] == 1.0 and "error" not in e, (name, e)
@@ -41,15 +42,18 @@ def test_bench_with_a_surrogate(tmp_path, paper):
     sur = entry["surrogate"]
     assert sur["feasible"] == 1.0 and sur["optimal_aware_accuracy"] >= 0.9
     assert set(sur["optimal_aware_by_kind"]) == {"on_path", "off_path", "dropout"}
-    assert 0.8 < sur["closed_loop"]["dropout0"]["ratio"] < 1.3
-    assert sur["closed_loop"]["dropout1"]["feasible"] == 1.0
-    files = bench.write_report(report, tmp_path / "report")
+    loop = ClosedLoopReport.from_dict(sur["closed_loop"])
+    assert 0.8 < loop.nominal.ratio < 1.3
+    assert loop.at(1).feasible == 1.0
+    files = report.write(tmp_path / "report")
     assert all(f.stat().st_size > 0 for f in files)
     assert json.loads(files[0].read_text())["schema"] == bench.SCHEMA
+    assert bench.BenchReport.read(files[0]).to_markdown() == report.to_markdown()
 
 
 def test_slow_solver_is_reported_over_budget(paper):
-    entry = bench.bench_horizon(paper, 8, ["exact", "highs"], None, 6, 0, 0.05, log=lambda _: None)
+    config = bench.BenchConfig(horizons=(8,), solvers=("exact", "highs"), instances=6, budget=0.05)
+    entry = bench.bench_horizon(paper, 8, config, None, log=lambda _: None)
     assert entry["solvers"]["highs"]["error"].startswith("over budget")
     assert "error" not in entry["solvers"]["exact"]
     assert entry["surrogate"] == {"missing": True}

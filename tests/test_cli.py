@@ -7,6 +7,8 @@ import sys
 import pandas as pd
 import pytest
 
+from mpcq.evaluate import ClosedLoopReport
+
 
 def run(*args, cwd=None):
     return subprocess.run(
@@ -156,9 +158,10 @@ def test_train_dqn_and_evaluate_any_policy(dqn_folder, tmp_path):
     proc = run("evaluate", str(dqn_folder), "--out", str(tmp_path / "eval"))
     assert proc.returncode == 0, proc.stderr
     report = json.loads((tmp_path / "eval" / "report.json").read_text())
-    loop = report["closed_loop"]
-    assert list(loop["dropout0"]["yardsticks"]) == ["reward-matched MPC N=3", "paper-weights MPC N=3"]
-    assert loop["dropout1"]["feasible_fraction"] == 1.0 and "dropout_ratio" in loop
+    assert report["schema"] == "mpcq-evaluation/1"
+    loop = ClosedLoopReport.from_dict(report["closed_loop"])
+    assert list(loop.nominal.yardsticks) == ["reward-matched MPC N=3", "paper-weights MPC N=3"]
+    assert loop.at(1).feasible == 1.0 and loop.dropout_ratio is not None
     for name in ("report.md", "closed_loop.png", "closed_loop_dropout.png"):
         assert (tmp_path / "eval" / name).exists()
     assert_clean_failure(
@@ -187,7 +190,8 @@ def test_transfer_map_and_finetune(dqn_folder, tmp_path):
     assert proc.returncode == 0, proc.stderr
     report = json.loads((tmp_path / "map" / "zero_shot.json").read_text())
     assert report["check"]["similar"] and report["check"]["exact_snap"]
-    assert report["closed_loop"]["cost_ratio"] == pytest.approx(1.0, rel=1e-9)  # Lemma 1, invariant O
+    assert report["cost_ratio"] == pytest.approx(1.0, rel=1e-9)  # Lemma 1, invariant O
+    assert report["schema"] == "mpcq-zero-shot/1"
     for name in ("transfer_closed_loop.png", "alphabets.png", "zero_shot.md"):
         assert (tmp_path / "map" / name).exists()
     proc = run(
@@ -197,6 +201,7 @@ def test_transfer_map_and_finetune(dqn_folder, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "not O H O⁻¹" in proc.stdout  # the warning is shown, not hidden
     ft = json.loads((tmp_path / "ft" / "finetune.json").read_text())
+    assert ft["schema"] == "mpcq-finetune/1"
     assert set(ft["summary"]) == {"transferred", "random"} and ft["eval_episodes"] == [0, 2]
     for name in ("finetune_random.png", "finetune_transferred.png", "finetune_curves.png", "finetune.md"):
         assert (tmp_path / "ft" / name).exists()
@@ -206,6 +211,7 @@ def test_reproduce_quick_writes_every_figure_and_the_report(tmp_path):
     proc = run("reproduce", "--quick", "--out", str(tmp_path / "fig"))
     assert proc.returncode == 0, proc.stderr
     numbers = json.loads((tmp_path / "fig" / "numbers.json").read_text())
+    assert numbers["schema"] == "mpcq-reproduce/1"
     expected = {
         "1a",
         "1b",

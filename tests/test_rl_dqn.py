@@ -50,7 +50,7 @@ def test_masked_dqn_decisions_are_available_and_checkpoints_round_trip(short_run
     assert all(paper.alphabet(masks[i]).contains(labels[i]) for i in range(200))
     policy.save(tmp_path / "dqn")
     loaded = mpcq.load_policy(tmp_path / "dqn")
-    assert loaded.meta["kind"] == "mpcq-dqn"
+    assert loaded.meta["kind"] == "mpcq-dqn" and loaded.kind == "dqn"
     np.testing.assert_array_equal(loaded.act_batch(X, Xr, available=masks), labels)
     with pytest.raises(MpcqInputError, match="not an mpcq surrogate"):
         mpcq.load_surrogate(tmp_path / "dqn")
@@ -58,6 +58,6 @@ def test_masked_dqn_decisions_are_available_and_checkpoints_round_trip(short_run
 
 def test_config_validation():
     with pytest.raises(MpcqInputError, match="loss must be"):
-        DQNConfig(loss="ppo").check()
+        DQNConfig(loss="ppo")
     with pytest.raises(MpcqInputError, match="dropout"):
-        DQNConfig(dropout=1.5).check()
+        DQNConfig(dropout=1.5)

@@ -8,14 +8,13 @@ import pytest
 import mpcq
 from mpcq import dataset as ds
 from mpcq.errors import MpcqInputError
-from mpcq.surrogate import (
-    ARCHITECTURES,
-    FeatureMap,
-    TrainConfig,
-    load_surrogate,
-    mirror_labels,
-    train_surrogate,
-)
+from mpcq.evaluate import EvaluationReport
+from mpcq.features import FeatureMap
+from mpcq.simulate import ClosedLoopProtocol
+from mpcq.surrogate import TrainConfig, load_surrogate, mirror_labels, train_surrogate
+
+#: a small, fast network (the default architecture's schedule with other widths and rates)
+TINY = TrainConfig(hidden=(64, 64), epochs=40, lr=5e-3, batch=128, seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +23,7 @@ def trained(tmp_path_factory):
     train, test = root / "train.parquet", root / "test.parquet"
     ds.generate(ds.GenerationConfig(n=3000, steps=20, perturb=0.02), train, workers=1)
     ds.generate(ds.GenerationConfig(n=300, steps=25, split="test"), test, workers=1)
-    ARCHITECTURES["tiny"] = dict(hidden=[64, 64], epochs=40, lr=5e-3, batch=128)
-    policy, history = train_surrogate(train, TrainConfig(arch="tiny", seed=0))
+    policy, history = train_surrogate(train, TINY)
     policy.save(root / "model")
     return root, policy, history, test
 
@@ -42,7 +40,7 @@ def test_tiny_dataset_trains_to_high_accuracy(trained):
 
 def test_training_is_deterministic(trained, tmp_path):
     root, policy, _, _ = trained
-    again, _ = train_surrogate(root / "train.parquet", TrainConfig(arch="tiny", seed=0))
+    again, _ = train_surrogate(root / "train.parquet", TINY)
     for (W1, b1), (W2, b2) in zip(policy.layers, again.layers, strict=True):
         np.testing.assert_array_equal(W1, W2)
         np.testing.assert_array_equal(b1, b2)
@@ -58,7 +56,7 @@ def test_save_load_identical_predictions(trained):
     for i in range(0, len(X), 37):
         assert loaded.act(X[i], Xr[i]) == policy.act_batch(X[i : i + 1], Xr[i : i + 1])[0]
     meta = loaded.meta
-    assert meta["scenario_fingerprint"] == ds.scenario_fingerprint(mpcq.load_scenario("paper"))
+    assert meta["scenario_fingerprint"] == mpcq.load_scenario("paper").fingerprint
     assert meta["features"] == ["e", "v", "qdir", "qres"] and meta["horizon"] == 3
     assert meta["dataset"]["rows"] == 3000 and "normalisation" in meta and "metrics" in meta
 
@@ -123,11 +121,13 @@ def test_evaluate_report(trained):
     from mpcq.evaluate import evaluate_policy
 
     root, policy, _, test = trained
-    report = evaluate_policy(policy, test, root / "report", closed_loop_steps=30, starts=4)
-    on = report["decisions"]["on_path"]
-    assert on["optimal_aware_accuracy"] >= 0.97 and on["feasible"] == 1.0
-    assert 0.9 < report["closed_loop"]["dropout0"]["ratio"] < 1.2
-    assert report["closed_loop"]["dropout1"]["feasible_fraction"] == 1.0
-    assert "exact MPC N=3" in report["closed_loop"]["dropout0"]["yardsticks"]
+    report = evaluate_policy(policy, test, root / "report", protocol=ClosedLoopProtocol(starts=4, steps=30))
+    on = report.decisions["on_path"]
+    assert on.optimal_aware_accuracy >= 0.97 and on.feasible == 1.0
+    assert 0.9 < report.closed_loop.nominal.ratio < 1.2
+    assert report.closed_loop.at(1).feasible == 1.0
+    assert "exact MPC N=3" in report.closed_loop.nominal.yardsticks
+    written = json.loads((root / "report" / "report.json").read_text())
+    assert EvaluationReport.from_dict(written).to_markdown() == report.to_markdown()
     for name in ("report.json", "report.md", "confusion.png", "closed_loop.png", "closed_loop_dropout.png"):
         assert (root / "report" / name).stat().st_size > 0

@@ -9,9 +9,9 @@ import torch
 import mpcq
 from mpcq.errors import MpcqInputError
 from mpcq.mpc import MPC
+from mpcq.policy import MLPPolicy, build_network
 from mpcq.rl.dqn import q_policy
 from mpcq.simulate import simulate
-from mpcq.surrogate import build_network
 from mpcq.transfer import (
     NearestDirection,
     absorb,
@@ -142,7 +142,10 @@ def test_the_absorbed_first_layer_gives_the_q_values_of_the_transformed_input(ra
 
 
 def test_absorb_refuses_a_surrogate(paper):
-    fake = q_policy(build_network(4, [8], 25), paper, 8)
-    fake.meta["kind"] = "mpcq-surrogate"
+    dqn = q_policy(build_network(4, [8], 25), paper, 8)
+    fake = MLPPolicy(
+        paper, dqn.layers, dqn.mean, dqn.scale, dqn.features, {**dqn.meta, "kind": "mpcq-surrogate"}
+    )
+    assert fake.kind == "surrogate"
     with pytest.raises(MpcqInputError, match="needs a DQN"):
         absorb(fake, ROTATE, "paper-rotated")

@@ -30,9 +30,10 @@ import numpy as np
 
 from mpcq.errors import MpcqInputError
 from mpcq.scenario import Scenario, load_scenario
+from mpcq.simulate import PAPER_TEST_PROTOCOL, ClosedLoopProtocol
 
 if TYPE_CHECKING:
-    from mpcq.surrogate import SurrogatePolicy
+    from mpcq.policy import MLPPolicy
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,7 @@ class DQNConfig:
     threads: int = 2  #: torch CPU threads
     eval_every: int = 10  #: episodes between greedy test-cost evaluations, from 0 (0: none)
 
-    def check(self) -> None:
+    def __post_init__(self) -> None:
         if self.loss not in ("cdqn", "dqn"):
             raise MpcqInputError(f"loss must be cdqn or dqn, got '{self.loss}'")
         if self.episodes < 1 or self.steps < 1 or self.batch < 1 or self.hidden < 1:
@@ -68,6 +69,12 @@ class DQNConfig:
             raise MpcqInputError(f"dropout must be a probability in [0, 1), got {self.dropout}")
         if not 0.0 < self.gamma < 1.0:
             raise MpcqInputError(f"gamma must be in (0, 1), got {self.gamma}")
+        if not (self.lr > 0 and 0 <= self.eps_end <= self.eps_start <= 1 and 0 < self.eps_fraction <= 1):
+            raise MpcqInputError("lr must be > 0, 0 <= eps_end <= eps_start <= 1, 0 < eps_fraction <= 1")
+        if self.buffer < self.batch or self.learning_starts < 0 or self.target_every < 1:
+            raise MpcqInputError("buffer must hold a batch, learning_starts >= 0, target_every >= 1")
+        if self.threads < 1 or self.eval_every < 0 or not self.error_bound > 0:
+            raise MpcqInputError("threads >= 1, eval_every >= 0 and error_bound > 0 are required")
 
 
 def cdqn_loss(q_taken, q_next_target, q_next_online, rewards, dones, gamma: float, kind: str = "cdqn"):
@@ -91,7 +98,7 @@ def state_scale(sc: Scenario) -> np.ndarray:
     return np.concatenate([np.full(sc.n, sc.h), np.ones(sc.n)])
 
 
-def load_weights(net, policy: SurrogatePolicy, scale: np.ndarray) -> None:
+def load_weights(net, policy: MLPPolicy, scale: np.ndarray) -> None:
     """Copy ``policy``'s layers into the torch MLP ``net`` (same shape, same input scaling)."""
     import torch
 
@@ -128,8 +135,8 @@ def train_dqn(
     progress: Callable[[int, int, float], None] | None = None,
     *,
     scenario: Scenario | None = None,
-    init: SurrogatePolicy | None = None,
-) -> tuple[SurrogatePolicy, DQNHistory]:
+    init: MLPPolicy | None = None,
+) -> tuple[MLPPolicy, DQNHistory]:
     """Algorithm 1. Returns ``(policy, history)``; the policy follows the surrogate interface.
 
     Parameters
@@ -139,7 +146,7 @@ def train_dqn(
         Called after each episode with ``(episode, episodes, return)``.
     scenario : Scenario, optional
         Train on this scenario instead of ``config.scenario`` (e.g. a transfer target).
-    init : SurrogatePolicy, optional
+    init : MLPPolicy, optional
         A DQN policy whose Q network initialises the online and target networks (transfer as
         initialisation, Theorem 1); it must have ``config.hidden`` hidden units and the same
         state scaling.
@@ -151,10 +158,9 @@ def train_dqn(
     """
     import torch
 
+    from mpcq.policy import build_network
     from mpcq.rl.env import EmulationEnv
-    from mpcq.surrogate import build_network
 
-    config.check()
     sc = scenario if scenario is not None else load_scenario(config.scenario)
     rng = np.random.default_rng(config.seed)
     torch.manual_seed(config.seed)
@@ -266,9 +272,9 @@ def train_dqn(
     return q_policy(q_net, sc, config.hidden, meta), history
 
 
-def q_policy(q_net, sc: Scenario, hidden: int, extra: dict | None = None) -> SurrogatePolicy:
+def q_policy(q_net, sc: Scenario, hidden: int, extra: dict | None = None) -> MLPPolicy:
     """The Q network ``q_net`` (inputs ``state_scale``-scaled) as a policy with DQN metadata."""
-    from mpcq.surrogate import SurrogatePolicy, checkpoint_header, network_layers
+    from mpcq.policy import MLPPolicy, checkpoint_header, network_layers
 
     dim, K = 2 * sc.n, len(sc.alphabet())
     scale = state_scale(sc)
@@ -287,11 +293,11 @@ def q_policy(q_net, sc: Scenario, hidden: int, extra: dict | None = None) -> Sur
         },
         **(extra or {}),
     }
-    return SurrogatePolicy(sc, network_layers(q_net), np.zeros(dim), scale, ["e", "x_ref"], meta)
+    return MLPPolicy(sc, network_layers(q_net), np.zeros(dim), scale, ["e", "x_ref"], meta)
 
 
-def greedy_tracking_cost(policy: SurrogatePolicy, starts: int = 12, steps: int = 70) -> float:
-    """Σ‖e‖² of the greedy policy from the unit-circle test points (no dropout): the test metric."""
-    from mpcq.evaluate import total_cost, tracking_runs
+def greedy_tracking_cost(policy: MLPPolicy, protocol: ClosedLoopProtocol = PAPER_TEST_PROTOCOL) -> float:
+    """Σ‖e‖² of the greedy policy under the closed-loop test protocol (no dropout): the test metric."""
+    from mpcq.evaluate import total_cost
 
-    return total_cost(tracking_runs(policy, policy.scenario, starts=starts, steps=steps, dropout=0, seed=0))
+    return total_cost(protocol.run(policy, policy.scenario))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -9,15 +10,35 @@ import numpy as np
 
 from mpcq.horizon import HorizonModel
 
-#: Status words. Only ``OPTIMAL`` means the optimum was proven.
+#: Status words. Only ``OPTIMAL`` means the optimum was proven, and only for a finite cost.
 OPTIMAL = "optimal"
 TIME_LIMIT = "time_limit"
 ERROR = "error"
 
 
+def reported_status(status: str, cost: float) -> str:
+    """The status to report for a solve that ended with ``status`` and cost ``J = cost``.
+
+    A non-finite ``J`` (an overflowed or NaN cost) proves nothing, so a solve that claims
+    ``OPTIMAL`` for one is reported as ``ERROR``; every other status is kept.
+    """
+    return ERROR if status == OPTIMAL and not math.isfinite(cost) else status
+
+
+def reported_statuses(status: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """:func:`reported_status` for a batch: ``OPTIMAL`` rows with a non-finite cost become ``ERROR``."""
+    status = np.asarray(status, dtype=object).copy()
+    status[(status == OPTIMAL) & ~np.isfinite(cost)] = ERROR
+    return status
+
+
 @dataclass
 class RawSolution:
-    """What a solver hands back to :class:`mpcq.MPC`, which adds the cost, label and timing."""
+    """What a solver hands back to :class:`mpcq.MPC`, which adds the cost, label and timing.
+
+    ``MPC`` reports ``status`` through :func:`reported_status`: ``OPTIMAL`` with a non-finite cost
+    becomes ``ERROR``, whatever the solver said.
+    """
 
     u: np.ndarray
     status: str

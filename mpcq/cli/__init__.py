@@ -1,0 +1,41 @@
+"""The ``mpcq`` command line (Typer): one thin module per command group over the library.
+
+Bad input ends with exit code 2 and one line on stderr (:func:`main`).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from mpcq.cli import bench, control, data, learn, scenario, transfer
+from mpcq.errors import MpcqInputError
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    help="Model predictive control of neuromimetic quantised systems.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+app.add_typer(scenario.app, name="scenario")
+control.register(app)
+data.register(app)
+learn.register(app)
+transfer.register(app)
+bench.register(app)
+
+
+def main() -> None:
+    """Console entry point: input errors become one line on stderr and exit code 2."""
+    # usage errors (unknown option, bad type) are click's: it prints them and exits with 2 itself
+    try:
+        app()
+    except MpcqInputError as err:
+        print(f"mpcq: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print("mpcq: interrupted", file=sys.stderr)
+        sys.exit(130)

@@ -1,0 +1,148 @@
+"""``mpcq solve`` and ``mpcq simulate``: the exact MPC, once and in closed loop."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.table import Table
+
+from mpcq.cli.common import (
+    DEFAULT_TIME_LIMIT,
+    HorizonOpt,
+    ScenarioOpt,
+    SolverOpt,
+    TimeLimitOpt,
+    console,
+    parse_vector,
+    time_limit_or_none,
+    warn,
+)
+from mpcq.errors import MpcqInputError
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(solve)
+    app.command()(simulate)
+
+
+def solve(
+    x_qs: Annotated[str, typer.Option("--x-qs", help="Quantised state, e.g. 0.9,0")],
+    x_ref: Annotated[str, typer.Option("--x-ref", help="Reference state, e.g. 1,0")],
+    scenario: ScenarioOpt = "paper",
+    horizon: HorizonOpt = 3,
+    solver: SolverOpt = "exact",
+    available: Annotated[
+        str | None, typer.Option("--available", help="Channel mask, e.g. 1,0,1,1 (1 = available).")
+    ] = None,
+    time_limit: TimeLimitOpt = DEFAULT_TIME_LIMIT,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the solution as JSON.")] = False,
+) -> None:
+    """Solve one MPC problem and print the optimal pattern sequence."""
+    from mpcq.mpc import MPC
+
+    limit = time_limit_or_none(time_limit)
+    mpc = MPC(scenario, horizon=horizon, solver=solver, time_limit=limit)
+    mask = None if available is None else parse_vector(available, "--available")
+    sol = mpc.solve(parse_vector(x_qs, "--x-qs"), parse_vector(x_ref, "--x-ref"), available=mask)
+    if sol.status == "time_limit":
+        warn(
+            f"the {limit:g} s time limit was hit: this is the best sequence found, not proven optimal "
+            "(raise --time-limit, or 0 for none)"
+        )
+    if as_json:
+        out = {
+            "u": sol.u.tolist(),
+            "cost": sol.cost,
+            "first": sol.first,
+            "status": sol.status,
+            "solve_time": sol.solve_time,
+            "solver": sol.solver,
+            "nodes": sol.nodes,
+        }
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    console.print(f"{mpc!r}: status {sol.status}, J = {sol.cost:.10g}, first move label {sol.first}")
+    table = Table()
+    table.add_column("step")
+    table.add_column("pattern u_j")
+    for j, row in enumerate(sol.u):
+        table.add_row(str(j), " ".join(f"{v:+d}" for v in row))
+    console.print(table)
+    console.print(f"solve time {sol.solve_time * 1e3:.3f} ms, {sol.nodes} nodes")
+
+
+def simulate(
+    scenario: ScenarioOpt = "paper",
+    horizon: HorizonOpt = 3,
+    solver: SolverOpt = "exact",
+    points: Annotated[int, typer.Option(help="Initial points evenly spaced on the unit circle.")] = 8,
+    steps: Annotated[int, typer.Option(help="Closed-loop steps per trajectory.")] = 100,
+    dropout: Annotated[int, typer.Option(help="Channels dropped at random every step.")] = 0,
+    dropout_p: Annotated[float, typer.Option(help="Or: probability that each channel drops.")] = 0.0,
+    seed: Annotated[int, typer.Option(help="Seed of the dropout draws.")] = 0,
+    time_limit: TimeLimitOpt = DEFAULT_TIME_LIMIT,
+    fmt: Annotated[str, typer.Option("--format", help="Trajectory file format: parquet or csv.")] = "parquet",
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/simulate"),
+) -> None:
+    """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from mpcq.io import atomic_path
+    from mpcq.mpc import MPC
+    from mpcq.plots import plot_emulation
+    from mpcq.scenario import load_scenario
+    from mpcq.simulate import ChannelDropout, trajectory_frame, unit_circle_points
+    from mpcq.simulate import simulate as run
+
+    if fmt not in ("parquet", "csv"):
+        raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+    if points < 1:
+        raise MpcqInputError(f"--points must be >= 1, got {points}")
+    sc = load_scenario(scenario)
+    if sc.n != 2:
+        raise MpcqInputError(f"simulate draws unit-circle starts in 2-D; scenario '{sc.name}' has n={sc.n}")
+    drop = ChannelDropout(count=dropout, p=dropout_p)
+    limit = time_limit_or_none(time_limit)
+    mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
+    trajs = []
+    columns = (
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("simulating", total=points)
+        for i, x0 in enumerate(unit_circle_points(points)):
+            trajs.append(run(sc, mpc, x0, steps, dropout=drop, seed=seed + i))
+            bar.advance(task)
+    frame = trajectory_frame(trajs)
+    data_path = out / f"trajectories.{fmt}"
+    with atomic_path(data_path) as tmp:
+        if fmt == "parquet":
+            frame.to_parquet(tmp, index=False)
+        else:
+            frame.to_csv(tmp, index=False)
+    title = f"{sc.name}: N={horizon}, {solver}" + (f", dropout {dropout or dropout_p}" if drop.active else "")
+    fig_path = plot_emulation(trajs, out / "emulation.png", title=title)
+    table = Table(title=f"closed loop, {steps} steps from {points} unit-circle points")
+    for col in ("start", "Σ‖e‖²", "max ‖e‖", "not optimal"):
+        table.add_column(col)
+    for traj in trajs:
+        err = np.linalg.norm(traj.errors, axis=1)
+        table.add_row(
+            " ".join(f"{v:+.3f}" for v in traj.x_ref[0]),
+            f"{traj.tracking_cost:.4f}",
+            f"{err.max():.4f}",
+            str(sum(s != "optimal" for s in traj.status)),
+        )
+    console.print(table)
+    hit = sum(s == "time_limit" for traj in trajs for s in traj.status)
+    if hit:
+        warn(f"{hit} solves hit the {limit:g} s time limit (raise --time-limit, or 0 for none)")
+    console.print(f"trajectories: {data_path}\nfigure: {fig_path}")

@@ -1,0 +1,160 @@
+"""``mpcq train-surrogate``, ``mpcq evaluate`` and ``mpcq train-dqn``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mpcq.cli.common import HorizonOpt, ScenarioOpt, console, print_markdown, progress
+from mpcq.rl.dqn import DQNConfig
+from mpcq.surrogate import ARCHITECTURES, TrainConfig
+
+DQN = DQNConfig()
+SURROGATE = TrainConfig()
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train-surrogate")(train_surrogate)
+    app.command("evaluate")(evaluate)
+    app.command("evaluate-surrogate", hidden=True)(evaluate_surrogate)
+    app.command("train-dqn")(train_dqn)
+
+
+def train_surrogate(
+    data: Annotated[
+        Path | None, typer.Option(help="Training dataset (default datasets/<scenario>-N<h>-train.parquet).")
+    ] = None,
+    test: Annotated[
+        Path | None,
+        typer.Option(help="Test dataset (default datasets/<scenario>-N<h>-test.parquet if present)."),
+    ] = None,
+    scenario: ScenarioOpt = "paper",
+    horizon: HorizonOpt = 3,
+    arch: Annotated[
+        str, typer.Option(help=f"{' or '.join(ARCHITECTURES)}: default 128x128 MLP, paper 3x1200, 20 epochs.")
+    ] = SURROGATE.arch,
+    hidden: Annotated[
+        str | None, typer.Option(help="Hidden layer widths, e.g. 256,256 (default: the architecture's).")
+    ] = None,
+    epochs: Annotated[int | None, typer.Option(help="Epochs (default: the architecture's).")] = None,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the split, initialisation and batches.")
+    ] = SURROGATE.seed,
+    out: Annotated[
+        Path | None, typer.Option(help="Checkpoint folder (default surrogates/<scenario>-N<h>-<arch>).")
+    ] = None,
+) -> None:
+    """Train a classifier of the MPC's optimal first move on a generated dataset."""
+    from mpcq.cli.common import parse_ints
+    from mpcq.errors import MpcqInputError
+    from mpcq.paths import dataset_path, surrogate_path
+    from mpcq.pipeline import fit_surrogate
+    from mpcq.scenario import load_scenario
+
+    name = load_scenario(scenario).name
+    config = TrainConfig(
+        arch=arch,
+        hidden=None if hidden is None else tuple(parse_ints(hidden, "--hidden")),
+        epochs=epochs,
+        seed=seed,
+    )
+    data = data or dataset_path(name, horizon, "train")
+    if not data.exists():
+        raise MpcqInputError(
+            f"no dataset at {data}: make it with `mpcq generate --n 10000"
+            f" --scenario {scenario} --horizon {horizon}` or pass --data"
+        )
+    if test is None and dataset_path(name, horizon, "test").exists():
+        test = dataset_path(name, horizon, "test")
+    with progress() as bar:
+        task = bar.add_task("training", total=config.resolved()["epochs"], info="")
+
+        def show(epoch: int, total: int, stats: dict) -> None:
+            bar.update(
+                task,
+                completed=epoch,
+                info=f"epoch {epoch}/{total} loss {stats['loss']:.4f} "
+                f"train {stats['train']:.2%} val {stats['val']:.2%}",
+            )
+
+        fit = fit_surrogate(
+            data,
+            config,
+            out=out or surrogate_path(name, horizon, arch),
+            test=test,
+            scenario=scenario,
+            horizon=horizon,
+            progress=show,
+        )
+    print_markdown(fit.to_markdown())
+
+
+def evaluate(
+    model: Annotated[Path, typer.Argument(help="A policy folder from train-surrogate or train-dqn.")],
+    data: Annotated[
+        Path | None,
+        typer.Option(help="Labelled dataset for a surrogate's decisions (default the model's test split)."),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Report folder (default benchmarks/results/<model name>).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the closed-loop dropout draws.")] = 0,
+) -> None:
+    """Closed loop of any policy from the test points, with and without dropout (Figs. 2b, 3a, 3b).
+
+    A surrogate is also scored decision by decision (accuracy, regret, confusion) on a labelled
+    dataset and compared in closed loop with the exact MPC it learned; a DQN is compared with the
+    reward-matched exact MPC at N = 3 and the paper-weights one. The model names its scenario.
+    """
+    from mpcq.pipeline import evaluate_model
+
+    with console.status("evaluating (exact first-move costs, closed loop)"):
+        report, folder = evaluate_model(model, data, out, seed)
+    print_markdown(report.to_markdown())
+    console.print(f"report: {folder / 'report.md'}, figures: {folder}/*.png")
+
+
+def evaluate_surrogate(
+    model: Annotated[Path, typer.Argument(help="Checkpoint folder from train-surrogate.")],
+    data: Annotated[Path | None, typer.Option(help="Labelled dataset.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the closed-loop dropout draws.")] = 0,
+) -> None:
+    """The former name of `mpcq evaluate`."""
+    evaluate(model, data, out, seed)
+
+
+def train_dqn(
+    scenario: ScenarioOpt = DQN.scenario,
+    episodes: Annotated[int, typer.Option(help="Training episodes (the paper's M).")] = DQN.episodes,
+    dropout: Annotated[
+        float, typer.Option(help="Per-channel dropout probability while training (0: none).")
+    ] = DQN.dropout,
+    loss: Annotated[str, typer.Option(help="cdqn (max of l_DQN and l_MSBE) or dqn.")] = DQN.loss,
+    gamma: Annotated[float, typer.Option(help="Discount factor.")] = DQN.gamma,
+    seed: Annotated[
+        int, typer.Option(help="Seeds the environment, network, exploration, replay.")
+    ] = DQN.seed,
+    out: Annotated[
+        Path | None, typer.Option(help="Checkpoint folder (default surrogates/<scenario>-dqn).")
+    ] = None,
+) -> None:
+    """Train the paper's DQN (Algorithm 1) and compare its closed loop with the exact MPC."""
+    from mpcq.paths import dqn_path
+    from mpcq.pipeline import fit_dqn
+    from mpcq.scenario import load_scenario
+
+    config = DQNConfig(
+        scenario=scenario, episodes=episodes, dropout=dropout, loss=loss, gamma=gamma, seed=seed
+    )
+    out = out or dqn_path(load_scenario(scenario).name)
+    with progress() as bar:
+        task = bar.add_task("training", total=episodes, info="")
+
+        def show(episode: int, total: int, ret: float) -> None:
+            bar.update(task, completed=episode, info=f"episode {episode}/{total} return {ret:,.1f}")
+
+        with_status = fit_dqn(config, out, progress=show)
+    print_markdown(with_status.to_markdown())

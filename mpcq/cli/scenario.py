@@ -1,0 +1,59 @@
+"""``mpcq scenario show``."""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.table import Table
+
+from mpcq.cli.common import ScenarioOpt, console
+
+app = typer.Typer(help="Inspect scenarios.", no_args_is_help=True)
+
+
+def _matrix_table(title: str, mat: np.ndarray) -> Table:
+    table = Table(title=title, show_header=False, box=None, pad_edge=False)
+    for row in np.atleast_2d(mat):
+        table.add_row(*(f"{v: .6g}" for v in row))
+    return table
+
+
+@app.command("show")
+def scenario_show(
+    name: Annotated[str | None, typer.Argument(help="Scenario name or TOML file.")] = None,
+    scenario: ScenarioOpt = "paper",
+    toml: Annotated[bool, typer.Option("--toml", help="Print as a TOML scenario file.")] = False,
+) -> None:
+    """Show a scenario: matrices, discretisation and direction alphabet."""
+    from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
+    from mpcq.scenario import load_scenario
+
+    sc = load_scenario(name or scenario)
+    if toml:
+        sys.stdout.write(sc.to_toml())
+        return
+    console.print(f"[bold]{sc.describe()}[/bold]")
+    for key in ("A", "B", "H", "P", "Q", "R", "Ad", "Bd", "Phi"):
+        console.print(_matrix_table(key, getattr(sc, key)))
+    if sc.m > MAX_ENUMERATED_CHANNELS:
+        console.print(f"alphabet: 3^{sc.m} patterns, too many to enumerate")
+        return
+    al = sc.alphabet()
+    console.print(
+        f"alphabet: {len(al)} directions from {3**sc.m} patterns; zero direction = label {al.zero_label}"
+    )
+    if len(al) <= 125:
+        table = Table(title="direction alphabet")
+        for col in ("label", "direction Bd u", "cheapest pattern u", "u'Ru"):
+            table.add_column(col)
+        for k in range(len(al)):
+            table.add_row(
+                str(k),
+                " ".join(f"{v: .4g}" for v in al.directions[k]),
+                " ".join(f"{v:+d}" for v in al.patterns[k]),
+                f"{al.costs[k]:.4g}",
+            )
+        console.print(table)

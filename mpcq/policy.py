@@ -1,0 +1,349 @@
+"""Policies: the :class:`Policy` protocol, the shared MLP network and its checkpoint format.
+
+Every controller mpcq evaluates — the exact :class:`~mpcq.mpc.MPC`, a learned surrogate, a DQN, a
+policy mapped to another system by :func:`mpcq.transfer.map_policy` — satisfies :class:`Policy`
+(Stable-Baselines3's ``PolicyPredictor`` is the model): it names its ``scenario`` and its ``kind``,
+and picks a direction label with ``act`` (one state pair) and ``act_batch`` (many).
+
+``kind`` says what a policy's decisions are judged against, so no caller infers it:
+
+* ``"mpc"``: the exact MPC itself;
+* ``"surrogate"``: a classifier that learned the MPC law of horizon ``horizon`` (its decisions have
+  optimal labels, its closed loop is compared with that MPC);
+* ``"dqn"``: a Q network rewarded with ``−‖e‖²`` (no MPC law; ``horizon`` is 0).
+
+Surrogates and DQNs share one network (:class:`MLPPolicy`: numpy inference, masked argmax) and one
+checkpoint format: a folder with ``weights.pt`` (a torch state dict, loaded with
+``weights_only=True``) and ``model.json`` (everything else; see surrogates/README.md), read by
+:func:`load_policy`.
+
+Examples
+--------
+>>> import mpcq
+>>> from mpcq.policy import Policy
+>>> mpc = mpcq.MPC("paper", horizon=3)
+>>> isinstance(mpc, Policy), mpc.kind
+(True, 'mpc')
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from mpcq.alphabet import normalise_mask
+from mpcq.checks import as_state, as_states, batch_masks, mask_groups
+from mpcq.errors import MpcqInputError
+from mpcq.features import FeatureMap
+from mpcq.io import atomic_path
+from mpcq.scenario import Scenario, load_scenario
+
+__all__ = [
+    "CHECKPOINT_KINDS",
+    "CHECKPOINT_VERSION",
+    "MLPPolicy",
+    "Policy",
+    "build_network",
+    "checkpoint_header",
+    "latency",
+    "load_policy",
+    "network_layers",
+]
+
+CHECKPOINT_VERSION = 1
+WEIGHTS_FILE, META_FILE = "weights.pt", "model.json"
+#: checkpoint ``kind`` field -> the policy's :attr:`Policy.kind`
+CHECKPOINT_KINDS = {"mpcq-surrogate": "surrogate", "mpcq-dqn": "dqn"}
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What every controller offers: a scenario, a kind, and direction labels for states.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The system it controls.
+    kind : str
+        ``"mpc"``, ``"surrogate"`` or ``"dqn"`` (see the module docs).
+    horizon : int
+        The MPC horizon (of the law a surrogate learned); 0 for a DQN.
+    """
+
+    scenario: Scenario
+    kind: str
+    horizon: int
+
+    def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
+        """The label of the chosen (available) direction for one state pair."""
+        ...
+
+    def act_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
+        """Labels (B,) for states (B, n); ``available`` is (m,) for all rows or (B, m) per row."""
+        ...
+
+
+def describe(policy: Policy) -> str:
+    """``"surrogate (N=3)"``, ``"DQN"``, ``"exact MPC (N=3)"``: how reports name a policy."""
+    if policy.kind == "dqn":
+        return "DQN"
+    name = "exact MPC" if policy.kind == "mpc" else policy.kind
+    return f"{name} (N={policy.horizon})"
+
+
+# ---------------------------------------------------------------------- the network
+class MLPPolicy:
+    """A trained ReLU network used as a policy (numpy inference, masked to available directions).
+
+    The policy of both surrogates and DQNs; :attr:`kind` comes from the checkpoint.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    kind : str
+        ``"surrogate"`` or ``"dqn"``.
+    horizon : int
+        The MPC horizon whose law a surrogate learned (0 for a DQN).
+    features : list of str
+    meta : dict
+        The checkpoint metadata (architecture, training config, dataset provenance, metrics).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        layers: list[tuple[np.ndarray, np.ndarray]],
+        mean: np.ndarray,
+        scale: np.ndarray,
+        features: list[str],
+        meta: dict,
+    ) -> None:
+        if meta.get("kind") not in CHECKPOINT_KINDS:
+            raise MpcqInputError(f"unknown policy kind {meta.get('kind')!r}")
+        self.scenario = scenario
+        self.layers = [(np.asarray(W, float), np.asarray(b, float)) for W, b in layers]
+        self.mean = np.asarray(mean, float)
+        self.scale = np.asarray(scale, float)
+        self.features = list(features)
+        self.meta = meta
+        self.kind = CHECKPOINT_KINDS[meta["kind"]]
+        self.horizon = int(meta.get("horizon", 0))
+        self._masks: dict[bytes, np.ndarray] = {}
+        self._features = FeatureMap(self.features, scenario)
+        self._n = scenario.n
+        # inference folds the standardisation into the first layer: W (x - mean) / scale + b
+        W1, b1 = self.layers[0]
+        self._first = ((W1 / self.scale).T.copy(), b1 - (W1 / self.scale) @ self.mean)
+        self._rest = [(W.T.copy(), b) for W, b in self.layers[1:]]
+
+    def __repr__(self) -> str:
+        hidden = [W.shape[0] for W, _ in self.layers[:-1]]
+        law = f", N={self.horizon}" if self.kind == "surrogate" else ""
+        return f"MLPPolicy({self.kind}, {self.scenario.name!r}{law}, hidden={hidden})"
+
+    @property
+    def hidden(self) -> list[int]:
+        """Hidden layer widths."""
+        return [W.shape[0] for W, _ in self.layers[:-1]]
+
+    def logits(self, x_qs: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """Raw scores (B, K) for states (B, n)."""
+        Wt, b = self._first
+        h = self._features(x_qs, x_ref) @ Wt + b
+        for Wt, b in self._rest:
+            h = np.maximum(h, 0.0) @ Wt + b
+        return h
+
+    def _unavailable(self, mask: np.ndarray | None) -> np.ndarray | None:
+        if mask is None:
+            return None
+        key = mask.tobytes()
+        if key not in self._masks:
+            blocked = np.ones(len(self.scenario.alphabet()), bool)
+            blocked[self.scenario.alphabet(mask).labels] = False
+            self._masks[key] = blocked
+        return self._masks[key]
+
+    def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
+        """The label of the best *available* direction for one state pair."""
+        xq = as_state(x_qs, self._n, "x_qs")[None]
+        xr = as_state(x_ref, self._n, "x_ref")[None]
+        scores = self.logits(xq, xr)[0]
+        if available is not None:
+            mask = normalise_mask(available, self.scenario.m)
+            if mask is not None:
+                scores[self._unavailable(mask)] = -np.inf
+        return int(np.argmax(scores))
+
+    def act_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
+        """Labels (B,) for states (B, n); ``available`` is (m,) for all or (B, m) per row."""
+        n, m = self.scenario.n, self.scenario.m
+        X, Xr = as_states(Xqs, n, "Xqs"), as_states(Xref, n, "Xref")
+        scores = self.logits(X, Xr)
+        masks = batch_masks(available, len(X), m)
+        if masks is not None:
+            for mask, rows in mask_groups(masks):
+                scores[np.ix_(rows, self._unavailable(mask))] = -np.inf
+        return np.argmax(scores, axis=1)
+
+    def torch_module(self):
+        """The same network as a torch module (float32), e.g. for batched GPU-free inference."""
+        import torch
+
+        net = build_network(self.layers[0][0].shape[1], self.hidden, self.layers[-1][0].shape[0])
+        with torch.no_grad():
+            linears = [mod for mod in net if isinstance(mod, torch.nn.Linear)]
+            for lin, (W, b) in zip(linears, self.layers, strict=True):
+                lin.weight.copy_(torch.as_tensor(W))
+                lin.bias.copy_(torch.as_tensor(b))
+        return net
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``weights.pt`` and ``model.json`` into the folder ``path``."""
+        import torch
+
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        state = {
+            f"layer{i}.{kind}": torch.as_tensor(arr)
+            for i, (W, b) in enumerate(self.layers)
+            for kind, arr in (("weight", W), ("bias", b))
+        }
+        state["norm.mean"] = torch.as_tensor(self.mean)
+        state["norm.scale"] = torch.as_tensor(self.scale)
+        with atomic_path(path / WEIGHTS_FILE) as tmp:
+            torch.save(state, tmp)
+        meta = dict(self.meta)
+        meta["weights_sha256"] = hashlib.sha256((path / WEIGHTS_FILE).read_bytes()).hexdigest()
+        with atomic_path(path / META_FILE) as tmp:
+            tmp.write_text(json.dumps(meta, indent=1))
+        self.meta = meta
+        return path
+
+
+def build_network(inputs: int, hidden: list[int], outputs: int):
+    """A ReLU MLP as ``torch.nn.Sequential``."""
+    import torch
+
+    layers: list = []
+    width = inputs
+    for h in hidden:
+        layers += [torch.nn.Linear(width, h), torch.nn.ReLU()]
+        width = h
+    layers.append(torch.nn.Linear(width, outputs))
+    return torch.nn.Sequential(*layers)
+
+
+def network_layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The (weight, bias) pairs of a ``torch.nn.Sequential`` MLP as float64 arrays."""
+    import torch
+
+    linears = [mod for mod in net if isinstance(mod, torch.nn.Linear)]
+    return [(lin.weight.detach().double().numpy(), lin.bias.detach().double().numpy()) for lin in linears]
+
+
+# ---------------------------------------------------------------------- checkpoints
+def checkpoint_header(kind: str, sc: Scenario) -> dict:
+    """The metadata every policy checkpoint starts with: schema, kind, version, time, scenario."""
+    al = sc.alphabet()
+    return {
+        "schema": f"{kind}/{CHECKPOINT_VERSION}",
+        "kind": kind,
+        "checkpoint_version": CHECKPOINT_VERSION,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "scenario": sc.to_dict(),
+        "scenario_fingerprint": sc.fingerprint,
+        "alphabet": {"size": len(al), "directions": al.directions.tolist()},
+    }
+
+
+def load_policy(
+    path: str | Path,
+    scenario: Scenario | str | None = None,
+    kinds: tuple[str, ...] = tuple(CHECKPOINT_KINDS.values()),
+) -> MLPPolicy:
+    """Load a policy folder written by ``mpcq train-surrogate`` or ``mpcq train-dqn``.
+
+    ``kinds`` are the policy kinds accepted (``"surrogate"``, ``"dqn"``). Raises one clear
+    MpcqInputError for a missing, corrupt or mismatched checkpoint, and when ``scenario`` is given
+    and differs from the one the model was trained for.
+    """
+    path = Path(path)
+    meta_path, weights_path = path / META_FILE, path / WEIGHTS_FILE
+    what = " or ".join(kinds)
+    if not meta_path.exists() or not weights_path.exists():
+        raise MpcqInputError(
+            f"{path} is not a {what} checkpoint (needs {META_FILE} and {WEIGHTS_FILE}); "
+            "train one with `mpcq train-surrogate` or `mpcq train-dqn`"
+        )
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as err:
+        raise MpcqInputError(f"{meta_path} is not valid JSON ({err})") from None
+    if not isinstance(meta, dict) or CHECKPOINT_KINDS.get(meta.get("kind")) not in kinds:
+        raise MpcqInputError(f"{path} is not an mpcq {what} checkpoint")
+    if meta.get("checkpoint_version") != CHECKPOINT_VERSION:
+        raise MpcqInputError(
+            f"{path} has checkpoint version {meta.get('checkpoint_version')}, "
+            f"this mpcq reads {CHECKPOINT_VERSION}; retrain it"
+        )
+    digest = hashlib.sha256(weights_path.read_bytes()).hexdigest()
+    if digest != meta.get("weights_sha256"):
+        raise MpcqInputError(f"{weights_path} does not match {META_FILE} (corrupt or replaced); retrain")
+    import torch
+
+    try:
+        state = torch.load(weights_path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds for a bad file
+        raise MpcqInputError(f"cannot read {weights_path}: {err}") from None
+    sc = Scenario.from_dict(meta["scenario"])
+    if scenario is not None:
+        expected = load_scenario(scenario)
+        if expected.fingerprint != meta["scenario_fingerprint"]:
+            raise MpcqInputError(
+                f"{path} was trained for scenario '{sc.name}', not '{expected.name}' (their matrices "
+                "differ); train a model for this scenario or transfer it with `mpcq transfer`"
+            )
+    al = sc.alphabet()
+    if len(al) != meta["alphabet"]["size"] or not np.allclose(al.directions, meta["alphabet"]["directions"]):
+        raise MpcqInputError(f"{path}: its alphabet does not match its scenario; retrain")
+    count = len(meta["architecture"]["hidden"]) + 1
+    try:
+        layers = [(state[f"layer{i}.weight"].numpy(), state[f"layer{i}.bias"].numpy()) for i in range(count)]
+        mean, scale = state["norm.mean"].numpy(), state["norm.scale"].numpy()
+    except KeyError as err:
+        raise MpcqInputError(f"{weights_path} lacks tensor {err}; retrain") from None
+    if layers[-1][0].shape[0] != len(al):
+        raise MpcqInputError(
+            f"{path}: the network has {layers[-1][0].shape[0]} outputs for {len(al)} directions"
+        )
+    return MLPPolicy(sc, layers, mean, scale, meta["features"], meta)
+
+
+def latency(policy: Policy, count: int = 2000, seed: int = 0) -> dict:
+    """Median single-decision latency (µs) and batched throughput (decisions/s) of a policy."""
+    rng = np.random.default_rng(seed)
+    n = policy.scenario.n
+    X = rng.uniform(-1, 1, (count, n))
+    Xr = X + rng.normal(scale=0.05, size=(count, n))
+    times = []
+    for i in range(count):
+        t0 = time.perf_counter()
+        policy.act(X[i], Xr[i])
+        times.append(time.perf_counter() - t0)
+    big_X, big_Xr = np.tile(X, (10, 1)), np.tile(Xr, (10, 1))
+    t0 = time.perf_counter()
+    policy.act_batch(big_X, big_Xr)
+    batch = time.perf_counter() - t0
+    return {
+        "single_median_us": float(np.median(times) * 1e6),
+        "single_p95_us": float(np.percentile(times, 95) * 1e6),
+        "batch_per_s": float(len(big_X) / batch),
+        "batch_size": len(big_X),
+    }
