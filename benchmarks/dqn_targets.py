@@ -11,7 +11,6 @@ objective) and the paper-weights MPC (N = 3). Writes dqn_targets.{json,md} and d
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).parent / "results"
+SCHEMA = "mpcq-dqn-targets/1"
 
 
 def main() -> None:
@@ -31,12 +31,21 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=None, help="default: DQNConfig().episodes")
     parser.add_argument("--losses", default="cdqn,dqn")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--render-only", action="store_true", help="Redraw the Markdown from the JSON.")
     args = parser.parse_args()
     from mpcq.evaluate import closed_loop_report
+    from mpcq.io import atomic_path, read_report, write_json
+
+    if args.render_only:
+        report = read_report(args.out / "dqn_targets.json", SCHEMA, "DQN-targets report")
+        with atomic_path(args.out / "dqn_targets.md") as tmp:
+            tmp.write_text(render(report))
+        return
     from mpcq.rl.dqn import DQNConfig, train_dqn
 
     base = DQNConfig() if args.episodes is None else replace(DQNConfig(), episodes=args.episodes)
     report = {
+        "schema": SCHEMA,
         "command": " ".join(["python", *sys.argv]),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": {"cores": os.cpu_count(), "processor": platform.processor() or platform.machine()},
@@ -47,7 +56,7 @@ def main() -> None:
         for seed in range(args.seeds):
             start = time.perf_counter()
             policy, history = train_dqn(replace(base, loss=loss, seed=seed))
-            loop, _ = closed_loop_report(policy)
+            loop = closed_loop_report(policy)
             run = {
                 "loss": loss,
                 "seed": seed,
@@ -56,20 +65,20 @@ def main() -> None:
                 "returns": history.returns,
                 "eval_episodes": history.eval_episodes,
                 "eval_costs": history.eval_costs,
-                "closed_loop": loop,
+                "closed_loop": loop.to_dict(),
             }
             report["runs"].append(run)
             print(
                 f"{loss} seed {seed}: {history.seconds:.1f} s, "
-                f"cost {loop['dropout0']['policy_tracking_cost']:.4f}"
-                f" (ratio {loop['dropout0']['ratio']:.3f}), dropout/no-dropout {loop['dropout_ratio']:.3f}",
+                f"cost {loop.nominal.policy_cost:.4f}"
+                f" (ratio {loop.nominal.ratio:.3f}), dropout/no-dropout {loop.dropout_ratio:.3f}",
                 flush=True,
             )
-    args.out.mkdir(parents=True, exist_ok=True)
     figure = plot(report, args.out / "dqn_learning_curves.png")
     report["figure"] = figure.name
-    (args.out / "dqn_targets.json").write_text(json.dumps(report, indent=1) + "\n")
-    (args.out / "dqn_targets.md").write_text(render(report))
+    write_json(args.out / "dqn_targets.json", report)
+    with atomic_path(args.out / "dqn_targets.md") as tmp:
+        tmp.write_text(render(report))
     print((args.out / "dqn_targets.md").read_text())
 
 
@@ -81,11 +90,12 @@ def by_loss(report: dict) -> dict[str, list[dict]]:
 
 
 def plot(report: dict, path: Path) -> Path:
+    from mpcq.evaluate import ClosedLoopReport
     from mpcq.plots import plot_learning_curves
 
     groups = by_loss(report)
     first = report["runs"][0]
-    yardstick = next(iter(first["closed_loop"]["dropout0"]["yardsticks"].items()))
+    yardstick = next(iter(ClosedLoopReport.from_dict(first["closed_loop"]).nominal.yardsticks.items()))
     return plot_learning_curves(
         {loss: np.array([r["returns"] for r in runs]) for loss, runs in groups.items()},
         path,
@@ -97,7 +107,11 @@ def plot(report: dict, path: Path) -> Path:
 
 
 def render(report: dict) -> str:
+    """The Markdown of ``dqn_targets.json``."""
+    from mpcq.evaluate import ClosedLoopReport
+
     cfg = report["config"]
+    loops = {id(run): ClosedLoopReport.from_dict(run["closed_loop"]) for run in report["runs"]}
     lines = [
         "# DQN targets, paper scenario",
         "",
@@ -115,25 +129,25 @@ def render(report: dict) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in report["runs"]:
-        c0, c1 = run["closed_loop"]["dropout0"], run["closed_loop"]["dropout1"]
-        y0, y1 = list(c0["yardsticks"].values()), list(c1["yardsticks"].values())
+        loop = loops[id(run)]
+        c0, c1 = loop.nominal, loop.at(1)
+        y0, y1 = list(c0.yardsticks.values()), list(c1.yardsticks.values())
         lines.append(
             f"| {run['loss']} | {run['seed']} | {run['train_seconds']:.1f} | "
-            f"{c0['policy_tracking_cost']:.4f} | {y0[0]:.4f} | {c0['ratio']:.3f} | {y0[1]:.4f} | "
-            f"{c1['policy_tracking_cost']:.4f} | {y1[0]:.4f} | {run['closed_loop']['dropout_ratio']:.3f} | "
-            f"{c1['feasible_fraction']:.0%} |"
+            f"{c0.policy_cost:.4f} | {y0[0]:.4f} | {c0.ratio:.3f} | {y0[1]:.4f} | "
+            f"{c1.policy_cost:.4f} | {y1[0]:.4f} | {loop.dropout_ratio:.3f} | {c1.feasible:.0%} |"
         )
     lines += ["", "Over seeds (mean ± std, worst):", ""]
     for loss, runs in by_loss(report).items():
-        ratio = np.array([r["closed_loop"]["dropout0"]["ratio"] for r in runs])
-        drop = np.array([r["closed_loop"]["dropout_ratio"] for r in runs])
+        ratio = np.array([loops[id(r)].nominal.ratio for r in runs])
+        drop = np.array([loops[id(r)].dropout_ratio for r in runs])
         secs = np.array([r["train_seconds"] for r in runs])
         within = int(np.sum(ratio <= 1.10))
         lines.append(
             f"- **{loss}**: cost / reward-matched MPC {ratio.mean():.3f} ± {ratio.std():.3f} (worst "
             f"{ratio.max():.3f}; {within}/{len(runs)} seeds within 10 %); with one channel dropped "
             f"{drop.mean():.3f} ± {drop.std():.3f} × its no-dropout cost (worst {drop.max():.3f}); "
-            f"feasible {min(r['closed_loop']['dropout1']['feasible_fraction'] for r in runs):.0%}; "
+            f"feasible {min(loops[id(r)].at(1).feasible for r in runs):.0%}; "
             f"training {np.median(secs):.1f} s median (max {secs.max():.1f} s)."
         )
     lines += ["", f"Learning curves: ![]({report['figure']})", ""]

@@ -18,7 +18,6 @@ compile time (fresh cache) and cache-load time. Results: ``benchmarks/results/ex
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -37,6 +36,7 @@ from mpcq.bench import machine, measure_solver  # noqa: E402
 from mpcq.scenario import Scenario, ternary16  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
+SCHEMA = "mpcq-exact-solvers/1"
 HORIZONS = (1, 2, 3, 5, 8, 10)
 PEERS = ("sphere", "enumerate", "osqp-bnb", "daqp", "gurobi", "scip", "highs")
 
@@ -168,11 +168,14 @@ def main() -> None:
         args.instances, args.budget = 200, 3.0
     horizons = [int(h) for h in args.horizons.split(",")]
     from rich.console import Console
-    from rich.table import Table
+    from rich.markdown import Markdown
+
+    from mpcq.io import atomic_path, write_json
 
     console = Console()
     sc = mpcq.load_scenario("paper")
     report = dict(
+        schema=SCHEMA,
         command=" ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
         created=datetime.now(UTC).isoformat(timespec="seconds"),
         machine=machine(),
@@ -197,20 +200,11 @@ def main() -> None:
     report["solve_batch"] = batch_throughput(3, 20000 if not args.quick else 5000)
     report["compile"] = compile_times()
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "exact_solvers.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_json(args.out / "exact_solvers.json", report)
     markdown = render_markdown(report)
-    (args.out / "exact_solvers.md").write_text(markdown)
-    table = Table(title="median µs per solve (ratio to exact on the same instances)")
-    table.add_column("solver")
-    for N in report["horizons"]:
-        table.add_column(f"N={N}", justify="right")
-    for name in ("exact", *PEERS):
-        row = [name]
-        for entry in report["horizons"].values():
-            row.append(_cell(entry.get(name, {"error": "-"})))
-        table.add_row(*row)
-    console.print(table)
+    with atomic_path(args.out / "exact_solvers.md") as tmp:
+        tmp.write_text(markdown)
+    console.print(Markdown(markdown))
     console.print(f"written: {args.out / 'exact_solvers.md'}, {args.out / 'exact_solvers.json'}")
 
 

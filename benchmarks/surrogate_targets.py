@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).parent / "results"
+SCHEMA = "mpcq-surrogate-targets/1"
 
 
 def timed_generate(folder: Path, args: list[str]) -> float:
@@ -41,7 +42,7 @@ def timed_generate(folder: Path, args: list[str]) -> float:
 
 def evaluate(policy, test: Path, offpath: Path) -> dict:
     from mpcq.dataset import load_dataset, vectors
-    from mpcq.evaluate import closed_loop, decision_quality
+    from mpcq.evaluate import closed_loop_report, decision_quality
 
     sc = policy.scenario
     out = {}
@@ -58,18 +59,8 @@ def evaluate(policy, test: Path, offpath: Path) -> dict:
             vectors(table, "x_ref")[rows],
             table.column("label").to_numpy()[rows],
         )
-        out[key] = {
-            k: q[k]
-            for k in ("rows", "exact_label_accuracy", "optimal_aware_accuracy", "mean_regret", "max_regret")
-        }
-    for dropout in (0, 1):
-        comp = closed_loop(policy, sc, policy.horizon, starts=12, steps=70, dropout=dropout, seed=0)
-        out[f"closed_loop_dropout{dropout}"] = {
-            "policy": comp.policy_cost,
-            "mpc": comp.mpc_cost,
-            "ratio": comp.ratio,
-            "feasible": comp.feasible,
-        }
+        out[key] = q.summary()
+    out["closed_loop"] = closed_loop_report(policy).to_dict()
     return out
 
 
@@ -78,8 +69,17 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--skip-paper", action="store_true")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--render-only", action="store_true", help="Redraw the Markdown from the JSON.")
     args = parser.parse_args()
-    from mpcq.surrogate import TrainConfig, latency, train_surrogate
+    from mpcq.io import atomic_path, read_report, write_json
+
+    if args.render_only:
+        report = read_report(args.out / "surrogate_targets.json", SCHEMA, "surrogate-targets report")
+        with atomic_path(args.out / "surrogate_targets.md") as tmp:
+            tmp.write_text(render(report))
+        return
+    from mpcq.policy import latency
+    from mpcq.surrogate import TrainConfig, train_surrogate
 
     scratch = Path(tempfile.mkdtemp(prefix="mpcq-surrogate-"))
     gen_times = []
@@ -92,6 +92,7 @@ def main() -> None:
     test = scratch / "datasets" / "paper-N3-test.parquet"
     offpath = scratch / "datasets" / "offpath.parquet"
     report = {
+        "schema": SCHEMA,
         "command": " ".join(["python", *sys.argv]),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": {"cores": os.cpu_count()},
@@ -115,13 +116,16 @@ def main() -> None:
         }
         report["models"].append(entry)
         print(json.dumps({k: entry[k] for k in ("arch", "seed", "train_seconds")}), flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "surrogate_targets.json").write_text(json.dumps(report, indent=1) + "\n")
-    (args.out / "surrogate_targets.md").write_text(render(report))
+    write_json(args.out / "surrogate_targets.json", report)
+    with atomic_path(args.out / "surrogate_targets.md") as tmp:
+        tmp.write_text(render(report))
     print((args.out / "surrogate_targets.md").read_text())
 
 
 def render(report: dict) -> str:
+    """The Markdown of ``surrogate_targets.json`` (``--render-only`` redraws it from the file)."""
+    from mpcq.evaluate import ClosedLoopReport
+
     g = report["generate_10000_wall_s"]
     lines = [
         "# Surrogate targets, paper scenario, N = 3",
@@ -143,19 +147,20 @@ def render(report: dict) -> str:
     ]
     for m in report["models"]:
         t, o = m["test"], m["off_path"]
-        c0, c1 = m["closed_loop_dropout0"], m["closed_loop_dropout1"]
+        loop = ClosedLoopReport.from_dict(m["closed_loop"])
+        c0, c1 = loop.nominal, loop.at(1)
         lines.append(
             f"| {m['arch']} | {m['seed']} | {m['train_seconds']:.1f} | {t['optimal_aware_accuracy']:.2%} | "
             f"{t['exact_label_accuracy']:.2%} | {t['mean_regret']:.4%} | {t['max_regret']:.2%} | "
-            f"{o['optimal_aware_accuracy']:.2%} | {c0['ratio']:.4f} | "
-            f"{c1['ratio']:.3f}, {c1['feasible']:.0%} | "
+            f"{o['optimal_aware_accuracy']:.2%} | {c0.ratio:.4f} | "
+            f"{c1.ratio:.3f}, {c1.feasible:.0%} | "
             f"{m['latency']['single_median_us']:.1f} | {m['latency']['batch_per_s']:,.0f} |"
         )
     default = [m for m in report["models"] if m["arch"] == "default"]
     if default:
         acc = [m["test"]["optimal_aware_accuracy"] for m in default]
         off = [m["off_path"]["optimal_aware_accuracy"] for m in default]
-        ratio = [m["closed_loop_dropout0"]["ratio"] for m in default]
+        ratio = [ClosedLoopReport.from_dict(m["closed_loop"]).nominal.ratio for m in default]
         lines += [
             "",
             f"Default model over {len(default)} seeds: test optimal-aware accuracy "

@@ -61,7 +61,7 @@ class BenchConfig:
         object.__setattr__(self, "horizons", tuple(int(h) for h in self.horizons))
         object.__setattr__(self, "solvers", tuple(self.solvers))
         if not self.horizons or min(self.horizons) < 1:
-            raise MpcqInputError(f"horizons must be integers >= 1, got {self.horizons}")
+            raise MpcqInputError(f"horizon values must be >= 1, got {', '.join(map(str, self.horizons))}")
         unknown = [name for name in self.solvers if name not in SOLVERS]
         if unknown:
             raise MpcqInputError(f"unknown solver '{unknown[0]}'; choose from {', '.join(SOLVERS)}")

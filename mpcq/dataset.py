@@ -368,6 +368,7 @@ def metadata(
     al = sc.alphabet()
     mpc = _mpc_for(config)
     return {
+        "schema": f"mpcq-dataset/{SCHEMA_VERSION}",
         "schema_version": SCHEMA_VERSION,
         "kind": "mpcq-dataset",
         "package_version": __version__,

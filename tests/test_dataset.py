@@ -16,7 +16,7 @@ import mpcq
 from mpcq import dataset as ds
 from mpcq.errors import MpcqInputError
 
-SMALL = dict(n=1000, steps=5)  # 200 trajectories in 4 chunks
+SMALL = dict(n=1000, steps=5, perturb=0.0)  # 200 trajectories in 4 chunks
 
 
 def rows_without_timing(path):
@@ -26,7 +26,7 @@ def rows_without_timing(path):
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     out = tmp_path_factory.mktemp("ds") / "small.parquet"
-    ds.generate(ds.GenerationConfig(**SMALL, perturb=0.03, dropout=1), out, workers=1)
+    ds.generate(ds.GenerationConfig(**{**SMALL, "perturb": 0.03}, dropout=1), out, workers=1)
     return out
 
 
