@@ -219,7 +219,7 @@ class MLPPolicy:
         state["norm.scale"] = torch.as_tensor(self.scale)
         with atomic_path(path / WEIGHTS_FILE) as tmp:
             torch.save(state, tmp)
-        meta = dict(self.meta)
+        meta = {**self.meta, "schema": f"{self.meta['kind']}/{CHECKPOINT_VERSION}"}
         meta["weights_sha256"] = hashlib.sha256((path / WEIGHTS_FILE).read_bytes()).hexdigest()
         with atomic_path(path / META_FILE) as tmp:
             tmp.write_text(json.dumps(meta, indent=1))

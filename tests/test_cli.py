@@ -125,10 +125,22 @@ def test_bad_scenario_files_exit_2(bad_files, key, words):
         (["solve", "--x-qs", "a,b", "--x-ref", "1,0"], "comma-separated numbers"),
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--available", "1,0"], "channel mask"),
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--solver", "magic"], "unknown solver"),
+        (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--time-limit", "-1"], "--time-limit must be"),
     ],
 )
 def test_bad_arguments_exit_2(args, words):
     assert_clean_failure(run(*args), words)
+
+
+def test_solve_has_a_default_time_limit_and_says_when_it_is_hit():
+    proc = run("solve", "--help")
+    assert "--time-limit" in proc.stdout and "10" in proc.stdout
+    proc = run(
+        "solve", "--x-qs", "0.9,0", "--x-ref", "1,0", "--horizon", "14", "--time-limit", "0.02", "--json"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["status"] == "time_limit"
+    assert "time limit was hit" in proc.stderr and "not proven optimal" in proc.stderr
 
 
 def test_existing_output_survives_a_failed_run(tmp_path):
