@@ -20,6 +20,7 @@ Examples
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,15 @@ DIRECTION_TOL = 1e-9
 COST_TIE_RTOL = 1e-12
 #: Enumerating 3^m patterns is refused beyond this many channels.
 MAX_ENUMERATED_CHANNELS = 13
+#: Enumerating patterns is refused beyond this many (3^13, whatever the level sets).
+MAX_PATTERNS = 3**MAX_ENUMERATED_CHANNELS
+#: The paper's level set.
+TERNARY = (-1, 0, 1)
+
+
+def pattern_count(levels: tuple[tuple[int, ...], ...]) -> int:
+    """How many patterns the per-channel level sets give (``3^m`` for ternary channels)."""
+    return math.prod(len(lv) for lv in levels)
 
 
 def normalise_mask(available: Any, m: int) -> np.ndarray | None:
@@ -51,15 +61,35 @@ def normalise_mask(available: Any, m: int) -> np.ndarray | None:
     return arr.copy()
 
 
-def all_patterns(m: int) -> np.ndarray:
-    """All ``3^m`` activation patterns in lexicographic ascending order, as int8 rows."""
-    if m > MAX_ENUMERATED_CHANNELS:
+def all_patterns(m: int, levels: tuple[tuple[int, ...], ...] | None = None) -> np.ndarray:
+    """All activation patterns in lexicographic ascending order (over the levels), as int8 rows:
+    ``3^m`` ternary ones by default, else the product of the per-channel ``levels``."""
+    levels = levels or (TERNARY,) * m
+    count = pattern_count(levels)
+    if count > MAX_PATTERNS:
+        what = f"3^{m} = {count:,}" if all(lv == TERNARY for lv in levels) else f"{count:,}"
         raise AlphabetTooLargeError(
-            f"m={m} channels give 3^{m} = {3**m:,} activation patterns, too many to enumerate "
-            f"(limit m <= {MAX_ENUMERATED_CHANNELS}); use a solver that works on u directly "
-            "(scip, highs, osqp-bnb)"
+            f"m={m} channels give {what} activation patterns, too many to enumerate "
+            f"(limit {MAX_PATTERNS:,}, m <= {MAX_ENUMERATED_CHANNELS} ternary channels); use a solver "
+            "that works on u directly (sphere, scip, gurobi)"
         )
-    return np.array(list(itertools.product((-1, 0, 1), repeat=m)), dtype=np.int8).reshape(-1, m)
+    return np.array(list(itertools.product(*levels)), dtype=np.int8).reshape(-1, m)
+
+
+def pattern_codes(levels: tuple[tuple[int, ...], ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``(index, radix)``: ``index[i][u - min_i]`` is the position of level ``u`` in ``levels[i]``
+    (-1 if absent) and ``radix`` the mixed-radix place values, so a pattern's row in
+    :func:`all_patterns` is ``sum_i index[i][u_i - min_i] * radix[i]``."""
+    low = min(min(lv) for lv in levels)
+    high = max(max(lv) for lv in levels)
+    index = np.full((len(levels), high - low + 1), -1, dtype=np.int64)
+    for i, lv in enumerate(levels):
+        index[i, np.array(lv) - low] = np.arange(len(lv))
+    sizes = np.array([len(lv) for lv in levels], dtype=np.int64)
+    radix = np.ones(len(levels), dtype=np.int64)
+    for i in range(len(levels) - 2, -1, -1):
+        radix[i] = radix[i + 1] * sizes[i + 1]
+    return index, radix
 
 
 def _grid_keys(vectors: np.ndarray) -> np.ndarray:
@@ -131,15 +161,34 @@ class Alphabet:
     mask: np.ndarray | None
     _pattern_label: np.ndarray = field(repr=False)
     _pattern_cost: np.ndarray = field(repr=False)
+    levels: tuple = field(default=None, repr=False)  #: per-channel level sets (ternary by default)
     _cache: dict = field(default_factory=dict, repr=False)
 
+    def __post_init__(self) -> None:
+        if self.levels is None:
+            object.__setattr__(self, "levels", (TERNARY,) * self.patterns.shape[1])
+
     @classmethod
-    def build(cls, Bd: np.ndarray, R: np.ndarray) -> Alphabet:
-        """The full alphabet of ``Bd`` with pattern costs ``uᵀRu``."""
+    def build(
+        cls,
+        Bd: np.ndarray,
+        R: np.ndarray,
+        levels: tuple[tuple[int, ...], ...] | None = None,
+        *,
+        by_pattern: bool = False,
+    ) -> Alphabet:
+        """The full alphabet of ``Bd`` with pattern costs ``uᵀRu`` over the level sets ``levels``
+        (ternary by default). ``by_pattern``: every pattern is its own label, in lexicographic
+        order over the levels (the label set when switching terms make patterns with the same
+        direction differ in cost, DESIGN.md §5)."""
         m = Bd.shape[1]
-        pats = all_patterns(m)
+        levels = levels or (TERNARY,) * m
+        pats = all_patterns(m, levels)
         moves = pats @ Bd.T
         pat_cost = np.einsum("ij,jk,ik->i", pats, R, pats, optimize=True)
+        if by_pattern:
+            every = np.arange(len(pats))
+            return cls(moves, pats, pat_cost, every, None, every, pat_cost, levels=levels)
         cluster = _cluster(moves)
         n_dirs = int(cluster.max()) + 1
         rep = _cheapest(cluster, pat_cost, n_dirs)
@@ -157,6 +206,7 @@ class Alphabet:
             mask=None,
             _pattern_label=rank[cluster],
             _pattern_cost=pat_cost,
+            levels=levels,
         )
 
     def restrict(self, mask: np.ndarray) -> Alphabet:
@@ -164,7 +214,7 @@ class Alphabet:
         if self.mask is not None:
             raise ValueError("restrict() is defined on the full alphabet")
         m = self.patterns.shape[1]
-        pats = all_patterns(m)
+        pats = all_patterns(m, self.levels)
         usable = np.flatnonzero(np.all((pats == 0) | mask[None, :], axis=1))
         groups = self._pattern_label[usable]
         present = np.unique(groups)
@@ -178,6 +228,7 @@ class Alphabet:
             mask=mask.copy(),
             _pattern_label=self._pattern_label,
             _pattern_cost=self._pattern_cost,
+            levels=self.levels,
         )
 
     # ------------------------------------------------------------------ lookups
@@ -191,17 +242,36 @@ class Alphabet:
 
     @property
     def zero_label(self) -> int:
-        """Label of the zero direction."""
-        return int(self._pattern_label[len(self._pattern_label) // 2])
+        """Label of the zero direction (of the zero pattern)."""
+        return int(self.label_of_pattern(np.zeros(self.patterns.shape[1], dtype=np.int64)))
+
+    def pattern_index(self, u: Any) -> int | np.ndarray:
+        """Row of pattern(s) ``u`` in :func:`all_patterns` of these levels (validated)."""
+        arr = np.asarray(u)
+        m = self.patterns.shape[1]
+        if "codes" not in self._cache:
+            self._cache["codes"] = (*pattern_codes(self.levels), min(min(lv) for lv in self.levels))
+        index, radix, low = self._cache["codes"]
+        shift = np.asarray(arr, dtype=np.int64) - low if arr.size else np.zeros(arr.shape, np.int64)
+        valid = (
+            arr.shape[-1:] == (m,)
+            and np.all(np.asarray(arr) == np.rint(np.asarray(arr, dtype=float)))
+            and np.all((shift >= 0) & (shift < index.shape[1]))
+        )
+        pos = index[np.arange(m), np.clip(shift, 0, index.shape[1] - 1)] if arr.shape[-1:] == (m,) else None
+        if not valid or np.any(pos < 0):
+            raise MpcqInputError(f"a pattern must have {m} entries, entry i in the level set {self._level_text()}")
+        code = pos @ radix
+        return int(code) if np.ndim(code) == 0 else code
+
+    def _level_text(self) -> str:
+        if all(lv == self.levels[0] for lv in self.levels):
+            return "{" + ", ".join(map(str, self.levels[0])) + "}"
+        return "of channel i"
 
     def label_of_pattern(self, u: Any) -> int | np.ndarray:
         """Full-alphabet label of the direction ``Bd u`` of pattern(s) ``u`` (exact, no search)."""
-        arr = np.asarray(u, dtype=np.int64)
-        m = self.patterns.shape[1]
-        if arr.shape[-1] != m or not np.all(np.isin(arr, (-1, 0, 1))):
-            raise MpcqInputError(f"a pattern must have {m} entries in {{-1, 0, 1}}")
-        code = (arr + 1) @ (3 ** np.arange(m - 1, -1, -1, dtype=np.int64))
-        out = self._pattern_label[code]
+        out = self._pattern_label[self.pattern_index(u)]
         return int(out) if np.ndim(out) == 0 else out
 
     def position(self, label: int) -> int:

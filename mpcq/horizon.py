@@ -103,6 +103,31 @@ class HorizonModel:
                 return float("inf") if kappa == 0 else 0.0
             return float(np.sqrt(COST_LIMIT / kappa))
 
+    @cached_property
+    def output_riccati(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(S, T, K, L)`` of the unconstrained LQ cost-to-go of the general class in state space
+        (output weights ``CᵀQC``, ``CᵀPC``; switching terms left out, so it stays a lower bound):
+        ``S_N = CᵀPC``, ``M = R + BdᵀS_{j+1}Bd``, ``L = Bd M⁺ Bdᵀ``, ``T = S − S L S``,
+        ``K = I − S L``, ``S_j = CᵀQC + AdᵀT_jAd``."""
+        sc = self.scenario
+        N, n = self.N, self.n
+        C = sc.Cmat
+        S = np.zeros((N + 1, n, n))
+        T = np.zeros((N, n, n))
+        K = np.zeros((N, n, n))
+        L = np.zeros((N, n, n))
+        S[N] = C.T @ sc.P @ C
+        for j in range(N - 1, -1, -1):
+            s_next = S[j + 1]
+            M = sc.R + sc.Bd.T @ s_next @ sc.Bd
+            L[j] = sc.Bd @ np.linalg.pinv(M, hermitian=True) @ sc.Bd.T
+            T[j] = s_next - s_next @ L[j] @ s_next
+            T[j] = (T[j] + T[j].T) / 2
+            K[j] = np.eye(n) - s_next @ L[j]
+            S[j] = C.T @ sc.Q @ C + sc.Ad.T @ T[j] @ sc.Ad
+            S[j] = (S[j] + S[j].T) / 2
+        return S, T, K, L
+
     # ------------------------------------------------------------------ exact cost
     def cost(self, x_qs: np.ndarray, x_ref: np.ndarray, U: np.ndarray) -> np.ndarray | float:
         """``J`` of pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling the systems out."""
@@ -203,3 +228,158 @@ class HorizonModel:
             s[j] = sc.Ad.T @ (T[j] @ w[j] + t)
             c[j] = w[j] @ T[j] @ w[j] + 2 * w[j] @ t + c_prime
         return S, s, c
+
+
+# ---------------------------------------------------------------------- the general class (DESIGN.md §5)
+@dataclass(frozen=True)
+class Instance:
+    """One solve of the general problem: the state, the output reference over the horizon, the
+    previous pattern and the affine terms ``g_j = w + d_j`` of the dynamics.
+
+    Build it with :meth:`HorizonModel.instance`, which validates and fills the defaults.
+    """
+
+    x: np.ndarray  #: (n,) the state x_qs
+    reference: np.ndarray  #: (N+1, p) r_0 .. r_N
+    u_prev: np.ndarray  #: (m,) int, u_{-1}
+    affine: np.ndarray  #: (N, n) g_j = w + d_j
+
+
+def _general_matrix(value, shape: tuple[int, ...], name: str, fix: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise MpcqInputError(f"{name} must be numbers of shape {shape}") from None
+    if arr.shape != shape:
+        raise MpcqInputError(f"{name} must have shape {shape}, got {arr.shape}; {fix}")
+    if not np.all(np.isfinite(arr)):
+        raise MpcqInputError(f"{name} contains NaN or infinite entries")
+    return arr
+
+
+def instance(
+    model: HorizonModel,
+    x_qs: np.ndarray,
+    x_ref: np.ndarray | None = None,
+    *,
+    reference=None,
+    u_prev=None,
+    disturbance=None,
+) -> Instance:
+    """The validated :class:`Instance` of one solve (DESIGN.md §5 defaults: ``r_j = C Φ^j x_ref``,
+    ``u_prev = 0``, no disturbance)."""
+    sc = model.scenario
+    N, n, m, p = model.N, model.n, model.m, sc.p
+    if reference is None:
+        if sc.tracking:
+            raise MpcqInputError(
+                f"scenario '{sc.name}' has no system to emulate (no H): give a reference, an "
+                f"({N + 1}, {p}) array r_0..r_N"
+            )
+        if x_ref is None:
+            raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
+        ref = (model.phi_powers @ x_ref) @ sc.Cmat.T
+    else:
+        ref = _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
+    if u_prev is None:
+        prev = np.zeros(m, dtype=np.int64)
+    else:
+        prev_f = _general_matrix(u_prev, (m,), "u_prev", "one level per channel")
+        if np.any(prev_f != np.round(prev_f)) or any(
+            int(v) not in lv for v, lv in zip(prev_f, sc.levels, strict=True)
+        ):
+            raise MpcqInputError(f"u_prev must hold one level of each channel's level set, got {prev_f.tolist()}")
+        prev = prev_f.astype(np.int64)
+    affine = np.broadcast_to(sc.wvec, (N, n)).copy()
+    if disturbance is not None:
+        affine += _general_matrix(disturbance, (N, n), "disturbance", "one n-vector per step d_0..d_{N-1}")
+    return Instance(np.asarray(x_qs, float), np.ascontiguousarray(ref, float), prev, affine)
+
+
+def general_cost(model: HorizonModel, inst: Instance, U: np.ndarray) -> np.ndarray | float:
+    """``J`` of DESIGN.md §5 for pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling out;
+    ``inf`` where a transition breaks a step limit."""
+    sc = model.scenario
+    U = np.asarray(U, dtype=float)
+    single = U.ndim == 2
+    U = U.reshape(-1, model.N, model.m)
+    C = sc.Cmat
+    x = np.broadcast_to(inst.x, (len(U), model.n)).copy()
+    prev = np.broadcast_to(inst.u_prev.astype(float), (len(U), model.m))
+    total = np.zeros(len(U))
+    feasible = np.ones(len(U), bool)
+    for j in range(model.N):
+        err = x @ C.T - inst.reference[j]
+        total += np.einsum("bi,ij,bj->b", err, sc.Q, err)
+        u = U[:, j]
+        total += np.einsum("bi,ij,bj->b", u, sc.R, u)
+        delta = u - prev
+        if sc.S is not None:
+            total += np.einsum("bi,ij,bj->b", delta, sc.S, delta)
+        if sc.S1 is not None:
+            total += np.abs(delta) @ sc.S1
+        if sc.max_step is not None:
+            feasible &= np.all(np.abs(delta) <= sc.max_step, axis=1)
+        x = x @ sc.Ad.T + u @ sc.Bd.T + inst.affine[j]
+        prev = u
+    err = x @ C.T - inst.reference[model.N]
+    total += np.einsum("bi,ij,bj->b", err, sc.P, err)
+    total = np.where(feasible, total, np.inf)
+    return float(total[0]) if single else total
+
+
+def general_condensed(model: HorizonModel, inst: Instance) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(G, f, c)`` with ``J(U) = UᵀGU + 2fᵀU + c + Σ_j s1ᵀ|Δu_j|`` for the flattened ``U`` (the
+    squared switching term inside ``G`` and ``f``; the 1-norm term and the step limits are left to
+    the solver). ``G`` is :func:`general_hessian`."""
+    sc = model.scenario
+    N, n, m = model.N, model.n, model.m
+    # free response with the affine terms: x_j = Ad^j x + sum_{i<j} Ad^{j-1-i} g_i
+    free = np.zeros((N + 1, n))
+    free[0] = inst.x
+    for j in range(N):
+        free[j + 1] = sc.Ad @ free[j] + inst.affine[j]
+    z = (free @ sc.Cmat.T - inst.reference).ravel()
+    Gy = output_gamma(model)
+    W = output_weight(model)
+    wz = W @ z
+    f = Gy.T @ wz
+    c = float(z @ wz)
+    if sc.S is not None:
+        # Δu_0 = u_0 - u_prev: the u_prev part of Σ Δuᵀ S Δu is -2 u_prevᵀ S u_0 + u_prevᵀ S u_prev
+        prev = inst.u_prev.astype(float)
+        f[:m] -= sc.S @ prev
+        c += float(prev @ sc.S @ prev)
+    return general_hessian(model), f, c
+
+
+def output_gamma(model: HorizonModel) -> np.ndarray:
+    """``(I ⊗ C) Γ``: the output errors are ``z + (I ⊗ C) Γ U``."""
+    C = model.scenario.Cmat
+    return np.kron(np.eye(model.N + 1), C) @ model.gamma
+
+
+def output_weight(model: HorizonModel) -> np.ndarray:
+    """Block-diagonal ``diag(Q, …, Q, P)`` on the outputs (p × p blocks)."""
+    sc = model.scenario
+    p, N = sc.p, model.N
+    out = np.zeros(((N + 1) * p, (N + 1) * p))
+    for j in range(N + 1):
+        out[j * p : (j + 1) * p, j * p : (j + 1) * p] = sc.P if j == N else sc.Q
+    return out
+
+
+def difference_matrix(N: int, m: int) -> np.ndarray:
+    """``D`` with ``(D U)_j = u_j − u_{j−1}`` for ``j ≥ 1`` and ``u_0`` for ``j = 0`` (u_prev apart)."""
+    return np.eye(N * m) - np.eye(N * m, k=-m)
+
+
+def general_hessian(model: HorizonModel) -> np.ndarray:
+    """``G = ΓᵀCᵀWCΓ + I ⊗ R + Dᵀ(I ⊗ S)D`` (semidefinite; definite when R is)."""
+    sc = model.scenario
+    Gy = output_gamma(model)
+    g = Gy.T @ output_weight(model) @ Gy + np.kron(np.eye(model.N), sc.R)
+    if sc.S is not None:
+        D = difference_matrix(model.N, model.m)
+        g += D.T @ np.kron(np.eye(model.N), sc.S) @ D
+    return (g + g.T) / 2

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
+from mpcq.alphabet import MAX_PATTERNS
 from mpcq.checks import as_state, as_states, batch_masks, mask_groups, step_masks
 from mpcq.errors import MpcqInputError
-from mpcq.horizon import HorizonModel
+from mpcq.horizon import HorizonModel, general_cost, instance
 from mpcq.scenario import Scenario, load_scenario
 from mpcq.solvers import solver_factory
 from mpcq.solvers.base import OPTIMAL, Deadline, reported_status, reported_statuses
@@ -148,38 +148,70 @@ class MPC:
     def solve(
         self,
         x_qs: Any,
-        x_ref: Any,
+        x_ref: Any = None,
         available: Any = None,
         warm_start: Any = None,
+        *,
+        reference: Any = None,
+        u_prev: Any = None,
+        disturbance: Any = None,
     ) -> Solution:
         """Solve the MPC problem from quantised state ``x_qs`` and reference state ``x_ref``.
 
         Parameters
         ----------
         x_qs, x_ref : array (n,)
+            ``x_ref`` may be omitted when a ``reference`` is given.
         available : bool array (m,) or (N, m), optional
             Channel mask: a mask of length m holds over the whole horizon.
         warm_start : int array (N, m), optional
             A feasible pattern sequence to start from (e.g. the shifted previous solution).
+        reference : array (N+1, p), optional
+            The output reference ``r_0..r_N`` (default ``C Φ^j x_ref``); required by a tracking
+            scenario (DESIGN.md §5).
+        u_prev : int array (m,), optional
+            The pattern applied before this step (default 0): what switching terms and step limits
+            measure the first move from.
+        disturbance : array (N, n), optional
+            A preview ``d_j`` added to the dynamics (with the scenario's ``w``).
         """
         n, m, N = self.scenario.n, self.scenario.m, self.horizon
         xi = as_state(x_qs, n, "x_qs", self._state_limit)
-        rho = as_state(x_ref, n, "x_ref", self._state_limit)
+        rho = None if x_ref is None else as_state(x_ref, n, "x_ref", self._state_limit)
         masks = step_masks(available, N, m)
         if warm_start is not None:
             warm_start = self._check_warm_start(warm_start, masks)
-        return self._solve(xi, rho, masks, warm_start)
+        inst = None
+        if not self.scenario.standard or reference is not None or u_prev is not None or disturbance is not None:
+            inst = instance(self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance)
+        elif rho is None:
+            raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
+        return self._solve(xi, rho, masks, warm_start, inst)
 
-    def _solve(self, xi, rho, masks, warm_start) -> Solution:
-        """:meth:`solve` on checked inputs (``masks`` from ``step_masks``)."""
+    def _solve(self, xi, rho, masks, warm_start, inst=None) -> Solution:
+        """:meth:`solve` on checked inputs (``masks`` from ``step_masks``); ``inst``, an
+        :class:`~mpcq.horizon.Instance`, for the general class (built here for a non-standard
+        scenario)."""
         N, m = self.horizon, self.scenario.m
+        if inst is None and not self.scenario.standard:
+            inst = instance(self.model, xi, rho)
         start = time.perf_counter()
-        raw = self._solver.solve(xi, rho, masks, Deadline(self.time_limit), warm_start)
+        if inst is None:
+            raw = self._solver.solve(xi, rho, masks, Deadline(self.time_limit), warm_start)
+        else:
+            if not hasattr(self._solver, "solve_general"):
+                from mpcq.solvers.general import refuse_general
+
+                refuse_general(self._solver)
+            raw = self._solver.solve_general(inst, masks, Deadline(self.time_limit), warm_start)
         elapsed = time.perf_counter() - start
         u = np.asarray(raw.u, dtype=np.int8).reshape(N, m)
         if masks is not None and np.any(u[~masks] != 0):
             raise RuntimeError(f"solver {self.solver_name} used a dropped channel")
-        cost = float(self.model.cost(xi, rho, u)) if raw.cost is None else raw.cost
+        if inst is not None:
+            cost = float(general_cost(self.model, inst, u))
+        else:
+            cost = float(self.model.cost(xi, rho, u)) if raw.cost is None else raw.cost
         return Solution(
             u=u,
             cost=cost,
@@ -234,7 +266,7 @@ class MPC:
         elapsed = time.perf_counter() - start
         first = (
             np.asarray(self.scenario.alphabet().label_of_pattern(U[:, 0]))
-            if m <= MAX_ENUMERATED_CHANNELS
+            if self.scenario.pattern_count <= MAX_PATTERNS
             else np.full(B, -1)
         )
         return BatchSolution(
@@ -341,24 +373,35 @@ class MPC:
         """The policy interface for many states: labels (B,) of the optimal first moves."""
         return self.solve_batch(Xqs, Xref, available).first
 
-    def cost(self, x_qs: Any, x_ref: Any, u: Any) -> float:
-        """``J`` of the pattern sequence ``u`` (N, m) from ``x_qs``, ``x_ref``."""
+    def cost(
+        self, x_qs: Any, x_ref: Any, u: Any, *, reference: Any = None, u_prev: Any = None, disturbance: Any = None
+    ) -> float:
+        """``J`` of the pattern sequence ``u`` (N, m) from ``x_qs``, ``x_ref`` (or a ``reference``);
+        ``inf`` where a step limit forbids a transition."""
         n = self.scenario.n
-        return float(self.model.cost(as_state(x_qs, n, "x_qs"), as_state(x_ref, n, "x_ref"), u))
+        xi = as_state(x_qs, n, "x_qs")
+        rho = None if x_ref is None else as_state(x_ref, n, "x_ref")
+        if self.scenario.standard and reference is None and u_prev is None and disturbance is None:
+            return float(self.model.cost(xi, rho, u))
+        inst = instance(self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance)
+        return float(general_cost(self.model, inst, u))
 
     def _label(self, pattern: np.ndarray) -> int:
-        if self.scenario.m > MAX_ENUMERATED_CHANNELS:
+        if self.scenario.pattern_count > MAX_PATTERNS:
             return -1
         return int(self.scenario.alphabet().label_of_pattern(pattern))
 
     def _check_warm_start(self, warm_start: Any, masks: np.ndarray | None) -> np.ndarray:
         N, m = self.horizon, self.scenario.m
         arr = np.asarray(warm_start)
-        if arr.dtype.kind in "iu":  # the common case, a previous Solution.u: cheap range check
-            valid = arr.shape == (N, m) and arr.min() >= -1 and arr.max() <= 1
-        else:
-            valid = arr.shape == (N, m) and np.array_equal(arr, np.clip(np.rint(arr), -1, 1))
-        if not valid:
+        if not self.scenario.ternary:
+            if arr.shape != (N, m):
+                raise MpcqInputError(f"warm_start must be an ({N}, {m}) array of patterns")
+            self.scenario.alphabet().pattern_index(arr)  # each entry in its channel's levels
+        elif arr.dtype.kind in "iu":  # the common case, a previous Solution.u: cheap range check
+            if not (arr.shape == (N, m) and arr.min() >= -1 and arr.max() <= 1):
+                raise MpcqInputError(f"warm_start must be an ({N}, {m}) array of -1/0/1 patterns")
+        elif not (arr.shape == (N, m) and np.array_equal(arr, np.clip(np.rint(arr), -1, 1))):
             raise MpcqInputError(f"warm_start must be an ({N}, {m}) array of -1/0/1 patterns")
         if masks is not None:
             arr = np.where(masks, arr, 0)

@@ -79,39 +79,109 @@ def _check_definite(name: str, arr: np.ndarray, scenario: str, *, strict: bool) 
         )
 
 
+def _as_levels(value: Any, m: int, scenario: str) -> tuple[tuple[int, ...], ...]:
+    """``levels``: one list for every channel or one list per channel; integers, distinct, with 0."""
+    if value is None:
+        return ((-1, 0, 1),) * m
+    rows = list(value)
+    if rows and not isinstance(rows[0], (list, tuple, np.ndarray)):
+        rows = [rows] * m
+    if len(rows) != m:
+        raise MpcqInputError(
+            f"scenario '{scenario}': levels must be one list for all channels or m={m} lists, got {len(rows)}"
+        )
+    out = []
+    for i, row in enumerate(rows):
+        try:
+            vals = [float(v) for v in row]
+        except (TypeError, ValueError):
+            raise MpcqInputError(f"scenario '{scenario}': levels of channel {i} must be integers") from None
+        if not vals or any(not math.isfinite(v) or v != round(v) for v in vals):
+            raise MpcqInputError(f"scenario '{scenario}': levels of channel {i} must be integers, got {list(row)}")
+        ints = sorted({int(v) for v in vals})
+        if len(ints) != len(vals):
+            raise MpcqInputError(f"scenario '{scenario}': levels of channel {i} repeat a value: {list(row)}")
+        if 0 not in ints:
+            raise MpcqInputError(
+                f"scenario '{scenario}': levels of channel {i} must contain 0 (a dropped channel is 0), "
+                f"got {list(row)}"
+            )
+        if len(ints) < 2 or max(abs(v) for v in ints) > 127:
+            raise MpcqInputError(
+                f"scenario '{scenario}': levels of channel {i} need 0 and at least one other level, "
+                f"all within [-127, 127]; got {list(row)}"
+            )
+        out.append(tuple(ints))
+    return tuple(out)
+
+
+def _as_vector(name: str, value: Any, size: int, scenario: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float).ravel() if np.ndim(value) else np.full(size, float(value))
+    except (TypeError, ValueError):
+        raise MpcqInputError(f"scenario '{scenario}': {name} must be numbers") from None
+    if arr.shape != (size,):
+        raise MpcqInputError(f"scenario '{scenario}': {name} must have {size} entries, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise MpcqInputError(f"scenario '{scenario}': {name} contains NaN or infinite entries")
+    return arr
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """A validated emulation scenario (DESIGN.md §1).
+    """A validated scenario: the paper's emulation problem (DESIGN.md §1) or any member of the
+    general finite-control-set class (§5).
 
     Parameters
     ----------
     name : str
         Short name, recorded in datasets and models.
-    A, B : ndarray
-        Continuous-time system ``ẋ = Ax + Bu`` with ``A`` ``n×n`` and ``B`` ``n×m``.
+    A, B : ndarray or None
+        Continuous-time system ``ẋ = Ax + Bu`` with ``A`` ``n×n`` and ``B`` ``n×m``; ``None`` when
+        the discrete model ``Ad, Bd`` is given directly.
     h : float
         Sample time, ``> 0``.
-    H : ndarray
-        Hurwitz ``n×n`` matrix of the system to emulate, ``ẋ = Hx``.
+    H : ndarray or None
+        Hurwitz ``n×n`` matrix of the system to emulate, ``ẋ = Hx``; ``None`` for a *tracking*
+        scenario, whose every solve needs a ``reference``.
     P, Q, R : ndarray
-        Terminal, stage-state and input weights: ``P`` positive definite, ``Q`` semidefinite,
-        ``R`` (``m×m``) positive definite.
+        Terminal and stage weights on the output error (``p×p``), input weight (``m×m``): ``P``
+        positive definite, ``Q`` semidefinite, ``R`` positive definite (semidefinite with
+        ``allow_singular_R``).
     K : ndarray or None
         The stabilising gain when ``H`` was given as ``A + BK`` (kept for provenance).
+    levels : tuple of m tuples of int
+        Each channel's level set (sorted, with 0); the paper's ``(-1, 0, 1)`` by default.
+    C : ndarray (p×n)
+        Output matrix, ``y = C x`` (the identity by default).
+    S : ndarray (m×m), S1 : ndarray (m,)
+        Squared and 1-norm switching effort on ``Δu_j = u_j − u_{j−1}`` (zero by default).
+    max_step : ndarray (m,) of int or None
+        Per-channel transition limits ``|Δu_{j,i}| ≤ max_step_i`` (``None``: none).
+    w : ndarray (n,)
+        Constant affine term of the discrete model, ``x⁺ = Ad x + Bd u + w`` (zero by default).
 
-    Use :meth:`from_matrices` to build one from array-likes; it validates everything.
+    Use :meth:`from_matrices` (or :meth:`from_dict`, :func:`load_scenario`) to build one; it
+    validates everything.
     """
 
     name: str
-    A: np.ndarray
-    B: np.ndarray
+    A: np.ndarray | None
+    B: np.ndarray | None
     h: float
-    H: np.ndarray
+    H: np.ndarray | None
     P: np.ndarray
     Q: np.ndarray
     R: np.ndarray
     K: np.ndarray | None = None
     allow_singular_R: bool = False
+    levels: tuple = ()
+    C: np.ndarray | None = None
+    S: np.ndarray | None = None
+    S1: np.ndarray | None = None
+    max_step: np.ndarray | None = None
+    w: np.ndarray | None = None
+    discrete: tuple | None = field(default=None, repr=False)  #: (Ad, Bd) when given directly
     _alphabets: dict = field(default_factory=dict, repr=False, compare=False)
 
     # ------------------------------------------------------------------ factories
@@ -119,18 +189,27 @@ class Scenario:
     def from_matrices(
         cls,
         *,
-        A: Any,
-        B: Any,
         h: float,
         P: Any,
         Q: Any,
         R: Any,
+        A: Any | None = None,
+        B: Any | None = None,
         H: Any | None = None,
         K: Any | None = None,
         name: str = "custom",
         allow_singular_R: bool = False,
+        levels: Any = None,
+        C: Any = None,
+        S: Any = None,
+        S1: Any = None,
+        max_step: Any = None,
+        w: Any = None,
+        Ad: Any = None,
+        Bd: Any = None,
     ) -> Scenario:
-        """Build and validate a scenario; ``H`` is given directly or as ``A + B K``.
+        """Build and validate a scenario; ``H`` is given directly, as ``A + B K``, or not at all
+        (a tracking scenario); ``Ad, Bd`` may replace ``A, B``.
 
         ``allow_singular_R`` accepts a semidefinite ``R`` (e.g. ``R = 0``, the MPC whose objective
         is the DQN's reward); only the solvers that do not factor ``R`` accept such a scenario.
@@ -147,65 +226,160 @@ class Scenario:
         ...                             P=[[1.0]], Q=[[1.0]], R=[[1.0, 0], [0, 1.0]], name="1d")
         >>> sc.alphabet().directions.ravel().tolist()
         [-0.2, -0.1, 0.0, 0.1, 0.2]
+        >>> onoff = Scenario.from_matrices(Ad=[[1.0]], Bd=[[0.1, -0.1]], h=0.1, P=[[1.0]], Q=[[1.0]],
+        ...                                R=[[1.0, 0], [0, 1.0]], levels=[0, 1], max_step=1)
+        >>> onoff.tracking, onoff.switching, onoff.levels
+        (True, True, ((0, 1), (0, 1)))
         """
-        a = _as_matrix("A", A, name)
-        n = a.shape[0]
-        _check_shape("A", a, (n, n), name)
-        b = _as_matrix("B", B, name)
-        if b.shape[0] != n:
-            raise MpcqInputError(
-                f"scenario '{name}': B must have n={n} rows (one per state), got {b.shape[0]}"
-            )
-        m = b.shape[1]
         try:
             hf = float(h)
         except (TypeError, ValueError):
             raise MpcqInputError(f"scenario '{name}': h must be a number, got {h!r}") from None
         if not math.isfinite(hf) or hf <= 0:
             raise MpcqInputError(f"scenario '{name}': the sample time h must be > 0, got {h!r}")
-        if (H is None) == (K is None):
+        discrete = None
+        if Ad is not None or Bd is not None:
+            if Ad is None or Bd is None or A is not None or B is not None:
+                raise MpcqInputError(
+                    f"scenario '{name}': give the continuous model A, B or the discrete model Ad, Bd "
+                    "(both matrices of one of them)"
+                )
+            ad = _as_matrix("Ad", Ad, name)
+            n = ad.shape[0]
+            _check_shape("Ad", ad, (n, n), name)
+            bd = _as_matrix("Bd", Bd, name)
+            if bd.shape[0] != n:
+                raise MpcqInputError(f"scenario '{name}': Bd must have n={n} rows, got {bd.shape[0]}")
+            discrete = (ad, bd)
+            a = b = None
+            m = bd.shape[1]
+        else:
+            if A is None or B is None:
+                raise MpcqInputError(f"scenario '{name}': missing A and B (or the discrete Ad and Bd)")
+            a = _as_matrix("A", A, name)
+            n = a.shape[0]
+            _check_shape("A", a, (n, n), name)
+            b = _as_matrix("B", B, name)
+            if b.shape[0] != n:
+                raise MpcqInputError(
+                    f"scenario '{name}': B must have n={n} rows (one per state), got {b.shape[0]}"
+                )
+            m = b.shape[1]
+        if H is not None and K is not None:
             raise MpcqInputError(
-                f"scenario '{name}': give exactly one of H (the system to emulate) or K "
-                "(a stabilising gain, H = A + B K)"
+                f"scenario '{name}': give one of H (the system to emulate) or K "
+                "(a stabilising gain, H = A + B K), not both"
             )
-        k = None
+        k = hm = None
         if K is not None:
+            if a is None:
+                raise MpcqInputError(f"scenario '{name}': K needs the continuous A, B (H = A + B K); give H")
             k = _as_matrix("K", K, name)
             _check_shape("K", k, (m, n), name)
             hm = a + b @ k
-        else:
+        elif H is not None:
             hm = _as_matrix("H", H, name)
             _check_shape("H", hm, (n, n), name)
-        eig = np.linalg.eigvals(hm)
-        if np.max(eig.real) >= 0:
-            worst = eig[np.argmax(eig.real)]
-            raise MpcqInputError(
-                f"scenario '{name}': H must be Hurwitz (all eigenvalues with negative real part); "
-                f"it has eigenvalue {worst:.4g}"
-            )
+        if hm is not None:
+            eig = np.linalg.eigvals(hm)
+            if np.max(eig.real) >= 0:
+                worst = eig[np.argmax(eig.real)]
+                raise MpcqInputError(
+                    f"scenario '{name}': H must be Hurwitz (all eigenvalues with negative real part); "
+                    f"it has eigenvalue {worst:.4g}"
+                )
+        c = None
+        p = n
+        if C is not None:
+            c = _as_matrix("C", C, name)
+            if c.shape[1] != n:
+                raise MpcqInputError(f"scenario '{name}': C must have n={n} columns, got {c.shape[1]}")
+            p = c.shape[0]
+            if np.array_equal(c, np.eye(n)):
+                c = None
+        if hm is not None and p != n and c is not None:
+            pass  # emulation with an output: the default reference is C Φ^j x_ref
         weights = {}
         for wname, value, size, strict in (
-            ("P", P, n, True),
-            ("Q", Q, n, False),
+            ("P", P, p, True),
+            ("Q", Q, p, False),
             ("R", R, m, not allow_singular_R),
         ):
-            w = _as_matrix(wname, value, name)
-            _check_shape(wname, w, (size, size), name)
-            _check_definite(wname, w, name, strict=strict)
-            weights[wname] = (w + w.T) / 2
-        return cls(name=name, A=a, B=b, h=hf, H=hm, K=k, allow_singular_R=bool(allow_singular_R), **weights)
+            wm = _as_matrix(wname, value, name)
+            _check_shape(wname, wm, (size, size), name)
+            _check_definite(wname, wm, name, strict=strict)
+            weights[wname] = (wm + wm.T) / 2
+        s_mat = None
+        if S is not None:
+            s_mat = _as_matrix("S", S, name)
+            _check_shape("S", s_mat, (m, m), name)
+            _check_definite("S", s_mat, name, strict=False)
+            s_mat = (s_mat + s_mat.T) / 2
+            if not np.any(s_mat):
+                s_mat = None
+        s1 = None
+        if S1 is not None:
+            s1 = _as_vector("S1", S1, m, name)
+            if np.any(s1 < 0):
+                raise MpcqInputError(f"scenario '{name}': S1 must be >= 0 (a switching cost), got {s1.tolist()}")
+            if not np.any(s1):
+                s1 = None
+        step = None
+        if max_step is not None:
+            raw = _as_vector("max_step", max_step, m, name)
+            if np.any(raw != np.round(raw)) or np.any(raw < 1):
+                raise MpcqInputError(
+                    f"scenario '{name}': max_step must be integers >= 1 (the largest |Δu| per step), "
+                    f"got {raw.tolist()}"
+                )
+            step = raw.astype(np.int64)
+        lv = _as_levels(levels, m, name)
+        if step is not None:
+            spans = np.array([max(v) - min(v) for v in lv])
+            step = None if np.all(step >= spans) else step  # a limit no transition reaches is none
+        wv = None
+        if w is not None:
+            wv = _as_vector("w", w, n, name)
+            if not np.any(wv):
+                wv = None
+        return cls(
+            name=name,
+            A=a,
+            B=b,
+            h=hf,
+            H=hm,
+            K=k,
+            allow_singular_R=bool(allow_singular_R),
+            levels=lv,
+            C=c,
+            S=s_mat,
+            S1=s1,
+            max_step=step,
+            w=wv,
+            discrete=discrete,
+            **weights,
+        )
+
+    #: TOML keys of the general class (DESIGN.md §5), beside ``name, A, B, h, H, K, P, Q, R``
+    GENERAL_KEYS = ("levels", "C", "S", "S1", "max_step", "w", "Ad", "Bd")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, default_name: str = "custom") -> Scenario:
-        """Build from a mapping with keys ``name, A, B, h, H|K, P, Q, R`` (a parsed TOML file)."""
+        """Build from a mapping with keys ``name, A, B, h, H|K, P, Q, R`` and optionally
+        ``levels, C, S, S1, max_step, w`` and ``Ad, Bd`` instead of ``A, B`` (a parsed TOML file)."""
         name = str(data.get("name", default_name))
-        missing = [key for key in ("A", "B", "h", "P", "Q", "R") if key not in data]
+        model = ("Ad", "Bd") if ("Ad" in data or "Bd" in data) else ("A", "B")
+        missing = [key for key in (*model, "h", "P", "Q", "R") if key not in data]
         if missing:
             raise MpcqInputError(f"scenario '{name}': missing key(s) {', '.join(missing)}")
+        known = {"name", "A", "B", "h", "H", "K", "P", "Q", "R", "allow_singular_R", *cls.GENERAL_KEYS}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise MpcqInputError(
+                f"scenario '{name}': unknown key '{unknown[0]}'; the keys are {', '.join(sorted(known))}"
+            )
         return cls.from_matrices(
             name=name,
-            A=data["A"],
-            B=data["B"],
             h=data["h"],
             H=data.get("H"),
             K=data.get("K"),
@@ -213,18 +387,80 @@ class Scenario:
             Q=data["Q"],
             R=data["R"],
             allow_singular_R=bool(data.get("allow_singular_R", False)),
+            **{key: data.get(key) for key in ("A", "B", *cls.GENERAL_KEYS)},
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The scenario as plain lists (for TOML, JSON and provenance metadata)."""
+        """The scenario as plain lists (for TOML, JSON and provenance metadata); keys of the general
+        class appear only when they differ from the paper's defaults."""
         out: dict[str, Any] = {"name": self.name, "h": self.h}
         for key in ("A", "B", "H", "P", "Q", "R"):
-            out[key] = getattr(self, key).tolist()
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = value.tolist()
         if self.K is not None:
             out["K"] = self.K.tolist()
         if self.allow_singular_R:
             out["allow_singular_R"] = True
+        if self.discrete is not None:
+            out["Ad"], out["Bd"] = (mat.tolist() for mat in self.discrete)
+        if any(lv != (-1, 0, 1) for lv in self.levels):
+            same = all(lv == self.levels[0] for lv in self.levels)
+            out["levels"] = list(self.levels[0]) if same else [list(lv) for lv in self.levels]
+        for key in ("C", "S"):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = value.tolist()
+        for key in ("S1", "w"):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = value.tolist()
+        if self.max_step is not None:
+            out["max_step"] = [int(v) for v in self.max_step]
         return out
+
+    # ------------------------------------------------------------------ the general class
+    @property
+    def p(self) -> int:
+        """Number of outputs (``n`` when ``C`` is the identity)."""
+        return self.n if self.C is None else self.C.shape[0]
+
+    @cached_property
+    def Cmat(self) -> np.ndarray:
+        """The output matrix ``C`` as an array (the identity by default)."""
+        return np.eye(self.n) if self.C is None else self.C
+
+    @cached_property
+    def wvec(self) -> np.ndarray:
+        """The affine term ``w`` as an array (zeros by default)."""
+        return np.zeros(self.n) if self.w is None else self.w
+
+    @property
+    def tracking(self) -> bool:
+        """No system to emulate: every solve needs a ``reference``."""
+        return self.H is None
+
+    @property
+    def switching(self) -> bool:
+        """Switching terms or step limits: the decision depends on ``u_prev`` and the label set is
+        the patterns themselves (DESIGN.md §5)."""
+        return self.S is not None or self.S1 is not None or self.max_step is not None
+
+    @property
+    def ternary(self) -> bool:
+        """Every channel has the paper's levels ``{-1, 0, 1}``."""
+        return all(lv == (-1, 0, 1) for lv in self.levels)
+
+    @property
+    def standard(self) -> bool:
+        """The paper's problem shape (§1): ternary channels, ``C = I``, no ``w``, no switching terms,
+        a system to emulate. Every solver handles it; the general class needs the general solvers."""
+        return self.ternary and self.C is None and self.w is None and not self.switching and not self.tracking
+
+    @property
+    def pattern_count(self) -> int:
+        """How many patterns the level sets give."""
+        return math.prod(len(lv) for lv in self.levels)
 
     @cached_property
     def fingerprint(self) -> str:
@@ -240,25 +476,35 @@ class Scenario:
         """The scenario in the TOML format that :func:`load_scenario` reads."""
         lines = [f'name = "{self.name}"', f"h = {self.h!r}"]
         for key, value in self.to_dict().items():
-            if isinstance(value, list):
+            if key in ("name", "h"):
+                continue
+            if isinstance(value, bool):
+                lines.append(f"{key} = {str(value).lower()}")
+            elif key in ("levels", "max_step"):
+                lines.append(f"{key} = {value!r}")
+            elif isinstance(value, list) and value and isinstance(value[0], list):
                 rows = ", ".join("[" + ", ".join(repr(float(x)) for x in row) + "]" for row in value)
                 lines.append(f"{key} = [{rows}]")
+            elif isinstance(value, list):
+                lines.append(f"{key} = [" + ", ".join(repr(float(x)) for x in value) + "]")
         return "\n".join(lines) + "\n"
 
     # ------------------------------------------------------------------ derived quantities
     @property
     def n(self) -> int:
         """State dimension."""
-        return self.A.shape[0]
+        return self.A.shape[0] if self.A is not None else self.discrete[0].shape[0]
 
     @property
     def m(self) -> int:
         """Number of input channels."""
-        return self.B.shape[1]
+        return self.B.shape[1] if self.B is not None else self.discrete[1].shape[1]
 
     @cached_property
     def _zoh(self) -> tuple[np.ndarray, np.ndarray]:
-        n, m = self.n, self.m
+        if self.discrete is not None:
+            return self.discrete
+        n, m = self.A.shape[0], self.B.shape[1]
         block = np.zeros((n + m, n + m))
         block[:n, :n] = self.A
         block[:n, n:] = self.B
@@ -277,7 +523,11 @@ class Scenario:
 
     @cached_property
     def Phi(self) -> np.ndarray:
-        """``e^{Hh}``, one step of the system to emulate."""
+        """``e^{Hh}``, one step of the system to emulate (a tracking scenario has none)."""
+        if self.H is None:
+            raise MpcqInputError(
+                f"scenario '{self.name}' is a tracking scenario (no H): give each solve a reference"
+            )
         return scipy.linalg.expm(self.H * self.h)
 
     def alphabet(self, available: Any = None) -> Alphabet:
@@ -291,18 +541,24 @@ class Scenario:
         key = None if mask is None else mask.tobytes()
         if key not in self._alphabets:
             if mask is None:
-                self._alphabets[key] = Alphabet.build(self.Bd, self.R)
+                self._alphabets[key] = Alphabet.build(self.Bd, self.R, self.levels, by_pattern=self.switching)
             else:
                 self._alphabets[key] = self.alphabet().restrict(mask)
         return self._alphabets[key]
 
     def describe(self) -> str:
         """A short multi-line human description."""
-        eig = np.linalg.eigvals(self.H)
-        return (
-            f"scenario {self.name}: n={self.n} states, m={self.m} channels, h={self.h}\n"
-            f"eigenvalues of H: {', '.join(f'{e:.4g}' for e in eig)}"
-        )
+        lines = [f"scenario {self.name}: n={self.n} states, m={self.m} channels, h={self.h}"]
+        if self.H is not None:
+            lines.append(f"eigenvalues of H: {', '.join(f'{e:.4g}' for e in np.linalg.eigvals(self.H))}")
+        else:
+            lines.append("tracking scenario: every solve takes a reference")
+        if not self.ternary:
+            lines.append("levels: " + ", ".join(str(list(lv)) for lv in dict.fromkeys(self.levels)))
+        extras = [key for key in ("C", "S", "S1", "max_step", "w") if getattr(self, key) is not None]
+        if extras:
+            lines.append("general terms: " + ", ".join(extras))
+        return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------- built-ins and loading

@@ -77,6 +77,10 @@ def exact_solver(model: HorizonModel) -> Solver:
     from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
 
     sc = model.scenario
+    if not sc.standard:
+        from mpcq.solvers.general import GeneralBranchAndBound
+
+        return GeneralBranchAndBound(model)
     if sc.m <= MAX_ENUMERATED_CHANNELS and (len(sc.alphabet()) <= MAX_ALPHABET or sc.allow_singular_R):
         return AlphabetBranchAndBound(model)
     from mpcq.solvers.sphere import SphereDecoding
@@ -126,6 +130,15 @@ class AlphabetBranchAndBound(Solver):
         self._c = np.zeros(N + 1)
         self._kmax = kmax
         self._no_warm = np.full(N, -1, dtype=np.int64)
+
+    def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        """A solve of the general class on this scenario (a given reference, ``u_prev`` or
+        disturbance): the general branch and bound, built on first use."""
+        if getattr(self, "_general", None) is None:
+            from mpcq.solvers.general import GeneralBranchAndBound
+
+            self._general = GeneralBranchAndBound(self.model)
+        return self._general.solve_general(inst, masks, deadline, warm_start)
 
     def _pack(self, masks: np.ndarray | None) -> _Packed:
         key = None if masks is None else masks.tobytes()

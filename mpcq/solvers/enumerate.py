@@ -27,8 +27,18 @@ class Enumerate(Solver):
         self.max_sequences = max_sequences
         model.scenario.alphabet()  # fail now, clearly, when 3^m is too large
 
+    def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        """Every label sequence of the general class (DESIGN.md §5)."""
+        from mpcq.solvers.general import enumerate_general
+
+        return enumerate_general(self.model, inst, masks, deadline, self.max_sequences)
+
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
+        if not model.scenario.standard:
+            from mpcq.solvers.general import default_instance
+
+            return self.solve_general(default_instance(model, x_qs, x_ref), masks, deadline)
         sc = model.scenario
         alphabets = step_alphabets(model, masks)
         count = int(np.prod([float(len(a)) for a in alphabets]))
