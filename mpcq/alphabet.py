@@ -260,7 +260,9 @@ class Alphabet:
         )
         pos = index[np.arange(m), np.clip(shift, 0, index.shape[1] - 1)] if arr.shape[-1:] == (m,) else None
         if not valid or np.any(pos < 0):
-            raise MpcqInputError(f"a pattern must have {m} entries, entry i in the level set {self._level_text()}")
+            raise MpcqInputError(
+                f"a pattern must have {m} entries, entry i in the level set {self._level_text()}"
+            )
         code = pos @ radix
         return int(code) if np.ndim(code) == 0 else code
 

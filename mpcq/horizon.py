@@ -80,7 +80,7 @@ class HorizonModel:
 
     @cached_property
     def weights(self) -> np.ndarray:
-        """State weights ``Q, …, Q, P`` for ``j = 0..N`` as (N+1, n, n)."""
+        """Error weights ``Q, …, Q, P`` for ``j = 0..N`` as (N+1, p, p)."""
         sc = self.scenario
         return np.array([sc.Q] * self.N + [sc.P])
 
@@ -96,8 +96,11 @@ class HorizonModel:
         from overflowing; :class:`mpcq.MPC` refuses states beyond it.
         """
         with np.errstate(over="ignore", invalid="ignore"):
-            stacks = (self.weights, self.ad_powers, self.phi_powers)
+            # a tracking scenario has no Φ: its references are bounded like the states
+            refs = np.eye(self.n)[None] if self.scenario.tracking else self.phi_powers
+            stacks = (self.weights, self.ad_powers, refs)
             weight, ad, phi = (np.linalg.norm(stack, 2, axis=(1, 2)) for stack in stacks)
+            weight = weight * np.linalg.norm(self.scenario.Cmat, 2) ** 2
             kappa = self.n * float(np.sum(weight * (ad + phi) ** 2))
             if not kappa > 0:  # zero weights: J is 0 for every state
                 return float("inf") if kappa == 0 else 0.0
@@ -281,6 +284,12 @@ def instance(
         ref = (model.phi_powers @ x_ref) @ sc.Cmat.T
     else:
         ref = _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
+        limit = model.state_limit
+        if np.max(np.abs(ref)) > limit:
+            raise MpcqInputError(
+                f"reference is too large (entries up to {np.max(np.abs(ref)):.3g}): the cost would "
+                f"overflow; scale it so that every |entry| <= {limit:.2g}"
+            )
     if u_prev is None:
         prev = np.zeros(m, dtype=np.int64)
     else:
@@ -288,7 +297,9 @@ def instance(
         if np.any(prev_f != np.round(prev_f)) or any(
             int(v) not in lv for v, lv in zip(prev_f, sc.levels, strict=True)
         ):
-            raise MpcqInputError(f"u_prev must hold one level of each channel's level set, got {prev_f.tolist()}")
+            raise MpcqInputError(
+                f"u_prev must hold one level of each channel's level set, got {prev_f.tolist()}"
+            )
         prev = prev_f.astype(np.int64)
     affine = np.broadcast_to(sc.wvec, (N, n)).copy()
     if disturbance is not None:

@@ -182,7 +182,12 @@ class MPC:
         if warm_start is not None:
             warm_start = self._check_warm_start(warm_start, masks)
         inst = None
-        if not self.scenario.standard or reference is not None or u_prev is not None or disturbance is not None:
+        if (
+            not self.scenario.standard
+            or reference is not None
+            or u_prev is not None
+            or disturbance is not None
+        ):
             inst = instance(self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance)
         elif rho is None:
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
@@ -374,7 +379,14 @@ class MPC:
         return self.solve_batch(Xqs, Xref, available).first
 
     def cost(
-        self, x_qs: Any, x_ref: Any, u: Any, *, reference: Any = None, u_prev: Any = None, disturbance: Any = None
+        self,
+        x_qs: Any,
+        x_ref: Any,
+        u: Any,
+        *,
+        reference: Any = None,
+        u_prev: Any = None,
+        disturbance: Any = None,
     ) -> float:
         """``J`` of the pattern sequence ``u`` (N, m) from ``x_qs``, ``x_ref`` (or a ``reference``);
         ``inf`` where a step limit forbids a transition."""

@@ -97,7 +97,9 @@ def _as_levels(value: Any, m: int, scenario: str) -> tuple[tuple[int, ...], ...]
         except (TypeError, ValueError):
             raise MpcqInputError(f"scenario '{scenario}': levels of channel {i} must be integers") from None
         if not vals or any(not math.isfinite(v) or v != round(v) for v in vals):
-            raise MpcqInputError(f"scenario '{scenario}': levels of channel {i} must be integers, got {list(row)}")
+            raise MpcqInputError(
+                f"scenario '{scenario}': levels of channel {i} must be integers, got {list(row)}"
+            )
         ints = sorted({int(v) for v in vals})
         if len(ints) != len(vals):
             raise MpcqInputError(f"scenario '{scenario}': levels of channel {i} repeat a value: {list(row)}")
@@ -321,7 +323,9 @@ class Scenario:
         if S1 is not None:
             s1 = _as_vector("S1", S1, m, name)
             if np.any(s1 < 0):
-                raise MpcqInputError(f"scenario '{name}': S1 must be >= 0 (a switching cost), got {s1.tolist()}")
+                raise MpcqInputError(
+                    f"scenario '{name}': S1 must be >= 0 (a switching cost), got {s1.tolist()}"
+                )
             if not np.any(s1):
                 s1 = None
         step = None

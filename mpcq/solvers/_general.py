@@ -92,8 +92,33 @@ def prepare(Ad, C, Q, P, T, Kc, Lm, ref, g, sv, sc):
 
 
 @njit(cache=True)
-def _expand(d, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, xs, acc, seq,
-            vals, order, nxt, fval, ipass):
+def _expand(
+    d,
+    Ad,
+    C,
+    Q,
+    Sm,
+    sv,
+    sc,
+    ref,
+    g,
+    D,
+    dcost,
+    dSd,
+    lab,
+    cnt,
+    trans,
+    trans0,
+    switching,
+    xs,
+    acc,
+    seq,
+    vals,
+    order,
+    nxt,
+    fval,
+    ipass,
+):
     """Bound the children of the node at depth ``d`` and order them (by bound in pass 0, by label
     in pass 1); children that cannot beat the incumbent (pass 0) or the limit (pass 1) are dropped."""
     n = xs.shape[1]
@@ -161,8 +186,36 @@ def _expand(d, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, tra
 
 
 @njit(cache=True)
-def search(Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, budget,
-           xs, acc, seq, vals, order, nxt, kept, base, ival, fval, best_seq):
+def search(
+    Ad,
+    C,
+    Q,
+    Sm,
+    sv,
+    sc,
+    ref,
+    g,
+    D,
+    dcost,
+    dSd,
+    lab,
+    cnt,
+    trans,
+    trans0,
+    switching,
+    budget,
+    xs,
+    acc,
+    seq,
+    vals,
+    order,
+    nxt,
+    kept,
+    base,
+    ival,
+    fval,
+    best_seq,
+):
     """Run the DFS for at most ``budget`` nodes from the workspace; True when both passes ended."""
     N = D.shape[0]
     n = xs.shape[1]
@@ -176,8 +229,33 @@ def search(Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0,
                 ival[PASS] = 1
                 fval[LIMIT] = fval[BEST] + 1e-9 * (1.0 + abs(fval[BEST]))
                 ival[DEPTH] = 0
-                kept[0], base[0] = _expand(0, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans,
-                                           trans0, switching, xs, acc, seq, vals, order, nxt, fval, 1)
+                kept[0], base[0] = _expand(
+                    0,
+                    Ad,
+                    C,
+                    Q,
+                    Sm,
+                    sv,
+                    sc,
+                    ref,
+                    g,
+                    D,
+                    dcost,
+                    dSd,
+                    lab,
+                    cnt,
+                    trans,
+                    trans0,
+                    switching,
+                    xs,
+                    acc,
+                    seq,
+                    vals,
+                    order,
+                    nxt,
+                    fval,
+                    1,
+                )
                 continue
             ival[DONE] = 1
             return True
@@ -218,16 +296,68 @@ def search(Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0,
             for b in range(n):
                 acc_x += Ad[a, b] * xs[d, b]
             xs[d + 1, a] = acc_x
-        kept[d + 1], base[d + 1] = _expand(d + 1, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans,
-                                           trans0, switching, xs, acc, seq, vals, order, nxt, fval,
-                                           ival[PASS])
+        kept[d + 1], base[d + 1] = _expand(
+            d + 1,
+            Ad,
+            C,
+            Q,
+            Sm,
+            sv,
+            sc,
+            ref,
+            g,
+            D,
+            dcost,
+            dSd,
+            lab,
+            cnt,
+            trans,
+            trans0,
+            switching,
+            xs,
+            acc,
+            seq,
+            vals,
+            order,
+            nxt,
+            fval,
+            ival[PASS],
+        )
         ival[DEPTH] = d + 1
     return ival[DONE] == 1
 
 
 @njit(cache=True)
-def start(x0, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching,
-          xs, acc, seq, vals, order, nxt, kept, base, ival, fval, incumbent):
+def start(
+    x0,
+    Ad,
+    C,
+    Q,
+    Sm,
+    sv,
+    sc,
+    ref,
+    g,
+    D,
+    dcost,
+    dSd,
+    lab,
+    cnt,
+    trans,
+    trans0,
+    switching,
+    xs,
+    acc,
+    seq,
+    vals,
+    order,
+    nxt,
+    kept,
+    base,
+    ival,
+    fval,
+    incumbent,
+):
     """Reset the workspace for a new solve; ``incumbent`` is the cost of a known feasible sequence
     (e.g. the shifted previous solution) or ``inf``."""
     n = xs.shape[1]
@@ -242,5 +372,30 @@ def start(x0, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, tran
     # a known sequence's cost, nudged up so that pass 0 can still reach that sequence's leaf
     fval[BEST] = incumbent + 1e-9 * (1.0 + abs(incumbent)) if incumbent < np.inf else np.inf
     fval[LIMIT] = np.inf
-    kept[0], base[0] = _expand(0, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0,
-                               switching, xs, acc, seq, vals, order, nxt, fval, 0)
+    kept[0], base[0] = _expand(
+        0,
+        Ad,
+        C,
+        Q,
+        Sm,
+        sv,
+        sc,
+        ref,
+        g,
+        D,
+        dcost,
+        dSd,
+        lab,
+        cnt,
+        trans,
+        trans0,
+        switching,
+        xs,
+        acc,
+        seq,
+        vals,
+        order,
+        nxt,
+        fval,
+        0,
+    )

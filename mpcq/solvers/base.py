@@ -76,8 +76,15 @@ class Solver:
 
     #: True when the solver factors the Hessian, so it needs ``R`` positive definite.
     needs_definite_R = False
+    #: True when the solver solves the whole general class (DESIGN.md §5) through ``solve_general``;
+    #: the others are refused, in one line, a scenario outside the paper's problem shape.
+    general = False
 
     def __init__(self, model: HorizonModel) -> None:
+        if not (self.general or model.scenario.standard):
+            from mpcq.solvers.general import refuse_general
+
+            refuse_general(self)
         if self.needs_definite_R and model.scenario.allow_singular_R:
             from mpcq.errors import MpcqInputError
 

@@ -40,14 +40,22 @@ def _rounded(values: np.ndarray | None, shape: tuple[int, int], bounds: np.ndarr
 
 
 class ScipMIQP(Solver):
-    """The MIQP of eq. 6 in cvxpy on SCIP."""
+    """The MIQP of eq. 6 in cvxpy on SCIP (and of the general class, DESIGN.md §5)."""
 
     name = "scip"
+    general = True
 
     def __init__(self, model: HorizonModel, **scip_params: float) -> None:
+        super().__init__(model)
+        self._params = {"limits/gap": 0.0, "limits/absgap": 0.0, **scip_params}
+        self._general = None
+        if model.scenario.standard:
+            self._build_standard()
+
+    def _build_standard(self) -> None:
         import cvxpy as cp
 
-        super().__init__(model)
+        model = self.model
         sc = model.scenario
         N, n, m = model.N, model.n, model.m
         self._u = cp.Variable((N, m), integer=True)
@@ -64,11 +72,93 @@ class ScipMIQP(Solver):
             xi = sc.Ad @ xi + sc.Bd @ self._u[j]
         terms.append(cp.sum_squares(sqrt_p @ (xi - model.phi_powers[N] @ self._rho0)))
         self._problem = cp.Problem(cp.Minimize(cp.sum(terms)), [self._u <= self._ub, self._u >= -self._ub])
-        self._params = {"limits/gap": 0.0, "limits/absgap": 0.0, **scip_params}
+
+    def _build_general(self) -> None:
+        """The general MIQP: each channel's nonzero levels as binaries (at most one on), the
+        1-norm switching term through ``t ≥ ±Δu``, the step limits as linear constraints."""
+        import cvxpy as cp
+
+        from mpcq.solvers.general import one_hot
+
+        model = self.model
+        sc = model.scenario
+        N, n, m, p = model.N, model.n, model.m, sc.p
+        values, _ = one_hot(sc.levels)
+        width = values.shape[1]
+        b = cp.Variable((N * m, width), boolean=True)
+        params = {
+            "x": cp.Parameter(n),
+            "affine": cp.Parameter((N, n)),
+            "reference": cp.Parameter((N + 1, p)),
+            "u_prev": cp.Parameter(m),
+            "ub": cp.Parameter((N * m, width), nonneg=True),
+        }
+        flat = cp.sum(cp.multiply(np.tile(values, (N, 1)), b), axis=1)
+        U = [flat[j * m : (j + 1) * m] for j in range(N)]
+        sqrt_q, sqrt_p, sqrt_r = _psd_sqrt(sc.Q), _psd_sqrt(sc.P), _psd_sqrt(sc.R)
+        C = sc.Cmat
+        terms, constraints = [], [b <= params["ub"], cp.sum(b, axis=1) <= 1]
+        x = params["x"]
+        for j in range(N):
+            if j > 0:  # j = 0's state term is a constant, added back by MPC.solve
+                terms.append(cp.sum_squares(sqrt_q @ (C @ x - params["reference"][j])))
+            terms.append(cp.sum_squares(sqrt_r @ U[j]))
+            delta = U[j] - (params["u_prev"] if j == 0 else U[j - 1])
+            if sc.S is not None:
+                terms.append(cp.sum_squares(_psd_sqrt(sc.S) @ delta))
+            if sc.S1 is not None:
+                t = cp.Variable(m, nonneg=True)
+                constraints += [t >= delta, t >= -delta]
+                terms.append(sc.S1 @ t)
+            if sc.max_step is not None:
+                constraints += [delta <= sc.max_step, -delta <= sc.max_step]
+            x = sc.Ad @ x + sc.Bd @ U[j] + params["affine"][j]
+        terms.append(cp.sum_squares(sqrt_p @ (C @ x - params["reference"][N])))
+        problem = cp.Problem(cp.Minimize(cp.sum(terms)), constraints)
+        self._general = (problem, b, params, values)
+
+    def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        import cvxpy as cp
+
+        from mpcq.solvers.general import INFEASIBLE, one_hot
+
+        model = self.model
+        N, m = model.N, model.m
+        if self._general is None:
+            self._build_general()
+        problem, b, params, values = self._general
+        _, exists = one_hot(model.scenario.levels)
+        available = np.ones((N, m), bool) if masks is None else masks
+        params["x"].value = inst.x
+        params["affine"].value = inst.affine
+        params["reference"].value = inst.reference
+        params["u_prev"].value = inst.u_prev.astype(float)
+        params["ub"].value = (available.reshape(-1, 1) & np.tile(exists, (N, 1))).astype(float)
+        remaining = deadline.remaining()
+        options = {**self._params, "limits/time": NO_LIMIT if remaining is None else remaining}
+        zero = np.zeros((N, m), dtype=np.int8)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=cp.SCIP, warm_start=False, scip_params=options)
+        except cp.SolverError:
+            return RawSolution(u=zero, status=TIME_LIMIT if deadline.expired() else ERROR)
+        raw = problem.solver_stats.extra_stats.get("scip_status", "") if problem.solver_stats else ""
+        if problem.status in ("infeasible", "infeasible_inaccurate") or raw == "infeasible":
+            return RawSolution(u=zero, status=INFEASIBLE)
+        status = {"optimal": OPTIMAL, "timelimit": TIME_LIMIT}.get(raw, ERROR)
+        if b.value is None:
+            return RawSolution(u=zero, status=status if status != OPTIMAL else ERROR)
+        u = np.rint((np.rint(b.value) * np.tile(values, (N, 1))).sum(axis=1)).reshape(N, m)
+        return RawSolution(u=u.astype(np.int8), status=status)
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         import cvxpy as cp
 
+        if not self.model.scenario.standard:
+            from mpcq.solvers.general import default_instance
+
+            return self.solve_general(default_instance(self.model, x_qs, x_ref), masks, deadline)
         bounds = channel_bounds(self.model, masks)
         self._xi0.value, self._rho0.value, self._ub.value = x_qs, x_ref, bounds
         remaining = deadline.remaining()

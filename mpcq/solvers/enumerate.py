@@ -20,6 +20,7 @@ class Enumerate(Solver):
     """
 
     name = "enumerate"
+    general = True
     needs_alphabet = True
 
     def __init__(self, model: HorizonModel, max_sequences: int = MAX_SEQUENCES) -> None:

@@ -73,6 +73,7 @@ class GeneralBranchAndBound(Solver):
     """Exact branch and bound for the whole class (compiled); canonical answers."""
 
     name = "general-bnb"
+    general = True
     needs_alphabet = True
 
     def __init__(self, model: HorizonModel) -> None:
@@ -212,6 +213,6 @@ def one_hot(levels: tuple[tuple[int, ...], ...]) -> tuple[np.ndarray, np.ndarray
 def refuse_general(solver: Solver) -> None:
     """One clear line for a solver that solves only the paper's problem shape."""
     raise MpcqInputError(
-        f"solver '{solver.name}' solves only the paper's problem shape (ternary channels, C = I, no w, "
+        f"solver '{getattr(solver, 'name', solver)}' solves only the paper's problem shape (ternary channels, C = I, no w, "
         "no switching terms or step limits, the default reference); use exact, enumerate, scip or gurobi"
     )
