@@ -213,6 +213,7 @@ def one_hot(levels: tuple[tuple[int, ...], ...]) -> tuple[np.ndarray, np.ndarray
 def refuse_general(solver: Solver) -> None:
     """One clear line for a solver that solves only the paper's problem shape."""
     raise MpcqInputError(
-        f"solver '{getattr(solver, 'name', solver)}' solves only the paper's problem shape (ternary channels, C = I, no w, "
-        "no switching terms or step limits, the default reference); use exact, enumerate, scip or gurobi"
+        f"solver '{getattr(solver, 'name', solver)}' solves only the paper's problem shape (ternary "
+        "channels, C = I, no w, no switching terms or step limits, the default reference); use exact, "
+        "enumerate, scip or gurobi"
     )
