@@ -214,7 +214,7 @@ class MPC:
         if masks is not None and np.any(u[~masks] != 0):
             raise RuntimeError(f"solver {self.solver_name} used a dropped channel")
         if inst is not None:
-            cost = float(general_cost(self.model, inst, u))
+            cost = float(general_cost(self.model, inst, u)) if raw.cost is None else raw.cost
         else:
             cost = float(self.model.cost(xi, rho, u)) if raw.cost is None else raw.cost
         return Solution(

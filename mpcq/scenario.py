@@ -651,16 +651,93 @@ def ternary16(seed: int = 0) -> Scenario:
     )
 
 
+def binary_neuromimetic() -> Scenario:
+    """The paper's system with on/off channels: ``levels = [0, 1]`` on 8 channels in agonist /
+    antagonist pairs, two per direction of each axis, ``B = [[1,1,-1,-1,0,0,0,0],[0,0,0,0,1,1,-1,-1]]``.
+
+    On/off channels can only push one way, so the paper's ``B`` (whose second axis has two channels
+    pushing the same way) could not emulate ``H``; two opposed pairs per axis reach every step in
+    ``{-2,-1,0,1,2}·h`` per axis, the paper's 5×5 grid of 25 directions, so the two problems are
+    directly comparable. Same ``H``, ``h``, ``P``, ``Q`` and ``R = 0.05·I`` as ``paper``.
+    """
+    base = paper()
+    return Scenario.from_matrices(
+        name="binary-neuromimetic",
+        A=base.A,
+        B=[[1, 1, -1, -1, 0, 0, 0, 0], [0, 0, 0, 0, 1, 1, -1, -1]],
+        h=base.h,
+        H=base.H,
+        P=base.P,
+        Q=base.Q,
+        R=0.05 * np.eye(8),
+        levels=[0, 1],
+    )
+
+
+def npc_drive() -> Scenario:
+    """A three-level neutral-point-clamped inverter driving an induction machine (the power-converter
+    example of miOSQP, Stellato, Geyer & Goulart; its per-unit parameters and sampling time).
+
+    State ``x = [i_sα, i_sβ, ψ_rα, ψ_rβ, i*_α, i*_β]``: stator currents and rotor fluxes in the
+    stationary frame, and the reference oscillator (a rotation at the fundamental, 1 pu). Inputs:
+    the three phase legs ``u ∈ {-1, 0, 1}³`` with ``|Δu| ≤ 1`` (a leg never jumps from −1 to +1).
+    Outputs ``y = i_s − i*`` (the current error, tracked to 0: ``Q = P = I``). Per-unit time: the
+    sample time ``h = ωb·Ts`` with ``Ts = 25 µs`` and ``ωb = 2π·50``; ``R = 0``.
+
+    The example penalises a switching frequency filtered from ``|Δu|``; DESIGN.md §5 cannot express
+    that filter, so the switching effort is the direct ``S1 = λ·[1, 1, 1]`` on ``|Δu|``, with ``λ``
+    tuned so the closed loop switches each device at about the example's 300 Hz
+    (:mod:`mpcq.converter`).
+    """
+    from mpcq.converter import DRIVE
+
+    p = DRIVE
+    xr = p.Xlr + p.Xm
+    taus = xr * p.D / (p.Rs * xr**2 + p.Rr * p.Xm**2)
+    taur = xr / p.Rr
+    F = np.array(
+        [
+            [-1 / taus, 0, p.Xm / (taur * p.D), p.omegar * p.Xm / p.D],
+            [0, -1 / taus, -p.omegar * p.Xm / p.D, p.Xm / (taur * p.D)],
+            [p.Xm / taur, 0, -1 / taur, -p.omegar],
+            [0, p.Xm / taur, p.omegar, -1 / taur],
+        ]
+    )
+    park = 2 / 3 * np.array([[1, -1 / 2, -1 / 2], [0, np.sqrt(3) / 2, -np.sqrt(3) / 2]])
+    G = xr / p.D * p.Vdc / 2 * np.vstack([park, np.zeros((2, 3))])
+    A = np.zeros((6, 6))
+    A[:4, :4] = F
+    A[4:, 4:] = [[0, -1], [1, 0]]  # the reference oscillator, 1 pu
+    B = np.vstack([G, np.zeros((2, 3))])
+    C = np.hstack([np.eye(2), np.zeros((2, 2)), -np.eye(2)])
+    return Scenario.from_matrices(
+        name="npc-drive",
+        A=A,
+        B=B,
+        h=p.Ts * 2 * np.pi * p.freq,
+        P=np.eye(2),
+        Q=np.eye(2),
+        R=np.zeros((3, 3)),
+        allow_singular_R=True,
+        C=C,
+        S1=np.full(3, p.switching_weight),
+        max_step=1,
+    )
+
+
 BUILTIN_SCENARIOS = {
     "paper": paper,
     "paper-rotated": paper_rotated,
     "paper-skewed": paper_skewed,
     "ternary16": ternary16,
+    "binary-neuromimetic": binary_neuromimetic,
+    "npc-drive": npc_drive,
 }
 
 
 def load_scenario(spec: str | Path | Scenario = "paper") -> Scenario:
-    """A built-in scenario (``paper``, ``paper-rotated``, ``paper-skewed``, ``ternary16``) or a TOML file.
+    """A built-in scenario (``paper``, ``paper-rotated``, ``paper-skewed``, ``ternary16``,
+    ``binary-neuromimetic``, ``npc-drive``) or a TOML file.
 
     Parameters
     ----------

@@ -87,9 +87,16 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Seed of the dropout draws.")] = 0,
     time_limit: TimeLimitOpt = DEFAULT_TIME_LIMIT,
     fmt: Annotated[str, typer.Option("--format", help="Trajectory file format: parquet or csv.")] = "parquet",
+    periods: Annotated[
+        int, typer.Option(help="npc-drive: fundamental periods measured (after one settling period).")
+    ] = 2,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/simulate"),
 ) -> None:
-    """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a)."""
+    """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a).
+
+    On npc-drive: the inverter's closed loop over whole fundamental periods, with the field's
+    figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from mpcq.io import atomic_path
@@ -101,6 +108,11 @@ def simulate(
 
     if fmt not in ("parquet", "csv"):
         raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+    from mpcq.converter import is_drive
+
+    if is_drive(load_scenario(scenario)):
+        _simulate_drive(horizon, solver, periods, time_limit_or_none(time_limit), out)
+        return
     if points < 1:
         raise MpcqInputError(f"--points must be >= 1, got {points}")
     sc = load_scenario(scenario)
@@ -146,3 +158,29 @@ def simulate(
     if hit:
         warn(f"{hit} solves hit the {limit:g} s time limit (raise --time-limit, or 0 for none)")
     console.print(f"trajectories: {data_path}\nfigure: {fig_path}")
+
+
+def _simulate_drive(horizon: int, solver: str, periods: int, time_limit: float | None, out: Path) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from mpcq.cli.common import print_markdown
+    from mpcq.converter import simulate_drive
+
+    columns = (
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("npc-drive closed loop", total=None)
+        result = simulate_drive(
+            horizon,
+            periods=periods,
+            solver=solver,
+            time_limit=time_limit,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )
+    files = result.write(out)
+    print_markdown(result.to_markdown())
+    console.print("written: " + ", ".join(str(f) for f in files))

@@ -94,6 +94,7 @@ class GeneralBranchAndBound(Solver):
         )
         self._full = full
         self._packs: dict[bytes | None, _Pack] = {}
+        self._prev_costs: dict[bytes, np.ndarray] = {}
         self._consts = (sc.Ad.copy(), sc.Cmat.copy(), sc.Q.copy())
 
     def _pack(self, masks: np.ndarray | None) -> _Pack:
@@ -101,6 +102,13 @@ class GeneralBranchAndBound(Solver):
         if key not in self._packs:
             self._packs[key] = _Pack(self.model, masks, self._S)
         return self._packs[key]
+
+    def _from_prev(self, u_prev: np.ndarray) -> np.ndarray:
+        """Transition costs from ``u_prev`` to every pattern (cached: few distinct ``u_prev``)."""
+        key = u_prev.astype(np.int64).tobytes()
+        if key not in self._prev_costs:
+            self._prev_costs[key] = transition_costs(self.model, u_prev[None, :], self._full.patterns)[0]
+        return self._prev_costs[key]
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         return self.solve_general(default_instance(self.model, x_qs, x_ref), masks, deadline, warm_start)
@@ -113,11 +121,7 @@ class GeneralBranchAndBound(Solver):
         pk = self._pack(masks)
         Ad, C, Q = self._consts
         switching = sc.switching
-        trans0 = (
-            transition_costs(model, inst.u_prev[None, :], self._full.patterns)[0]
-            if switching
-            else np.zeros(1)
-        )
+        trans0 = self._from_prev(inst.u_prev) if switching else np.zeros(1)
         sv = np.zeros((N + 1, n))
         scs = np.zeros(N + 1)
         k.prepare(Ad, C, Q, sc.P, self._T, self._K, self._L, inst.reference, inst.affine, sv, scs)
@@ -156,7 +160,15 @@ class GeneralBranchAndBound(Solver):
             return RawSolution(u=u, status=TIME_LIMIT, nodes=nodes)
         if not ival[k.FOUND]:
             return RawSolution(u=u, status=INFEASIBLE, nodes=nodes)
-        return RawSolution(u=u, status=OPTIMAL, nodes=nodes, bound=float(fval[k.BEST]))
+        # the canonical leaf's cost (the terminal bound is the exact cost) and its label
+        return RawSolution(
+            u=u,
+            status=OPTIMAL,
+            nodes=nodes,
+            bound=float(fval[k.BEST]),
+            cost=float(vals[N - 1, best[N - 1]]),
+            first=int(pk.lab[0, best[0]]),
+        )
 
 
 def enumerate_general(
