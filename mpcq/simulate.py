@@ -140,6 +140,11 @@ def simulate(
     from mpcq.mpc import MPC
 
     sc = load_scenario(scenario)
+    if sc.tracking:
+        raise MpcqInputError(
+            f"scenario '{sc.name}' is a tracking scenario (no H to emulate): run its closed loop with "
+            "MPC.solve(..., reference=...) per step (npc-drive: mpcq simulate --scenario npc-drive)"
+        )
     x_ref = as_state(x0, sc.n, "x0")
     x_qs = x_ref.copy() if x_qs0 is None else as_state(x_qs0, sc.n, "x_qs0")
     if not isinstance(steps, (int, np.integer)) or steps < 1:
@@ -148,14 +153,23 @@ def simulate(
     rng = np.random.default_rng(seed)
     refs, states, labels, patterns, masks, status = [x_ref], [x_qs], [], [], [], []
     warm = None
+    u_prev = np.zeros(sc.m, dtype=np.int8)  # switching terms measure the first move from it
     for _ in range(steps):
         mask = drop.sample(rng, sc.m) if drop.active else None
         if isinstance(policy, MPC):
             # the receding-horizon incumbent: last solution shifted by one step, then "do nothing"
-            sol = policy.solve(x_qs, x_ref, available=mask, warm_start=warm)
-            pattern, label = sol.u[0], sol.first
+            # (with switching terms: hold the last pattern, a transition every step limit allows)
+            extra = {"u_prev": u_prev} if sc.switching else {}
+            sol = policy.solve(x_qs, x_ref, available=mask, warm_start=warm, **extra)
             status.append(sol.status)
-            warm = np.vstack([sol.u[1:], np.zeros((1, sc.m), dtype=np.int8)])
+            if sol.status == "infeasible":  # the step limits cannot follow a dropout: channels hold or drop
+                pattern = u_prev if mask is None else np.where(mask, u_prev, 0).astype(np.int8)
+                label = int(sc.alphabet().label_of_pattern(pattern))
+                warm = None
+            else:
+                pattern, label = sol.u[0], sol.first
+                tail = sol.u[-1:] if sc.switching else np.zeros((1, sc.m), dtype=np.int8)
+                warm = np.vstack([sol.u[1:], tail])
         else:
             label = int(policy.act(x_qs, x_ref, available=mask))
             al = sc.alphabet(mask)
@@ -164,7 +178,10 @@ def simulate(
             pattern = al.patterns[al.position(label)]
             status.append("policy")
         x_qs = sc.Ad @ x_qs + sc.Bd @ pattern
+        if sc.w is not None:
+            x_qs = x_qs + sc.w
         x_ref = sc.Phi @ x_ref
+        u_prev = np.asarray(pattern, dtype=np.int8)
         refs.append(x_ref)
         states.append(x_qs)
         labels.append(label)
