@@ -269,8 +269,8 @@ class Scenario:
             m = b.shape[1]
         if H is not None and K is not None:
             raise MpcqInputError(
-                f"scenario '{name}': give one of H (the system to emulate) or K "
-                "(a stabilising gain, H = A + B K), not both"
+                f"scenario '{name}': give exactly one of H (the system to emulate) or K "
+                "(a stabilising gain, H = A + B K), or neither for a tracking scenario"
             )
         k = hm = None
         if K is not None:
