@@ -1,0 +1,201 @@
+"""npc-drive: the exact MPC against its peers on closed-loop instances, and the drive's figures.
+
+    python benchmarks/npc_drive.py             # the recorded run (about 10 minutes)
+    python benchmarks/npc_drive.py --quick     # a smoke run
+
+1. The drive's closed loop with the exact MPC at N = 1, 3, 5 (one settling period, two measured):
+   stator-current THD, device switching frequency, solve-time median / p99 / max, statuses.
+2. Closed-loop instances: the states and previous patterns the exact N = 5 loop visits over one
+   measured period (every k-th step), solved at N = 1, 3, 5, 10 by ``exact``, gurobipy (model
+   reused), cvxpy + SCIP and ``osqp-bnb`` (which solves only the paper's problem shape and says so);
+   medians and p99 of single solves on one thread, each peer's optimal costs checked against exact's.
+3. Beside them, as context and not as a ratio (another machine, and its own formulation with a
+   filtered switching-frequency state and an ADP tail cost): the Gurobi and miOSQP times the miOSQP
+   paper recorded for this drive (``results/power_converter_timings.csv`` of osqp/miosqp).
+
+Writes ``benchmarks/results/npc_drive.{json,md}`` and the N = 5 closed-loop figure ``npc_drive.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import numpy as np  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+SCHEMA = "mpcq-npc-drive/1"
+PEERS = ("exact", "gurobi", "scip", "osqp-bnb")
+#: osqp/miosqp results/power_converter_timings.csv (seconds; its machine, its formulation)
+MIOSQP_RECORDED = {
+    1: {"gurobi_avg": 0.000585, "gurobi_max": 0.002142, "miosqp_avg": 0.000169, "miosqp_max": 0.001538},
+    2: {"gurobi_avg": 0.000773, "gurobi_max": 0.002134, "miosqp_avg": 0.000237, "miosqp_max": 0.002070},
+    3: {"gurobi_avg": 0.000960, "gurobi_max": 0.003071, "miosqp_avg": 0.000303, "miosqp_max": 0.002709},
+    4: {"gurobi_avg": 0.001182, "gurobi_max": 0.003644, "miosqp_avg": 0.000365, "miosqp_max": 0.001940},
+    5: {"gurobi_avg": 0.001691, "gurobi_max": 0.006179, "miosqp_avg": 0.000550, "miosqp_max": 0.003062},
+}
+
+
+def measure(solver: str, N: int, states: np.ndarray, prevs: np.ndarray, budget: float) -> dict:
+    """Single solves of the instances in order until the budget is spent."""
+    import mpcq
+    from mpcq.errors import MpcqInputError
+
+    try:
+        mpc = mpcq.MPC("npc-drive", N, solver=solver, time_limit=budget)
+    except MpcqInputError as err:
+        return {"error": str(err)}
+    reference = np.zeros((N + 1, 2))
+    mpc.solve(states[0], None, reference=reference, u_prev=prevs[0])  # warm-up: compile, build
+    times, costs, statuses = [], [], []
+    start = time.perf_counter()
+    for x, up in zip(states, prevs, strict=True):
+        t0 = time.perf_counter()
+        sol = mpc.solve(x, None, reference=reference, u_prev=up)
+        times.append(time.perf_counter() - t0)
+        costs.append(sol.cost)
+        statuses.append(sol.status)
+        if time.perf_counter() - start > budget:
+            break
+    times = np.array(times)
+    counts: dict[str, int] = {}
+    for s in statuses:
+        counts[s] = counts.get(s, 0) + 1
+    return {
+        "measured": len(times),
+        "median_us": float(np.median(times) * 1e6),
+        "p99_us": float(np.percentile(times, 99) * 1e6),
+        "max_us": float(np.max(times) * 1e6),
+        "statuses": counts,
+        "costs": costs,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--budget", type=float, default=20.0, help="seconds per solver and horizon")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    from mpcq.bench import machine
+    from mpcq.converter import simulate_drive
+    from mpcq.horizon import tie_tolerance
+    from mpcq.io import atomic_path, write_json
+
+    loops = {}
+    loop_horizons = (1, 3) if args.quick else (1, 3, 5)
+    periods = 1 if args.quick else 2
+    for N in loop_horizons:
+        print(f"closed loop N={N}", flush=True)
+        result = simulate_drive(N, periods=periods, settle_periods=1)
+        loops[N] = result.summary()
+        if max(loop_horizons) == N:
+            result.plot(args.out / "npc_drive.png")
+            visited = result
+    every = 40 if args.quick else 4
+    window = slice(visited.settle_steps, visited.settle_steps + visited.params.steps_per_period, every)
+    states = visited.X[window]
+    prevs = np.vstack([np.zeros((1, 3)), visited.U[:-1]])[window].astype(np.int8)
+    horizons = (1, 3) if args.quick else (1, 3, 5, 10)
+    peers = {}
+    for N in horizons:
+        peers[N] = {}
+        for solver in PEERS:
+            print(f"N={N} {solver}", flush=True)
+            peers[N][solver] = measure(solver, N, states, prevs, args.budget)
+        exact = np.array(peers[N]["exact"]["costs"])
+        for entry in peers[N].values():
+            if "costs" not in entry:
+                continue
+            costs = np.array(entry.pop("costs"))
+            k = len(costs)
+            tol = np.array([tie_tolerance(c) for c in exact[:k]])
+            entry["same_optimal_cost"] = float(np.mean(np.abs(costs - exact[:k]) <= tol))
+            entry["ratio_to_exact"] = entry["median_us"] / peers[N]["exact"]["median_us"]
+    report = {
+        "schema": SCHEMA,
+        "command": " ".join(["python", *sys.argv]),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "machine": machine(),
+        "instances": len(states),
+        "closed_loop": {str(N): s for N, s in loops.items()},
+        "peers": {str(N): v for N, v in peers.items()},
+        "miosqp_recorded_s": {str(N): v for N, v in MIOSQP_RECORDED.items()},
+    }
+    write_json(args.out / "npc_drive.json", report)
+    with atomic_path(args.out / "npc_drive.md") as tmp:
+        tmp.write_text(render(report))
+    print((args.out / "npc_drive.md").read_text())
+
+
+def _cell(entry: dict) -> str:
+    if "error" in entry:
+        return "not supported" if "paper's problem shape" in entry["error"] else entry["error"]
+    text = f"{entry['median_us']:.0f} / {entry['p99_us']:.0f} µs"
+    if entry["ratio_to_exact"] != 1.0:
+        text += f" ({entry['ratio_to_exact']:.1f}×)"
+    if entry["same_optimal_cost"] < 1.0:
+        text += f", same cost {entry['same_optimal_cost']:.0%}"
+    if entry["statuses"].get("optimal", 0) != entry["measured"]:
+        text += f", statuses {entry['statuses']}"
+    return text
+
+
+def render(report: dict) -> str:
+    """The Markdown of ``npc_drive.json``."""
+    m = report["machine"]
+    lines = [
+        "# npc-drive: three-level NPC inverter with an induction machine",
+        "",
+        f"Command: `{report['command']}` · {report['created']} · {m['cpu']}, {m['cores']} cores, one thread.",
+        "",
+        "Closed loop of the exact MPC (one settling period, then the measured ones; 800 steps of 25 µs "
+        "per 50 Hz period):",
+        "",
+        "| N | THD | switching frequency per device | solve median | p99 | max | statuses |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for N, s in report["closed_loop"].items():
+        lines.append(
+            f"| {N} | {s['thd_percent']:.2f} % | {s['switching_frequency_hz']:.0f} Hz | "
+            f"{s['solve_time_median_s'] * 1e6:.0f} µs | {s['solve_time_p99_s'] * 1e6:.0f} µs | "
+            f"{s['solve_time_max_s'] * 1e6:.0f} µs | {s['statuses']} |"
+        )
+    horizons = list(report["peers"])
+    lines += [
+        "",
+        f"Per solve on {report['instances']} closed-loop instances (states and previous patterns of the "
+        "N = 5 loop): median / p99 (ratio of medians to exact; every peer's optimal costs equal "
+        "exact's unless said):",
+        "",
+        "| solver | " + " | ".join(f"N={N}" for N in horizons) + " |",
+        "|---|" + "---|" * len(horizons),
+    ]
+    for solver in PEERS:
+        cells = [_cell(report["peers"][N][solver]) for N in horizons]
+        lines.append(f"| {solver} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Context, not a ratio (the miOSQP paper's machine and formulation, mean / max per solve):",
+        "",
+        "| N | Gurobi | miOSQP |",
+        "|---|---|---|",
+    ]
+    for N, r in report["miosqp_recorded_s"].items():
+        lines.append(
+            f"| {N} | {r['gurobi_avg'] * 1e6:.0f} / {r['gurobi_max'] * 1e6:.0f} µs | "
+            f"{r['miosqp_avg'] * 1e6:.0f} / {r['miosqp_max'] * 1e6:.0f} µs |"
+        )
+    lines += ["", "![npc-drive closed loop](npc_drive.png)", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
