@@ -246,8 +246,8 @@ def simulate_drive(
 ) -> DriveResult:
     """The exact MPC (``solver``) of ``npc-drive`` in closed loop from the steady state, over
     ``settle_periods + periods`` fundamental periods (800 steps each); figures are measured on the
-    last ``periods``. Each step solves with ``u_prev`` the applied pattern and the shifted previous
-    solution as a warm start."""
+    last ``periods``. Each step solves with ``u_prev`` the applied pattern (no warm start: at these
+    sizes the search needs a few dozen nodes, and evaluating an incumbent costs more than it saves)."""
     from mpcq.mpc import MPC
     from mpcq.scenario import npc_drive
 
@@ -264,16 +264,14 @@ def simulate_drive(
     statuses = []
     reference = np.zeros((horizon + 1, sc.p))
     u_prev = np.zeros(sc.m, dtype=np.int8)
-    warm = None
     for k in range(steps):
         start = time.perf_counter()
-        sol = mpc.solve(X[k], None, reference=reference, u_prev=u_prev, warm_start=warm)
+        sol = mpc.solve(X[k], None, reference=reference, u_prev=u_prev)
         times[k] = time.perf_counter() - start
         statuses.append(sol.status)
         U[k] = sol.u[0]
         X[k + 1] = sc.Ad @ X[k] + sc.Bd @ U[k]
         u_prev = U[k]
-        warm = np.vstack([sol.u[1:], sol.u[-1:]]) if sol.optimal else None
         if progress is not None and (k + 1) % 100 == 0:
             progress(k + 1, steps)
     return DriveResult(horizon, solver, X, U, times, statuses, settle_periods * spp, params)
