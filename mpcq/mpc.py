@@ -378,6 +378,11 @@ class MPC:
         """The policy interface for many states: labels (B,) of the optimal first moves."""
         return self.solve_batch(Xqs, Xref, available).first
 
+    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """The optimal first pattern ``u_0`` (m,) int8; ``general`` takes :meth:`solve`'s
+        ``reference``, ``u_prev`` and ``disturbance``."""
+        return self.solve(x_qs, x_ref, available, **general).u[0].copy()
+
     def cost(
         self,
         x_qs: Any,

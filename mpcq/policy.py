@@ -88,6 +88,10 @@ class Policy(Protocol):
         """Labels (B,) for states (B, n); ``available`` is (m,) for all rows or (B, m) per row."""
         ...
 
+    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """The pattern (m,) int8 applied for one state pair (DESIGN.md §5)."""
+        ...
+
 
 def describe(policy: Policy) -> str:
     """``"surrogate (N=3)"``, ``"DQN"``, ``"exact MPC (N=3)"``: how reports name a policy."""
@@ -181,6 +185,10 @@ class MLPPolicy:
                 scores[self._unavailable(mask)] = -np.inf
         return int(np.argmax(scores))
 
+    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """The cheapest available pattern (m,) int8 of the direction :meth:`act` picks."""
+        return label_pattern(self.scenario, self.act(x_qs, x_ref, available), available)
+
     def act_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
         """Labels (B,) for states (B, n); ``available`` is (m,) for all or (B, m) per row."""
         n, m = self.scenario.n, self.scenario.m
@@ -225,6 +233,12 @@ class MLPPolicy:
             tmp.write_text(json.dumps(meta, indent=1))
         self.meta = meta
         return path
+
+
+def label_pattern(scenario: Scenario, label: int, available: Any = None) -> np.ndarray:
+    """The pattern (m,) int8 that applies direction ``label``: its cheapest available one."""
+    al = scenario.alphabet(normalise_mask(available, scenario.m))
+    return al.patterns[al.position(int(label))].copy()
 
 
 def build_network(inputs: int, hidden: list[int], outputs: int):

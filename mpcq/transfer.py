@@ -303,6 +303,12 @@ class MappedPolicy:
         label = self.source.act(self.O_inv @ z_qs, self.O_inv @ z_ref, available=self._source_mask(mask))
         return int(self.nearest(self.O @ self._source_dirs[label], mask)[0])
 
+    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """The cheapest available target pattern (m,) int8 of the direction :meth:`act` picks."""
+        from mpcq.policy import label_pattern
+
+        return label_pattern(self.scenario, self.act(x_qs, x_ref, available), available)
+
     def act_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
         """Labels (B,) for target states (B, n); ``available`` is (m,) for all or (B, m) per row."""
         n, m = self.scenario.n, self.scenario.m

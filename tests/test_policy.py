@@ -48,6 +48,21 @@ def test_act_and_act_batch_agree_for_every_kind(paper, dqn, surrogate):
         assert all(paper.alphabet(masks[i]).contains(batch[i]) for i in range(20))
 
 
+def test_act_pattern_applies_the_chosen_direction_for_every_kind(paper, dqn, surrogate):
+    rng = np.random.default_rng(1)
+    mpc = mpcq.MPC(paper, 2)
+    mapped = map_policy(surrogate, [[0, 1], [-1, 0]], "paper-rotated")
+    for policy in (mpc, dqn, surrogate, mapped):
+        for _ in range(10):
+            x = rng.uniform(-1, 1, 2)
+            xr = x + rng.normal(scale=0.05, size=2)
+            mask = rng.random(4) > 0.3
+            u = policy.act_pattern(x, xr, mask)
+            assert u.dtype == np.int8 and u.shape == (4,) and np.all(u[~mask] == 0)
+            label = policy.act(x, xr, mask)
+            assert policy.scenario.alphabet().label_of_pattern(u) == label
+
+
 def test_checkpoints_carry_a_schema_and_load_by_kind(tmp_path, dqn, surrogate):
     dqn.save(tmp_path / "dqn")
     surrogate.save(tmp_path / "sur")
