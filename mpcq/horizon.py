@@ -131,6 +131,17 @@ class HorizonModel:
             S[j] = (S[j] + S[j].T) / 2
         return S, T, K, L
 
+    @cached_property
+    def level_table(self) -> tuple[np.ndarray, int]:
+        """``(allowed, low)``: ``allowed[i, v - low]`` when level ``v`` is in channel ``i``'s set."""
+        levels = self.scenario.levels
+        low = min(min(lv) for lv in levels)
+        high = max(max(lv) for lv in levels)
+        allowed = np.zeros((len(levels), high - low + 1), bool)
+        for i, lv in enumerate(levels):
+            allowed[i, np.array(lv) - low] = True
+        return allowed, low
+
     # ------------------------------------------------------------------ exact cost
     def cost(self, x_qs: np.ndarray, x_ref: np.ndarray, U: np.ndarray) -> np.ndarray | float:
         """``J`` of pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling the systems out."""
@@ -293,15 +304,22 @@ def instance(
     if u_prev is None:
         prev = np.zeros(m, dtype=np.int64)
     else:
-        prev_f = _general_matrix(u_prev, (m,), "u_prev", "one level per channel")
-        if np.any(prev_f != np.round(prev_f)) or any(
-            int(v) not in lv for v, lv in zip(prev_f, sc.levels, strict=True)
+        prev = np.asarray(u_prev)
+        if prev.dtype.kind not in "iu":
+            prev = _general_matrix(u_prev, (m,), "u_prev", "one level per channel")
+        allowed, low = model.level_table
+        shift = prev.astype(np.int64) - low if prev.shape == (m,) else None
+        if (
+            shift is None
+            or np.any(prev != shift + low)
+            or np.any((shift < 0) | (shift >= allowed.shape[1]))
+            or not np.all(allowed[np.arange(m), np.clip(shift, 0, allowed.shape[1] - 1)])
         ):
             raise MpcqInputError(
-                f"u_prev must hold one level of each channel's level set, got {prev_f.tolist()}"
+                f"u_prev must be {m} levels, entry i in channel i's level set; got {np.asarray(u_prev).tolist()}"
             )
-        prev = prev_f.astype(np.int64)
-    affine = np.broadcast_to(sc.wvec, (N, n)).copy()
+        prev = shift + low
+    affine = np.tile(sc.wvec, (N, 1))
     if disturbance is not None:
         affine += _general_matrix(disturbance, (N, n), "disturbance", "one n-vector per step d_0..d_{N-1}")
     return Instance(np.asarray(x_qs, float), np.ascontiguousarray(ref, float), prev, affine)

@@ -95,6 +95,7 @@ class GeneralBranchAndBound(Solver):
         self._full = full
         self._packs: dict[bytes | None, _Pack] = {}
         self._prev_costs: dict[bytes, np.ndarray] = {}
+        self._work: dict[int, tuple] = {}
         self._consts = (sc.Ad.copy(), sc.Cmat.copy(), sc.Q.copy())
 
     def _pack(self, masks: np.ndarray | None) -> _Pack:
@@ -102,6 +103,27 @@ class GeneralBranchAndBound(Solver):
         if key not in self._packs:
             self._packs[key] = _Pack(self.model, masks, self._S)
         return self._packs[key]
+
+    def _workspace(self, kmax: int) -> tuple:
+        """The search's arrays, allocated once per label-set width (the kernel resets what it reads)."""
+        if kmax not in self._work:
+            N, n = self.model.N, self.model.n
+            shapes = [
+                (N + 1, n),
+                (N + 1,),
+                (N + 1, n),
+                (N + 1,),
+                (N,),
+                (N, kmax),
+                (N, kmax),
+                (N,),
+                (N,),
+                (N,),
+            ]
+            kinds = [float, float, float, float, np.int64, float, np.int64, np.int64, np.int64, float]
+            arrays = [np.zeros(shape, dtype=kind) for shape, kind in zip(shapes, kinds, strict=True)]
+            self._work[kmax] = (*arrays, np.zeros(5, np.int64), np.zeros(2), np.zeros(N, np.int64))
+        return self._work[kmax]
 
     def _from_prev(self, u_prev: np.ndarray) -> np.ndarray:
         """Transition costs from ``u_prev`` to every pattern (cached: few distinct ``u_prev``)."""
@@ -122,20 +144,8 @@ class GeneralBranchAndBound(Solver):
         Ad, C, Q = self._consts
         switching = sc.switching
         trans0 = self._from_prev(inst.u_prev) if switching else np.zeros(1)
-        sv = np.zeros((N + 1, n))
-        scs = np.zeros(N + 1)
+        sv, scs, xs, acc, seq, vals, order, nxt, kept, base, ival, fval, best = self._workspace(pk.kmax)
         k.prepare(Ad, C, Q, sc.P, self._T, self._K, self._L, inst.reference, inst.affine, sv, scs)
-        xs = np.zeros((N + 1, n))
-        acc = np.zeros(N + 1)
-        seq = np.zeros(N, dtype=np.int64)
-        vals = np.zeros((N, pk.kmax))
-        order = np.zeros((N, pk.kmax), dtype=np.int64)
-        nxt = np.zeros(N, dtype=np.int64)
-        kept = np.zeros(N, dtype=np.int64)
-        base = np.zeros(N)
-        ival = np.zeros(5, dtype=np.int64)
-        fval = np.zeros(2)
-        best = np.zeros(N, dtype=np.int64)
         args = (Ad, C, Q, self._S, sv, scs, inst.reference, inst.affine, pk.D, pk.dcost, pk.dSd, pk.lab,
                 pk.cnt, self._trans, trans0, switching)  # fmt: skip
         work = (xs, acc, seq, vals, order, nxt, kept, base, ival, fval)
