@@ -316,7 +316,8 @@ def instance(
             or not np.all(allowed[np.arange(m), np.clip(shift, 0, allowed.shape[1] - 1)])
         ):
             raise MpcqInputError(
-                f"u_prev must be {m} levels, entry i in channel i's level set; got {np.asarray(u_prev).tolist()}"
+                f"u_prev must be {m} levels, entry i in channel i's level set; "
+                f"got {np.asarray(u_prev).tolist()}"
             )
         prev = shift + low
     affine = np.tile(sc.wvec, (N, 1))

@@ -139,7 +139,7 @@ class GeneralBranchAndBound(Solver):
         k = self._k
         model = self.model
         sc = model.scenario
-        N, n = model.N, model.n
+        N = model.N
         pk = self._pack(masks)
         Ad, C, Q = self._consts
         switching = sc.switching
