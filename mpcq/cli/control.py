@@ -32,7 +32,9 @@ def register(app: typer.Typer) -> None:
 
 def solve(
     x_qs: Annotated[str, typer.Option("--x-qs", help="Quantised state, e.g. 0.9,0")],
-    x_ref: Annotated[str, typer.Option("--x-ref", help="Reference state, e.g. 1,0")],
+    x_ref: Annotated[
+        str | None, typer.Option("--x-ref", help="State of the system to emulate, e.g. 1,0.")
+    ] = None,
     scenario: ScenarioOpt = "paper",
     horizon: HorizonOpt = 3,
     solver: SolverOpt = "exact",
@@ -40,15 +42,35 @@ def solve(
         str | None, typer.Option("--available", help="Channel mask, e.g. 1,0,1,1 (1 = available).")
     ] = None,
     time_limit: TimeLimitOpt = DEFAULT_TIME_LIMIT,
+    u_prev: Annotated[
+        str | None, typer.Option("--u-prev", help="The previous pattern, e.g. 1,0,-1 (default 0).")
+    ] = None,
+    reference: Annotated[
+        str | None,
+        typer.Option(
+            help="Output reference r_0..r_N, rows split by ';' (default C Φ^j x_ref; tracking: required)."
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the solution as JSON.")] = False,
 ) -> None:
     """Solve one MPC problem and print the optimal pattern sequence."""
+    from mpcq.cli.common import parse_matrix
     from mpcq.mpc import MPC
 
     limit = time_limit_or_none(time_limit)
     mpc = MPC(scenario, horizon=horizon, solver=solver, time_limit=limit)
     mask = None if available is None else parse_vector(available, "--available")
-    sol = mpc.solve(parse_vector(x_qs, "--x-qs"), parse_vector(x_ref, "--x-ref"), available=mask)
+    general = {}
+    if u_prev is not None:
+        general["u_prev"] = parse_vector(u_prev, "--u-prev")
+    if reference is not None:
+        general["reference"] = parse_matrix(reference, "--reference")
+    sol = mpc.solve(
+        parse_vector(x_qs, "--x-qs"),
+        None if x_ref is None else parse_vector(x_ref, "--x-ref"),
+        available=mask,
+        **general,
+    )
     if sol.status == "time_limit":
         warn(
             f"the {limit:g} s time limit was hit: this is the best sequence found, not proven optimal "

@@ -28,7 +28,7 @@ def scenario_show(
     toml: Annotated[bool, typer.Option("--toml", help="Print as a TOML scenario file.")] = False,
 ) -> None:
     """Show a scenario: matrices, discretisation and direction alphabet."""
-    from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
+    from mpcq.alphabet import MAX_PATTERNS
     from mpcq.scenario import load_scenario
 
     sc = load_scenario(name or scenario)
@@ -36,17 +36,24 @@ def scenario_show(
         sys.stdout.write(sc.to_toml())
         return
     console.print(f"[bold]{sc.describe()}[/bold]")
-    for key in ("A", "B", "H", "P", "Q", "R", "Ad", "Bd", "Phi"):
-        console.print(_matrix_table(key, getattr(sc, key)))
-    if sc.m > MAX_ENUMERATED_CHANNELS:
-        console.print(f"alphabet: 3^{sc.m} patterns, too many to enumerate")
+    for key in ("A", "B", "H", "C", "P", "Q", "R", "S", "S1", "w", "Ad", "Bd"):
+        value = getattr(sc, key)
+        if value is not None:
+            console.print(_matrix_table(key, value))
+    if not sc.tracking:
+        console.print(_matrix_table("Phi", sc.Phi))
+    if sc.max_step is not None:
+        console.print(f"max_step: {sc.max_step.tolist()}")
+    if sc.pattern_count > MAX_PATTERNS:
+        console.print(f"alphabet: {sc.pattern_count:,} patterns, too many to enumerate")
         return
     al = sc.alphabet()
+    what = "patterns (the label set: switching terms make patterns differ)" if sc.switching else "directions"
     console.print(
-        f"alphabet: {len(al)} directions from {3**sc.m} patterns; zero direction = label {al.zero_label}"
+        f"alphabet: {len(al)} {what} from {sc.pattern_count} patterns; zero = label {al.zero_label}"
     )
     if len(al) <= 125:
-        table = Table(title="direction alphabet")
+        table = Table(title="pattern label set" if sc.switching else "direction alphabet")
         for col in ("label", "direction Bd u", "cheapest pattern u", "u'Ru"):
             table.add_column(col)
         for k in range(len(al)):
