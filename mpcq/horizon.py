@@ -287,8 +287,8 @@ def instance(
     if reference is None:
         if sc.tracking:
             raise MpcqInputError(
-                f"scenario '{sc.name}' has no system to emulate (no H): give a reference, an "
-                f"({N + 1}, {p}) array r_0..r_N"
+                f"scenario '{sc.name}' has no system to emulate (no H): give a reference, a "
+                f"({N + 1}, {p}) array r_0..r_N (--reference on the command line)"
             )
         if x_ref is None:
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
