@@ -138,7 +138,7 @@ class GenerationConfig:
         if not self.scenario_data:
             sc = load_scenario(self.scenario)
             object.__setattr__(self, "scenario_data", sc.to_dict())
-        m = len(self.scenario_data["B"][0])
+        m = len((self.scenario_data.get("B") or self.scenario_data["Bd"])[0])
         if self.dropout >= m:
             raise MpcqInputError(f"cannot drop {self.dropout} of {m} channels every step")
 
@@ -233,7 +233,7 @@ def _trajectory_rng(config: GenerationConfig, trajectory: int, stream: int) -> n
 
 def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.ndarray:
     """Initial points of the given trajectories (see ``GenerationConfig.split``)."""
-    n = len(config.scenario_data["A"])
+    n = len(config.scenario_data.get("A") or config.scenario_data["Ad"])
     if config.split == "test" and n == 2:
         phase = np.random.default_rng([config.seed, 1]).uniform(0, 2 * np.pi)
         angles = phase + 2 * np.pi * np.asarray(trajectories) / config.trajectories

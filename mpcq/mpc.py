@@ -296,6 +296,7 @@ class MPC:
         exactly by this controller's solver; ``available`` ((m,) or (B, m)) holds over the horizon.
         """
         sc = self.scenario
+        self._require_error_form()
         X, Xr = self._batch_states(Xqs, Xref)
         B = len(X)
         masks = batch_masks(available, B, sc.m)
@@ -318,6 +319,7 @@ class MPC:
     def first_move_cost(self, Xqs: Any, Xref: Any, labels: Any, available: Any = None) -> np.ndarray:
         """``first_move_costs(...)[b, labels[b]]`` without solving for the other first moves."""
         sc = self.scenario
+        self._require_error_form()
         X, Xr = self._batch_states(Xqs, Xref)
         B = len(X)
         labels = np.asarray(labels, dtype=np.int64).reshape(B)
@@ -366,6 +368,16 @@ class MPC:
                 f"a tail solve did not reach optimality (status {', '.join(bad)}); raise the time limit"
             )
         return stage + res.cost
+
+    def _require_error_form(self) -> None:
+        """First-move costs use the emulation error form (``C = I``, no ``w``, no switching terms)."""
+        sc = self.scenario
+        if sc.switching or sc.C is not None or sc.w is not None or sc.tracking:
+            raise MpcqInputError(
+                f"first-move costs (regret, optimal-aware accuracy) of scenario '{sc.name}' need its "
+                "u_prev and reference per row; they are implemented for emulation scenarios without "
+                "C, w or switching terms so far"
+            )
 
     #: the :class:`mpcq.policy.Policy` kind: the exact MPC itself
     kind = "mpc"
