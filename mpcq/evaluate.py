@@ -386,7 +386,7 @@ class EvaluationReport:
         )
 
     def to_markdown(self) -> str:
-        lines = [f"# {self.policy} evaluation: {self.scenario}", "", f"Model: {self.model}."]
+        lines = [f"# {self.policy} evaluation: {self.scenario}", "", f"Model: {_model_text(self.model)}."]
         if self.decisions:
             lines += ["", f"Data: `{self.data}` ({self.data_split} split).", ""]
             lines += DecisionQuality.table(self.decisions)
@@ -395,6 +395,17 @@ class EvaluationReport:
         if self.closed_loop is not None:
             lines += ["", self.closed_loop.to_markdown()]
         return "\n".join(lines) + "\n"
+
+
+def _model_text(model: Any) -> str:
+    """``128×128 ReLU MLP (default), 8 inputs, 25 outputs`` from a checkpoint's architecture record."""
+    if not isinstance(model, dict) or "hidden" not in model:
+        return str(model)
+    widths = "×".join(map(str, model["hidden"]))
+    return (
+        f"{widths} {model.get('activation', 'relu').upper()} {model.get('type', 'mlp').upper()} "
+        f"({model.get('name', '')}), {model.get('inputs')} inputs, {model.get('outputs')} outputs"
+    )
 
 
 def plot_confusion(confusion: np.ndarray, path: str | Path, title: str = "") -> Path:
