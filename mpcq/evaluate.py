@@ -398,12 +398,12 @@ class EvaluationReport:
 
 
 def _model_text(model: Any) -> str:
-    """``128×128 ReLU MLP (default), 8 inputs, 25 outputs`` from a checkpoint's architecture record."""
+    """``128×128 Relu MLP (default), 8 inputs, 25 outputs`` from a checkpoint's architecture record."""
     if not isinstance(model, dict) or "hidden" not in model:
         return str(model)
     widths = "×".join(map(str, model["hidden"]))
     return (
-        f"{widths} {model.get('activation', 'relu').upper()} {model.get('type', 'mlp').upper()} "
+        f"{widths} {model.get('activation', 'relu').capitalize()} {model.get('type', 'mlp').upper()} "
         f"({model.get('name', '')}), {model.get('inputs')} inputs, {model.get('outputs')} outputs"
     )
 
