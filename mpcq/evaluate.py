@@ -397,13 +397,17 @@ class EvaluationReport:
         return "\n".join(lines) + "\n"
 
 
+_ACTIVATIONS = {"relu": "ReLU", "tanh": "tanh"}
+
+
 def _model_text(model: Any) -> str:
-    """``128×128 Relu MLP (default), 8 inputs, 25 outputs`` from a checkpoint's architecture record."""
+    """``128×128 ReLU MLP (default), 8 inputs, 25 outputs`` from a checkpoint's architecture record."""
     if not isinstance(model, dict) or "hidden" not in model:
         return str(model)
     widths = "×".join(map(str, model["hidden"]))
     return (
-        f"{widths} {model.get('activation', 'relu').capitalize()} {model.get('type', 'mlp').upper()} "
+        f"{widths} {_ACTIVATIONS.get(model.get('activation'), model.get('activation'))} "
+        f"{model.get('type', 'mlp').upper()} "
         f"({model.get('name', '')}), {model.get('inputs')} inputs, {model.get('outputs')} outputs"
     )
 
