@@ -265,3 +265,88 @@ def trajectory_frame(trajectories: list[Trajectory]):
         cols["status"] = traj.status + [""]
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)
+
+
+@dataclass(frozen=True)
+class SimulationReport:
+    """``mpcq simulate``: a controller's closed loops from unit-circle starts (Fig. 2(a))."""
+
+    scenario: str
+    title: str
+    trajectories: list
+
+    def rows(self) -> list[dict]:
+        """Per start: the start, Σ‖e‖², max ‖e‖ and how many steps were not solved to optimality."""
+        return [
+            {
+                "start": traj.x_ref[0].tolist(),
+                "tracking_cost": traj.tracking_cost,
+                "max_error": float(np.linalg.norm(traj.errors, axis=1).max()),
+                "not_optimal": int(sum(s != "optimal" for s in traj.status)),
+                "time_limit": int(sum(s == "time_limit" for s in traj.status)),
+            }
+            for traj in self.trajectories
+        ]
+
+    def to_markdown(self) -> str:
+        steps = len(self.trajectories[0].labels)
+        lines = [
+            f"Closed loop ({self.title}), {steps} steps from {len(self.trajectories)} unit-circle points:",
+            "",
+            "| start | Σ‖e‖² | max ‖e‖ | not optimal |",
+            "|---|---|---|---|",
+        ]
+        for row in self.rows():
+            start = " ".join(f"{v:+.3f}" for v in row["start"])
+            lines.append(
+                f"| {start} | {row['tracking_cost']:.4f} | {row['max_error']:.4f} | {row['not_optimal']} |"
+            )
+        return "\n".join(lines) + "\n"
+
+    def write(self, out: Any, fmt: str = "parquet") -> list:
+        """``trajectories.<fmt>`` (parquet or csv) and ``emulation.png`` into ``out``."""
+        from pathlib import Path
+
+        from mpcq.io import atomic_path
+        from mpcq.plots import plot_emulation
+
+        if fmt not in ("parquet", "csv"):
+            raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+        out = Path(out)
+        frame = trajectory_frame(self.trajectories)
+        data_path = out / f"trajectories.{fmt}"
+        with atomic_path(data_path) as tmp:
+            if fmt == "parquet":
+                frame.to_parquet(tmp, index=False)
+            else:
+                frame.to_csv(tmp, index=False)
+        return [data_path, plot_emulation(self.trajectories, out / "emulation.png", title=self.title)]
+
+
+def simulate_unit_circle(
+    scenario: Scenario | str,
+    controller: Any,
+    *,
+    points: int = 8,
+    steps: int = 100,
+    dropout: Any = None,
+    seed: int = 0,
+    progress: Any = None,
+) -> SimulationReport:
+    """``controller`` in closed loop from ``points`` starts evenly on the unit circle (2-D); start
+    ``i`` draws its dropout from ``seed + i``. ``progress(done, total)`` after each start."""
+    sc = load_scenario(scenario)
+    if points < 1:
+        raise MpcqInputError(f"--points must be >= 1, got {points}")
+    if sc.n != 2:
+        raise MpcqInputError(f"simulate draws unit-circle starts in 2-D; scenario '{sc.name}' has n={sc.n}")
+    drop = _as_dropout(dropout)
+    trajs = []
+    for i, x0 in enumerate(unit_circle_points(points)):
+        trajs.append(simulate(sc, controller, x0, steps, dropout=drop, seed=seed + i))
+        if progress is not None:
+            progress(i + 1, points)
+    name = getattr(controller, "solver_name", type(controller).__name__)
+    horizon = f"N={controller.horizon}, " if getattr(controller, "horizon", 0) else ""
+    extra = f", dropout {drop.count or drop.p}" if drop.active else ""
+    return SimulationReport(sc.name, f"{sc.name}: {horizon}{name}{extra}", trajs)

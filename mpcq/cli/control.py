@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.table import Table
 
@@ -121,29 +120,20 @@ def simulate(
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-    from mpcq.io import atomic_path
+    from mpcq.cli.common import print_markdown
+    from mpcq.converter import is_drive
     from mpcq.mpc import MPC
-    from mpcq.plots import plot_emulation
     from mpcq.scenario import load_scenario
-    from mpcq.simulate import ChannelDropout, trajectory_frame, unit_circle_points
-    from mpcq.simulate import simulate as run
+    from mpcq.simulate import ChannelDropout, simulate_unit_circle
 
+    sc = load_scenario(scenario)
+    limit = time_limit_or_none(time_limit)
+    if is_drive(sc):
+        _simulate_drive(horizon, solver, periods, limit, out)
+        return
     if fmt not in ("parquet", "csv"):
         raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
-    from mpcq.converter import is_drive
-
-    if is_drive(load_scenario(scenario)):
-        _simulate_drive(horizon, solver, periods, time_limit_or_none(time_limit), out)
-        return
-    if points < 1:
-        raise MpcqInputError(f"--points must be >= 1, got {points}")
-    sc = load_scenario(scenario)
-    if sc.n != 2:
-        raise MpcqInputError(f"simulate draws unit-circle starts in 2-D; scenario '{sc.name}' has n={sc.n}")
-    drop = ChannelDropout(count=dropout, p=dropout_p)
-    limit = time_limit_or_none(time_limit)
     mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
-    trajs = []
     columns = (
         "[progress.description]{task.description}",
         BarColumn(),
@@ -152,31 +142,18 @@ def simulate(
     )
     with Progress(*columns, console=console, transient=True) as bar:
         task = bar.add_task("simulating", total=points)
-        for i, x0 in enumerate(unit_circle_points(points)):
-            trajs.append(run(sc, mpc, x0, steps, dropout=drop, seed=seed + i))
-            bar.advance(task)
-    frame = trajectory_frame(trajs)
-    data_path = out / f"trajectories.{fmt}"
-    with atomic_path(data_path) as tmp:
-        if fmt == "parquet":
-            frame.to_parquet(tmp, index=False)
-        else:
-            frame.to_csv(tmp, index=False)
-    title = f"{sc.name}: N={horizon}, {solver}" + (f", dropout {dropout or dropout_p}" if drop.active else "")
-    fig_path = plot_emulation(trajs, out / "emulation.png", title=title)
-    table = Table(title=f"closed loop, {steps} steps from {points} unit-circle points")
-    for col in ("start", "Σ‖e‖²", "max ‖e‖", "not optimal"):
-        table.add_column(col)
-    for traj in trajs:
-        err = np.linalg.norm(traj.errors, axis=1)
-        table.add_row(
-            " ".join(f"{v:+.3f}" for v in traj.x_ref[0]),
-            f"{traj.tracking_cost:.4f}",
-            f"{err.max():.4f}",
-            str(sum(s != "optimal" for s in traj.status)),
+        report = simulate_unit_circle(
+            sc,
+            mpc,
+            points=points,
+            steps=steps,
+            dropout=ChannelDropout(count=dropout, p=dropout_p),
+            seed=seed,
+            progress=lambda done, total: bar.update(task, completed=done),
         )
-    console.print(table)
-    hit = sum(s == "time_limit" for traj in trajs for s in traj.status)
+    data_path, fig_path = report.write(out, fmt)
+    print_markdown(report.to_markdown())
+    hit = sum(row["time_limit"] for row in report.rows())
     if hit:
         warn(f"{hit} solves hit the {limit:g} s time limit (raise --time-limit, or 0 for none)")
     console.print(f"trajectories: {data_path}\nfigure: {fig_path}")
