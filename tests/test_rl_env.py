@@ -79,3 +79,28 @@ def test_termination_and_seeding(paper):
     assert terminated
     with pytest.raises(MpcqInputError):
         EmulationEnv(paper, start="square")
+
+
+def test_the_environment_on_the_general_class_masks_what_the_step_limits_forbid():
+    from gymnasium.utils.env_checker import check_env
+
+    from mpcq.rl import EmulationEnv
+    from mpcq.scenario import Scenario, load_scenario
+
+    data = load_scenario("paper").to_dict()
+    data.update(S1=[0.1] * 4, max_step=1, levels=[[-1, 0, 1], [0, 1], [-1, 0, 1], [-2, -1, 0, 1, 2]])
+    env = EmulationEnv(Scenario.from_dict(data), max_steps=40, dropout=1)
+    check_env(env, skip_render_check=True)
+    assert env.observation_space.shape == (8,) and env.action_space.n == 90
+    obs, info = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        mask, available = info["action_mask"], info["channel_mask"]  # for this action
+        assert mask.any()
+        before = env.u_prev.astype(int)
+        obs, reward, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(mask))))
+        assert not info["invalid_action"] and np.array_equal(obs[4:], info["pattern"])
+        assert np.all(info["pattern"][~available] == 0)
+        assert np.all(np.abs(info["pattern"].astype(int) - before)[available] <= 1)
+        if terminated or truncated:
+            break

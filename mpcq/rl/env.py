@@ -3,7 +3,11 @@
 State ``s = [e, x_ref]`` with ``e = x_ref − x_qs`` (the paper's ``s_t = {e(t), x_ref(t)}``); an
 action is a direction label (``Discrete(K)``); a step applies the direction's cheapest available
 pattern, ``x_qs ← Ad x_qs + Bd u`` and ``x_ref ← Φ x_ref`` (exactly :func:`mpcq.simulate`'s
-dynamics), and pays ``r = −‖e‖²`` of the new error (the paper's metric ``G``). An episode is
+dynamics), and pays ``r = −‖e‖²`` of the new error (the paper's metric ``G``). On the general class
+(DESIGN.md §5, emulation scenarios): the affine ``w`` joins the dynamics, the error is ``C e``, the
+switching effort ``ΔuᵀSΔu + s1ᵀ|Δu|`` joins the penalty, the last pattern joins the state and
+the action masks leave out the patterns a step limit forbids from it (when a dropout leaves none,
+the dropped channels, forced to 0, are exempt from their limits). An episode is
 truncated after ``max_steps`` and terminated when ``‖e‖`` exceeds ``error_bound``.
 
 With channel dropout the channels available for the *next* action are drawn after every step
@@ -74,12 +78,20 @@ class EmulationEnv(gym.Env):
             ChannelDropout(count=dropout) if isinstance(dropout, int) else ChannelDropout(p=dropout)
         )
         sc = self.scenario
+        if sc.tracking:
+            raise MpcqInputError(
+                f"scenario '{sc.name}' is a tracking scenario (no H): the emulation environment needs "
+                "a system to emulate"
+            )
         self._full = sc.alphabet()
         K, n = len(self._full), sc.n
         self.action_space = gym.spaces.Discrete(K)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * n,), dtype=np.float64)
+        # with switching terms the state includes the last pattern (the decision depends on it)
+        size = 2 * n + (sc.m if sc.switching else 0)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float64)
         self.x_qs = np.zeros(n)
         self.x_ref = np.zeros(n)
+        self.u_prev = np.zeros(sc.m, dtype=np.int8)
         self.mask: np.ndarray | None = None
         self.steps = 0
 
@@ -97,6 +109,7 @@ class EmulationEnv(gym.Env):
             x0 = d if self.start == "circle" else d * self.np_random.random() ** (1.0 / n)
         self.x_ref = x0.copy()
         self.x_qs = x0.copy()
+        self.u_prev = np.zeros(self.scenario.m, dtype=np.int8)
         self.steps = 0
         self._draw_mask()
         return self._obs(), self._info()
@@ -107,13 +120,25 @@ class EmulationEnv(gym.Env):
         if not 0 <= label < self.action_space.n:
             raise ValueError(f"action {action} is outside Discrete({self.action_space.n})")
         al = sc.alphabet(self.mask)
-        invalid = not al.contains(label)
-        pattern = np.zeros(sc.m) if invalid else al.patterns[al.position(label)]
+        invalid = not self.action_masks()[label]
+        if invalid:  # not applied: the channels hold (dropped ones at 0), a move every limit allows
+            pattern = self.u_prev if self.mask is None else np.where(self.mask, self.u_prev, 0)
+            pattern = pattern if sc.switching else np.zeros(sc.m, dtype=np.int8)
+        else:
+            pattern = al.patterns[al.position(label)]
+        delta = np.asarray(pattern, float) - self.u_prev
         self.x_qs = sc.Ad @ self.x_qs + sc.Bd @ pattern
+        if sc.w is not None:
+            self.x_qs = self.x_qs + sc.w
         self.x_ref = sc.Phi @ self.x_ref
+        self.u_prev = np.asarray(pattern, dtype=np.int8)
         self.steps += 1
-        err = self.x_ref - self.x_qs
+        err = self.x_ref - self.x_qs if sc.C is None else sc.C @ (self.x_ref - self.x_qs)
         reward = -float(err @ err)
+        if sc.S is not None:
+            reward -= float(delta @ sc.S @ delta)
+        if sc.S1 is not None:
+            reward -= float(sc.S1 @ np.abs(delta))
         terminated = bool(np.linalg.norm(err) > self.error_bound)
         truncated = self.steps >= self.max_steps
         self._draw_mask()
@@ -125,8 +150,17 @@ class EmulationEnv(gym.Env):
     # ------------------------------------------------------------------ masks
     def action_masks(self) -> np.ndarray:
         """Bool (K,): the directions available for the next action."""
+        sc = self.scenario
         out = np.zeros(self.action_space.n, dtype=bool)
-        out[self.scenario.alphabet(self.mask).labels] = True
+        al = sc.alphabet(self.mask)
+        out[al.labels] = True
+        if sc.max_step is not None:  # and reachable from the last pattern in one step
+            within = np.abs(al.patterns - self.u_prev) <= sc.max_step
+            reachable = np.all(within, axis=1)
+            if not reachable.any() and self.mask is not None:
+                # a dropped channel is forced to 0, whatever its limit: waive the dropped ones'
+                reachable = np.all(within | ~self.mask, axis=1)
+            out[al.labels] &= reachable
         return out
 
     def _draw_mask(self) -> None:
@@ -135,7 +169,10 @@ class EmulationEnv(gym.Env):
             self.mask = None
 
     def _obs(self) -> np.ndarray:
-        return np.concatenate([self.x_ref - self.x_qs, self.x_ref])
+        parts = [self.x_ref - self.x_qs, self.x_ref]
+        if self.scenario.switching:
+            parts.append(self.u_prev.astype(float))
+        return np.concatenate(parts)
 
     def _info(self) -> dict:
         return {
