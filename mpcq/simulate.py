@@ -140,6 +140,11 @@ def simulate(
     from mpcq.mpc import MPC
 
     sc = load_scenario(scenario)
+    if sc.tracking:
+        raise MpcqInputError(
+            f"scenario '{sc.name}' is a tracking scenario (no H to emulate): run its closed loop with "
+            "MPC.solve(..., reference=...) per step (npc-drive: mpcq simulate --scenario npc-drive)"
+        )
     x_ref = as_state(x0, sc.n, "x0")
     x_qs = x_ref.copy() if x_qs0 is None else as_state(x_qs0, sc.n, "x_qs0")
     if not isinstance(steps, (int, np.integer)) or steps < 1:
@@ -148,14 +153,23 @@ def simulate(
     rng = np.random.default_rng(seed)
     refs, states, labels, patterns, masks, status = [x_ref], [x_qs], [], [], [], []
     warm = None
+    u_prev = np.zeros(sc.m, dtype=np.int8)  # switching terms measure the first move from it
     for _ in range(steps):
         mask = drop.sample(rng, sc.m) if drop.active else None
         if isinstance(policy, MPC):
             # the receding-horizon incumbent: last solution shifted by one step, then "do nothing"
-            sol = policy.solve(x_qs, x_ref, available=mask, warm_start=warm)
-            pattern, label = sol.u[0], sol.first
+            # (with switching terms: hold the last pattern, a transition every step limit allows)
+            extra = {"u_prev": u_prev} if sc.switching else {}
+            sol = policy.solve(x_qs, x_ref, available=mask, warm_start=warm, **extra)
             status.append(sol.status)
-            warm = np.vstack([sol.u[1:], np.zeros((1, sc.m), dtype=np.int8)])
+            if sol.status == "infeasible":  # the step limits cannot follow a dropout: channels hold or drop
+                pattern = u_prev if mask is None else np.where(mask, u_prev, 0).astype(np.int8)
+                label = int(sc.alphabet().label_of_pattern(pattern))
+                warm = None
+            else:
+                pattern, label = sol.u[0], sol.first
+                tail = sol.u[-1:] if sc.switching else np.zeros((1, sc.m), dtype=np.int8)
+                warm = np.vstack([sol.u[1:], tail])
         else:
             label = int(policy.act(x_qs, x_ref, available=mask))
             al = sc.alphabet(mask)
@@ -164,7 +178,10 @@ def simulate(
             pattern = al.patterns[al.position(label)]
             status.append("policy")
         x_qs = sc.Ad @ x_qs + sc.Bd @ pattern
+        if sc.w is not None:
+            x_qs = x_qs + sc.w
         x_ref = sc.Phi @ x_ref
+        u_prev = np.asarray(pattern, dtype=np.int8)
         refs.append(x_ref)
         states.append(x_qs)
         labels.append(label)
@@ -248,3 +265,88 @@ def trajectory_frame(trajectories: list[Trajectory]):
         cols["status"] = traj.status + [""]
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)
+
+
+@dataclass(frozen=True)
+class SimulationReport:
+    """``mpcq simulate``: a controller's closed loops from unit-circle starts (Fig. 2(a))."""
+
+    scenario: str
+    title: str
+    trajectories: list
+
+    def rows(self) -> list[dict]:
+        """Per start: the start, Σ‖e‖², max ‖e‖ and how many steps were not solved to optimality."""
+        return [
+            {
+                "start": traj.x_ref[0].tolist(),
+                "tracking_cost": traj.tracking_cost,
+                "max_error": float(np.linalg.norm(traj.errors, axis=1).max()),
+                "not_optimal": int(sum(s != "optimal" for s in traj.status)),
+                "time_limit": int(sum(s == "time_limit" for s in traj.status)),
+            }
+            for traj in self.trajectories
+        ]
+
+    def to_markdown(self) -> str:
+        steps = len(self.trajectories[0].labels)
+        lines = [
+            f"Closed loop ({self.title}), {steps} steps from {len(self.trajectories)} unit-circle points:",
+            "",
+            "| start | Σ‖e‖² | max ‖e‖ | not optimal |",
+            "|---|---|---|---|",
+        ]
+        for row in self.rows():
+            start = " ".join(f"{v:+.3f}" for v in row["start"])
+            lines.append(
+                f"| {start} | {row['tracking_cost']:.4f} | {row['max_error']:.4f} | {row['not_optimal']} |"
+            )
+        return "\n".join(lines) + "\n"
+
+    def write(self, out: Any, fmt: str = "parquet") -> list:
+        """``trajectories.<fmt>`` (parquet or csv) and ``emulation.png`` into ``out``."""
+        from pathlib import Path
+
+        from mpcq.io import atomic_path
+        from mpcq.plots import plot_emulation
+
+        if fmt not in ("parquet", "csv"):
+            raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+        out = Path(out)
+        frame = trajectory_frame(self.trajectories)
+        data_path = out / f"trajectories.{fmt}"
+        with atomic_path(data_path) as tmp:
+            if fmt == "parquet":
+                frame.to_parquet(tmp, index=False)
+            else:
+                frame.to_csv(tmp, index=False)
+        return [data_path, plot_emulation(self.trajectories, out / "emulation.png", title=self.title)]
+
+
+def simulate_unit_circle(
+    scenario: Scenario | str,
+    controller: Any,
+    *,
+    points: int = 8,
+    steps: int = 100,
+    dropout: Any = None,
+    seed: int = 0,
+    progress: Any = None,
+) -> SimulationReport:
+    """``controller`` in closed loop from ``points`` starts evenly on the unit circle (2-D); start
+    ``i`` draws its dropout from ``seed + i``. ``progress(done, total)`` after each start."""
+    sc = load_scenario(scenario)
+    if points < 1:
+        raise MpcqInputError(f"--points must be >= 1, got {points}")
+    if sc.n != 2:
+        raise MpcqInputError(f"simulate draws unit-circle starts in 2-D; scenario '{sc.name}' has n={sc.n}")
+    drop = _as_dropout(dropout)
+    trajs = []
+    for i, x0 in enumerate(unit_circle_points(points)):
+        trajs.append(simulate(sc, controller, x0, steps, dropout=drop, seed=seed + i))
+        if progress is not None:
+            progress(i + 1, points)
+    name = getattr(controller, "solver_name", type(controller).__name__)
+    horizon = f"N={controller.horizon}, " if getattr(controller, "horizon", 0) else ""
+    extra = f", dropout {drop.count or drop.p}" if drop.active else ""
+    return SimulationReport(sc.name, f"{sc.name}: {horizon}{name}{extra}", trajs)

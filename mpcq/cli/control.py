@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.table import Table
 
@@ -32,7 +31,9 @@ def register(app: typer.Typer) -> None:
 
 def solve(
     x_qs: Annotated[str, typer.Option("--x-qs", help="Quantised state, e.g. 0.9,0")],
-    x_ref: Annotated[str, typer.Option("--x-ref", help="Reference state, e.g. 1,0")],
+    x_ref: Annotated[
+        str | None, typer.Option("--x-ref", help="State of the system to emulate, e.g. 1,0.")
+    ] = None,
     scenario: ScenarioOpt = "paper",
     horizon: HorizonOpt = 3,
     solver: SolverOpt = "exact",
@@ -40,15 +41,35 @@ def solve(
         str | None, typer.Option("--available", help="Channel mask, e.g. 1,0,1,1 (1 = available).")
     ] = None,
     time_limit: TimeLimitOpt = DEFAULT_TIME_LIMIT,
+    u_prev: Annotated[
+        str | None, typer.Option("--u-prev", help="The previous pattern, e.g. 1,0,-1 (default 0).")
+    ] = None,
+    reference: Annotated[
+        str | None,
+        typer.Option(
+            help="Output reference r_0..r_N, rows split by ';' (default C Φ^j x_ref; tracking: required)."
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the solution as JSON.")] = False,
 ) -> None:
     """Solve one MPC problem and print the optimal pattern sequence."""
+    from mpcq.cli.common import parse_matrix
     from mpcq.mpc import MPC
 
     limit = time_limit_or_none(time_limit)
     mpc = MPC(scenario, horizon=horizon, solver=solver, time_limit=limit)
     mask = None if available is None else parse_vector(available, "--available")
-    sol = mpc.solve(parse_vector(x_qs, "--x-qs"), parse_vector(x_ref, "--x-ref"), available=mask)
+    general = {}
+    if u_prev is not None:
+        general["u_prev"] = parse_vector(u_prev, "--u-prev")
+    if reference is not None:
+        general["reference"] = parse_matrix(reference, "--reference")
+    sol = mpc.solve(
+        parse_vector(x_qs, "--x-qs"),
+        None if x_ref is None else parse_vector(x_ref, "--x-ref"),
+        available=mask,
+        **general,
+    )
     if sol.status == "time_limit":
         warn(
             f"the {limit:g} s time limit was hit: this is the best sequence found, not proven optimal "
@@ -87,29 +108,32 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Seed of the dropout draws.")] = 0,
     time_limit: TimeLimitOpt = DEFAULT_TIME_LIMIT,
     fmt: Annotated[str, typer.Option("--format", help="Trajectory file format: parquet or csv.")] = "parquet",
+    periods: Annotated[
+        int, typer.Option(help="npc-drive: fundamental periods measured (after one settling period).")
+    ] = 2,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/simulate"),
 ) -> None:
-    """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a)."""
+    """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a).
+
+    On npc-drive: the inverter's closed loop over whole fundamental periods, with the field's
+    figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-    from mpcq.io import atomic_path
+    from mpcq.cli.common import print_markdown
+    from mpcq.converter import is_drive
     from mpcq.mpc import MPC
-    from mpcq.plots import plot_emulation
     from mpcq.scenario import load_scenario
-    from mpcq.simulate import ChannelDropout, trajectory_frame, unit_circle_points
-    from mpcq.simulate import simulate as run
+    from mpcq.simulate import ChannelDropout, simulate_unit_circle
 
+    sc = load_scenario(scenario)
+    limit = time_limit_or_none(time_limit)
+    if is_drive(sc):
+        _simulate_drive(horizon, solver, periods, limit, out)
+        return
     if fmt not in ("parquet", "csv"):
         raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
-    if points < 1:
-        raise MpcqInputError(f"--points must be >= 1, got {points}")
-    sc = load_scenario(scenario)
-    if sc.n != 2:
-        raise MpcqInputError(f"simulate draws unit-circle starts in 2-D; scenario '{sc.name}' has n={sc.n}")
-    drop = ChannelDropout(count=dropout, p=dropout_p)
-    limit = time_limit_or_none(time_limit)
     mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
-    trajs = []
     columns = (
         "[progress.description]{task.description}",
         BarColumn(),
@@ -118,31 +142,44 @@ def simulate(
     )
     with Progress(*columns, console=console, transient=True) as bar:
         task = bar.add_task("simulating", total=points)
-        for i, x0 in enumerate(unit_circle_points(points)):
-            trajs.append(run(sc, mpc, x0, steps, dropout=drop, seed=seed + i))
-            bar.advance(task)
-    frame = trajectory_frame(trajs)
-    data_path = out / f"trajectories.{fmt}"
-    with atomic_path(data_path) as tmp:
-        if fmt == "parquet":
-            frame.to_parquet(tmp, index=False)
-        else:
-            frame.to_csv(tmp, index=False)
-    title = f"{sc.name}: N={horizon}, {solver}" + (f", dropout {dropout or dropout_p}" if drop.active else "")
-    fig_path = plot_emulation(trajs, out / "emulation.png", title=title)
-    table = Table(title=f"closed loop, {steps} steps from {points} unit-circle points")
-    for col in ("start", "Σ‖e‖²", "max ‖e‖", "not optimal"):
-        table.add_column(col)
-    for traj in trajs:
-        err = np.linalg.norm(traj.errors, axis=1)
-        table.add_row(
-            " ".join(f"{v:+.3f}" for v in traj.x_ref[0]),
-            f"{traj.tracking_cost:.4f}",
-            f"{err.max():.4f}",
-            str(sum(s != "optimal" for s in traj.status)),
+        report = simulate_unit_circle(
+            sc,
+            mpc,
+            points=points,
+            steps=steps,
+            dropout=ChannelDropout(count=dropout, p=dropout_p),
+            seed=seed,
+            progress=lambda done, total: bar.update(task, completed=done),
         )
-    console.print(table)
-    hit = sum(s == "time_limit" for traj in trajs for s in traj.status)
+    data_path, fig_path = report.write(out, fmt)
+    print_markdown(report.to_markdown())
+    hit = sum(row["time_limit"] for row in report.rows())
     if hit:
         warn(f"{hit} solves hit the {limit:g} s time limit (raise --time-limit, or 0 for none)")
     console.print(f"trajectories: {data_path}\nfigure: {fig_path}")
+
+
+def _simulate_drive(horizon: int, solver: str, periods: int, time_limit: float | None, out: Path) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from mpcq.cli.common import print_markdown
+    from mpcq.converter import simulate_drive
+
+    columns = (
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("npc-drive closed loop", total=None)
+        result = simulate_drive(
+            horizon,
+            periods=periods,
+            solver=solver,
+            time_limit=time_limit,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )
+    files = result.write(out)
+    print_markdown(result.to_markdown())
+    console.print("written: " + ", ".join(str(f) for f in files))
