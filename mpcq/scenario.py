@@ -229,7 +229,7 @@ class Scenario:
         >>> sc.alphabet().directions.ravel().tolist()
         [-0.2, -0.1, 0.0, 0.1, 0.2]
         >>> onoff = Scenario.from_matrices(Ad=[[1.0]], Bd=[[0.1, -0.1]], h=0.1, P=[[1.0]], Q=[[1.0]],
-        ...                                R=[[1.0, 0], [0, 1.0]], levels=[0, 1], max_step=1)
+        ...                                R=[[1.0, 0], [0, 1.0]], levels=[0, 1], S1=0.1)
         >>> onoff.tracking, onoff.switching, onoff.levels
         (True, True, ((0, 1), (0, 1)))
         """
