@@ -439,29 +439,29 @@ class Scenario:
         """The affine term ``w`` as an array (zeros by default)."""
         return np.zeros(self.n) if self.w is None else self.w
 
-    @property
+    @cached_property
     def tracking(self) -> bool:
         """No system to emulate: every solve needs a ``reference``."""
         return self.H is None
 
-    @property
+    @cached_property
     def switching(self) -> bool:
         """Switching terms or step limits: the decision depends on ``u_prev`` and the label set is
         the patterns themselves (DESIGN.md §5)."""
         return self.S is not None or self.S1 is not None or self.max_step is not None
 
-    @property
+    @cached_property
     def ternary(self) -> bool:
         """Every channel has the paper's levels ``{-1, 0, 1}``."""
         return all(lv == (-1, 0, 1) for lv in self.levels)
 
-    @property
+    @cached_property
     def standard(self) -> bool:
         """The paper's problem shape (§1): ternary channels, ``C = I``, no ``w``, no switching terms,
         a system to emulate. Every solver handles it; the general class needs the general solvers."""
         return self.ternary and self.C is None and self.w is None and not self.switching and not self.tracking
 
-    @property
+    @cached_property
     def pattern_count(self) -> int:
         """How many patterns the level sets give."""
         return math.prod(len(lv) for lv in self.levels)
