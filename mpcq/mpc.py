@@ -44,7 +44,8 @@ class Solution:
         Full-alphabet label of ``u[0]``'s direction (-1 when the alphabet cannot be enumerated).
     status : str
         ``"optimal"`` (proven, and ``cost`` is finite), ``"time_limit"`` (best found when the time
-        ran out, not proven) or ``"error"`` (including a solver that claimed optimality for a
+        ran out, not proven), ``"infeasible"`` (step limits and dropped channels admit no sequence;
+        ``cost`` is ``inf``) or ``"error"`` (including a solver that claimed optimality for a
         non-finite cost).
     solve_time : float
         Wall-clock seconds spent in the solver.
