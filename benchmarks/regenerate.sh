@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Regenerate every recorded result under benchmarks/results/ with the current code, in order (about
-# 35 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
+# 45 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
 # Run from the repository root with the venv set up (`make venv`); pass names to run only some:
 #   bash benchmarks/regenerate.sh bench bench-N3 evaluate
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH"
-all=(exact_solvers surrogate_targets dqn_targets bench bench-N3 evaluate reproduce)
+all=(exact_solvers surrogate_targets dqn_targets bench bench-N3 evaluate reproduce npc_drive)
 targets=("${@:-${all[@]}}")
 for target in "${targets[@]}"; do
     echo "== $target"
@@ -14,6 +14,7 @@ for target in "${targets[@]}"; do
         exact_solvers) python benchmarks/exact_solvers.py ;;
         surrogate_targets) python benchmarks/surrogate_targets.py ;;
         dqn_targets) python benchmarks/dqn_targets.py ;;
+        npc_drive) python benchmarks/npc_drive.py ;;
         # trains surrogates/paper-N<h>-default (and its datasets) where missing, for each horizon
         bench) mpcq bench --horizon 1,2,3,5,8,10 --train --out benchmarks/results/bench ;;
         # the Quickstart's main job ends with this one (its surrogate from `bench` above)
