@@ -67,7 +67,10 @@ class Solver:
     """Base class. Subclasses are built once per (scenario, horizon) and re-solved many times.
 
     ``masks`` given to :meth:`solve` is ``None`` (all channels) or a bool array (N, m): channel
-    ``i`` may be nonzero at step ``j`` only where ``masks[j, i]``.
+    ``i`` may be nonzero at step ``j`` only where ``masks[j, i]``. :class:`mpcq.MPC` calls
+    :meth:`solve` for the paper's problem shape only; every solve of the general class (any
+    non-standard scenario, or a given reference, ``u_prev`` or disturbance) goes to
+    ``solve_general(instance, masks, deadline, warm_start)``, which ``general`` solvers provide.
     """
 
     name = "base"

@@ -155,10 +155,6 @@ class ScipMIQP(Solver):
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         import cvxpy as cp
 
-        if not self.model.scenario.standard:
-            from mpcq.solvers.general import default_instance
-
-            return self.solve_general(default_instance(self.model, x_qs, x_ref), masks, deadline)
         bounds = channel_bounds(self.model, masks)
         self._xi0.value, self._rho0.value, self._ub.value = x_qs, x_ref, bounds
         remaining = deadline.remaining()

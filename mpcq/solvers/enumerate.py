@@ -36,10 +36,6 @@ class Enumerate(Solver):
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
-        if not model.scenario.standard:
-            from mpcq.solvers.general import default_instance
-
-            return self.solve_general(default_instance(model, x_qs, x_ref), masks, deadline)
         sc = model.scenario
         alphabets = step_alphabets(model, masks)
         count = int(np.prod([float(len(a)) for a in alphabets]))

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from mpcq.errors import AlphabetTooLargeError, MpcqInputError
-from mpcq.horizon import HorizonModel, Instance, general_cost, instance, tie_tolerance
+from mpcq.horizon import HorizonModel, Instance, general_cost, tie_tolerance
 from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
 
 INFEASIBLE = "infeasible"
@@ -39,11 +39,6 @@ def transition_costs(model: HorizonModel, from_patterns: np.ndarray, to_patterns
     if sc.max_step is not None:
         cost[np.any(np.abs(delta) > sc.max_step, axis=2)] = np.inf
     return cost
-
-
-def default_instance(model: HorizonModel, x_qs: np.ndarray, x_ref: np.ndarray) -> Instance:
-    """The instance of a plain ``solve(x_qs, x_ref)``: default reference, ``u_prev = 0``."""
-    return instance(model, x_qs, x_ref)
 
 
 class _Pack:
@@ -131,9 +126,6 @@ class GeneralBranchAndBound(Solver):
         if key not in self._prev_costs:
             self._prev_costs[key] = transition_costs(self.model, u_prev[None, :], self._full.patterns)[0]
         return self._prev_costs[key]
-
-    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        return self.solve_general(default_instance(self.model, x_qs, x_ref), masks, deadline, warm_start)
 
     def solve_general(self, inst: Instance, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         k = self._k

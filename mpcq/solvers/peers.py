@@ -135,10 +135,6 @@ class GurobiMIQP(Solver):
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
-        if not model.scenario.standard:
-            from mpcq.solvers.general import default_instance
-
-            return self.solve_general(default_instance(model, x_qs, x_ref), masks, deadline)
         bounds = channel_bounds(model, masks).ravel()
         f, _ = model.linear_term(x_qs, x_ref)
         self._u.Obj = 2.0 * f
