@@ -344,18 +344,31 @@ def general_cost(model: HorizonModel, inst: Instance, U: np.ndarray) -> np.ndarr
         u = U[:, j]
         total += np.einsum("bi,ij,bj->b", u, sc.R, u)
         delta = u - prev
-        if sc.S is not None:
-            total += np.einsum("bi,ij,bj->b", delta, sc.S, delta)
-        if sc.S1 is not None:
-            total += np.abs(delta) @ sc.S1
-        if sc.max_step is not None:
-            feasible &= np.all(np.abs(delta) <= sc.max_step, axis=1)
+        total += switching_effort(sc, delta)
+        feasible &= ~breaks_step_limits(sc, delta)
         x = x @ sc.Ad.T + u @ sc.Bd.T + inst.affine[j]
         prev = u
     err = x @ C.T - inst.reference[model.N]
     total += np.einsum("bi,ij,bj->b", err, sc.P, err)
     total = np.where(feasible, total, np.inf)
     return float(total[0]) if single else total
+
+
+def switching_effort(sc: Scenario, delta: np.ndarray) -> np.ndarray:
+    """``ΔuᵀSΔu + s1ᵀ|Δu|`` over the last axis of ``delta`` (..., m)."""
+    cost = np.zeros(delta.shape[:-1])
+    if sc.S is not None:
+        cost = cost + np.einsum("...i,ij,...j->...", delta, sc.S, delta)
+    if sc.S1 is not None:
+        cost = cost + np.abs(delta) @ sc.S1
+    return cost
+
+
+def breaks_step_limits(sc: Scenario, delta: np.ndarray) -> np.ndarray:
+    """Where a transition ``delta`` (..., m) exceeds a channel's ``max_step``."""
+    if sc.max_step is None:
+        return np.zeros(delta.shape[:-1], bool)
+    return np.any(np.abs(delta) > sc.max_step, axis=-1)
 
 
 def general_condensed(model: HorizonModel, inst: Instance) -> tuple[np.ndarray, np.ndarray, float]:

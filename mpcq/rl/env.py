@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from mpcq.errors import MpcqInputError
+from mpcq.horizon import switching_effort
 from mpcq.scenario import Scenario, load_scenario
 from mpcq.simulate import ChannelDropout
 
@@ -135,10 +136,7 @@ class EmulationEnv(gym.Env):
         self.steps += 1
         err = self.x_ref - self.x_qs if sc.C is None else sc.C @ (self.x_ref - self.x_qs)
         reward = -float(err @ err)
-        if sc.S is not None:
-            reward -= float(delta @ sc.S @ delta)
-        if sc.S1 is not None:
-            reward -= float(sc.S1 @ np.abs(delta))
+        reward -= float(switching_effort(sc, delta))
         terminated = bool(np.linalg.norm(err) > self.error_bound)
         truncated = self.steps >= self.max_steps
         self._draw_mask()

@@ -16,7 +16,14 @@ from __future__ import annotations
 import numpy as np
 
 from mpcq.errors import AlphabetTooLargeError, MpcqInputError
-from mpcq.horizon import HorizonModel, Instance, general_cost, tie_tolerance
+from mpcq.horizon import (
+    HorizonModel,
+    Instance,
+    breaks_step_limits,
+    general_cost,
+    switching_effort,
+    tie_tolerance,
+)
 from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
 
 INFEASIBLE = "infeasible"
@@ -31,13 +38,8 @@ def transition_costs(model: HorizonModel, from_patterns: np.ndarray, to_patterns
     forbids the transition."""
     sc = model.scenario
     delta = to_patterns[None, :, :].astype(float) - from_patterns[:, None, :].astype(float)
-    cost = np.zeros(delta.shape[:2])
-    if sc.S is not None:
-        cost += np.einsum("abi,ij,abj->ab", delta, sc.S, delta)
-    if sc.S1 is not None:
-        cost += np.abs(delta) @ sc.S1
-    if sc.max_step is not None:
-        cost[np.any(np.abs(delta) > sc.max_step, axis=2)] = np.inf
+    cost = switching_effort(sc, delta)
+    cost[breaks_step_limits(sc, delta)] = np.inf
     return cost
 
 
