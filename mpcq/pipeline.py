@@ -69,20 +69,10 @@ def ensure_test_split(
 
 def score_test_split(policy: Any, path: str | Path) -> dict:
     """A surrogate's scalar test figures on a labelled split (what its checkpoint records)."""
-    from mpcq.dataset import load_dataset, vectors
-    from mpcq.evaluate import decision_quality
+    from mpcq.evaluate import decision_quality, labelled_states
 
-    table, _ = load_dataset(path, scenario=policy.scenario, horizon=policy.horizon)
-    keep = table.column("label").to_numpy() >= 0
-    quality = decision_quality(
-        policy,
-        policy.scenario,
-        policy.horizon,
-        vectors(table, "x_qs")[keep],
-        vectors(table, "x_ref")[keep],
-        table.column("label").to_numpy()[keep],
-        vectors(table, "mask")[keep] if "mask" in table.column_names else None,
-    )
+    x_qs, x_ref, labels, masks, _, _ = labelled_states(path, policy.scenario, policy.horizon)
+    quality = decision_quality(policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks)
     return {"path": str(path), **quality.summary()}
 
 
