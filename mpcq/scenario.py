@@ -411,11 +411,7 @@ class Scenario:
         if any(lv != (-1, 0, 1) for lv in self.levels):
             same = all(lv == self.levels[0] for lv in self.levels)
             out["levels"] = list(self.levels[0]) if same else [list(lv) for lv in self.levels]
-        for key in ("C", "S"):
-            value = getattr(self, key)
-            if value is not None:
-                out[key] = value.tolist()
-        for key in ("S1", "w"):
+        for key in ("C", "S", "S1", "w"):
             value = getattr(self, key)
             if value is not None:
                 out[key] = value.tolist()

@@ -267,6 +267,12 @@ def trajectory_frame(trajectories: list[Trajectory]):
     return pd.concat(frames, ignore_index=True)
 
 
+def check_format(fmt: str) -> None:
+    """Trajectories are written as ``parquet`` or ``csv``."""
+    if fmt not in ("parquet", "csv"):
+        raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+
+
 @dataclass(frozen=True)
 class SimulationReport:
     """``mpcq simulate``: a controller's closed loops from unit-circle starts (Fig. 2(a))."""
@@ -310,8 +316,7 @@ class SimulationReport:
         from mpcq.io import atomic_path
         from mpcq.plots import plot_emulation
 
-        if fmt not in ("parquet", "csv"):
-            raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+        check_format(fmt)
         out = Path(out)
         frame = trajectory_frame(self.trajectories)
         data_path = out / f"trajectories.{fmt}"

@@ -84,6 +84,19 @@ def print_markdown(text: str) -> None:
     console.print(Markdown(text))
 
 
+def count_progress():
+    """A progress bar that counts done of total (starts, steps)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    columns = (
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    return Progress(*columns, console=console, transient=True)
+
+
 def progress():
     """A progress bar with a free-text ``info`` field."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn

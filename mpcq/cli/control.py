@@ -17,11 +17,11 @@ from mpcq.cli.common import (
     SolverOpt,
     TimeLimitOpt,
     console,
+    count_progress,
     parse_vector,
     time_limit_or_none,
     warn,
 )
-from mpcq.errors import MpcqInputError
 
 
 def register(app: typer.Typer) -> None:
@@ -118,29 +118,20 @@ def simulate(
     On npc-drive: the inverter's closed loop over whole fundamental periods, with the field's
     figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from mpcq.cli.common import print_markdown
     from mpcq.converter import is_drive
     from mpcq.mpc import MPC
     from mpcq.scenario import load_scenario
-    from mpcq.simulate import ChannelDropout, simulate_unit_circle
+    from mpcq.simulate import ChannelDropout, check_format, simulate_unit_circle
 
     sc = load_scenario(scenario)
     limit = time_limit_or_none(time_limit)
     if is_drive(sc):
         _simulate_drive(horizon, solver, periods, limit, out)
         return
-    if fmt not in ("parquet", "csv"):
-        raise MpcqInputError(f"--format must be parquet or csv, got '{fmt}'")
+    check_format(fmt)  # before any solve
     mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
-    columns = (
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    )
-    with Progress(*columns, console=console, transient=True) as bar:
+    with count_progress() as bar:
         task = bar.add_task("simulating", total=points)
         report = simulate_unit_circle(
             sc,
@@ -160,18 +151,10 @@ def simulate(
 
 
 def _simulate_drive(horizon: int, solver: str, periods: int, time_limit: float | None, out: Path) -> None:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from mpcq.cli.common import print_markdown
     from mpcq.converter import simulate_drive
 
-    columns = (
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    )
-    with Progress(*columns, console=console, transient=True) as bar:
+    with count_progress() as bar:
         task = bar.add_task("npc-drive closed loop", total=None)
         result = simulate_drive(
             horizon,
