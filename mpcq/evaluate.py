@@ -160,9 +160,10 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> tuple:
     return vectors(table, "x_qs")[keep], vectors(table, "x_ref")[keep], labels[keep], masks, perturbed, meta
 
 
-def dataset_quality(policy: Policy, data: str | Path) -> dict[str, DecisionQuality]:
-    """A surrogate's decisions on a labelled dataset, split into on-path and off-path rows."""
-    x_qs, x_ref, labels, masks, perturbed, _ = labelled_states(data, policy.scenario, policy.horizon)
+def dataset_quality(policy: Policy, data: str | Path) -> tuple[dict[str, DecisionQuality], dict]:
+    """A surrogate's decisions on a labelled dataset, split into on-path and off-path rows, and the
+    dataset's metadata."""
+    x_qs, x_ref, labels, masks, perturbed, meta = labelled_states(data, policy.scenario, policy.horizon)
     out = {}
     for name, rows in (("on_path", ~perturbed), ("off_path", perturbed)):
         if rows.any():
@@ -175,7 +176,7 @@ def dataset_quality(policy: Policy, data: str | Path) -> dict[str, DecisionQuali
                 labels[rows],
                 None if masks is None else masks[rows],
             )
-    return out
+    return out, meta
 
 
 # ---------------------------------------------------------------------- closed loop
@@ -464,10 +465,8 @@ def evaluate_policy(
                 f"this policy ({describe(policy)}) learned no MPC law, so there are no optimal labels "
                 "to score it on: drop --data to evaluate its closed loop"
             )
-        decisions = dataset_quality(policy, data)
-        from mpcq.dataset import read_metadata
-
-        split = read_metadata(data)["split"]
+        decisions, meta = dataset_quality(policy, data)
+        split = meta["split"]
         plot_confusion(
             np.array(next(iter(decisions.values())).confusion),
             out / "confusion.png",
