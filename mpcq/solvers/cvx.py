@@ -83,7 +83,7 @@ class ScipMIQP(Solver):
         model = self.model
         sc = model.scenario
         N, n, m, p = model.N, model.n, model.m, sc.p
-        values, _ = one_hot(sc.levels)
+        values, exists = one_hot(sc.levels)
         width = values.shape[1]
         b = cp.Variable((N * m, width), boolean=True)
         params = {
@@ -93,9 +93,11 @@ class ScipMIQP(Solver):
             "u_prev": cp.Parameter(m),
             "ub": cp.Parameter((N * m, width), nonneg=True),
         }
-        flat = cp.sum(cp.multiply(np.tile(values, (N, 1)), b), axis=1)
+        values, exists = np.tile(values, (N, 1)), np.tile(exists, (N, 1))  # one row per (step, channel)
+        flat = cp.sum(cp.multiply(values, b), axis=1)
         U = [flat[j * m : (j + 1) * m] for j in range(N)]
         sqrt_q, sqrt_p, sqrt_r = _psd_sqrt(sc.Q), _psd_sqrt(sc.P), _psd_sqrt(sc.R)
+        sqrt_s = None if sc.S is None else _psd_sqrt(sc.S)
         C = sc.Cmat
         terms, constraints = [], [b <= params["ub"], cp.sum(b, axis=1) <= 1]
         x = params["x"]
@@ -105,7 +107,7 @@ class ScipMIQP(Solver):
             terms.append(cp.sum_squares(sqrt_r @ U[j]))
             delta = U[j] - (params["u_prev"] if j == 0 else U[j - 1])
             if sc.S is not None:
-                terms.append(cp.sum_squares(_psd_sqrt(sc.S) @ delta))
+                terms.append(cp.sum_squares(sqrt_s @ delta))
             if sc.S1 is not None:
                 t = cp.Variable(m, nonneg=True)
                 constraints += [t >= delta, t >= -delta]
@@ -115,25 +117,24 @@ class ScipMIQP(Solver):
             x = sc.Ad @ x + sc.Bd @ U[j] + params["affine"][j]
         terms.append(cp.sum_squares(sqrt_p @ (C @ x - params["reference"][N])))
         problem = cp.Problem(cp.Minimize(cp.sum(terms)), constraints)
-        self._general = (problem, b, params, values)
+        self._general = (problem, b, params, values, exists)
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         import cvxpy as cp
 
-        from mpcq.solvers.general import INFEASIBLE, one_hot
+        from mpcq.solvers.general import INFEASIBLE
 
         model = self.model
         N, m = model.N, model.m
         if self._general is None:
             self._build_general()
-        problem, b, params, values = self._general
-        _, exists = one_hot(model.scenario.levels)
+        problem, b, params, values, exists = self._general
         available = np.ones((N, m), bool) if masks is None else masks
         params["x"].value = inst.x
         params["affine"].value = inst.affine
         params["reference"].value = inst.reference
         params["u_prev"].value = inst.u_prev.astype(float)
-        params["ub"].value = (available.reshape(-1, 1) & np.tile(exists, (N, 1))).astype(float)
+        params["ub"].value = (available.reshape(-1, 1) & exists).astype(float)
         remaining = deadline.remaining()
         options = {**self._params, "limits/time": NO_LIMIT if remaining is None else remaining}
         zero = np.zeros((N, m), dtype=np.int8)
@@ -149,7 +150,7 @@ class ScipMIQP(Solver):
         status = {"optimal": OPTIMAL, "timelimit": TIME_LIMIT}.get(raw, ERROR)
         if b.value is None:
             return RawSolution(u=zero, status=status if status != OPTIMAL else ERROR)
-        u = np.rint((np.rint(b.value) * np.tile(values, (N, 1))).sum(axis=1)).reshape(N, m)
+        u = np.rint((np.rint(b.value) * values).sum(axis=1)).reshape(N, m)
         return RawSolution(u=u.astype(np.int8), status=status)
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
