@@ -175,12 +175,28 @@ class HorizonModel:
 
     @cached_property
     def stacked_weight(self) -> np.ndarray:
-        """Block-diagonal ``W = diag(Q, …, Q, P)``."""
-        n, N = self.n, self.N
-        out = np.zeros(((N + 1) * n, (N + 1) * n))
+        """Block-diagonal ``W = diag(Q, …, Q, P)`` (p × p blocks, on the outputs)."""
+        p, N = self.scenario.p, self.N
+        out = np.zeros(((N + 1) * p, (N + 1) * p))
         for j in range(N + 1):
-            out[j * n : (j + 1) * n, j * n : (j + 1) * n] = self.weights[j]
+            out[j * p : (j + 1) * p, j * p : (j + 1) * p] = self.weights[j]
         return out
+
+    @cached_property
+    def output_gamma(self) -> np.ndarray:
+        """``(I ⊗ C) Γ``: the output errors are ``z + (I ⊗ C) Γ U`` (general class, DESIGN.md §5)."""
+        return np.kron(np.eye(self.N + 1), self.scenario.Cmat) @ self.gamma
+
+    @cached_property
+    def general_hessian(self) -> np.ndarray:
+        """``G = ΓᵀCᵀWCΓ + I ⊗ R + Dᵀ(I ⊗ S)D`` (semidefinite; definite when R is)."""
+        sc = self.scenario
+        Gy = self.output_gamma
+        g = Gy.T @ self.stacked_weight @ Gy + np.kron(np.eye(self.N), sc.R)
+        if sc.S is not None:
+            D = difference_matrix(self.N, self.m)
+            g += D.T @ np.kron(np.eye(self.N), sc.S) @ D
+        return (g + g.T) / 2
 
     @cached_property
     def hessian(self) -> np.ndarray:
@@ -374,7 +390,7 @@ def breaks_step_limits(sc: Scenario, delta: np.ndarray) -> np.ndarray:
 def general_condensed(model: HorizonModel, inst: Instance) -> tuple[np.ndarray, np.ndarray, float]:
     """``(G, f, c)`` with ``J(U) = UᵀGU + 2fᵀU + c + Σ_j s1ᵀ|Δu_j|`` for the flattened ``U`` (the
     squared switching term inside ``G`` and ``f``; the 1-norm term and the step limits are left to
-    the solver). ``G`` is :func:`general_hessian`."""
+    the solver). ``G`` is :attr:`HorizonModel.general_hessian`."""
     sc = model.scenario
     N, n, m = model.N, model.n, model.m
     # free response with the affine terms: x_j = Ad^j x + sum_{i<j} Ad^{j-1-i} g_i
@@ -383,46 +399,17 @@ def general_condensed(model: HorizonModel, inst: Instance) -> tuple[np.ndarray, 
     for j in range(N):
         free[j + 1] = sc.Ad @ free[j] + inst.affine[j]
     z = (free @ sc.Cmat.T - inst.reference).ravel()
-    Gy = output_gamma(model)
-    W = output_weight(model)
-    wz = W @ z
-    f = Gy.T @ wz
+    wz = model.stacked_weight @ z
+    f = model.output_gamma.T @ wz
     c = float(z @ wz)
     if sc.S is not None:
         # Δu_0 = u_0 - u_prev: the u_prev part of Σ Δuᵀ S Δu is -2 u_prevᵀ S u_0 + u_prevᵀ S u_prev
         prev = inst.u_prev.astype(float)
         f[:m] -= sc.S @ prev
         c += float(prev @ sc.S @ prev)
-    return general_hessian(model), f, c
-
-
-def output_gamma(model: HorizonModel) -> np.ndarray:
-    """``(I ⊗ C) Γ``: the output errors are ``z + (I ⊗ C) Γ U``."""
-    C = model.scenario.Cmat
-    return np.kron(np.eye(model.N + 1), C) @ model.gamma
-
-
-def output_weight(model: HorizonModel) -> np.ndarray:
-    """Block-diagonal ``diag(Q, …, Q, P)`` on the outputs (p × p blocks)."""
-    sc = model.scenario
-    p, N = sc.p, model.N
-    out = np.zeros(((N + 1) * p, (N + 1) * p))
-    for j in range(N + 1):
-        out[j * p : (j + 1) * p, j * p : (j + 1) * p] = sc.P if j == N else sc.Q
-    return out
+    return model.general_hessian, f, c
 
 
 def difference_matrix(N: int, m: int) -> np.ndarray:
     """``D`` with ``(D U)_j = u_j − u_{j−1}`` for ``j ≥ 1`` and ``u_0`` for ``j = 0`` (u_prev apart)."""
     return np.eye(N * m) - np.eye(N * m, k=-m)
-
-
-def general_hessian(model: HorizonModel) -> np.ndarray:
-    """``G = ΓᵀCᵀWCΓ + I ⊗ R + Dᵀ(I ⊗ S)D`` (semidefinite; definite when R is)."""
-    sc = model.scenario
-    Gy = output_gamma(model)
-    g = Gy.T @ output_weight(model) @ Gy + np.kron(np.eye(model.N), sc.R)
-    if sc.S is not None:
-        D = difference_matrix(model.N, model.m)
-        g += D.T @ np.kron(np.eye(model.N), sc.S) @ D
-    return (g + g.T) / 2

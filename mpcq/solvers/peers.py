@@ -59,7 +59,7 @@ class GurobiMIQP(Solver):
         carry ``u_prev``; only the data change per solve."""
         import scipy.sparse as sp
 
-        from mpcq.horizon import difference_matrix, general_hessian
+        from mpcq.horizon import difference_matrix
         from mpcq.solvers.general import one_hot
 
         model = self.model
@@ -84,7 +84,7 @@ class GurobiMIQP(Solver):
         self._m.addConstr(pick @ self._b <= 1)
         D = sp.csr_matrix(difference_matrix(N, m))
         self._rows = {}
-        objective = self._u @ general_hessian(model) @ self._u
+        objective = self._u @ model.general_hessian @ self._u
         if sc.S1 is not None:
             t = self._m.addMVar(size, lb=0.0)
             self._rows["t_plus"] = self._m.addConstr(t - D @ self._u >= np.zeros(size))
