@@ -15,7 +15,7 @@ STAMP := $(VENV)/.installed
 help:
 	@echo "make quickstart  set up $(VENV) if needed, then generate, train and bench on 'paper' (N = 3)"
 	@echo "make test        set up $(VENV) if needed, then ruff check . and python -m pytest -q"
-	@echo "make venv        only set up $(VENV) (python3 -m venv, pip install -e '.[dev,bench]')"
+	@echo "make venv        only set up $(VENV) (python3 -m venv, pip install -e '.[all]')"
 
 venv: $(STAMP)
 
@@ -24,7 +24,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
+	$(BIN)/python -m pip install --quiet -e '.[all]'
 	touch $@
 
 quickstart: $(STAMP)
