@@ -7,8 +7,10 @@
    stator-current THD, device switching frequency, solve-time median / p99 / max, statuses.
 2. Closed-loop instances: the states and previous patterns the exact N = 5 loop visits over one
    measured period (every k-th step), solved at N = 1, 3, 5, 10 by ``exact``, gurobipy (model
-   reused), cvxpy + SCIP and ``osqp-bnb`` (which solves only the paper's problem shape and says so);
-   medians and p99 of single solves on one thread, each peer's optimal costs checked against exact's.
+   reused), cvxpy + SCIP, ``osqp-bnb`` and DAQP's branch and bound (``highs`` is left out: its
+   linearised MILP needs seconds per solve at N = 10); medians and p99 of single solves on one
+   thread (each solve limited to ``--budget`` seconds), each peer's optimal costs checked against
+   exact's.
 3. Beside them, as context and not as a ratio (another machine, and its own formulation with a
    filtered switching-frequency state and an ADP tail cost): the Gurobi and miOSQP times the miOSQP
    paper recorded for this drive (``results/power_converter_timings.csv`` of osqp/miosqp).
@@ -32,7 +34,7 @@ import numpy as np  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-npc-drive/1"
-PEERS = ("exact", "gurobi", "scip", "osqp-bnb")
+PEERS = ("exact", "gurobi", "scip", "osqp-bnb", "daqp")
 #: osqp/miosqp results/power_converter_timings.csv (seconds; its machine, its formulation)
 MIOSQP_RECORDED = {
     1: {"gurobi_avg": 0.000585, "gurobi_max": 0.002142, "miosqp_avg": 0.000169, "miosqp_max": 0.001538},

@@ -1,10 +1,14 @@
 """The MPC as a mixed-integer program in cvxpy, built once and re-solved with new parameter values.
 
 * ``scip``: the MIQP of eq. 6, ternary integer ``u``, on SCIP.
-* ``highs``: an exact MILP of the same problem on HiGHS: ``u = p − q`` with binaries ``p, q`` and
-  ``p + q ≤ 1``, and every product of two binaries in ``UᵀGU`` replaced by a variable ``z`` tied to
-  it by the one-sided McCormick inequalities its objective sign needs (``z ≥ x + y − 1`` when its
-  coefficient is positive, ``z ≤ x, z ≤ y`` when negative), which are exact for binaries.
+* ``highs``: an exact MILP of the same problem on HiGHS (which solves MILPs and continuous QPs
+  but not MIQPs): ``u = p − q`` with binaries ``p, q`` and ``p + q ≤ 1``, and every product of two
+  binaries in ``UᵀGU`` replaced by a variable ``z`` tied to it by the one-sided McCormick
+  inequalities its objective sign needs (``z ≥ x + y − 1`` when its coefficient is positive,
+  ``z ≤ x, z ≤ y`` when negative), which are exact for binaries. The general class (DESIGN.md §5)
+  the same way over one binary per nonzero level (at most one on per channel and step), with
+  ``s1ᵀ|Δu|`` through ``t ≥ ±Δu`` (exact at the optimum since ``s1 ≥ 0``) and the step limits as
+  rows on ``Δu``.
 
 Both models take ``x_qs``, ``x_ref`` and the channel bounds as cvxpy ``Parameter`` s (DPP), so only
 the first solve pays for canonicalisation. The constant part of ``J`` is left out of the models;
@@ -37,6 +41,42 @@ def _rounded(values: np.ndarray | None, shape: tuple[int, int], bounds: np.ndarr
         return np.zeros(shape, dtype=np.int8)
     u = np.rint(np.asarray(values, dtype=float).reshape(shape))
     return np.clip(u, -bounds, bounds).astype(np.int8)
+
+
+def _binary_quadratic(quadratic: np.ndarray, group: np.ndarray, b) -> tuple:
+    """``bᵀ quadratic b`` over binaries ``b`` as a linear objective and its constraints.
+
+    ``b_a² = b_a`` puts the diagonal in the linear part; binaries of the same ``group`` are never
+    both on, so their products are dropped; every other product with a nonzero coefficient becomes
+    a variable ``z ≥ 0`` with the one-sided McCormick inequality its coefficient's sign needs
+    (``z ≥ x + y − 1`` for a positive one, ``z ≤ x, z ≤ y`` for a negative one), exact at the
+    optimum for binaries.
+    """
+    import cvxpy as cp
+
+    size = quadratic.shape[0]
+    scale = float(np.max(np.abs(quadratic))) if size else 0.0
+    first, second = np.triu_indices(size, k=1)
+    coef = 2.0 * quadratic[first, second]
+    keep = (np.abs(coef) > 2e-14 * scale) & (group[first] != group[second])
+    first, second, coef = first[keep], second[keep], coef[keep]
+    objective = np.diag(quadratic) @ b
+    constraints = []
+    for positive in (True, False):
+        pick = coef > 0 if positive else coef < 0
+        count = int(pick.sum())
+        if count == 0:
+            continue
+        rows = np.arange(count)
+        sel_x = sp.csr_matrix((np.ones(count), (rows, first[pick])), shape=(count, size))
+        sel_y = sp.csr_matrix((np.ones(count), (rows, second[pick])), shape=(count, size))
+        z = cp.Variable(count, nonneg=True)
+        objective = objective + coef[pick] @ z
+        if positive:
+            constraints.append(z >= sel_x @ b + sel_y @ b - 1)
+        else:
+            constraints += [z <= sel_x @ b, z <= sel_y @ b]
+    return objective, constraints
 
 
 class ScipMIQP(Solver):
@@ -173,59 +213,78 @@ class ScipMIQP(Solver):
 
 
 class HighsMILP(Solver):
-    """The same problem as an exact MILP in cvxpy on HiGHS."""
+    """The same problem as an exact MILP in cvxpy on HiGHS (and the general class, DESIGN.md §5)."""
 
     name = "highs"
+    general = True
 
     def __init__(self, model: HorizonModel, **highs_options: float) -> None:
         import cvxpy as cp
 
         super().__init__(model)
+        self._options = {"mip_rel_gap": 0.0, "mip_abs_gap": 0.0, "output_flag": False, **highs_options}
+        self._general = None
+        if not model.scenario.standard:
+            return
         G = model.hessian
         size = G.shape[0]
-        scale = float(np.max(np.abs(G)))
         # binaries b = [p; q], u = p - q; u_a^2 = p_a + q_a because p_a q_a = 0
         self._b = cp.Variable(2 * size, boolean=True)
         self._f = cp.Parameter(size)
         self._ub = cp.Parameter(size, nonneg=True)
-        first, second, coef = [], [], []
-        for a in range(size):
-            for c in range(a + 1, size):
-                if abs(G[a, c]) <= 1e-14 * scale:
-                    continue
-                for x, y, sign in ((a, c, 1), (a, size + c, -1), (size + a, c, -1), (size + a, size + c, 1)):
-                    first.append(x)
-                    second.append(y)
-                    coef.append(2.0 * G[a, c] * sign)
-        first_idx, second_idx, coef_arr = np.array(first), np.array(second), np.array(coef)
-        diag = np.concatenate([np.diag(G), np.diag(G)])
+        quadratic = np.block([[G, -G], [-G, G]])
+        group = np.tile(np.arange(size), 2)  # p_a and q_a are never both on
         p, q = self._b[:size], self._b[size:]
-        objective = diag @ self._b + 2 * self._f @ (p - q)
-        constraints = [p + q <= 1, p <= self._ub, q <= self._ub]
-        for positive in (True, False):
-            pick = coef_arr > 0 if positive else coef_arr < 0
-            count = int(pick.sum())
-            if count == 0:
-                continue
-            rows = np.arange(count)
-            sel_x = sp.csr_matrix((np.ones(count), (rows, first_idx[pick])), shape=(count, 2 * size))
-            sel_y = sp.csr_matrix((np.ones(count), (rows, second_idx[pick])), shape=(count, 2 * size))
-            z = cp.Variable(count, nonneg=True)
-            objective = objective + coef_arr[pick] @ z
-            if positive:
-                constraints.append(z >= sel_x @ self._b + sel_y @ self._b - 1)
-            else:
-                constraints += [z <= sel_x @ self._b, z <= sel_y @ self._b]
+        objective, constraints = _binary_quadratic(quadratic, group, self._b)
+        objective = objective + 2 * self._f @ (p - q)
+        constraints += [p + q <= 1, p <= self._ub, q <= self._ub]
         self._problem = cp.Problem(cp.Minimize(objective), constraints)
-        self._options = {"mip_rel_gap": 0.0, "mip_abs_gap": 0.0, "output_flag": False, **highs_options}
 
-    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+    def _build_general(self) -> None:
+        """The general MILP: ``u = V b`` over one binary per nonzero level, ``bᵀVᵀGVb`` linearised
+        as in the paper's model (levels of one channel and step are never both on), ``t ≥ ±Δu``
+        for the 1-norm term and the step limits as rows; ``f``, ``u_prev`` and the mask bounds are
+        parameters."""
         import cvxpy as cp
 
+        from mpcq.horizon import difference_matrix
+        from mpcq.solvers.general import one_hot
+
         model = self.model
-        bounds = channel_bounds(model, masks)
-        f, _ = model.linear_term(x_qs, x_ref)
-        self._f.value, self._ub.value = f, bounds.ravel()
+        sc = model.scenario
+        N, m = model.N, model.m
+        size = N * m
+        values, exists = one_hot(sc.levels)
+        values, exists = np.tile(values, (N, 1)), np.tile(exists, (N, 1))  # one row per (step, channel)
+        keep = exists.ravel()  # padding levels get no binary
+        owner = np.repeat(np.arange(size), values.shape[1])[keep]
+        link = sp.csr_matrix((values.ravel()[keep], (owner, np.arange(keep.sum()))), shape=(size, keep.sum()))
+        b = cp.Variable(int(keep.sum()), boolean=True)
+        params = {
+            "f": cp.Parameter(size),
+            "first": cp.Parameter(size),  # u_prev in the first block, 0 after it
+            "ub": cp.Parameter(int(keep.sum()), nonneg=True),
+        }
+        dense = link.toarray()
+        objective, constraints = _binary_quadratic(dense.T @ model.general_hessian @ dense, owner, b)
+        U = link @ b
+        objective = objective + 2 * params["f"] @ U
+        pick = sp.csr_matrix((np.ones(len(owner)), (owner, np.arange(len(owner)))), shape=(size, len(owner)))
+        constraints += [pick @ b <= 1, b <= params["ub"]]
+        delta = sp.csr_matrix(difference_matrix(N, m)) @ U - params["first"]
+        if sc.S1 is not None:
+            t = cp.Variable(size, nonneg=True)
+            constraints += [t >= delta, t >= -delta]
+            objective = objective + np.tile(sc.S1, N) @ t
+        if sc.max_step is not None:
+            step = np.tile(sc.max_step, N).astype(float)
+            constraints += [delta <= step, -delta <= step]
+        self._general = (cp.Problem(cp.Minimize(objective), constraints), b, params, dense, owner)
+
+    def _run(self, problem, deadline: Deadline) -> str | None:
+        """Solve ``problem`` cold on HiGHS; the status, or ``None`` when it stopped with no solution."""
+        import cvxpy as cp
+
         remaining = deadline.remaining()
         options = {**self._options, "time_limit": NO_LIMIT if remaining is None else remaining}
         try:
@@ -233,11 +292,48 @@ class HighsMILP(Solver):
                 warnings.simplefilter("ignore", UserWarning)
                 # with cvxpy's default warm start (the previous solution handed to HiGHS), HiGHS
                 # returned a non-optimal point as optimal after a mask change: start cold.
-                self._problem.solve(solver=cp.HIGHS, warm_start=False, **options)
+                problem.solve(solver=cp.HIGHS, warm_start=False, **options)
         except cp.SolverError:  # cvxpy raises when the solver stopped with no solution at all
+            return None
+        return problem.status
+
+    def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        from mpcq.horizon import general_condensed
+        from mpcq.solvers.general import INFEASIBLE
+
+        model = self.model
+        N, m = model.N, model.m
+        if self._general is None:
+            self._build_general()
+        problem, b, params, dense, owner = self._general
+        _, f, _ = general_condensed(model, inst)
+        available = np.ones(N * m, bool) if masks is None else masks.ravel()
+        first = np.zeros(N * m)
+        first[:m] = inst.u_prev
+        params["f"].value, params["first"].value = f, first
+        params["ub"].value = available[owner].astype(float)
+        zero = np.zeros((N, m), dtype=np.int8)
+        raw = self._run(problem, deadline)
+        if raw is None:
+            return RawSolution(u=zero, status=TIME_LIMIT if deadline.expired() else ERROR)
+        if raw in ("infeasible", "infeasible_inaccurate"):
+            return RawSolution(u=zero, status=INFEASIBLE)
+        status = {"optimal": OPTIMAL, "user_limit": TIME_LIMIT}.get(raw, ERROR)
+        if b.value is None:
+            return RawSolution(u=zero, status=status if status != OPTIMAL else ERROR)
+        u = np.rint(dense @ np.rint(b.value)).reshape(N, m)
+        return RawSolution(u=u.astype(np.int8), status=status)
+
+    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        model = self.model
+        bounds = channel_bounds(model, masks)
+        f, _ = model.linear_term(x_qs, x_ref)
+        self._f.value, self._ub.value = f, bounds.ravel()
+        raw = self._run(self._problem, deadline)
+        if raw is None:
             status = TIME_LIMIT if deadline.expired() else ERROR
             return RawSolution(u=np.zeros(bounds.shape, dtype=np.int8), status=status)
-        status = {"optimal": OPTIMAL, "user_limit": TIME_LIMIT}.get(self._problem.status, ERROR)
+        status = {"optimal": OPTIMAL, "user_limit": TIME_LIMIT}.get(raw, ERROR)
         values = self._b.value
         u = None if values is None else values[: f.size] - values[f.size :]
         return RawSolution(u=_rounded(u, bounds.shape, bounds), status=status)

@@ -6,7 +6,11 @@ the model built once and only the data changed per solve.
 * ``daqp``: DAQP's branch and bound with ternary ``U = p − q`` as two binaries and ``p + q ≤ 1``. It
   cannot be interrupted, so a solve that ran past the time limit is reported ``time_limit``. Its
   QP solver needs a positive definite Hessian, so ``λ(x² − x)`` (zero on binaries) is added to the
-  objective, which leaves every integer point's cost unchanged.
+  objective, which leaves every integer point's cost unchanged. The general class (DESIGN.md §5):
+  one binary per nonzero level (at most one on per channel and step), ``s1ᵀ|Δu|`` written exactly
+  as a quadratic in those binaries (on one-hot binaries ``|u_j − u_{j−1}|`` is the sum of its
+  values over the pairs of levels that are on), the step limits as rows on ``Δu``, and ``λ`` large
+  enough to make the Hessian definite whatever ``R`` and ``S`` are; DAQP's own time limit is set.
 """
 
 from __future__ import annotations
@@ -154,13 +158,22 @@ class DaqpBranchAndBound(Solver):
     """DAQP's mixed-integer QP (branch and bound over binary constraints)."""
 
     name = "daqp"
-    needs_definite_R = True
+    general = True
     #: weight of the exact-on-binaries regulariser λ(x² − x)
     REGULARISER = 1e-2
+    #: DAQP's exit flag when its time limit stopped the branch and bound
+    TIME_LIMIT_FLAG = 5
 
     def __init__(self, model: HorizonModel, **settings: float) -> None:
         self._daqp = _require("daqp")
+        # the general model's regulariser makes any semidefinite Hessian definite; the paper's
+        # model keeps its requirement
+        self.needs_definite_R = model.scenario.standard
         super().__init__(model)
+        self._settings = settings
+        self._general = None
+        if not model.scenario.standard:
+            return
         G = model.hessian
         size = G.shape[0]
         lam = self.REGULARISER * float(np.max(np.diag(G)))
@@ -170,7 +183,104 @@ class DaqpBranchAndBound(Solver):
         self._A = np.hstack([eye, eye])  # p + q <= 1
         self._size = size
         self._sense = np.concatenate([np.full(2 * size, 16), np.zeros(size)]).astype(np.int32)
-        self._settings = settings
+
+    def _build_general(self) -> None:
+        """``min ½bᵀHb + f_bᵀb`` over one binary per nonzero level with ``u = V b``: ``bᵀ(VᵀGV)b``
+        plus the 1-norm switching term as pairwise terms, rows ``Σ b ≤ 1`` per channel and step and
+        the step limits on ``Δu = DVb − u_prev``."""
+        from mpcq.horizon import difference_matrix
+        from mpcq.solvers.general import one_hot
+
+        model = self.model
+        sc = model.scenario
+        N, m = model.N, model.m
+        size = N * m
+        values, exists = one_hot(sc.levels)
+        values, exists = np.tile(values, (N, 1)), np.tile(exists, (N, 1))
+        keep = exists.ravel()
+        owner = np.repeat(np.arange(size), values.shape[1])[keep]
+        level = values.ravel()[keep]
+        K = len(owner)
+        V = np.zeros((size, K))
+        V[owner, np.arange(K)] = level
+        quad = V.T @ model.general_hessian @ V
+        lin = np.zeros(K)
+        s1 = np.zeros(m) if sc.S1 is None else np.asarray(sc.S1, float)
+        weight = s1[owner % m]
+        if sc.S1 is not None:
+            # on one-hot binaries |u_j − u_{j−1}| = Σ_a |v_a| b_a + Σ_c |v_c| b_c
+            #   + Σ_{a,c} (|v_a − v_c| − |v_a| − |v_c|) b_a b_c   (a at step j, c at j − 1, one channel)
+            later = owner >= m
+            lin += np.where(later, weight * np.abs(level), 0.0)
+            lin += np.where(owner < size - m, weight * np.abs(level), 0.0)
+            a, c = np.nonzero(owner[:, None] - m == owner[None, :])
+            pair = weight[a] * (np.abs(level[a] - level[c]) - np.abs(level[a]) - np.abs(level[c]))
+            np.add.at(quad, (a, c), pair / 2)
+            np.add.at(quad, (c, a), pair / 2)
+        quad = (quad + quad.T) / 2
+        scale = float(np.max(np.abs(np.diag(quad)))) or 1.0
+        lam = max(0.0, -float(np.linalg.eigvalsh(quad)[0])) + self.REGULARISER * scale
+        groups = np.zeros((size, K))
+        groups[owner, np.arange(K)] = 1.0
+        rows = [groups]
+        if sc.max_step is not None:
+            rows.append(difference_matrix(N, m) @ V)
+        first_level = owner < m
+        self._general = {
+            "H": 2.0 * (quad + lam * np.eye(K)),
+            "lin": lin - lam,
+            "V": V,
+            "A": np.vstack(rows),
+            "owner": owner,
+            "level": level,
+            "first": first_level,
+            "weight": weight,
+            "sense": np.concatenate([np.full(K, 16), np.zeros(sum(len(r) for r in rows))]).astype(np.int32),
+        }
+
+    def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        from mpcq.horizon import general_condensed
+        from mpcq.solvers.general import INFEASIBLE
+
+        model = self.model
+        sc = model.scenario
+        N, m = model.N, model.m
+        if self._general is None:
+            self._build_general()
+        g = self._general
+        owner, level, first = g["owner"], g["level"], g["first"]
+        _, f, _ = general_condensed(model, inst)
+        lin = 2.0 * (g["V"].T @ f) + g["lin"]
+        # the first step's 1-norm term from u_prev: |v_a − u_prev| b_a + |u_prev| (1 − Σ b), linear
+        prev = inst.u_prev.astype(float)[owner[first] % m]
+        lin[first] += g["weight"][first] * (np.abs(level[first] - prev) - np.abs(prev))
+        available = (np.ones(N * m, bool) if masks is None else masks.ravel())[owner].astype(float)
+        upper = [available, np.ones(N * m)]
+        lower = [np.zeros(len(owner)), np.full(N * m, -1e30)]
+        if sc.max_step is not None:
+            shift = np.zeros(N * m)
+            shift[:m] = inst.u_prev
+            step = np.tile(sc.max_step, N).astype(float)
+            upper.append(shift + step)
+            lower.append(shift - step)
+        settings = dict(self._settings)
+        remaining = deadline.remaining()
+        if remaining is not None:
+            settings["time_limit"] = max(remaining, 1e-6)
+        x, _, flag, info = self._daqp.solve(
+            g["H"], lin, g["A"], np.concatenate(upper), np.concatenate(lower), g["sense"], **settings
+        )
+        zero = np.zeros((N, m), dtype=np.int8)
+        if flag == -1:
+            return RawSolution(u=zero, status=INFEASIBLE)
+        status = OPTIMAL if flag == 1 else ERROR
+        if deadline.expired() or flag == self.TIME_LIMIT_FLAG:
+            status = TIME_LIMIT
+        b = np.clip(np.rint(np.nan_to_num(x)), 0.0, available)
+        if np.any(g["A"][: N * m] @ b > 1.5):  # two levels on in one channel: no solution came back
+            return RawSolution(u=zero, status=status if status != OPTIMAL else ERROR)
+        u = np.rint(g["V"] @ b).reshape(N, m)
+        return RawSolution(u=u.astype(np.int8), status=status, nodes=int(info.get("nodes", 0)))
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
