@@ -1,0 +1,285 @@
+"""``mpcq codegen``: the generated C99 solver against ``exact``, per decision, in one run.
+
+    python benchmarks/codegen.py            # the recorded run (about a minute)
+    python benchmarks/codegen.py --quick    # a smoke run
+
+1. ``paper``, N = 3, on the instances of ``benchmarks/exact_solvers.py`` (x_ref uniform in the unit
+   disk, x_qs = x_ref + U[-h, h]^n, no mask; 10 000, seeded): the generated C called in a C loop
+   (each solve timed with ``clock_gettime``), the same C through ``ctypes`` one call at a time
+   (``mpcq.codegen.CSolver.solve``, the Python overhead included), and ``exact`` through
+   ``MPC.solve``; every cost checked against exact's, and the label agreement. Also the C loop at
+   N = 1..5, and the size of the object file of ``cc -O2 -std=c99 -c mpcq_solver.c``.
+2. ``npc-drive``, N = 5: the states and previous patterns the exact N = 5 closed loop visits over
+   two measured periods (1600 instances, as in ``benchmarks/npc_drive.py``), the generated C in a C
+   loop (median / p99 / max per solve) beside ``exact`` through ``MPC.solve``.
+
+Builds use the test flags (``-O2 -std=c99 -Wall -Wextra -Werror -pedantic``); one thread.
+Writes ``benchmarks/results/codegen.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import numpy as np  # noqa: E402
+
+import mpcq  # noqa: E402
+from mpcq.codegen import STRICT_FLAGS, CSolver, compile_object, compile_shared, generate_c  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+SCHEMA = "mpcq-codegen/1"
+#: Timed C batches pooled per measurement (after one warm-up batch).
+REPEATS = 3
+
+
+def stats_us(ns: np.ndarray) -> dict:
+    """Median, p99 and max of per-solve times given in nanoseconds, in microseconds."""
+    us = np.asarray(ns, dtype=float) / 1e3
+    return {
+        "samples": int(us.size),
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+    }
+
+
+def c_loop(cs: CSolver, **batch) -> tuple[dict, object]:
+    """The C loop: a warm-up batch, then REPEATS timed batches pooled."""
+    cs.batch(**batch)
+    runs = [cs.batch(**batch, timed=True) for _ in range(REPEATS)]
+    return stats_us(np.concatenate([r.ns for r in runs])), runs[0]
+
+
+def object_size(out: Path) -> dict:
+    """Sizes of ``mpcq_solver.o`` built as the README says (``size`` sections where available)."""
+    obj = compile_object(out)
+    result = {"file_bytes": obj.stat().st_size}
+    if shutil.which("size"):
+        fields = subprocess.run(["size", str(obj)], capture_output=True, text=True, check=True).stdout.split()
+        # "text data bss dec hex filename"
+        result.update(text=int(fields[6]), data=int(fields[7]), bss=int(fields[8]))
+    source = out / "mpcq_solver.c"
+    result["source_bytes"] = source.stat().st_size
+    return result
+
+
+def counts(status: np.ndarray) -> dict:
+    """How many solves ended with each return code."""
+    codes, freq = np.unique(status, return_counts=True)
+    return {str(int(c)): int(f) for c, f in zip(codes, freq, strict=True)}
+
+
+def agreement(c_cost: np.ndarray, c_u: np.ndarray, costs: np.ndarray, U: np.ndarray) -> dict:
+    tol = 1e-9 * (1 + np.abs(costs))
+    return {
+        "same_optimal_cost": float(np.mean(np.abs(c_cost - costs) <= tol)),
+        "same_sequence": float(np.mean(np.all(c_u == U, axis=(1, 2)))),
+    }
+
+
+def paper_section(work: Path, count: int, horizons: tuple[int, ...]) -> dict:
+    from exact_solvers import instances
+
+    sc = mpcq.load_scenario("paper")
+    X, Xr = instances(sc, count, seed=0)
+    out = {"instances": count, "per_horizon_c_loop": {}}
+    for N in horizons:
+        folder = work / f"paper-N{N}"
+        generate_c(sc, N, folder)
+        cs = CSolver(compile_shared(folder, flags=STRICT_FLAGS), sc)
+        loop, first = c_loop(cs, X=X, Xref=Xr)
+        out["per_horizon_c_loop"][str(N)] = loop
+        if N != 3:
+            continue
+        print("paper N=3: C loop, ctypes, exact", flush=True)
+        out["c_loop"] = loop
+        walls = []
+        for _ in range(REPEATS):
+            start = time.perf_counter()
+            cs.batch(X, Xr)
+            walls.append(time.perf_counter() - start)
+        out["c_loop_wall_per_solve_us"] = min(walls) / count * 1e6  # best of REPEATS: the least noise
+        cs.solve(X[0], Xr[0])
+        ctypes_ns = np.zeros(count, dtype=np.int64)
+        for i in range(count):
+            t0 = time.perf_counter_ns()
+            cs.solve(X[i], Xr[i])
+            ctypes_ns[i] = time.perf_counter_ns() - t0
+        out["ctypes"] = stats_us(ctypes_ns)
+        mpc = mpcq.MPC(sc, N, solver="exact")
+        mpc.solve(X[0], Xr[0])
+        exact_ns = np.zeros(count, dtype=np.int64)
+        costs, U = np.zeros(count), np.zeros((count, N, sc.m), dtype=np.int8)
+        for i in range(count):
+            t0 = time.perf_counter_ns()
+            sol = mpc.solve(X[i], Xr[i])
+            exact_ns[i] = time.perf_counter_ns() - t0
+            costs[i], U[i] = sol.cost, sol.u
+        out["exact_mpc_solve"] = stats_us(exact_ns)
+        out["agreement_with_exact"] = agreement(first.cost, first.u, costs, U)
+        out["status_counts"] = counts(first.status)
+        out["ratio_exact_to_c_loop"] = out["exact_mpc_solve"]["median_us"] / loop["median_us"]
+        out["ratio_ctypes_to_c_loop"] = out["ctypes"]["median_us"] / loop["median_us"]
+        out["object"] = object_size(folder)
+    return out
+
+
+def drive_section(work: Path, periods: int) -> dict:
+    from mpcq.converter import simulate_drive
+
+    sc, N = mpcq.load_scenario("npc-drive"), 5
+    print(f"npc-drive: exact closed loop N={N}", flush=True)
+    loop = simulate_drive(N, periods=periods, settle_periods=1)
+    measured = slice(loop.settle_steps, len(loop.U))
+    X = loop.X[measured]
+    prevs = np.vstack([np.zeros((1, sc.m)), loop.U[:-1]])[measured].astype(np.int8)
+    refs = np.zeros((len(X), N + 1, sc.p))
+    folder = work / "npc-drive-N5"
+    generate_c(sc, N, folder)
+    cs = CSolver(compile_shared(folder, flags=STRICT_FLAGS), sc)
+    print("npc-drive N=5: C loop, exact", flush=True)
+    c_stats, first = c_loop(cs, X=X, references=refs, u_prev=prevs)
+    mpc = mpcq.MPC(sc, N)
+    mpc.solve(X[0], None, reference=refs[0], u_prev=prevs[0])
+    exact_ns = np.zeros(len(X), dtype=np.int64)
+    costs, U = np.zeros(len(X)), np.zeros((len(X), N, sc.m), dtype=np.int8)
+    for i in range(len(X)):
+        t0 = time.perf_counter_ns()
+        sol = mpc.solve(X[i], None, reference=refs[i], u_prev=prevs[i])
+        exact_ns[i] = time.perf_counter_ns() - t0
+        costs[i], U[i] = sol.cost, sol.u
+    return {
+        "instances": len(X),
+        "horizon": N,
+        "c_loop": c_stats,
+        "exact_mpc_solve": stats_us(exact_ns),
+        "agreement_with_exact": agreement(first.cost, first.u, costs, U),
+        "status_counts": counts(first.status),
+        "ratio_exact_to_c_loop": float(np.median(exact_ns)) / 1e3 / c_stats["median_us"],
+        "object": object_size(folder),
+    }
+
+
+def compiler() -> str:
+    done = subprocess.run(["cc", "--version"], capture_output=True, text=True, check=False)
+    return done.stdout.splitlines()[0] if done.returncode == 0 and done.stdout else "unknown"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    from mpcq.bench import machine
+    from mpcq.io import atomic_path, write_json
+
+    if shutil.which("cc") is None:
+        sys.exit("benchmarks/codegen.py: no C compiler 'cc' on PATH")
+    count = 1000 if args.quick else 10_000
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        paper = paper_section(work, count, (3,) if args.quick else (1, 2, 3, 4, 5))
+        drive = drive_section(work, 1 if args.quick else 2)
+    report = {
+        "schema": SCHEMA,
+        "command": " ".join(["python", *sys.argv]),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "machine": machine(),
+        "compiler": compiler(),
+        "flags": " ".join(STRICT_FLAGS),
+        "paper_N3": paper,
+        "npc_drive_N5": drive,
+        "targets": {
+            "paper_N3_c_median_us": 1.0,
+            "npc_drive_N5_c_p99_us": 25.0,
+            "met": paper["c_loop"]["median_us"] <= 1.0 and drive["c_loop"]["p99_us"] <= 25.0,
+        },
+    }
+    write_json(args.out / "codegen.json", report)
+    with atomic_path(args.out / "codegen.md") as tmp:
+        tmp.write_text(render(report))
+    print((args.out / "codegen.md").read_text())
+
+
+def _row(name: str, s: dict) -> str:
+    return (
+        f"| {name} | {s['median_us']:.2f} µs | {s['p99_us']:.2f} µs | {s['max_us']:.1f} µs | {s['samples']} |"
+    )
+
+
+def _size(o: dict) -> str:
+    if "text" in o:
+        return f"text {o['text']:,} B, data {o['data']:,} B, bss {o['bss']:,} B (file {o['file_bytes']:,} B)"
+    return f"file {o['file_bytes']:,} B"
+
+
+def render(report: dict) -> str:
+    """The Markdown of ``codegen.json``."""
+    m, p, d = report["machine"], report["paper_N3"], report["npc_drive_N5"]
+    lines = [
+        "# mpcq codegen: the generated C99 solver",
+        "",
+        f"Command: `{report['command']}` · {report['created']} · {m['cpu']}, {m['cores']} cores, one "
+        f"thread · {report['compiler']}, `{report['flags']}`.",
+        "",
+        f"## paper, N = 3 ({p['instances']:,} instances of `benchmarks/exact_solvers.py`, no mask)",
+        "",
+        "| per decision | median | p99 | max | samples |",
+        "|---|---|---|---|---|",
+        _row("generated C, in a C loop (clock_gettime per solve)", p["c_loop"]),
+        _row("generated C through ctypes (`CSolver.solve`)", p["ctypes"]),
+        _row("`exact` through `MPC.solve`", p["exact_mpc_solve"]),
+        "",
+        f"C loop wall time per solve (untimed batch, mean, best of {REPEATS}): "
+        f"{p['c_loop_wall_per_solve_us']:.2f} µs. Median ratios: "
+        f"exact / C {p['ratio_exact_to_c_loop']:.0f}×, ctypes / C {p['ratio_ctypes_to_c_loop']:.1f}×. "
+        f"Same optimal cost as exact: {p['agreement_with_exact']['same_optimal_cost']:.2%}; same sequence "
+        f"(the canonical tie rule): {p['agreement_with_exact']['same_sequence']:.2%}; statuses "
+        f"{p['status_counts']}.",
+        "",
+        f"Object file (`cc -O2 -std=c99 -c mpcq_solver.c`): {_size(p['object'])}; source "
+        f"{p['object']['source_bytes']:,} B.",
+        "",
+        "The C loop per horizon (same instances):",
+        "",
+        "| N | median | p99 | max |",
+        "|---|---|---|---|",
+    ]
+    for N, s in p["per_horizon_c_loop"].items():
+        lines.append(f"| {N} | {s['median_us']:.2f} µs | {s['p99_us']:.2f} µs | {s['max_us']:.1f} µs |")
+    lines += [
+        "",
+        f"## npc-drive, N = {d['horizon']} ({d['instances']:,} closed-loop instances of the exact "
+        "N = 5 loop)",
+        "",
+        "| per decision | median | p99 | max | samples |",
+        "|---|---|---|---|---|",
+        _row("generated C, in a C loop", d["c_loop"]),
+        _row("`exact` through `MPC.solve`", d["exact_mpc_solve"]),
+        "",
+        f"Median ratio exact / C {d['ratio_exact_to_c_loop']:.0f}×. Same optimal cost as exact: "
+        f"{d['agreement_with_exact']['same_optimal_cost']:.2%}; same sequence: "
+        f"{d['agreement_with_exact']['same_sequence']:.2%}; statuses {d['status_counts']}. Object file: "
+        f"{_size(d['object'])}.",
+        "",
+        f"Targets (generated C median <= 1 µs at paper N = 3; npc-drive N = 5 p99 <= 25 µs): "
+        f"{'met' if report['targets']['met'] else 'not met'}. Timings are from a shared, noisy machine; "
+        "the max is dominated by preemption.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,35 @@
+"""``mpcq codegen``: dependency-free C99 of the exact branch and bound (DESIGN.md §7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mpcq.cli.common import HorizonOpt, ScenarioOpt, console
+
+__all__ = ["codegen", "register"]
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(codegen)
+
+
+def codegen(
+    out: Annotated[Path, typer.Option("--out", help="Folder for mpcq_solver.h, mpcq_solver.c, README.md.")],
+    scenario: ScenarioOpt = "paper",
+    horizon: HorizonOpt = 3,
+    node_budget: Annotated[
+        int | None,
+        typer.Option(
+            "--node-budget",
+            help="Search nodes per solve, then the best sequence found with status 1 (hard real time).",
+        ),
+    ] = None,
+) -> None:
+    """Generate C99 of the exact MPC for one scenario and horizon (libm only, no allocation)."""
+    from mpcq.codegen import generate_c
+
+    for path in generate_c(scenario, horizon, out, node_budget=node_budget):
+        console.print(f"written: {path}")

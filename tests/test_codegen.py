@@ -1,0 +1,269 @@
+"""``mpcq codegen``: the generated C99 is built with the system compiler and checked against ``exact``.
+
+Every build uses ``cc -O2 -std=c99 -Wall -Wextra -Werror -pedantic -fPIC -shared`` (so each test
+that builds also checks that the code is warning-free); tests that build are skipped, with the
+reason, where no ``cc`` exists.
+"""
+
+import shutil
+
+import numpy as np
+import pytest
+
+import mpcq
+from mpcq.codegen import (
+    BUDGET,
+    INFEASIBLE,
+    OPTIMAL,
+    STRICT_FLAGS,
+    CSolver,
+    compile_object,
+    compile_shared,
+    generate_c,
+)
+from mpcq.errors import MpcqInputError
+from mpcq.scenario import Scenario
+
+from .conftest import random_scenario
+from .test_general import general_scenario, random_problem
+
+needs_cc = pytest.mark.skipif(
+    shutil.which("cc") is None, reason="no C compiler 'cc' on PATH: the generated C cannot be built"
+)
+#: Instances per (scenario, N), with and without masks (the issue's number).
+COUNT = 10_000
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory):
+    """``build(scenario, N, node_budget=None) -> CSolver``, generated and compiled once per module."""
+    cache = {}
+
+    def make(sc, N, node_budget=None):
+        key = (sc.fingerprint, N, node_budget)
+        if key not in cache:
+            out = tmp_path_factory.mktemp(f"cg-{sc.name}-N{N}")
+            generate_c(sc, N, out, node_budget=node_budget)
+            cache[key] = CSolver(compile_shared(out, flags=STRICT_FLAGS), sc)
+        return cache[key]
+
+    return make
+
+
+def small_random():
+    """The random small scenario: A != 0, integer B (so several patterns share a direction and the
+    cheapest available one depends on the mask), non-diagonal R."""
+    sc = random_scenario(3, n=2, m=4, integer_b=True)  # 63 directions from 81 patterns
+    assert mpcq.MPC(sc, 1).method == "alphabet-bnb"
+    return sc
+
+
+def draw(sc, count, rng):
+    """Half near the reference (|e| <= h, the closed-loop size), half farther (up to 0.5)."""
+    x_ref = rng.uniform(-1, 1, (count, sc.n))
+    spread = np.where(np.arange(count) % 2 == 0, sc.h, 0.5)[:, None]
+    return x_ref + rng.uniform(-1, 1, (count, sc.n)) * spread, x_ref
+
+
+def assert_same_optimum(got_cost, want_cost):
+    tol = 1e-9 * (1 + np.abs(want_cost))
+    worst = np.max(np.abs(got_cost - want_cost) - tol)
+    assert np.all(np.abs(got_cost - want_cost) <= tol), f"cost off by up to {worst:.3g} beyond the tolerance"
+
+
+@needs_cc
+@pytest.mark.parametrize("N", [1, 2, 3, 4, 5])
+@pytest.mark.parametrize("which", ["paper", "random"])
+def test_the_generated_solver_equals_exact_with_and_without_masks(build, which, N):
+    sc = mpcq.load_scenario("paper") if which == "paper" else small_random()
+    cs = build(sc, N)
+    mpc = mpcq.MPC(sc, N, solver="exact")
+    rng = np.random.default_rng(100 + N)
+    X, Xr = draw(sc, COUNT, rng)
+    masks = rng.integers(0, 2, size=(COUNT, sc.m)).astype(bool)
+    assert len(np.unique(masks, axis=0)) == 2**sc.m  # every mask, so every masked alphabet, is checked
+    for available in (None, masks):
+        want = mpc.solve_batch(X, Xr, available)
+        got = cs.batch(X, Xr, available)
+        assert np.all(got.status == OPTIMAL)
+        assert_same_optimum(got.cost, want.cost)
+        # the same tie rule: the canonical (lexicographically smallest) optimal sequence
+        # (measured: 100 %; a sequence within 1e-9 of a tie could flip on other hardware, so 99.9 %)
+        labels = np.mean(np.all(got.u == want.u, axis=(1, 2)))
+        assert labels >= 0.999, f"label agreement {labels:.4%}"
+        if available is not None:
+            assert not np.any(got.u[np.repeat(~available[:, None, :], N, axis=1)])
+
+
+@needs_cc
+def test_per_step_masks_and_the_single_call_equal_exact(build):
+    sc, N = mpcq.load_scenario("paper"), 3
+    cs = build(sc, N)
+    mpc = mpcq.MPC(sc, N)
+    rng = np.random.default_rng(5)
+    X, Xr = draw(sc, 300, rng)
+    for x, xr in zip(X, Xr, strict=True):
+        steps = rng.random((N, sc.m)) > 0.35
+        want = mpc.solve(x, xr, steps)
+        status, u, cost = cs.solve(x, xr, steps)
+        assert status == OPTIMAL
+        assert_same_optimum(cost, want.cost)
+        np.testing.assert_array_equal(u, want.u)
+    with pytest.raises(MpcqInputError, match="fingerprint"):  # a library knows its scenario
+        CSolver(cs._lib._name, "paper-rotated")
+
+
+@needs_cc
+@pytest.mark.parametrize("switching", [True, False])
+def test_the_general_entry_equals_exact_on_random_general_scenarios(build, switching):
+    rng = np.random.default_rng(17)
+    for seed in range(3):
+        sc = general_scenario(seed, switching=switching)
+        for N in (1, 2, 3, 4):
+            cs = build(sc, N)
+            mpc = mpcq.MPC(sc, N)
+            problems = [random_problem(sc, N, rng) for _ in range(150)]
+            refs = np.array([p["reference"] for p in problems])
+            prevs = np.array([p["u_prev"] for p in problems], dtype=np.int8)
+            X = np.array([p["x_qs"] for p in problems])
+            masks = np.array(
+                [p["available"] if i % 2 else np.ones(sc.m, bool) for i, p in enumerate(problems)]
+            )
+            got = cs.batch(X, references=refs, u_prev=prevs, available=masks)
+            for i, p in enumerate(problems):
+                want = mpc.solve(p["x_qs"], None, masks[i], reference=p["reference"], u_prev=p["u_prev"])
+                assert want.status == "optimal" and got.status[i] == OPTIMAL
+                assert_same_optimum(got.cost[i], want.cost)
+                np.testing.assert_array_equal(got.u[i], want.u)
+            # the paper's call on a general scenario: r_j = C Φ^j x_ref and u_prev = 0
+            for x, xr in zip(X[:20], rng.uniform(-1, 1, (20, sc.n)), strict=True):
+                want = mpc.solve(x, xr)
+                status, u, cost = cs.solve(x, xr)
+                assert status == OPTIMAL
+                assert_same_optimum(cost, want.cost)
+                np.testing.assert_array_equal(u, want.u)
+
+
+@needs_cc
+def test_npc_drive_in_closed_loop_equals_exact(build):
+    """The drive's loop run on the generated N = 5 solver, every step checked against ``exact``."""
+    from mpcq.converter import initial_state
+
+    sc, N = mpcq.load_scenario("npc-drive"), 5
+    cs, mpc = build(sc, N), mpcq.MPC(sc, N)
+    assert not cs.has_xref  # a tracking scenario: only the general entry point
+    x = initial_state()
+    prev = np.zeros(sc.m, dtype=np.int8)
+    reference = np.zeros((N + 1, sc.p))
+    switches = 0
+    for _ in range(400):
+        status, u, cost = cs.solve_general(x, reference, prev)
+        want = mpc.solve(x, None, reference=reference, u_prev=prev)
+        assert status == OPTIMAL
+        assert_same_optimum(cost, want.cost)
+        np.testing.assert_array_equal(u, want.u)
+        switches += int(np.any(u[0] != prev))
+        x = sc.Ad @ x + sc.Bd @ u[0]
+        prev = u[0].copy()
+    assert switches > 0  # the loop really moves through different patterns
+
+
+@needs_cc
+def test_infeasible_step_limits_and_bad_u_prev_have_their_codes(build):
+    sc = Scenario.from_matrices(
+        Ad=[[1.0]], Bd=[[0.1]], h=0.1, P=[[1.0]], Q=[[1.0]], R=[[0.01]], levels=[-2, -1, 0, 1, 2], max_step=1
+    )
+    cs = build(sc, 2)
+    status, u, cost = cs.solve_general([0.0], np.zeros((3, 1)), [2], [False])
+    assert status == INFEASIBLE and cost == np.inf and not u.any()
+    assert mpcq.MPC(sc, 2).solve([0.0], None, [False], reference=np.zeros((3, 1)), u_prev=[2]).status == (
+        "infeasible"
+    )
+    status, u, cost = cs.solve_general([0.0], np.full((3, 1), 0.3), [2])
+    assert status == OPTIMAL and abs(int(u[0, 0]) - 2) <= 1
+    # a u_prev outside the levels: the C code refuses it (code 3); the wrapper refuses it first
+    got = cs.batch(np.zeros((1, 1)), references=np.zeros((1, 3, 1)), u_prev=np.array([[3]], np.int8))
+    assert got.status[0] == 3
+    with pytest.raises(MpcqInputError, match="u_prev"):
+        cs.solve_general([0.0], np.zeros((3, 1)), [3])
+
+
+@needs_cc
+@pytest.mark.parametrize("name", ["paper", "npc-drive"])
+def test_a_node_budget_returns_a_feasible_sequence_never_a_false_optimum(build, name):
+    sc, N = mpcq.load_scenario(name), 5
+    tiny, free = build(sc, N, node_budget=N + 2), build(sc, N)
+    assert tiny.node_budget == N + 2
+    model = mpcq.MPC(sc, N).model
+    rng = np.random.default_rng(3)
+    count = 2000
+    masks = rng.random((count, sc.m)) > 0.3
+    if name == "paper":
+        X, Xr = draw(sc, count, rng)
+        got, best = tiny.batch(X, Xr, masks), free.batch(X, Xr, masks)
+
+        def rollout(i, u):
+            return model.cost(X[i], Xr[i], u)
+    else:
+        from mpcq.horizon import general_cost, instance
+
+        X = rng.normal(scale=0.5, size=(count, sc.n))
+        refs = np.zeros((count, N + 1, sc.p))
+        prevs = rng.integers(-1, 2, size=(count, sc.m)).astype(np.int8)
+        got = tiny.batch(X, references=refs, u_prev=prevs, available=masks)
+        best = free.batch(X, references=refs, u_prev=prevs, available=masks)
+
+        def rollout(i, u):
+            return general_cost(model, instance(model, X[i], reference=refs[i], u_prev=prevs[i]), u)
+
+    assert np.all(best.status == OPTIMAL)
+    assert set(got.status.tolist()) == {OPTIMAL, BUDGET}  # the budget bites, and not always
+    tol = 1e-9 * (1 + np.abs(best.cost))
+    assert np.all(np.isfinite(got.cost)) and np.all(got.cost >= best.cost - tol)
+    proven = got.status == OPTIMAL
+    assert np.all(np.abs(got.cost[proven] - best.cost[proven]) <= tol[proven])
+    np.testing.assert_array_equal(got.u[proven], best.u[proven])
+    assert not np.any(got.u[np.repeat(~masks[:, None, :], N, axis=1)])  # feasible under the masks
+    for i in np.flatnonzero(~proven)[:200]:  # the reported cost is the cost of the sequence returned
+        assert abs(rollout(i, got.u[i]) - got.cost[i]) <= 1e-9 * (1 + abs(got.cost[i]))
+
+
+def test_the_files_are_deterministic_documented_and_refuse_bad_input(tmp_path):
+    sc = mpcq.load_scenario("paper")
+    a, b = generate_c(sc, 3, tmp_path / "a"), generate_c("paper", 3, tmp_path / "b")
+    assert [p.name for p in a] == ["mpcq_solver.h", "mpcq_solver.c", "README.md"]
+    for x, y in zip(a, b, strict=True):
+        assert x.read_bytes() == y.read_bytes()
+    header = a[0].read_text()
+    signature = (
+        "int mpcq_solve(const double *x_qs, const double *x_ref, const unsigned char *available,\n"
+        "               signed char *u, double *cost);"
+    )
+    assert signature in header and "mpcq_solve_general(" in header
+    for code in ("MPCQ_OPTIMAL 0", "MPCQ_BUDGET 1", "MPCQ_INFEASIBLE 2", "MPCQ_BAD_INPUT 3"):
+        assert code in header
+    source = a[1].read_text()
+    assert "malloc" not in source and "#include <stdlib.h>" not in source
+    readme = a[2].read_text()
+    assert sc.fingerprint in readme and "cc -O2 -std=c99 -c mpcq_solver.c" in readme
+    other = generate_c(mpcq.load_scenario("paper-rotated"), 3, tmp_path / "c")
+    assert other[1].read_bytes() != a[1].read_bytes()
+    with pytest.raises(MpcqInputError, match="codegen bakes every activation pattern"):
+        generate_c("ternary16", 3, tmp_path / "d")
+    with pytest.raises(MpcqInputError, match="horizon"):
+        generate_c(sc, 0, tmp_path / "d")
+    with pytest.raises(MpcqInputError, match="node-budget"):
+        generate_c(sc, 3, tmp_path / "d", node_budget=0)
+
+
+@needs_cc
+def test_the_readme_build_line_makes_an_object_and_the_cli_writes_the_files(tmp_path):
+    from .test_cli import assert_clean_failure, run
+
+    proc = run("codegen", "--scenario", "npc-drive", "--horizon", "5", "--out", str(tmp_path / "g"))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("written:") == 3
+    obj = compile_object(tmp_path / "g")
+    assert obj.stat().st_size > 0
+    assert_clean_failure(run("codegen", "--scenario", "ternary16", "--out", str(tmp_path / "x")), "codegen")
+    assert_clean_failure(run("codegen", "--node-budget", "0", "--out", str(tmp_path / "x")), "--node-budget")
