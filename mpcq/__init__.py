@@ -42,6 +42,7 @@ _LAZY_SUBMODULES = frozenset(
         "bench",
         "dataset",
         "evaluate",
+        "export",
         "features",
         "io",
         "paths",

@@ -29,6 +29,7 @@ __all__ = [
     "DriveResult",
     "initial_state",
     "is_drive",
+    "operating_points",
     "simulate_drive",
     "thd_percent",
 ]
@@ -78,6 +79,18 @@ def initial_state(params: DriveParameters = DRIVE) -> np.ndarray:
     return np.concatenate([i_s, psi_r, i_s])
 
 
+def operating_points(angles: np.ndarray, params: DriveParameters = DRIVE) -> np.ndarray:
+    """Steady states (len(angles), 6) at the given electrical angles: :func:`initial_state` with its
+    stator current, rotor flux and reference oscillator each rotated by the angle in the αβ plane
+    (the machine and the reference are rotation-invariant, so every point lies on the orbit)."""
+    base = initial_state(params).reshape(3, 2)
+    angles = np.asarray(angles, dtype=float)
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    alpha, beta = base[:, 0][None, :], base[:, 1][None, :]
+    rotated = np.stack([c * alpha - s * beta, s * alpha + c * beta], axis=2)  # (B, 3 pairs, 2)
+    return rotated.reshape(len(angles), 6)
+
+
 def thd_percent(phase_currents: np.ndarray, samples_per_period: int) -> float:
     """Stator-current THD (%) of (T, 3) phase currents over their whole periods, relative to a 1 pu
     peak: the one-sided DFT amplitudes without the fundamental and its two neighbouring bins."""
@@ -108,6 +121,13 @@ class DriveResult:
     statuses: list
     settle_steps: int  #: steps before the measured window
     params: DriveParameters = field(default=DRIVE)
+
+    @property
+    def controller(self) -> str:
+        """``"exact MPC N = 5"``, or ``"surrogate of the N = 5 MPC"`` for a learned policy."""
+        if self.solver in ("surrogate", "dqn"):
+            return f"{self.solver} of the N = {self.horizon} MPC"
+        return f"{self.solver} MPC N = {self.horizon}"
 
     def _window(self) -> slice:
         return slice(self.settle_steps, len(self.U))
@@ -163,7 +183,7 @@ class DriveResult:
         return (
             "\n".join(
                 [
-                    f"npc-drive, {self.solver} MPC N = {self.horizon}: {s['periods']} fundamental periods "
+                    f"npc-drive, {self.controller}: {s['periods']} fundamental periods "
                     f"({s['steps']} steps of {self.params.Ts * 1e6:g} µs) after {s['settle_periods']} "
                     "settling.",
                     "",
@@ -219,7 +239,7 @@ class DriveResult:
             bx.step(t_ms, self.U[last, k] + 2.5 * (1 - k), color=colour, lw=0.8, where="post")
         s = self.summary()
         ax.set_title(
-            f"npc-drive, exact MPC N = {self.horizon}: THD {s['thd_percent']:.2f} %, "
+            f"npc-drive, {self.controller}: THD {s['thd_percent']:.2f} %, "
             f"{s['switching_frequency_hz']:.0f} Hz per device, solve median "
             f"{s['solve_time_median_s'] * 1e6:.0f} µs (p99 {s['solve_time_p99_s'] * 1e6:.0f} µs)",
             fontsize=9,
@@ -243,18 +263,31 @@ def simulate_drive(
     time_limit: float | None = None,
     params: DriveParameters = DRIVE,
     progress: Any = None,
+    policy: Any = None,
 ) -> DriveResult:
     """The exact MPC (``solver``) of ``npc-drive`` in closed loop from the steady state, over
     ``settle_periods + periods`` fundamental periods (800 steps each); figures are measured on the
     last ``periods``. Each step solves with ``u_prev`` the applied pattern (no warm start: at these
-    sizes the search needs a few dozen nodes, and evaluating an incumbent costs more than it saves)."""
+    sizes the search needs a few dozen nodes, and evaluating an incumbent costs more than it saves).
+
+    ``policy``: a learned policy of ``npc-drive`` (e.g. a surrogate from ``mpcq train-surrogate``)
+    drives the loop instead of the MPC, through ``act_pattern(x, u_prev=...)``; ``horizon`` is then
+    the one of the law it learned, the statuses read ``policy`` and the solve times are its decision
+    times.
+    """
     from mpcq.mpc import MPC
     from mpcq.scenario import npc_drive
 
     if periods < 1 or settle_periods < 0:
         raise MpcqInputError("--periods must be >= 1 and the settling periods >= 0")
     sc = npc_drive() if params.switching_weight == DRIVE.switching_weight else _drive_with(params)
-    mpc = MPC(sc, horizon, solver=solver, time_limit=time_limit)
+    if policy is not None:
+        if policy.scenario.fingerprint != sc.fingerprint:
+            raise MpcqInputError(
+                f"the policy was trained for scenario '{policy.scenario.name}', not this npc-drive"
+            )
+        horizon = policy.horizon
+    mpc = None if policy is not None else MPC(sc, horizon, solver=solver, time_limit=time_limit)
     spp = params.steps_per_period
     steps = (periods + settle_periods) * spp
     X = np.zeros((steps + 1, sc.n))
@@ -266,15 +299,20 @@ def simulate_drive(
     u_prev = np.zeros(sc.m, dtype=np.int8)
     for k in range(steps):
         start = time.perf_counter()
-        sol = mpc.solve(X[k], None, reference=reference, u_prev=u_prev)
+        if mpc is None:
+            U[k] = policy.act_pattern(X[k], None, u_prev=u_prev)
+            status = "policy"
+        else:
+            sol = mpc.solve(X[k], None, reference=reference, u_prev=u_prev)
+            U[k], status = sol.u[0], sol.status
         times[k] = time.perf_counter() - start
-        statuses.append(sol.status)
-        U[k] = sol.u[0]
+        statuses.append(status)
         X[k + 1] = sc.Ad @ X[k] + sc.Bd @ U[k]
         u_prev = U[k]
         if progress is not None and (k + 1) % 100 == 0:
             progress(k + 1, steps)
-    return DriveResult(horizon, solver, X, U, times, statuses, settle_periods * spp, params)
+    name = solver if policy is None else getattr(policy, "kind", "policy")
+    return DriveResult(horizon, name, X, U, times, statuses, settle_periods * spp, params)
 
 
 def is_drive(scenario) -> bool:

@@ -58,6 +58,8 @@ FEATURES = {
     "x_ref": "state of the system to emulate x(k)",
     "e": "error x(k) - x_qs(k)",
     "v": "direction of the system to emulate (Phi - I) x(k) / h = (x(k+1) - x(k)) / h",
+    "u_prev": "pattern applied at step k-1 (0 at k = 0), for scenarios with switching terms or step limits",
+    "reference": "output reference r_0..r_N flattened, for tracking scenarios (which have no x_ref, e, v)",
     "prev_label": "label of the move applied at step k-1 (the zero direction at k = 0)",
     "mask": "channels available at step k (held over the horizon by the MPC), when dropout is on",
 }
@@ -175,18 +177,25 @@ def test_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) 
 
 
 # ---------------------------------------------------------------------- schema
-def arrow_schema(n: int, m: int, *, dropout: bool, perturb: bool):
-    """The Arrow schema of a dataset (fixed-size lists for vectors)."""
+def arrow_schema(
+    n: int, m: int, *, dropout: bool, perturb: bool, tracking: int = 0, switching: bool = False
+):
+    """The Arrow schema of a dataset (fixed-size lists for vectors).
+
+    ``tracking``: the length ``(N+1)·p`` of the ``reference`` column of a tracking scenario (which
+    has no ``x_ref``, ``e`` or ``v``); ``switching``: add the ``u_prev`` column.
+    """
     import pyarrow as pa
 
     vec = pa.list_(pa.float64(), n)
-    fields = [
-        pa.field("trajectory", pa.int64()),
-        pa.field("step", pa.int32()),
-        pa.field("x_qs", vec),
-        pa.field("x_ref", vec),
-        pa.field("e", vec),
-        pa.field("v", vec),
+    fields = [pa.field("trajectory", pa.int64()), pa.field("step", pa.int32()), pa.field("x_qs", vec)]
+    if tracking:
+        fields.append(pa.field("reference", pa.list_(pa.float64(), tracking)))
+    else:
+        fields += [pa.field("x_ref", vec), pa.field("e", vec), pa.field("v", vec)]
+    if switching:
+        fields.append(pa.field("u_prev", pa.list_(pa.int8(), m)))
+    fields += [
         pa.field("prev_label", pa.int32()),
         pa.field("label", pa.int32()),
         pa.field("pattern", pa.list_(pa.int8(), m)),
@@ -232,12 +241,20 @@ def _trajectory_rng(config: GenerationConfig, trajectory: int, stream: int) -> n
 
 
 def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.ndarray:
-    """Initial points of the given trajectories (see ``GenerationConfig.split``)."""
+    """Initial points of the given trajectories (see ``GenerationConfig.split``); for
+    ``npc-drive``, its steady state at electrical angles spread like the unit-circle starts."""
+    from mpcq.converter import is_drive, operating_points
+
     n = len(config.scenario_data.get("A") or config.scenario_data["Ad"])
-    if config.split == "test" and n == 2:
+    if config.split == "test" and (n == 2 or is_drive(config.scenario_object())):
         phase = np.random.default_rng([config.seed, 1]).uniform(0, 2 * np.pi)
         angles = phase + 2 * np.pi * np.asarray(trajectories) / config.trajectories
+        if n != 2:
+            return operating_points(angles)
         return np.column_stack([np.cos(angles), np.sin(angles)])
+    if is_drive(config.scenario_object()):
+        angles = [_trajectory_rng(config, int(t), 0).uniform(0, 2 * np.pi) for t in trajectories]
+        return operating_points(np.array(angles))
     out = np.empty((len(trajectories), n))
     for i, t in enumerate(trajectories):
         rng = _trajectory_rng(config, int(t), 0)
@@ -268,15 +285,20 @@ def generate_chunk(config: GenerationConfig, chunk: int):
     ids = np.arange(first, min(first + CHUNK_TRAJECTORIES, config.trajectories))
     B, T = len(ids), config.steps
     rngs = [_trajectory_rng(config, int(t), 1) for t in ids]
-    x_ref = initial_points(config, ids)
-    x_qs = x_ref.copy()
+    start_points = initial_points(config, ids)
+    x_qs = start_points.copy()
+    # a tracking scenario has no system to emulate: its rows hold the (constant) reference instead
+    x_ref = None if sc.tracking else start_points
+    reference = tracking_reference(sc, config.horizon) if sc.tracking else None
     zero = sc.alphabet().zero_label
     prev = np.full(B, zero, dtype=np.int32)
+    u_prev = np.zeros((B, m), np.int8)  # u_{-1} = 0 (DESIGN.md §5's default)
     variants = 2 if config.perturb > 0 else 1
     shape = (T, variants, B)
     cols = {
         "x_qs": np.zeros((*shape, n)),
         "x_ref": np.zeros((*shape, n)),
+        "u_prev": np.zeros((*shape, m), np.int8),
         "prev_label": np.zeros(shape, np.int32),
         "label": np.zeros(shape, np.int32),
         "pattern": np.zeros((*shape, m), np.int8),
@@ -296,8 +318,13 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         if variants == 2:
             states.append(x_qs + config.perturb * np.array([_offset(rng, n) for rng in rngs]))
         for v, xq in enumerate(states):
-            sol = mpc.solve_batch(xq, x_ref, available=masks)
-            cols["x_qs"][k, v], cols["x_ref"][k, v] = xq, x_ref
+            sol = mpc.solve_batch(
+                xq, x_ref, available=masks, u_prev=u_prev if sc.switching else None, reference=reference
+            )
+            cols["x_qs"][k, v] = xq
+            if x_ref is not None:
+                cols["x_ref"][k, v] = x_ref
+            cols["u_prev"][k, v] = u_prev
             cols["prev_label"][k, v] = prev
             cols["label"][k, v] = sol.first
             cols["pattern"][k, v] = sol.u[:, 0]
@@ -310,8 +337,10 @@ def generate_chunk(config: GenerationConfig, chunk: int):
             if v == 0:
                 applied = sol.u[:, 0]
                 prev = sol.first.astype(np.int32)
-        x_qs = x_qs @ sc.Ad.T + applied @ sc.Bd.T
-        x_ref = x_ref @ sc.Phi.T
+        x_qs = x_qs @ sc.Ad.T + applied @ sc.Bd.T + sc.wvec
+        u_prev = applied.astype(np.int8)
+        if x_ref is not None:
+            x_ref = x_ref @ sc.Phi.T
     # order rows by trajectory, then step, then on-path before perturbed
     flat = {
         key: np.moveaxis(val, 2, 0).reshape(B * T * variants, *val.shape[3:]) for key, val in cols.items()
@@ -328,16 +357,31 @@ def generate_chunk(config: GenerationConfig, chunk: int):
     if not config.keep_unsolved:
         keep &= optimal
     flat["label"] = np.where(optimal, flat["label"], -1)
-    e = flat["x_ref"] - flat["x_qs"]
-    v_dir = flat["x_ref"] @ ((sc.Phi - np.eye(n)) / sc.h).T
-    schema = arrow_schema(n, m, dropout=bool(config.dropout), perturb=variants == 2)
+    schema = arrow_schema(
+        n,
+        m,
+        dropout=bool(config.dropout),
+        perturb=variants == 2,
+        tracking=0 if reference is None else reference.size,
+        switching=sc.switching,
+    )
     arrays = {
         "trajectory": pa.array(traj[keep]),
         "step": pa.array(step[keep]),
         "x_qs": _fixed(flat["x_qs"][keep], schema.field("x_qs").type),
-        "x_ref": _fixed(flat["x_ref"][keep], schema.field("x_ref").type),
-        "e": _fixed(e[keep], schema.field("e").type),
-        "v": _fixed(v_dir[keep], schema.field("v").type),
+    }
+    if reference is None:
+        e = flat["x_ref"] - flat["x_qs"]
+        v_dir = flat["x_ref"] @ ((sc.Phi - np.eye(n)) / sc.h).T
+        arrays["x_ref"] = _fixed(flat["x_ref"][keep], schema.field("x_ref").type)
+        arrays["e"] = _fixed(e[keep], schema.field("e").type)
+        arrays["v"] = _fixed(v_dir[keep], schema.field("v").type)
+    else:
+        refs = np.broadcast_to(reference.ravel(), (int(keep.sum()), reference.size))
+        arrays["reference"] = _fixed(refs, schema.field("reference").type)
+    if sc.switching:
+        arrays["u_prev"] = _fixed(flat["u_prev"][keep], schema.field("u_prev").type)
+    arrays |= {
         "prev_label": pa.array(flat["prev_label"][keep]),
         "label": pa.array(flat["label"][keep]),
         "pattern": _fixed(flat["pattern"][keep], schema.field("pattern").type),
@@ -352,6 +396,13 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         arrays["perturbed"] = pa.array(np.tile(np.arange(variants) == 1, B * T)[keep])
     table = pa.Table.from_arrays([arrays[f.name] for f in schema], schema=schema)
     return table, dropped
+
+
+def tracking_reference(sc: Scenario, horizon: int) -> np.ndarray:
+    """The reference ``r_0..r_N`` (N+1, p) of a tracking scenario's dataset rows: zero, the output
+    origin (npc-drive's output is the current error ``i_s − i_ref``: its reference oscillator lives
+    in the state). Other references are a scenario's own affair (``mpc.solve(reference=...)``)."""
+    return np.zeros((horizon + 1, sc.p))
 
 
 def metadata(
@@ -391,10 +442,9 @@ def metadata(
         "steps": config.steps,
         "perturb": config.perturb,
         "dropout": config.dropout,
-        "initial_points": (
-            "uniform in the unit disk"
-            if config.split == "train"
-            else "evenly spaced on the unit circle, seeded phase"
+        "initial_points": _initial_points_text(config, sc),
+        "reference": (
+            "zero over the horizon (the output origin; see the reference column)" if sc.tracking else None
         ),
         "features": FEATURES,
         "label": LABEL_DEFINITION,
@@ -403,6 +453,17 @@ def metadata(
         "keep_unsolved": config.keep_unsolved,
         "config_fingerprint": config.fingerprint(),
     }
+
+
+def _initial_points_text(config: GenerationConfig, sc: Scenario) -> str:
+    from mpcq.converter import is_drive
+
+    if is_drive(sc):
+        spread = "uniform" if config.split == "train" else "evenly spaced with a seeded phase"
+        return f"the drive's steady state at electrical angles {spread}"
+    if config.split == "train":
+        return "uniform in the unit disk"
+    return "evenly spaced on the unit circle, seeded phase"
 
 
 def _with_meta(table, meta: dict):
@@ -705,10 +766,24 @@ def load_dataset(path: str | Path, *, scenario: Scenario | str | None = None, ho
         table = pq.read_table(path)
     except (OSError, ValueError) as err:
         raise MpcqInputError(f"cannot read {path}: {err}") from None
-    missing = {"trajectory", "step", "x_qs", "x_ref", "label"} - set(table.column_names)
+    tracking = Scenario.from_dict(meta["scenario"]).tracking
+    needed = {"trajectory", "step", "x_qs", "label"} | ({"reference"} if tracking else {"x_ref"})
+    missing = needed - set(table.column_names)
     if missing:
         raise MpcqInputError(f"{path} lacks the columns {sorted(missing)}; regenerate it")
     return table, meta
+
+
+def row_context(table, horizon: int) -> dict[str, np.ndarray]:
+    """The general-class keywords of every row: ``u_prev`` (B, m) int8 where the dataset has the
+    column, ``reference`` (B, N+1, p) for a tracking scenario's dataset; empty for the paper's shape."""
+    out: dict[str, np.ndarray] = {}
+    if "u_prev" in table.column_names:
+        out["u_prev"] = vectors(table, "u_prev").astype(np.int8)
+    if "reference" in table.column_names:
+        flat = vectors(table, "reference")
+        out["reference"] = flat.reshape(len(flat), horizon + 1, -1)
+    return out
 
 
 def vectors(table, column: str) -> np.ndarray:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -113,12 +113,14 @@ def decision_quality(
     x_ref: np.ndarray,
     labels: np.ndarray,
     masks: np.ndarray | None = None,
+    **general: Any,
 ) -> DecisionQuality:
-    """Accuracy and regret of ``policy.act_batch`` on states with known optimal ``labels``."""
+    """Accuracy and regret of ``policy.act_batch`` on states with known optimal ``labels``;
+    ``general`` holds per-row ``u_prev`` (B, m) and ``reference`` (B, N+1, p) of the general class."""
     from mpcq.mpc import MPC
 
-    pred = np.asarray(policy.act_batch(x_qs, x_ref, available=masks))
-    costs = MPC(sc, horizon).first_move_costs(x_qs, x_ref, available=masks)
+    pred = np.asarray(policy.act_batch(x_qs, x_ref, available=masks, **general))
+    costs = MPC(sc, horizon).first_move_costs(x_qs, x_ref, available=masks, **general)
     best = costs.min(axis=1)
     chosen = costs[np.arange(len(pred)), pred]
     optimal, regret = score(chosen, best)
@@ -141,12 +143,29 @@ def decision_quality(
     )
 
 
-def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> tuple:
-    """The labelled rows of a dataset checked against ``sc`` and ``horizon``.
+class LabelledStates(NamedTuple):
+    """The labelled rows of a dataset (:func:`labelled_states`)."""
 
-    Returns ``(x_qs, x_ref, labels, masks or None, perturbed, metadata)``.
-    """
-    from mpcq.dataset import load_dataset, vectors
+    x_qs: np.ndarray  #: (B, n)
+    x_ref: np.ndarray | None  #: (B, n); None for a tracking scenario
+    labels: np.ndarray  #: (B,) optimal first-move labels
+    masks: np.ndarray | None  #: (B, m) channel masks (datasets made with dropout)
+    perturbed: np.ndarray  #: (B,) off-path rows
+    meta: dict  #: the dataset's metadata
+    #: per-row keywords of the general class: ``u_prev`` (B, m), ``reference`` (B, N+1, p)
+    general: dict = {}
+
+    def rows(self, which: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None, dict]:
+        """``(x_qs, x_ref, labels, masks, general)`` of the selected rows."""
+        x_ref = None if self.x_ref is None else self.x_ref[which]
+        masks = None if self.masks is None else self.masks[which]
+        general = {key: value[which] for key, value in self.general.items()}
+        return self.x_qs[which], x_ref, self.labels[which], masks, general
+
+
+def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> LabelledStates:
+    """The labelled rows of a dataset checked against ``sc`` and ``horizon``."""
+    from mpcq.dataset import load_dataset, row_context, vectors
 
     table, meta = load_dataset(data, scenario=sc, horizon=horizon)
     labels = table.column("label").to_numpy()
@@ -157,26 +176,23 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> tuple:
         if "perturbed" in table.column_names
         else np.zeros(int(keep.sum()), bool)
     )
-    return vectors(table, "x_qs")[keep], vectors(table, "x_ref")[keep], labels[keep], masks, perturbed, meta
+    x_ref = vectors(table, "x_ref")[keep] if "x_ref" in table.column_names else None
+    general = {key: value[keep] for key, value in row_context(table, horizon).items()}
+    return LabelledStates(vectors(table, "x_qs")[keep], x_ref, labels[keep], masks, perturbed, meta, general)
 
 
 def dataset_quality(policy: Policy, data: str | Path) -> tuple[dict[str, DecisionQuality], dict]:
     """A surrogate's decisions on a labelled dataset, split into on-path and off-path rows, and the
     dataset's metadata."""
-    x_qs, x_ref, labels, masks, perturbed, meta = labelled_states(data, policy.scenario, policy.horizon)
+    states = labelled_states(data, policy.scenario, policy.horizon)
     out = {}
-    for name, rows in (("on_path", ~perturbed), ("off_path", perturbed)):
+    for name, rows in (("on_path", ~states.perturbed), ("off_path", states.perturbed)):
         if rows.any():
+            x_qs, x_ref, labels, masks, general = states.rows(rows)
             out[name] = decision_quality(
-                policy,
-                policy.scenario,
-                policy.horizon,
-                x_qs[rows],
-                x_ref[rows],
-                labels[rows],
-                None if masks is None else masks[rows],
+                policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks, **general
             )
-    return out, meta
+    return out, states.meta
 
 
 # ---------------------------------------------------------------------- closed loop

@@ -18,7 +18,7 @@ import numpy as np
 from mpcq.errors import MpcqInputError
 from mpcq.scenario import Scenario
 
-__all__ = ["FEATURE_DEFINITIONS", "FeatureMap", "compute_features", "default_features"]
+__all__ = ["EMULATION_FEATURES", "FEATURE_DEFINITIONS", "FeatureMap", "compute_features", "default_features"]
 
 #: Features a policy can use, each a function of (scenario, x_qs, x_ref) over a batch.
 FEATURE_DEFINITIONS = {
@@ -29,11 +29,15 @@ FEATURE_DEFINITIONS = {
     "qdir": "the alphabet direction nearest the step that would cancel the next error, "
     "(Phi x_ref - Ad x_qs), divided by h (the quantised direction)",
     "qres": "(Phi x_ref - Ad x_qs) / h - qdir (where that step lies within its direction's cell)",
+    "u_prev": "the pattern applied at the previous step (scenarios with switching terms or step limits)",
 }
+#: Features that need the system to emulate (``H``): not defined for a tracking scenario.
+EMULATION_FEATURES = ("e", "v", "x_ref", "qdir", "qres")
 
 
 def default_features(sc: Scenario) -> list[str]:
-    """``[e, v, qdir, qres]``, plus ``x_qs`` unless ``Ad = I``.
+    """``[e, v, qdir, qres]``, plus ``x_qs`` unless ``Ad = I``; ``[x_qs]`` for a tracking scenario;
+    plus ``u_prev`` when switching terms or step limits make the decision depend on it.
 
     With ``Ad = I`` the error obeys ``e_{j+1} = e_j − h Φ^j v − d_j``: the MPC's decision is a
     function of ``(e, v)`` alone; otherwise the drift ``(Ad − Φ) Φ^j x_ref`` needs a state too. The
@@ -41,8 +45,13 @@ def default_features(sc: Scenario) -> list[str]:
     network where the state lies relative to the direction grid (measured on ``paper``: test
     accuracy 99.2–99.5 % with them, 98.1–98.6 % with ``[e, v]`` alone).
     """
+    previous = ["u_prev"] if sc.switching else []
+    if sc.tracking:
+        # the reference a dataset of a tracking scenario holds is constant (its oscillator lives in
+        # the state, as npc-drive's does), so the state and the previous pattern decide the move
+        return ["x_qs", *previous]
     base = ["e", "v"] if np.allclose(sc.Ad, np.eye(sc.n), atol=1e-12) else ["e", "v", "x_qs"]
-    return [*base, "qdir", "qres"]
+    return [*base, "qdir", "qres", *previous]
 
 
 class FeatureMap:
@@ -59,23 +68,37 @@ class FeatureMap:
             raise MpcqInputError(
                 f"unknown feature '{unknown[0]}'; choose from {', '.join(FEATURE_DEFINITIONS)}"
             )
+        if sc.tracking and any(name in EMULATION_FEATURES for name in names):
+            bad = next(name for name in names if name in EMULATION_FEATURES)
+            raise MpcqInputError(
+                f"feature '{bad}' needs the system to emulate (H); tracking scenario '{sc.name}' "
+                "has none: use x_qs and u_prev"
+            )
+        if "u_prev" in names and not sc.switching:
+            raise MpcqInputError(
+                f"feature 'u_prev' is for scenarios with switching terms or step limits; '{sc.name}' "
+                "has none"
+            )
         n = sc.n
         eye, zero = np.eye(n), np.zeros((n, n))
         linear = {  # feature = [x_qs, x_ref] @ matrix.T
             "e": np.hstack([-eye, eye]),
-            "v": np.hstack([zero, (sc.Phi - eye) / sc.h]),
             "x_qs": np.hstack([eye, zero]),
             "x_ref": np.hstack([zero, eye]),
         }
+        if not sc.tracking:
+            linear["v"] = np.hstack([zero, (sc.Phi - eye) / sc.h])
         self.names = list(names)
         self._sc = sc
         self._n = n
+        self.uses_u_prev = "u_prev" in names
+        self.uses_x_ref = any(name in EMULATION_FEATURES for name in names)
         self._grid = any(name in ("qdir", "qres") for name in names)
         rows = [linear[name] for name in names if name in linear]
         if self._grid:
             rows.append(np.hstack([-sc.Ad, sc.Phi]))  # the step Φ x_ref − Ad x_qs
             self._dirs = sc.alphabet().directions
-        self._matrix = np.vstack(rows).T.copy()
+        self._matrix = np.vstack(rows).T.copy() if rows else np.zeros((2 * n, 0))
         # column order of the output, as blocks of n: linear features in order, then qdir/qres
         self._order = [name for name in names if name in linear]
 
@@ -85,19 +108,38 @@ class FeatureMap:
         dist = ((step[:, None, :] - self._dirs[None, :, :]) ** 2).sum(axis=2)
         return self._dirs[np.argmin(dist, axis=1)]
 
-    def __call__(self, x_qs: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+    def __call__(
+        self, x_qs: np.ndarray, x_ref: np.ndarray | None, u_prev: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Features (B, F) of states (B, n); ``x_ref`` may be None when no feature uses it, and
+        ``u_prev`` (B, m) (default: zero patterns) feeds the ``u_prev`` feature."""
+        if x_ref is None:
+            if self.uses_x_ref:
+                raise MpcqInputError("these features need x_ref (the state of the system to emulate)")
+            x_ref = np.zeros_like(x_qs)
         lin = np.concatenate([x_qs, x_ref], axis=1) @ self._matrix
-        if not self._grid:
+        if not (self._grid or self.uses_u_prev):
             return lin
         n = self._n
-        step = lin[:, -n:]
-        nearest = self._nearest(step)
         blocks = {name: lin[:, i * n : (i + 1) * n] for i, name in enumerate(self._order)}
-        blocks["qdir"] = nearest / self._sc.h
-        blocks["qres"] = (step - nearest) / self._sc.h
+        if self._grid:
+            step = lin[:, -n:]
+            nearest = self._nearest(step)
+            blocks["qdir"] = nearest / self._sc.h
+            blocks["qres"] = (step - nearest) / self._sc.h
+        if self.uses_u_prev:
+            blocks["u_prev"] = (
+                np.zeros((len(x_qs), self._sc.m)) if u_prev is None else np.asarray(u_prev, float)
+            )
         return np.concatenate([blocks[name] for name in self.names], axis=1)
 
 
-def compute_features(names: list[str], sc: Scenario, x_qs: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
-    """The feature matrix (B, F) for states (B, n)."""
-    return FeatureMap(names, sc)(x_qs, x_ref)
+def compute_features(
+    names: list[str],
+    sc: Scenario,
+    x_qs: np.ndarray,
+    x_ref: np.ndarray | None,
+    u_prev: np.ndarray | None = None,
+) -> np.ndarray:
+    """The feature matrix (B, F) for states (B, n) (and previous patterns (B, m))."""
+    return FeatureMap(names, sc)(x_qs, x_ref, u_prev)

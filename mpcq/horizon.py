@@ -43,13 +43,25 @@ class HorizonModel:
         if not isinstance(self.N, (int, np.integer)) or isinstance(self.N, bool) or self.N < 1:
             raise MpcqInputError(f"the horizon must be an integer >= 1, got {self.N!r}")
 
-    @property
+    @cached_property
     def n(self) -> int:
         return self.scenario.n
 
-    @property
+    @cached_property
     def m(self) -> int:
         return self.scenario.m
+
+    @cached_property
+    def constant_affine(self) -> np.ndarray:
+        """The affine terms ``g_j = w`` (N, n) of a solve without a disturbance preview, shared by
+        those solves' instances (kept writeable so compiled kernels see one array type; never
+        written)."""
+        return np.tile(self.scenario.wvec, (self.N, 1))
+
+    @cached_property
+    def _checked_prev(self) -> dict:
+        """``u_prev`` patterns already validated by :func:`instance` (few distinct ones occur)."""
+        return {}
 
     # ------------------------------------------------------------------ stage-wise form
     @cached_property
@@ -266,7 +278,7 @@ class Instance:
     """One solve of the general problem: the state, the output reference over the horizon, the
     previous pattern and the affine terms ``g_j = w + d_j`` of the dynamics.
 
-    Build it with :meth:`HorizonModel.instance`, which validates and fills the defaults.
+    Build it with :func:`instance`, which validates and fills the defaults.
     """
 
     x: np.ndarray  #: (n,) the state x_qs
@@ -310,36 +322,55 @@ def instance(
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
         ref = (model.phi_powers @ x_ref) @ sc.Cmat.T
     else:
-        ref = _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
+        ref = np.asarray(reference, dtype=float) if isinstance(reference, np.ndarray) else None
+        if ref is None or ref.shape != (N + 1, p):
+            ref = _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
         limit = model.state_limit
-        if np.max(np.abs(ref)) > limit:
+        largest = np.abs(ref).max()
+        if not largest <= limit:  # also NaN
+            if not np.all(np.isfinite(ref)):
+                raise MpcqInputError("reference contains NaN or infinite entries")
             raise MpcqInputError(
-                f"reference is too large (entries up to {np.max(np.abs(ref)):.3g}): the cost would "
+                f"reference is too large (entries up to {largest:.3g}): the cost would "
                 f"overflow; scale it so that every |entry| <= {limit:.2g}"
             )
-    if u_prev is None:
-        prev = np.zeros(m, dtype=np.int64)
-    else:
-        prev = np.asarray(u_prev)
-        if prev.dtype.kind not in "iu":
-            prev = _general_matrix(u_prev, (m,), "u_prev", "one level per channel")
-        allowed, low = model.level_table
-        shift = prev.astype(np.int64) - low if prev.shape == (m,) else None
-        if (
-            shift is None
-            or np.any(prev != shift + low)
-            or np.any((shift < 0) | (shift >= allowed.shape[1]))
-            or not np.all(allowed[np.arange(m), np.clip(shift, 0, allowed.shape[1] - 1)])
-        ):
-            raise MpcqInputError(
-                f"u_prev must be {m} levels, entry i in channel i's level set; "
-                f"got {np.asarray(u_prev).tolist()}"
-            )
-        prev = shift + low
-    affine = np.tile(sc.wvec, (N, 1))
+    prev = _previous_pattern(model, u_prev)
+    affine = model.constant_affine
     if disturbance is not None:
-        affine += _general_matrix(disturbance, (N, n), "disturbance", "one n-vector per step d_0..d_{N-1}")
+        affine = affine + _general_matrix(
+            disturbance, (N, n), "disturbance", "one n-vector per step d_0..d_{N-1}"
+        )
     return Instance(np.asarray(x_qs, float), np.ascontiguousarray(ref, float), prev, affine)
+
+
+def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
+    """``u_prev`` (default 0) as validated int64 levels; remembered per distinct pattern."""
+    m = model.m
+    if u_prev is None:
+        u_prev = np.zeros(m, dtype=np.int64)
+    raw = np.asarray(u_prev)
+    key = (raw.dtype.str, raw.shape, raw.tobytes())
+    known = model._checked_prev.get(key)
+    if known is not None:
+        return known
+    prev = raw
+    if prev.dtype.kind not in "iu":
+        prev = _general_matrix(u_prev, (m,), "u_prev", "one level per channel")
+    allowed, low = model.level_table
+    shift = prev.astype(np.int64) - low if prev.shape == (m,) else None
+    if (
+        shift is None
+        or np.any(prev != shift + low)
+        or np.any((shift < 0) | (shift >= allowed.shape[1]))
+        or not np.all(allowed[np.arange(m), np.clip(shift, 0, allowed.shape[1] - 1)])
+    ):
+        raise MpcqInputError(
+            f"u_prev must be {m} levels, entry i in channel i's level set; got {np.asarray(u_prev).tolist()}"
+        )
+    prev = shift + low
+    if len(model._checked_prev) < 4096:
+        model._checked_prev[key] = prev
+    return prev
 
 
 def general_cost(model: HorizonModel, inst: Instance, U: np.ndarray) -> np.ndarray | float:

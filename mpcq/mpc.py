@@ -110,6 +110,8 @@ class MPC:
     **options
         Passed to the solver (e.g. SCIP parameters, HiGHS or OSQP options).
 
+    Notes
+    -----
     States so large that the cost ``J`` (quadratic in them) would overflow are refused with
     :class:`~mpcq.errors.MpcqInputError`: every entry of ``x_qs`` and ``x_ref`` must be below
     :attr:`HorizonModel.state_limit <mpcq.horizon.HorizonModel.state_limit>` (about 1e149 for the
@@ -228,28 +230,63 @@ class MPC:
             nodes=raw.nodes,
         )
 
-    def solve_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> BatchSolution:
+    def solve_batch(
+        self, Xqs: Any, Xref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
+    ) -> BatchSolution:
         """Solve many independent instances; the fast path for dataset generation.
 
         Parameters
         ----------
         Xqs, Xref : array (B, n)
+            ``Xref`` may be None for a tracking scenario (then ``reference`` is needed).
         available : bool array (m,) shared by all, or (B, m) one mask per instance, optional
             Each mask holds over the whole horizon, as in :meth:`solve`.
+        u_prev : int array (m,) shared or (B, m), optional
+            The previous patterns (general class, DESIGN.md §5).
+        reference : array (N+1, p) shared or (B, N+1, p), optional
+            Output references (general class).
 
-        The ``exact`` solver runs each group of instances that share a mask in one compiled call
-        (no time limit applies there unless one was set, in which case instances are solved one by
-        one with it); other solvers loop over :meth:`solve`.
+        Notes
+        -----
+        The ``exact`` solver runs each group of instances of the paper's shape that share a mask in
+        one compiled call (no time limit applies there unless one was set, in which case instances
+        are solved one by one with it); other solvers, and the general class, loop over :meth:`solve`.
         """
         n, m = self.scenario.n, self.scenario.m
         X = as_states(Xqs, n, "Xqs", self._state_limit)
-        Xr = as_states(Xref, n, "Xref", self._state_limit)
-        if len(X) != len(Xr):
+        Xr = None if Xref is None else as_states(Xref, n, "Xref", self._state_limit)
+        if Xr is not None and len(X) != len(Xr):
             raise MpcqInputError(f"Xqs and Xref must have the same length, got {len(X)} and {len(Xr)}")
-        return self._solve_batch(X, Xr, batch_masks(available, len(X), m))
+        context = self._batch_context(len(X), u_prev, reference)
+        if Xr is None and context is None:
+            raise MpcqInputError("give Xref (the states of the system to emulate) or a reference")
+        return self._solve_batch(X, Xr, batch_masks(available, len(X), m), context)
 
-    def _solve_batch(self, X: np.ndarray, Xr: np.ndarray, masks: np.ndarray | None) -> BatchSolution:
-        """:meth:`solve_batch` on checked inputs (``masks`` from ``batch_masks``)."""
+    def _batch_context(self, count: int, u_prev: Any, reference: Any) -> list[dict] | None:
+        """Per-instance general keywords for :meth:`solve` (None when the batch is of the paper's
+        shape); one shared ``u_prev``/``reference`` is broadcast."""
+        sc, N = self.scenario, self.horizon
+        if u_prev is None and reference is None and sc.standard:
+            return None
+        ups = None if u_prev is None else np.asarray(u_prev)
+        if ups is not None and ups.ndim == 1:
+            ups = np.broadcast_to(ups, (count, *ups.shape))
+        refs = None if reference is None else np.asarray(reference, dtype=float)
+        if refs is not None and refs.ndim == 2:
+            refs = np.broadcast_to(refs, (count, *refs.shape))
+        for name, arr, shape in (("u_prev", ups, (sc.m,)), ("reference", refs, (N + 1, sc.p))):
+            if arr is not None and arr.shape != (count, *shape):
+                raise MpcqInputError(f"{name} must have shape {shape} or ({count}, *{shape}), got {arr.shape}")
+        return [
+            {"u_prev": None if ups is None else ups[b], "reference": None if refs is None else refs[b]}
+            for b in range(count)
+        ]
+
+    def _solve_batch(
+        self, X: np.ndarray, Xr: np.ndarray | None, masks: np.ndarray | None, context: list[dict] | None = None
+    ) -> BatchSolution:
+        """:meth:`solve_batch` on checked inputs (``masks`` from ``batch_masks``, ``context`` from
+        :meth:`_batch_context`)."""
         m, N = self.scenario.m, self.horizon
         B = len(X)
         start = time.perf_counter()
@@ -257,8 +294,15 @@ class MPC:
         cost = np.zeros(B)
         nodes = np.zeros(B, dtype=np.int64)
         status = np.full(B, OPTIMAL, dtype=object)
-        fast = hasattr(self._solver, "solve_many") and self.time_limit is None
-        if fast:
+        fast = hasattr(self._solver, "solve_many") and self.time_limit is None and context is None
+        if context is not None:
+            for i in range(B):
+                step = None if masks is None else step_masks(masks[i], N, m)
+                rho = None if Xr is None else Xr[i]
+                inst = instance(self.model, X[i], rho, **context[i])
+                sol = self._solve(X[i], rho, step, None, inst)
+                U[i], cost[i], nodes[i], status[i] = sol.u, sol.cost, sol.nodes, sol.status
+        elif fast:
             groups = [(None, np.arange(B))] if masks is None else _group_rows(masks)
             for mask, idx in groups:
                 horizon_mask = None if mask is None else np.broadcast_to(mask, (N, m)).copy()
@@ -285,7 +329,9 @@ class MPC:
             solver=self.solver_name,
         )
 
-    def first_move_costs(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
+    def first_move_costs(
+        self, Xqs: Any, Xref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
+    ) -> np.ndarray:
         """The best cost ``J`` with each first move fixed, for a batch of instances.
 
         ``out[b, k]`` is the optimum of eq. 6 for instance ``b`` when ``u_0`` is the cheapest
@@ -295,9 +341,13 @@ class MPC:
 
         The tail after the first move is the horizon-(N−1) problem from the next states, solved
         exactly by this controller's solver; ``available`` ((m,) or (B, m)) holds over the horizon.
+        In the general class (DESIGN.md §5) the labels are those of the scenario's label set
+        (patterns, where switching terms apply), ``u_prev`` ((m,) or (B, m)) and ``reference``
+        ((N+1, p) or (B, N+1, p)) are :meth:`solve`'s, and a move that breaks a step limit is ``inf``.
         """
         sc = self.scenario
-        self._require_error_form()
+        if u_prev is not None or reference is not None or not self._error_form:
+            return self._general_first_move_costs(Xqs, Xref, available, u_prev, reference)
         X, Xr = self._batch_states(Xqs, Xref)
         B = len(X)
         masks = batch_masks(available, B, sc.m)
@@ -317,10 +367,15 @@ class MPC:
             out[np.ix_(idx, al.labels)] = cost.reshape(len(idx), K)
         return out
 
-    def first_move_cost(self, Xqs: Any, Xref: Any, labels: Any, available: Any = None) -> np.ndarray:
-        """``first_move_costs(...)[b, labels[b]]`` without solving for the other first moves."""
+    def first_move_cost(
+        self, Xqs: Any, Xref: Any, labels: Any, available: Any = None, **general: Any
+    ) -> np.ndarray:
+        """``first_move_costs(...)[b, labels[b]]`` without solving for the other first moves (in the
+        paper's problem shape; the general class computes them all)."""
         sc = self.scenario
-        self._require_error_form()
+        if general or not self._error_form:
+            costs = self.first_move_costs(Xqs, Xref, available, **general)
+            return costs[np.arange(len(costs)), np.asarray(labels, dtype=np.int64).reshape(len(costs))]
         X, Xr = self._batch_states(Xqs, Xref)
         B = len(X)
         labels = np.asarray(labels, dtype=np.int64).reshape(B)
@@ -370,26 +425,81 @@ class MPC:
             )
         return stage + res.cost
 
-    def _require_error_form(self) -> None:
-        """First-move costs use the emulation error form (``C = I``, no ``w``, no switching terms)."""
+    @property
+    def _error_form(self) -> bool:
+        """Whether first-move costs can use the emulation error form (``C = I``, no ``w``, no
+        switching terms): the batched path of the paper's problem shape (any level sets)."""
         sc = self.scenario
-        if sc.switching or sc.C is not None or sc.w is not None or sc.tracking:
-            raise MpcqInputError(
-                f"first-move costs (regret, optimal-aware accuracy) of scenario '{sc.name}' need its "
-                "u_prev and reference per row; they are implemented for emulation scenarios without "
-                "C, w or switching terms so far"
+        return not (sc.switching or sc.C is not None or sc.w is not None or sc.tracking)
+
+    def _general_first_move_costs(self, Xqs, Xref, available, u_prev, reference) -> np.ndarray:
+        """:meth:`first_move_costs` of the general class: each instance's stage-0 cost of every
+        admissible first pattern plus the exact horizon-(N−1) optimum from the state it leads to,
+        with that pattern as the tail's ``u_prev`` and the reference shifted by one step."""
+        from mpcq.horizon import switching_effort
+        from mpcq.policy import blocked_labels
+
+        sc, N = self.scenario, self.horizon
+        n, m = sc.n, sc.m
+        X = as_states(Xqs, n, "Xqs", self._state_limit)
+        Xr = None if Xref is None else as_states(Xref, n, "Xref", self._state_limit)
+        B = len(X)
+        masks = batch_masks(available, B, m)
+        context = self._batch_context(B, u_prev, reference) or [{"u_prev": None, "reference": None}] * B
+        full = sc.alphabet()
+        out = np.full((B, len(full)), np.inf)
+        tails: list[tuple[int, int, np.ndarray, dict]] = []  # (row, label, next state, tail keywords)
+        stage = np.zeros((B, len(full)))
+        for b in range(B):
+            inst = instance(self.model, X[b], None if Xr is None else Xr[b], **context[b])
+            blocked = blocked_labels(sc, None if masks is None else masks[b], inst.u_prev)
+            labels = np.flatnonzero(~blocked)
+            patterns = full.patterns[labels].astype(float)
+            err = sc.Cmat @ inst.x - inst.reference[0]
+            stage[b, labels] = (
+                err @ sc.Q @ err
+                + np.einsum("ki,ij,kj->k", patterns, sc.R, patterns)
+                + switching_effort(sc, patterns - inst.u_prev)
             )
+            nxt = inst.x @ sc.Ad.T + patterns @ sc.Bd.T + inst.affine[0]
+            for label, x1, pattern in zip(labels, nxt, full.patterns[labels], strict=True):
+                tails.append((b, int(label), x1, {"u_prev": pattern, "reference": inst.reference[1:]}))
+        if not tails:
+            return out
+        rows = np.array([t[0] for t in tails])
+        cols = np.array([t[1] for t in tails])
+        X1 = np.array([t[2] for t in tails])
+        if N == 1:
+            final = X1 @ sc.Cmat.T - np.array([kw["reference"][0] for *_, kw in tails])
+            tail_cost = np.einsum("bi,ij,bj->b", final, sc.P, final)
+        else:
+            if self._tail is None:
+                self._tail = MPC(sc, N - 1, self.solver_name, self.time_limit)
+            res = self._tail._solve_batch(
+                X1, None, None if masks is None else masks[rows], [kw for *_, kw in tails]
+            )
+            unsolved = (res.status != OPTIMAL) & (res.status != "infeasible")
+            if np.any(unsolved):
+                bad = sorted(set(res.status[unsolved]))
+                raise RuntimeError(
+                    f"a tail solve did not reach optimality (status {', '.join(bad)}); raise the time limit"
+                )
+            tail_cost = np.where(res.status == OPTIMAL, res.cost, np.inf)
+        out[rows, cols] = stage[rows, cols] + tail_cost
+        return out
 
     #: the :class:`mpcq.policy.Policy` kind: the exact MPC itself
     kind = "mpc"
 
-    def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
-        """The policy interface: the label of the optimal first move."""
-        return self.solve(x_qs, x_ref, available).first
+    def act(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> int:
+        """The policy interface: the label of the optimal first move (``general``: :meth:`solve`'s
+        keywords)."""
+        return self.solve(x_qs, x_ref, available, **general).first
 
-    def act_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
-        """The policy interface for many states: labels (B,) of the optimal first moves."""
-        return self.solve_batch(Xqs, Xref, available).first
+    def act_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """The policy interface for many states: labels (B,) of the optimal first moves
+        (``general``: :meth:`solve_batch`'s ``u_prev`` and ``reference``)."""
+        return self.solve_batch(Xqs, Xref, available, **general).first
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The optimal first pattern ``u_0`` (m,) int8; ``general`` takes :meth:`solve`'s

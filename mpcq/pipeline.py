@@ -71,8 +71,9 @@ def score_test_split(policy: Any, path: str | Path) -> dict:
     """A surrogate's scalar test figures on a labelled split (what its checkpoint records)."""
     from mpcq.evaluate import decision_quality, labelled_states
 
-    x_qs, x_ref, labels, masks, _, _ = labelled_states(path, policy.scenario, policy.horizon)
-    quality = decision_quality(policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks)
+    states = labelled_states(path, policy.scenario, policy.horizon)
+    x_qs, x_ref, labels, masks, general = states.rows(slice(None))
+    quality = decision_quality(policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks, **general)
     return {"path": str(path), **quality.summary()}
 
 
@@ -187,25 +188,41 @@ def quickstart(out: str | Path, log: Log = _quiet) -> dict:
 
 
 def evaluate_model(
-    model: str | Path, data: str | Path | None = None, out: str | Path | None = None, seed: int = 0
+    model: str | Path,
+    data: str | Path | None = None,
+    out: str | Path | None = None,
+    seed: int = 0,
+    *,
+    algo: str | None = None,
+    scenario: Scenario | str | None = None,
 ) -> tuple[Any, Path]:
-    """``mpcq evaluate``: load any policy folder and evaluate it into ``out`` (default
+    """``mpcq evaluate``: load any policy folder, or a Stable-Baselines3 zip (``algo`` detected
+    unless given; see :func:`mpcq.rl.sb3.load_sb3_policy`), and evaluate it into ``out`` (default
     ``benchmarks/results/<model name>``). A surrogate is scored on ``data``, by default its
-    scenario's test split; a DQN only in closed loop. Returns ``(report, out)``."""
+    scenario's test split; a DQN or an SB3 agent only in closed loop. ``scenario`` is checked
+    against the one the model records (an SB3 zip saved with plain ``model.save`` records none and
+    needs it). Returns ``(report, out)``."""
     from mpcq.evaluate import evaluate_policy
     from mpcq.paths import results_dir
     from mpcq.policy import load_policy
     from mpcq.simulate import ClosedLoopProtocol
 
     model = Path(model)
-    policy = load_policy(model)
+    if model.suffix == ".zip":
+        from mpcq.rl.sb3 import load_sb3_policy
+
+        policy = load_sb3_policy(model, scenario, algo)
+    elif algo is not None:
+        raise MpcqInputError(f"--algo is for Stable-Baselines3 zips; {model} is not a .zip")
+    else:
+        policy = load_policy(model, scenario)
     if data is None and policy.kind == "surrogate":
         data = dataset_path(policy.scenario.name, policy.horizon, "test")
         if not Path(data).exists():
             raise MpcqInputError(
                 f"no dataset at {data}: make it with `mpcq generate --split test` or pass --data"
             )
-    out = Path(out) if out is not None else results_dir(model.name)
+    out = Path(out) if out is not None else results_dir(model.stem if model.suffix == ".zip" else model.name)
     return evaluate_policy(policy, data, out, protocol=ClosedLoopProtocol(seed=seed)), out
 
 

@@ -37,6 +37,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from mpcq._mlp_kernel import compiled_act
 from mpcq.alphabet import normalise_mask
 from mpcq.checks import as_state, as_states, batch_masks, mask_groups
 from mpcq.errors import MpcqInputError
@@ -49,11 +50,13 @@ __all__ = [
     "CHECKPOINT_VERSION",
     "MLPPolicy",
     "Policy",
+    "blocked_labels",
     "build_network",
     "checkpoint_header",
     "latency",
     "load_policy",
     "network_layers",
+    "previous_patterns",
 ]
 
 CHECKPOINT_VERSION = 1
@@ -141,6 +144,7 @@ class MLPPolicy:
         self._masks: dict[bytes, np.ndarray] = {}
         self._features = FeatureMap(self.features, scenario)
         self._n = scenario.n
+        self._step_limited = scenario.max_step is not None
         # inference folds the standardisation into the first layer: W (x - mean) / scale + b
         W1, b1 = self.layers[0]
         self._first = ((W1 / self.scale).T.copy(), b1 - (W1 / self.scale) @ self.mean)
@@ -156,46 +160,87 @@ class MLPPolicy:
         """Hidden layer widths."""
         return [W.shape[0] for W, _ in self.layers[:-1]]
 
-    def logits(self, x_qs: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
-        """Raw scores (B, K) for states (B, n)."""
+    def logits(self, x_qs: np.ndarray, x_ref: np.ndarray | None, u_prev: np.ndarray | None = None) -> np.ndarray:
+        """Raw scores (B, K) for states (B, n) (and previous patterns (B, m) where used)."""
         Wt, b = self._first
-        h = self._features(x_qs, x_ref) @ Wt + b
+        h = self._features(x_qs, x_ref, u_prev) @ Wt + b
         for Wt, b in self._rest:
             h = np.maximum(h, 0.0) @ Wt + b
         return h
 
-    def _unavailable(self, mask: np.ndarray | None) -> np.ndarray | None:
-        if mask is None:
+    def _unavailable(self, mask: np.ndarray | None, u_prev: np.ndarray | None = None) -> np.ndarray | None:
+        if mask is None and (u_prev is None or not self._step_limited):
             return None
-        key = mask.tobytes()
+        key = (None if mask is None else mask.tobytes(), None if u_prev is None else u_prev.tobytes())
         if key not in self._masks:
-            blocked = np.ones(len(self.scenario.alphabet()), bool)
-            blocked[self.scenario.alphabet(mask).labels] = False
-            self._masks[key] = blocked
+            self._masks[key] = blocked_labels(self.scenario, mask, u_prev)
         return self._masks[key]
 
-    def act(self, x_qs: Any, x_ref: Any, available: Any = None) -> int:
-        """The label of the best *available* direction for one state pair."""
+    def _context(self, count: int, u_prev: Any = None, reference: Any = None, **other: Any) -> np.ndarray | None:
+        """Checked previous patterns (count, m) int8, or None where the policy does not use them.
+
+        A learned policy knows the references of its training rows only (a tracking scenario's
+        dataset holds the constant one of :func:`mpcq.dataset.tracking_reference`): another
+        ``reference``, or a ``disturbance``, is refused rather than ignored.
+        """
+        if other.get("disturbance") is not None or set(other) - {"disturbance"}:
+            raise MpcqInputError(
+                f"a learned policy takes u_prev and reference only, not {', '.join(sorted(other))}"
+            )
+        if reference is not None:
+            from mpcq.dataset import tracking_reference
+
+            expected = tracking_reference(self.scenario, self.horizon) if self.scenario.tracking else None
+            refs = np.asarray(reference, dtype=float)
+            if expected is None or refs.shape[-2:] != expected.shape or not np.allclose(refs, expected):
+                raise MpcqInputError(
+                    "this policy was trained on its scenario's default reference; it cannot follow "
+                    "another one (solve with the MPC, or train on rows with that reference)"
+                )
+        if not self.scenario.switching:
+            return None
+        # DESIGN.md §5's default, as MPC.solve's: the first move is measured from u_{-1} = 0
+        return previous_patterns(self.scenario, np.zeros(self.scenario.m, np.int8) if u_prev is None else u_prev, count)
+
+    def act(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> int:
+        """The label of the best *available* move for one state (pair); ``general`` may hold
+        ``u_prev`` (m,), the pattern applied before, for scenarios with switching terms or step
+        limits."""
+        if x_ref is not None and not general:
+            # one compiled call (mpcq._mlp_kernel), the same labels as the numpy path below
+            label = compiled_act(self, x_qs, x_ref, available)
+            if label is not None:
+                return label
         xq = as_state(x_qs, self._n, "x_qs")[None]
-        xr = as_state(x_ref, self._n, "x_ref")[None]
-        scores = self.logits(xq, xr)[0]
-        if available is not None:
-            mask = normalise_mask(available, self.scenario.m)
-            if mask is not None:
-                scores[self._unavailable(mask)] = -np.inf
+        xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
+        up = self._context(1, **general)
+        scores = self.logits(xq, xr, up)[0]
+        mask = None if available is None else normalise_mask(available, self.scenario.m)
+        blocked = self._unavailable(mask, None if up is None else up[0])
+        if blocked is not None:
+            scores[blocked] = -np.inf
         return int(np.argmax(scores))
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
-        """The cheapest available pattern (m,) int8 of the direction :meth:`act` picks."""
-        return label_pattern(self.scenario, self.act(x_qs, x_ref, available), available)
+        """The pattern (m,) int8 of the move :meth:`act` picks (the cheapest available pattern of
+        its direction); ``general`` may hold ``u_prev`` (``reference``/``disturbance`` are the
+        constant ones the policy was trained on)."""
+        return label_pattern(self.scenario, self.act(x_qs, x_ref, available, **general), available)
 
-    def act_batch(self, Xqs: Any, Xref: Any, available: Any = None) -> np.ndarray:
-        """Labels (B,) for states (B, n); ``available`` is (m,) for all or (B, m) per row."""
+    def act_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """Labels (B,) for states (B, n); ``available`` is (m,) for all or (B, m) per row;
+        ``general`` may hold ``u_prev`` (B, m), the previous patterns where the scenario needs them."""
         n, m = self.scenario.n, self.scenario.m
-        X, Xr = as_states(Xqs, n, "Xqs"), as_states(Xref, n, "Xref")
-        scores = self.logits(X, Xr)
+        X = as_states(Xqs, n, "Xqs")
+        Xr = None if Xref is None else as_states(Xref, n, "Xref")
+        up = self._context(len(X), **general)
+        scores = self.logits(X, Xr, up)
         masks = batch_masks(available, len(X), m)
-        if masks is not None:
+        if up is not None and self._step_limited:
+            all_on = np.ones(m, bool)
+            for b in range(len(X)):
+                scores[b, self._unavailable(all_on if masks is None else masks[b], up[b])] = -np.inf
+        elif masks is not None:
             for mask, rows in mask_groups(masks):
                 scores[np.ix_(rows, self._unavailable(mask))] = -np.inf
         return np.argmax(scores, axis=1)
@@ -233,6 +278,34 @@ class MLPPolicy:
             tmp.write_text(json.dumps(meta, indent=1))
         self.meta = meta
         return path
+
+
+def previous_patterns(scenario: Scenario, u_prev: Any, count: int) -> np.ndarray:
+    """``u_prev`` as checked patterns (count, m) int8: one (m,) pattern for all rows or (count, m)."""
+    m = scenario.m
+    arr = np.asarray(u_prev)
+    if arr.shape == (m,):
+        arr = np.broadcast_to(arr, (count, m))
+    if arr.shape != (count, m):
+        raise MpcqInputError(f"u_prev must have shape ({m},) or ({count}, {m}), got {arr.shape}")
+    scenario.alphabet().pattern_index(arr)  # every entry one of its channel's levels
+    return np.ascontiguousarray(arr, dtype=np.int8)
+
+
+def blocked_labels(scenario: Scenario, mask: np.ndarray | None, u_prev: np.ndarray | None) -> np.ndarray:
+    """Which labels (K,) bool a policy may not pick: those not available under the channel
+    ``mask`` and, with step limits, the patterns ``u_prev`` cannot reach in one step."""
+    from mpcq.horizon import breaks_step_limits
+
+    full = scenario.alphabet()
+    blocked = np.zeros(len(full), bool)
+    if mask is not None:
+        blocked[:] = True
+        blocked[scenario.alphabet(mask).labels] = False
+    if u_prev is not None and scenario.max_step is not None:
+        delta = full.patterns.astype(float) - np.asarray(u_prev, float)[None, :]
+        blocked |= breaks_step_limits(scenario, delta)
+    return blocked
 
 
 def label_pattern(scenario: Scenario, label: int, available: Any = None) -> np.ndarray:
@@ -286,9 +359,14 @@ def load_policy(
 
     ``kinds`` are the policy kinds accepted (``"surrogate"``, ``"dqn"``). Raises one clear
     MpcqInputError for a missing, corrupt or mismatched checkpoint, and when ``scenario`` is given
-    and differs from the one the model was trained for.
+    and differs from the one the model was trained for. A ``.onnx`` file written by
+    ``mpcq export`` loads as an :class:`mpcq.export.OnnxPolicy` (run by onnxruntime).
     """
     path = Path(path)
+    if path.suffix == ".onnx":
+        from mpcq.export import load_onnx_policy
+
+        return load_onnx_policy(path, scenario, kinds)
     meta_path, weights_path = path / META_FILE, path / WEIGHTS_FILE
     what = " or ".join(kinds)
     if not meta_path.exists() or not weights_path.exists():

@@ -115,8 +115,8 @@ def reproduce(
     rotated_test = data / "paper-rotated-N3-test.parquet"
     ds.generate(ds.test_split_config("paper-rotated", 3), rotated_test, command="mpcq reproduce")
     numbers["train_rows"], numbers["test_rows"] = (
-        len(labelled_states(train, sc, 3)[2]),
-        len(labelled_states(test, sc, 3)[2]),
+        len(labelled_states(train, sc, 3).labels),
+        len(labelled_states(test, sc, 3).labels),
     )
 
     progress("Fig. 2(a): the exact MPC in closed loop")
@@ -125,7 +125,7 @@ def reproduce(
     figure("2a", plot_emulation(mpc_runs, out / "fig2a_mpc.png", title="exact MPC (N = 3) on paper"))
 
     surrogates = {}
-    x_qs, x_ref, labels, _, _, _ = labelled_states(test, sc, 3)
+    x_qs, x_ref, labels, *_ = labelled_states(test, sc, 3)
     for arch in ("paper", "default"):
         progress(f"surrogate: training the {arch} architecture")
         policy, _ = train_surrogate(train, TrainConfig(arch=arch, seed=0, epochs=size["epochs"]))

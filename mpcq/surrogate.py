@@ -64,7 +64,9 @@ class TrainConfig:
     val_fraction: float = 0.15  #: fraction of *trajectories* held out for validation
     patience: int = 30  #: epochs without a better validation accuracy before stopping early
     seed: int = 0  #: seeds the split, the initialisation and the minibatch order
-    symmetry: bool | None = None  #: also train on the exact mirrors (x_qs, x_ref) -> (-x_qs, -x_ref)
+    #: also train on the exact mirrors (x_qs, x_ref, u_prev) -> (-x_qs, -x_ref, -u_prev) where they
+    #: are exact (see mirror_labels)
+    symmetry: bool | None = None
     features: list[str] | None = None  #: default: default_features(scenario)
     threads: int = 2  #: torch CPU threads
 
@@ -102,10 +104,28 @@ class TrainConfig:
         return out
 
 
-def mirror_labels(sc: Scenario) -> np.ndarray:
-    """``perm[k]``: the label of ``−d_k`` (the alphabet is symmetric because the patterns are)."""
+def mirror_labels(sc: Scenario) -> np.ndarray | None:
+    """``perm[k]``: the label of the mirrored move of label ``k``, or None where mirroring is not exact.
+
+    ``(x_qs, x_ref) -> (−x_qs, −x_ref)`` maps the problem onto itself with every move mirrored when
+    there is no affine term ``w``, the reference is odd in the state (``C Φ^j x_ref``, or a tracking
+    scenario's zero reference) and the moves are: over directions, when ``−d`` is a direction of the
+    same cost for every ``d`` (the ternary alphabets, and binary ones with agonist/antagonist
+    pairs); over patterns (switching terms; ``u_prev -> −u_prev`` too), when every level set is
+    symmetric.
+    """
     al = sc.alphabet()
-    return al.nearest(-al.directions)
+    if sc.w is not None:
+        return None
+    if sc.switching:  # labels are patterns
+        if any(tuple(sorted(-v for v in lv)) != tuple(lv) for lv in sc.levels):
+            return None
+        return np.asarray(al.label_of_pattern(-al.patterns.astype(np.int64)), dtype=np.int64)
+    perm = al.nearest(-al.directions)
+    exact = np.allclose(al.directions[perm], -al.directions, atol=1e-9) and np.allclose(
+        al.costs[perm], al.costs
+    )
+    return perm if exact else None
 
 
 def load_surrogate(path: str | Path, scenario: Scenario | str | None = None) -> MLPPolicy:
@@ -149,7 +169,7 @@ def train_surrogate(
     """
     import torch
 
-    from mpcq.dataset import load_dataset, vectors
+    from mpcq.dataset import load_dataset, row_context, vectors
 
     cfg = config.resolved()
     table, dmeta = load_dataset(data)
@@ -157,22 +177,31 @@ def train_surrogate(
     features = cfg["features"] or default_features(sc)
     labels = table.column("label").to_numpy().astype(np.int64)
     keep = labels >= 0
-    x_qs, x_ref = vectors(table, "x_qs")[keep], vectors(table, "x_ref")[keep]
+    x_qs = vectors(table, "x_qs")[keep]
+    x_ref = vectors(table, "x_ref")[keep] if "x_ref" in table.column_names else None
+    u_prev = row_context(table, dmeta["horizon"]).get("u_prev")
+    u_prev = None if u_prev is None else u_prev[keep]
     labels = labels[keep]
     if "mask" in table.column_names:
         raise MpcqInputError("train on a dataset without --dropout: masks are applied at decision time")
     traj = table.column("trajectory").to_numpy()[keep]
     val = split_by_trajectory(traj, cfg["val_fraction"], cfg["seed"])
-    X = compute_features(features, sc, x_qs, x_ref)
-    if cfg["symmetry"]:
-        # (x_qs, x_ref) -> (-x_qs, -x_ref) maps every pattern sequence U to -U at the same cost, so
-        # the optimal first move of the mirrored state is the mirrored direction: exact extra data
-        Xm = compute_features(features, sc, -x_qs, -x_ref)
-        ym = mirror_labels(sc)[labels]
+    X = compute_features(features, sc, x_qs, x_ref, u_prev)
+    mirror = mirror_labels(sc) if cfg["symmetry"] else None
+    if mirror is not None:
+        # the mirrored state's optimal first move is the mirrored move (mirror_labels): exact extra data
+        Xm = compute_features(
+            features,
+            sc,
+            -x_qs,
+            None if x_ref is None else -x_ref,
+            None if u_prev is None else -u_prev,
+        )
+        ym = mirror[labels]
     mean = X[~val].mean(axis=0)
     scale = X[~val].std(axis=0) + 1e-12
     Xtr, ytr = X[~val], labels[~val]
-    if cfg["symmetry"]:
+    if mirror is not None:
         Xtr, ytr = np.vstack([Xtr, Xm[~val]]), np.concatenate([ytr, ym[~val]])
     K = len(sc.alphabet())
 

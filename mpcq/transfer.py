@@ -565,7 +565,7 @@ def zero_shot_report(
     decisions = {}
     if policy.kind == "surrogate" and source_data is not None and target_data is not None:
         for side, pol, data in (("source", policy, source_data), ("target", mapped, target_data)):
-            x_qs, x_ref, labels, masks, _, _ = labelled_states(data, pol.scenario, pol.horizon)
+            x_qs, x_ref, labels, masks, *_ = labelled_states(data, pol.scenario, pol.horizon)
             q = decision_quality(pol, pol.scenario, pol.horizon, x_qs, x_ref, labels, masks)
             decisions[side] = {"data": str(data), **q.summary()}
     return ZeroShotReport(

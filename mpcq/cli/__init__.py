@@ -9,7 +9,7 @@ import sys
 
 import typer
 
-from mpcq.cli import bench, codegen, control, data, learn, scenario, transfer
+from mpcq.cli import bench, codegen, control, data, export, learn, scenario, transfer
 from mpcq.errors import MpcqInputError
 
 __all__ = ["app", "main"]
@@ -26,6 +26,7 @@ data.register(app)
 learn.register(app)
 transfer.register(app)
 bench.register(app)
+export.register(app)
 codegen.register(app)
 
 

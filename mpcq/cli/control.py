@@ -111,12 +111,17 @@ def simulate(
     periods: Annotated[
         int, typer.Option(help="npc-drive: fundamental periods measured (after one settling period).")
     ] = 2,
+    model: Annotated[
+        Path | None,
+        typer.Option(help="npc-drive: a trained policy folder drives the loop instead of the MPC."),
+    ] = None,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/simulate"),
 ) -> None:
     """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a).
 
     On npc-drive: the inverter's closed loop over whole fundamental periods, with the field's
-    figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure.
+    figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure;
+    --model runs a trained surrogate of the drive instead of the MPC.
     """
     from mpcq.cli.common import print_markdown
     from mpcq.converter import is_drive
@@ -127,8 +132,12 @@ def simulate(
     sc = load_scenario(scenario)
     limit = time_limit_or_none(time_limit)
     if is_drive(sc):
-        _simulate_drive(horizon, solver, periods, limit, out)
+        _simulate_drive(horizon, solver, periods, limit, out, model)
         return
+    if model is not None:
+        from mpcq.errors import MpcqInputError
+
+        raise MpcqInputError("--model is for npc-drive; evaluate a policy of this scenario with `mpcq evaluate`")
     check_format(fmt)  # before any solve
     mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
     with count_progress() as bar:
@@ -150,9 +159,14 @@ def simulate(
     console.print(f"trajectories: {data_path}\nfigure: {fig_path}")
 
 
-def _simulate_drive(horizon: int, solver: str, periods: int, time_limit: float | None, out: Path) -> None:
+def _simulate_drive(
+    horizon: int, solver: str, periods: int, time_limit: float | None, out: Path, model: Path | None
+) -> None:
     from mpcq.cli.common import print_markdown
     from mpcq.converter import simulate_drive
+    from mpcq.policy import load_policy
+
+    policy = None if model is None else load_policy(model, "npc-drive")
 
     with count_progress() as bar:
         task = bar.add_task("npc-drive closed loop", total=None)
@@ -162,6 +176,7 @@ def _simulate_drive(horizon: int, solver: str, periods: int, time_limit: float |
             solver=solver,
             time_limit=time_limit,
             progress=lambda done, total: bar.update(task, completed=done, total=total),
+            policy=policy,
         )
     files = result.write(out)
     print_markdown(result.to_markdown())

@@ -399,3 +399,48 @@ def start(
         fval,
         0,
     )
+
+
+@njit(cache=True)
+def solve_once(
+    x0,
+    P,
+    T,
+    Kc,
+    Lm,
+    Ad,
+    C,
+    Q,
+    Sm,
+    sv,
+    sc,
+    ref,
+    g,
+    D,
+    dcost,
+    dSd,
+    lab,
+    cnt,
+    trans,
+    trans0,
+    switching,
+    xs,
+    acc,
+    seq,
+    vals,
+    order,
+    nxt,
+    kept,
+    base,
+    ival,
+    fval,
+    best_seq,
+    incumbent,
+):
+    """:func:`prepare`, :func:`start` and a :func:`search` to the end in one call (a solve without
+    a time limit: one dispatch from Python instead of three)."""
+    prepare(Ad, C, Q, P, T, Kc, Lm, ref, g, sv, sc)
+    start(x0, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching,
+          xs, acc, seq, vals, order, nxt, kept, base, ival, fval, incumbent)  # fmt: skip
+    return search(Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching,
+                  1 << 62, xs, acc, seq, vals, order, nxt, kept, base, ival, fval, best_seq)  # fmt: skip

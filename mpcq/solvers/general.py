@@ -139,20 +139,22 @@ class GeneralBranchAndBound(Solver):
         switching = sc.switching
         trans0 = self._from_prev(inst.u_prev) if switching else np.zeros(1)
         sv, scs, xs, acc, seq, vals, order, nxt, kept, base, ival, fval, best = self._workspace(pk.kmax)
-        k.prepare(Ad, C, Q, sc.P, self._T, self._K, self._L, inst.reference, inst.affine, sv, scs)
         args = (Ad, C, Q, self._S, sv, scs, inst.reference, inst.affine, pk.D, pk.dcost, pk.dSd, pk.lab,
                 pk.cnt, self._trans, trans0, switching)  # fmt: skip
         work = (xs, acc, seq, vals, order, nxt, kept, base, ival, fval)
         incumbent = np.inf
         if warm_start is not None:
             incumbent = float(general_cost(model, inst, warm_start))
-        k.start(inst.x, *args, *work, incumbent)
-        budget = 1 << 62 if deadline.remaining() is None else SLICE
         timed_out = False
-        while not k.search(*args, budget, *work, best):
-            if deadline.expired():
-                timed_out = True
-                break
+        if deadline.remaining() is None:
+            k.solve_once(inst.x, sc.P, self._T, self._K, self._L, *args, *work, best, incumbent)
+        else:  # slices of nodes, the clock checked between them
+            k.prepare(Ad, C, Q, sc.P, self._T, self._K, self._L, inst.reference, inst.affine, sv, scs)
+            k.start(inst.x, *args, *work, incumbent)
+            while not k.search(*args, SLICE, *work, best):
+                if deadline.expired():
+                    timed_out = True
+                    break
         nodes = int(ival[k.NODES])
         if ival[k.FOUND]:  # the best sequence found (the canonical optimum once the search ended)
             u = pk.patterns[np.arange(N), best]

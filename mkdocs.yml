@@ -1,0 +1,130 @@
+# The documentation site: `mkdocs build --strict` (the docs extra; tests/test_docs.py runs it in CI).
+# Pages are in docs/; docs/hooks.py adds at build time what is not written by hand: the CLI
+# reference rendered from the Typer app, and benchmarks/results/ mirrored under recorded/.
+site_name: mpcq
+site_description: Model predictive control of neuromimetic quantised systems
+docs_dir: docs
+strict: true
+exclude_docs: |
+  hooks.py
+  griffe_roles.py
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+  palette:
+    - scheme: default
+      toggle:
+        icon: material/weather-night
+        name: Dark mode
+    - scheme: slate
+      toggle:
+        icon: material/weather-sunny
+        name: Light mode
+
+hooks:
+  - docs/hooks.py
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - footnotes
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      # schema READMEs are included from where they live, so there is one copy of each
+      base_path: [!relative $config_dir]
+      check_paths: true
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            extensions:
+              - docs/griffe_roles.py:SphinxRoles
+            docstring_style: numpy
+            docstring_section_style: table
+            filters: public
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            show_submodules: false
+            members_order: source
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            signature_crossrefs: true
+            show_symbol_type_heading: true
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Concepts: concepts.md
+  - Tasks:
+      - Datasets: datasets.md
+      - Surrogates: surrogates.md
+      - DQN: dqn.md
+      - Transfer: transfer.md
+      - Bench: bench.md
+      - Deployment: deployment.md
+      - Scale-out with Dask: scale-out.md
+      - General class and npc-drive: general-class.md
+  - Results:
+      - results.md
+      - Recorded reports:
+          - Bench, N = 1..10: recorded/bench/bench.md
+          - Bench, N = 3 (Quickstart): recorded/bench-N3/bench.md
+          - Exact solvers: recorded/exact_solvers.md
+          - Surrogate targets: recorded/surrogate_targets.md
+          - Surrogate evaluation, N = 3: recorded/paper-N3-default/report.md
+          - DQN targets: recorded/dqn_targets.md
+          - Reproduction of the paper: recorded/reproduce/report.md
+          - npc-drive: recorded/npc_drive.md
+          - C code generation: recorded/codegen.md
+  - CLI reference: cli.md
+  - API reference:
+      - api/index.md
+      - mpcq: api/mpcq.md
+      - mpcq.scenario: api/scenario.md
+      - mpcq.statespace: api/statespace.md
+      - mpcq.alphabet: api/alphabet.md
+      - mpcq.horizon: api/horizon.md
+      - mpcq.mpc: api/mpc.md
+      - mpcq.solvers: api/solvers.md
+      - mpcq.simulate: api/simulate.md
+      - mpcq.converter: api/converter.md
+      - mpcq.dataset: api/dataset.md
+      - mpcq.features: api/features.md
+      - mpcq.policy: api/policy.md
+      - mpcq.surrogate: api/surrogate.md
+      - mpcq.rl: api/rl.md
+      - mpcq.transfer: api/transfer.md
+      - mpcq.evaluate: api/evaluate.md
+      - mpcq.bench: api/bench.md
+      - mpcq.pipeline: api/pipeline.md
+      - mpcq.reproduce: api/reproduce.md
+      - mpcq.export: api/export.md
+      - mpcq.codegen: api/codegen.md
+      - mpcq.plots: api/plots.md
+      - mpcq.io: api/io.md
+      - mpcq.checks: api/checks.md
+      - mpcq.paths: api/paths.md
+      - mpcq.errors: api/errors.md

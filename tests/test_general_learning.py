@@ -1,0 +1,131 @@
+"""The learned pipeline on the general class (DESIGN.md §5): first-move costs with u_prev and a
+reference, datasets with u_prev and reference columns, a surrogate with u_prev among its features
+that never breaks a step limit, and the npc-drive closed loop driven by it."""
+
+import numpy as np
+import pytest
+
+import mpcq
+import mpcq.dataset as ds
+from mpcq.converter import initial_state, operating_points, simulate_drive
+from mpcq.errors import MpcqInputError
+from mpcq.features import default_features
+from mpcq.horizon import breaks_step_limits
+from mpcq.surrogate import TrainConfig, mirror_labels, train_surrogate
+
+from .test_general import general_scenario, random_problem
+
+
+@pytest.mark.parametrize("N", [1, 2, 3])
+def test_general_first_move_costs_are_the_optimum_per_first_move(N):
+    """min_k costs[k] = J*, the solver's first move attains it, and each entry equals the best
+    cost of the sequences that start with that move (brute force)."""
+    rng = np.random.default_rng(N)
+    for seed in range(4):
+        sc = general_scenario(seed)
+        mpc = mpcq.MPC(sc, N)
+        brute = mpcq.MPC(sc, N, solver="enumerate")
+        problems = [random_problem(sc, N, rng) for _ in range(6)]
+        X = np.array([p["x_qs"] for p in problems])
+        ups = np.array([p["u_prev"] for p in problems])
+        refs = np.array([p["reference"] for p in problems])
+        masks = np.array([p["available"] for p in problems])
+        costs = mpc.first_move_costs(X, None, masks, u_prev=ups, reference=refs)
+        full = sc.alphabet()
+        for b, p in enumerate(problems):
+            sol = brute.solve(p["x_qs"], None, p["available"], reference=p["reference"], u_prev=p["u_prev"])
+            if sol.status == "infeasible":
+                assert np.all(np.isinf(costs[b]))
+                continue
+            assert np.isclose(costs[b].min(), sol.cost, rtol=1e-9, atol=1e-12)
+            assert np.isclose(costs[b, sol.first], sol.cost, rtol=1e-9, atol=1e-12)
+            # a first move that breaks a step limit or uses a dropped channel is never admissible
+            delta = full.patterns - ups[b]
+            bad = breaks_step_limits(sc, delta) | np.any(full.patterns[:, ~masks[b]] != 0, axis=1)
+            assert np.all(np.isinf(costs[b, bad]))
+
+
+def test_first_move_costs_of_the_drive_match_its_solves():
+    sc = mpcq.load_scenario("npc-drive")
+    mpc = mpcq.MPC(sc, 3)
+    rng = np.random.default_rng(0)
+    X = operating_points(rng.uniform(0, 2 * np.pi, 8)) + rng.normal(scale=0.02, size=(8, 6))
+    ups = rng.integers(-1, 2, size=(8, 3))
+    ref = np.zeros((4, sc.p))
+    costs = mpc.first_move_costs(X, None, u_prev=ups, reference=ref)
+    for b in range(8):
+        sol = mpc.solve(X[b], None, reference=ref, u_prev=ups[b])
+        assert np.isclose(costs[b].min(), sol.cost, rtol=1e-9)
+        assert costs[b, sol.first] == pytest.approx(sol.cost, rel=1e-9)
+
+
+def test_operating_points_lie_on_the_drive_orbit():
+    """Rotating the steady state by the angle the reference advances in one step equals one step of
+    the reference oscillator (its block of Ad)."""
+    sc = mpcq.load_scenario("npc-drive")
+    theta = 2 * np.pi * 50.0 * 25e-6
+    x0 = operating_points(np.array([0.0]))[0]
+    assert np.allclose(x0, initial_state())
+    step = sc.Ad[4:6, 4:6] @ x0[4:6]
+    assert np.allclose(step, operating_points(np.array([theta]))[0, 4:6], atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def drive_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("drive")
+    train, test = root / "train.parquet", root / "test.parquet"
+    ds.generate(ds.GenerationConfig(scenario="npc-drive", horizon=2, n=1200, steps=100), train, workers=1)
+    ds.generate(ds.test_split_config("npc-drive", 2, n=200, steps=50), test, workers=1)
+    return train, test
+
+
+def test_drive_dataset_has_u_prev_and_reference_and_true_labels(drive_data):
+    train, _ = drive_data
+    table, meta = ds.load_dataset(train, scenario="npc-drive", horizon=2)
+    cols = set(table.column_names)
+    assert {"u_prev", "reference"} <= cols and not ({"x_ref", "e", "v"} & cols)
+    assert "electrical angles" in meta["initial_points"] and meta["reference"]
+    context = ds.row_context(table, 2)
+    assert context["reference"].shape == (table.num_rows, 3, 2) and not context["reference"].any()
+    X = ds.vectors(table, "x_qs")
+    labels = table.column("label").to_numpy()
+    mpc = mpcq.MPC("npc-drive", 2)
+    for i in range(0, table.num_rows, 97):
+        sol = mpc.solve(X[i], None, reference=context["reference"][i], u_prev=context["u_prev"][i])
+        assert sol.first == labels[i]
+    # u_prev of step k is the pattern applied at step k-1 on the trajectory's path
+    frame = table.to_pandas()
+    on_path = frame[~frame.perturbed].sort_values(["trajectory", "step"])
+    first = on_path[on_path.trajectory == on_path.trajectory.iloc[0]]
+    applied = np.stack(first.pattern.to_numpy())[:-1]
+    assert np.array_equal(np.stack(first.u_prev.to_numpy())[1:], applied)
+
+
+def test_a_drive_surrogate_uses_u_prev_and_never_breaks_a_step_limit(drive_data):
+    train, test = drive_data
+    sc = mpcq.load_scenario("npc-drive")
+    assert default_features(sc) == ["x_qs", "u_prev"]
+    assert mirror_labels(sc) is not None  # symmetric levels, zero reference: mirroring is exact
+    policy, _ = train_surrogate(train, TrainConfig(epochs=4, hidden=(32, 32)))
+    assert policy.features == ["x_qs", "u_prev"]
+    rng = np.random.default_rng(1)
+    X = operating_points(rng.uniform(0, 2 * np.pi, 300))
+    ups = rng.integers(-1, 2, size=(300, 3)).astype(np.int8)
+    labels = policy.act_batch(X, None, u_prev=ups)
+    patterns = sc.alphabet().patterns[labels]
+    assert not breaks_step_limits(sc, patterns - ups).any()
+    single = [policy.act_pattern(X[i], u_prev=ups[i]) for i in range(20)]
+    assert np.array_equal(np.array(single), patterns[:20])
+    # decisions scored with the general first-move costs
+    from mpcq.pipeline import score_test_split
+
+    scores = score_test_split(policy, test)
+    assert scores["rows"] == 200 and 0.0 < scores["optimal_aware_accuracy"] <= 1.0
+    assert np.isfinite(scores["mean_regret"])
+    # the drive's closed loop runs on the policy
+    result = simulate_drive(2, periods=1, settle_periods=0, policy=policy)
+    summary = result.summary()
+    assert summary["statuses"] == {"policy": 800} and summary["solver"] == "surrogate"
+    assert np.isfinite(summary["thd_percent"])
+    with pytest.raises(MpcqInputError, match="default reference"):
+        policy.act(X[0], reference=np.ones((3, 2)), u_prev=ups[0])
