@@ -14,6 +14,13 @@
 3. Beside them, as context and not as a ratio (another machine, and its own formulation with a
    filtered switching-frequency state and an ADP tail cost): the Gurobi and miOSQP times the miOSQP
    paper recorded for this drive (``results/power_converter_timings.csv`` of osqp/miosqp).
+4. The learned pipeline on the drive at N = 5, as a user runs it (``SURROGATE`` below holds the
+   options): ``mpcq generate --scenario npc-drive --horizon 5 --n 80000 --steps 800``, the test split
+   ``--split test --n 2000 --steps 100``, ``mpcq train-surrogate --scenario npc-drive --horizon 5
+   --hidden 256,256 --epochs 60`` (features ``x_qs, u_prev``; the 27 patterns are the labels, the
+   step limits from ``u_prev`` mask them); its test-split accuracy and regret, and its closed loop
+   against the exact MPC's: THD and switching frequency (targets: THD within 5 % relative at a
+   switching frequency within 5 %), decision times.
 
 Writes ``benchmarks/results/npc_drive.{json,md}`` and the N = 5 closed-loop figure ``npc_drive.png``.
 """
@@ -43,6 +50,60 @@ MIOSQP_RECORDED = {
     4: {"gurobi_avg": 0.001182, "gurobi_max": 0.003644, "miosqp_avg": 0.000365, "miosqp_max": 0.001940},
     5: {"gurobi_avg": 0.001691, "gurobi_max": 0.006179, "miosqp_avg": 0.000550, "miosqp_max": 0.003062},
 }
+
+
+#: the learned pipeline's options (what ``mpcq generate`` / ``train-surrogate`` are given)
+SURROGATE = {
+    "horizon": 5,
+    "train": {"n": 80_000, "steps": 800},
+    "test": {"n": 2_000, "steps": 100},
+    "hidden": (256, 256),
+    "epochs": 60,
+}
+
+
+def surrogate_loop(exact_loop: dict, quick: bool) -> dict:
+    """Generate, train and score the N = 5 surrogate of the drive, and run its closed loop."""
+    import mpcq.dataset as ds
+    from mpcq.converter import simulate_drive
+    from mpcq.paths import dataset_path, surrogate_path
+    from mpcq.pipeline import score_test_split
+    from mpcq.surrogate import TrainConfig, train_surrogate
+
+    N = SURROGATE["horizon"]
+    train_opts = {"n": 4000, "steps": 400} if quick else SURROGATE["train"]
+    test_opts = {"n": 400, "steps": 100} if quick else SURROGATE["test"]
+    suffix = "-quick" if quick else ""
+    train = dataset_path("npc-drive", N, "train").with_name(f"npc-drive-N{N}-train{suffix}.parquet")
+    test = dataset_path("npc-drive", N, "test").with_name(f"npc-drive-N{N}-test{suffix}.parquet")
+    start = time.perf_counter()
+    ds.generate(ds.GenerationConfig(scenario="npc-drive", horizon=N, **train_opts), train, workers=1)
+    ds.generate(ds.test_split_config("npc-drive", N, **test_opts), test, workers=1)
+    generation_s = time.perf_counter() - start
+    config = TrainConfig(hidden=SURROGATE["hidden"], epochs=4 if quick else SURROGATE["epochs"])
+    policy, history = train_surrogate(train, config)
+    policy.save(surrogate_path("npc-drive", N, "default").with_name(f"npc-drive-N{N}-default{suffix}"))
+    test_scores = score_test_split(policy, test)
+    loop = simulate_drive(N, periods=1 if quick else 2, settle_periods=1, policy=policy).summary()
+    thd_rel = loop["thd_percent"] / exact_loop["thd_percent"] - 1.0
+    freq_rel = loop["switching_frequency_hz"] / exact_loop["switching_frequency_hz"] - 1.0
+    return {
+        "horizon": N,
+        "train": {**train_opts, "rows": ds.info(train)["rows"], "generation_s": generation_s},
+        "test": {**test_opts, **test_scores},
+        "training": {
+            "hidden": list(config.hidden),
+            "epochs_run": len(history.loss),
+            "best_epoch": history.best_epoch,
+            "seconds": history.seconds,
+            "val_accuracy": max(history.val_accuracy),
+        },
+        "features": policy.features,
+        "closed_loop": loop,
+        "thd_relative_to_exact": thd_rel,
+        "switching_frequency_relative_to_exact": freq_rel,
+        "targets_met": bool(abs(thd_rel) <= 0.05 and abs(freq_rel) <= 0.05),
+    }
 
 
 def measure(solver: str, N: int, states: np.ndarray, prevs: np.ndarray, budget: float) -> dict:
@@ -121,6 +182,8 @@ def main() -> None:
             tol = np.array([tie_tolerance(c) for c in exact[:k]])
             entry["same_optimal_cost"] = float(np.mean(np.abs(costs - exact[:k]) <= tol))
             entry["ratio_to_exact"] = entry["median_us"] / peers[N]["exact"]["median_us"]
+    print("surrogate of the N = 5 MPC", flush=True)
+    learned = surrogate_loop(loops[max(loop_horizons)], args.quick) if 5 in loops else None
     report = {
         "schema": SCHEMA,
         "command": " ".join(["python", *sys.argv]),
@@ -130,6 +193,7 @@ def main() -> None:
         "closed_loop": {str(N): s for N, s in loops.items()},
         "peers": {str(N): v for N, v in peers.items()},
         "miosqp_recorded_s": {str(N): v for N, v in MIOSQP_RECORDED.items()},
+        "surrogate": learned,
     }
     write_json(args.out / "npc_drive.json", report)
     with atomic_path(args.out / "npc_drive.md") as tmp:
@@ -195,6 +259,31 @@ def render(report: dict) -> str:
             f"| {N} | {r['gurobi_avg'] * 1e6:.0f} / {r['gurobi_max'] * 1e6:.0f} µs | "
             f"{r['miosqp_avg'] * 1e6:.0f} / {r['miosqp_max'] * 1e6:.0f} µs |"
         )
+    learned = report.get("surrogate")
+    if learned:
+        loop, test, train = learned["closed_loop"], learned["test"], learned["train"]
+        exact = report["closed_loop"][str(learned["horizon"])]
+        lines += [
+            "",
+            f"Surrogate of the N = {learned['horizon']} MPC (features {', '.join(learned['features'])}; "
+            f"{train['rows']} training rows from {train['steps']}-step trajectories, generated in "
+            f"{train['generation_s']:.0f} s; hidden {learned['training']['hidden']}, "
+            f"{learned['training']['epochs_run']} epochs in {learned['training']['seconds']:.0f} s): "
+            f"test split ({test['rows']} rows) optimal-aware accuracy {test['optimal_aware_accuracy']:.2%}, "
+            f"mean regret {test['mean_regret']:.2e}. Closed loop against the exact MPC's:",
+            "",
+            "| controller | THD | switching frequency per device | decision median | p99 |",
+            "|---|---|---|---|---|",
+            f"| exact MPC | {exact['thd_percent']:.2f} % | {exact['switching_frequency_hz']:.0f} Hz | "
+            f"{exact['solve_time_median_s'] * 1e6:.0f} µs | {exact['solve_time_p99_s'] * 1e6:.0f} µs |",
+            f"| surrogate | {loop['thd_percent']:.2f} % ({learned['thd_relative_to_exact']:+.1%}) | "
+            f"{loop['switching_frequency_hz']:.0f} Hz "
+            f"({learned['switching_frequency_relative_to_exact']:+.1%}) | "
+            f"{loop['solve_time_median_s'] * 1e6:.0f} µs | {loop['solve_time_p99_s'] * 1e6:.0f} µs |",
+            "",
+            "Targets (THD within 5 % relative at a switching frequency within 5 %): "
+            + ("met." if learned["targets_met"] else "not met."),
+        ]
     lines += ["", "![npc-drive closed loop](npc_drive.png)", ""]
     return "\n".join(lines)
 

@@ -252,11 +252,15 @@ class CompiledForward:
     """One policy's compiled decision: its plan packed once into the kernel's few arrays."""
 
     def __init__(self, plan: ForwardPlan) -> None:
-        if plan.Wu is not None or not plan.rest:
-            raise ValueError("the kernel takes plans without u_prev and with a hidden layer")
+        if not plan.rest:
+            raise ValueError("the kernel takes plans with a hidden layer")
         _kernel()  # compiled (or loaded from the cache) now, not at the first decision
         n = plan.Wz.shape[0] // 2
         self._first = np.vstack([plan.Wz, plan.Dq, plan.b1[None, :]])
+        # a previous pattern enters layer one linearly: folded into the bias row, per pattern
+        self._Wu = plan.Wu
+        self._with_prev: dict[bytes, np.ndarray] = {}
+        self.zero_state = np.zeros(n)  #: x_ref for policies whose features do not use it
         self._grid = np.vstack([plan.S if plan.grid else np.zeros((2 * n, n)), plan.dirs])
         widths = [len(plan.b1), *(len(b) for _, b in plan.rest)]
         self._dims = np.array(widths, dtype=np.int64)
@@ -266,20 +270,36 @@ class CompiledForward:
             self._layers[layer, Wt.shape[0], : len(b)] = b
         self.free = np.zeros(widths[-1], dtype=np.bool_)  #: the "nothing blocked" mask
 
-    def __call__(self, xq: np.ndarray, xr: np.ndarray, blocked: np.ndarray) -> int:
+    def _first_for(self, u_prev: np.ndarray | None) -> np.ndarray:
+        """Layer one with ``u_prev @ Wu`` added to its bias row (cached: few patterns occur)."""
+        if self._Wu is None:
+            return self._first
+        prev = np.zeros(len(self._Wu)) if u_prev is None else u_prev
+        key = prev.tobytes()
+        first = self._with_prev.get(key)
+        if first is None:
+            first = self._first.copy()
+            first[-1] += np.asarray(prev, float) @ self._Wu
+            if len(self._with_prev) < 4096:
+                self._with_prev[key] = first
+        return first
+
+    def __call__(
+        self, xq: np.ndarray, xr: np.ndarray, blocked: np.ndarray, u_prev: np.ndarray | None = None
+    ) -> int:
         """The label (``-1`` when an input is not finite)."""
         # the kernel is looked up, not kept, so a policy that has decided still pickles
         kernel = _KERNEL[0] if _KERNEL else _kernel()
-        return kernel(xq, xr, self._first, self._grid, self._layers, self._dims, blocked)
+        return kernel(xq, xr, self._first_for(u_prev), self._grid, self._layers, self._dims, blocked)
 
 
 def compiled_forward(policy: Any) -> CompiledForward | None:
     """The policy's :class:`CompiledForward`, built on first use and kept on the policy; ``None``
-    for a policy the kernel does not take (one that uses ``u_prev``)."""
+    for a policy the kernel does not take (a feature map not of the folded form, no hidden layer)."""
     fast = policy.__dict__.get("_compiled_forward", _UNSET)
     if fast is _UNSET:
         plan = forward_plan(policy)
-        fast = None if plan is None or plan.Wu is not None or not plan.rest else CompiledForward(plan)
+        fast = None if plan is None or not plan.rest else CompiledForward(plan)
         policy._compiled_forward = fast
     return fast
 
@@ -287,21 +307,27 @@ def compiled_forward(policy: Any) -> CompiledForward | None:
 _UNSET = object()
 
 
-def compiled_act(policy: Any, x_qs: Any, x_ref: Any, available: Any = None) -> int | None:
+def compiled_act(
+    policy: Any, x_qs: Any, x_ref: Any, available: Any = None, u_prev: np.ndarray | None = None
+) -> int | None:
     """``MLPPolicy.act`` in one compiled call: features, network and masked argmax; ``None`` when the
-    policy has no compiled form. Bad input raises the same one-line errors as the numpy path."""
+    policy has no compiled form. ``u_prev`` (m,) is the checked previous pattern of a switching
+    scenario (its step limits block labels). Bad input raises the same one-line errors as the numpy
+    path."""
     fast = compiled_forward(policy)
-    if fast is None:
-        return None
+    if fast is None or (x_ref is None and policy._features.uses_x_ref):
+        return None  # the numpy path (or its error for a missing x_ref)
     n = policy._n
-    xq, xr = state_vector(x_qs, n, "x_qs"), state_vector(x_ref, n, "x_ref")
+    xq = state_vector(x_qs, n, "x_qs")
+    xr = fast.zero_state if x_ref is None else state_vector(x_ref, n, "x_ref")
     blocked = fast.free
-    if available is not None:
-        mask = normalise_mask(available, policy.scenario.m)
-        if mask is not None:
-            blocked = policy._unavailable(mask)
-    label = fast(xq, xr, blocked)
+    mask = None if available is None else normalise_mask(available, policy.scenario.m)
+    if mask is not None or u_prev is not None:
+        found = policy._unavailable(mask, u_prev)
+        blocked = fast.free if found is None else found
+    label = fast(xq, xr, blocked, u_prev)
     if label < 0:  # a NaN or infinite entry: as_state says which
         as_state(x_qs, n, "x_qs")
-        as_state(x_ref, n, "x_ref")
+        if x_ref is not None:
+            as_state(x_ref, n, "x_ref")
     return label

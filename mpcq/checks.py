@@ -19,8 +19,19 @@ def too_large(name: str, largest: float, limit: float) -> str:
     )
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def as_state(value: Any, n: int, name: str, limit: float = np.inf) -> np.ndarray:
     """A finite float vector of length ``n`` with entries below ``limit`` in magnitude."""
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (n,) and n <= 32:
+        # the common case of one decision: a Python loop over a few floats is several times
+        # cheaper than numpy's reductions on a tiny array (NaN fails the comparison too)
+        for entry in value.tolist():
+            if not -limit < entry < limit:
+                break
+        else:
+            return value
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

@@ -177,9 +177,7 @@ def test_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) 
 
 
 # ---------------------------------------------------------------------- schema
-def arrow_schema(
-    n: int, m: int, *, dropout: bool, perturb: bool, tracking: int = 0, switching: bool = False
-):
+def arrow_schema(n: int, m: int, *, dropout: bool, perturb: bool, tracking: int = 0, switching: bool = False):
     """The Arrow schema of a dataset (fixed-size lists for vectors).
 
     ``tracking``: the length ``(N+1)·p`` of the ``reference`` column of a tracking scenario (which

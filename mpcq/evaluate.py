@@ -155,7 +155,9 @@ class LabelledStates(NamedTuple):
     #: per-row keywords of the general class: ``u_prev`` (B, m), ``reference`` (B, N+1, p)
     general: dict = {}
 
-    def rows(self, which: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None, dict]:
+    def rows(
+        self, which: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None, dict]:
         """``(x_qs, x_ref, labels, masks, general)`` of the selected rows."""
         x_ref = None if self.x_ref is None else self.x_ref[which]
         masks = None if self.masks is None else self.masks[which]

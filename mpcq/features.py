@@ -76,8 +76,7 @@ class FeatureMap:
             )
         if "u_prev" in names and not sc.switching:
             raise MpcqInputError(
-                f"feature 'u_prev' is for scenarios with switching terms or step limits; '{sc.name}' "
-                "has none"
+                f"feature 'u_prev' is for scenarios with switching terms or step limits; '{sc.name}' has none"
             )
         n = sc.n
         eye, zero = np.eye(n), np.zeros((n, n))

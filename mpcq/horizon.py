@@ -311,7 +311,7 @@ def instance(
     """The validated :class:`Instance` of one solve (DESIGN.md §5 defaults: ``r_j = C Φ^j x_ref``,
     ``u_prev = 0``, no disturbance)."""
     sc = model.scenario
-    N, n, m, p = model.N, model.n, model.m, sc.p
+    N, n, p = model.N, model.n, sc.p
     if reference is None:
         if sc.tracking:
             raise MpcqInputError(

@@ -276,14 +276,20 @@ class MPC:
             refs = np.broadcast_to(refs, (count, *refs.shape))
         for name, arr, shape in (("u_prev", ups, (sc.m,)), ("reference", refs, (N + 1, sc.p))):
             if arr is not None and arr.shape != (count, *shape):
-                raise MpcqInputError(f"{name} must have shape {shape} or ({count}, *{shape}), got {arr.shape}")
+                raise MpcqInputError(
+                    f"{name} must have shape {shape} or ({count}, *{shape}), got {arr.shape}"
+                )
         return [
             {"u_prev": None if ups is None else ups[b], "reference": None if refs is None else refs[b]}
             for b in range(count)
         ]
 
     def _solve_batch(
-        self, X: np.ndarray, Xr: np.ndarray | None, masks: np.ndarray | None, context: list[dict] | None = None
+        self,
+        X: np.ndarray,
+        Xr: np.ndarray | None,
+        masks: np.ndarray | None,
+        context: list[dict] | None = None,
     ) -> BatchSolution:
         """:meth:`solve_batch` on checked inputs (``masks`` from ``batch_masks``, ``context`` from
         :meth:`_batch_context`)."""

@@ -145,6 +145,7 @@ class MLPPolicy:
         self._features = FeatureMap(self.features, scenario)
         self._n = scenario.n
         self._step_limited = scenario.max_step is not None
+        self._checked_prev: dict[tuple, np.ndarray] = {}
         # inference folds the standardisation into the first layer: W (x - mean) / scale + b
         W1, b1 = self.layers[0]
         self._first = ((W1 / self.scale).T.copy(), b1 - (W1 / self.scale) @ self.mean)
@@ -160,7 +161,9 @@ class MLPPolicy:
         """Hidden layer widths."""
         return [W.shape[0] for W, _ in self.layers[:-1]]
 
-    def logits(self, x_qs: np.ndarray, x_ref: np.ndarray | None, u_prev: np.ndarray | None = None) -> np.ndarray:
+    def logits(
+        self, x_qs: np.ndarray, x_ref: np.ndarray | None, u_prev: np.ndarray | None = None
+    ) -> np.ndarray:
         """Raw scores (B, K) for states (B, n) (and previous patterns (B, m) where used)."""
         Wt, b = self._first
         h = self._features(x_qs, x_ref, u_prev) @ Wt + b
@@ -176,7 +179,9 @@ class MLPPolicy:
             self._masks[key] = blocked_labels(self.scenario, mask, u_prev)
         return self._masks[key]
 
-    def _context(self, count: int, u_prev: Any = None, reference: Any = None, **other: Any) -> np.ndarray | None:
+    def _context(
+        self, count: int, u_prev: Any = None, reference: Any = None, **other: Any
+    ) -> np.ndarray | None:
         """Checked previous patterns (count, m) int8, or None where the policy does not use them.
 
         A learned policy knows the references of its training rows only (a tracking scenario's
@@ -200,20 +205,30 @@ class MLPPolicy:
         if not self.scenario.switching:
             return None
         # DESIGN.md §5's default, as MPC.solve's: the first move is measured from u_{-1} = 0
-        return previous_patterns(self.scenario, np.zeros(self.scenario.m, np.int8) if u_prev is None else u_prev, count)
+        if u_prev is None:
+            u_prev = np.zeros(self.scenario.m, np.int8)
+        if count == 1:  # single decisions: each distinct pattern checked once
+            raw = np.asarray(u_prev)
+            key = (raw.dtype.str, raw.shape, raw.tobytes())
+            checked = self._checked_prev.get(key)
+            if checked is None:
+                checked = previous_patterns(self.scenario, raw, 1)
+                if len(self._checked_prev) < 4096:
+                    self._checked_prev[key] = checked
+            return checked
+        return previous_patterns(self.scenario, u_prev, count)
 
     def act(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> int:
         """The label of the best *available* move for one state (pair); ``general`` may hold
         ``u_prev`` (m,), the pattern applied before, for scenarios with switching terms or step
         limits."""
-        if x_ref is not None and not general:
-            # one compiled call (mpcq._mlp_kernel), the same labels as the numpy path below
-            label = compiled_act(self, x_qs, x_ref, available)
-            if label is not None:
-                return label
+        up = self._context(1, **general)
+        # one compiled call (mpcq._mlp_kernel), the same labels as the numpy path below
+        label = compiled_act(self, x_qs, x_ref, available, None if up is None else up[0])
+        if label is not None:
+            return label
         xq = as_state(x_qs, self._n, "x_qs")[None]
         xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
-        up = self._context(1, **general)
         scores = self.logits(xq, xr, up)[0]
         mask = None if available is None else normalise_mask(available, self.scenario.m)
         blocked = self._unavailable(mask, None if up is None else up[0])

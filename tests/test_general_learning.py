@@ -114,8 +114,8 @@ def test_a_drive_surrogate_uses_u_prev_and_never_breaks_a_step_limit(drive_data)
     labels = policy.act_batch(X, None, u_prev=ups)
     patterns = sc.alphabet().patterns[labels]
     assert not breaks_step_limits(sc, patterns - ups).any()
-    single = [policy.act_pattern(X[i], u_prev=ups[i]) for i in range(20)]
-    assert np.array_equal(np.array(single), patterns[:20])
+    single = [policy.act_pattern(X[i], u_prev=ups[i]) for i in range(300)]
+    assert np.array_equal(np.array(single), patterns)
     # decisions scored with the general first-move costs
     from mpcq.pipeline import score_test_split
 

@@ -137,7 +137,9 @@ def simulate(
     if model is not None:
         from mpcq.errors import MpcqInputError
 
-        raise MpcqInputError("--model is for npc-drive; evaluate a policy of this scenario with `mpcq evaluate`")
+        raise MpcqInputError(
+            "--model is for npc-drive; evaluate a policy of this scenario with `mpcq evaluate`"
+        )
     check_format(fmt)  # before any solve
     mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
     with count_progress() as bar:
