@@ -1,4 +1,4 @@
-"""``mpcq codegen``: the generated C99 solver against ``exact``, per decision, in one run.
+"""Deployment: ``mpcq codegen``'s C99 solver against ``exact`` and the exported surrogate, per decision.
 
     python benchmarks/codegen.py            # the recorded run (about a minute)
     python benchmarks/codegen.py --quick    # a smoke run
@@ -9,6 +9,10 @@
    (``mpcq.codegen.CSolver.solve``, the Python overhead included), and ``exact`` through
    ``MPC.solve``; every cost checked against exact's, and the label agreement. Also the C loop at
    N = 1..5, and the size of the object file of ``cc -O2 -std=c99 -c mpcq_solver.c``.
+   Beside them, the N = 3 surrogate (``surrogates/paper-N3-default``, trained with the defaults
+   when missing) one decision at a time on the same states: ``MLPPolicy.act`` (the compiled numba
+   path), its ``mpcq export`` graph in onnxruntime (``OnnxPolicy.act``: one session run per
+   decision) and the same network in torch (features in numpy, the module's forward, argmax).
 2. ``npc-drive``, N = 5: the states and previous patterns the exact N = 5 closed loop visits over
    two measured periods (1600 instances, as in ``benchmarks/npc_drive.py``), the generated C in a C
    loop (median / p99 / max per solve) beside ``exact`` through ``MPC.solve``.
@@ -132,7 +136,60 @@ def paper_section(work: Path, count: int, horizons: tuple[int, ...]) -> dict:
         out["ratio_exact_to_c_loop"] = out["exact_mpc_solve"]["median_us"] / loop["median_us"]
         out["ratio_ctypes_to_c_loop"] = out["ctypes"]["median_us"] / loop["median_us"]
         out["object"] = object_size(folder)
+        print("paper N=3: surrogate compiled, onnxruntime, torch", flush=True)
+        out["surrogate"] = surrogate_rows(work, X[: min(count, 5000)], Xr[: min(count, 5000)])
     return out
+
+
+def timed(decide, X: np.ndarray, Xr: np.ndarray) -> tuple[dict, np.ndarray]:
+    """Per-decision times of ``decide(x_qs, x_ref) -> label`` over the states, and the labels."""
+    decide(X[0], Xr[0])
+    ns = np.zeros(len(X), dtype=np.int64)
+    labels = np.zeros(len(X), dtype=np.int64)
+    for i in range(len(X)):
+        t0 = time.perf_counter_ns()
+        labels[i] = decide(X[i], Xr[i])
+        ns[i] = time.perf_counter_ns() - t0
+    return stats_us(ns), labels
+
+
+def surrogate_rows(work: Path, X: np.ndarray, Xr: np.ndarray) -> dict:
+    """The N = 3 surrogate per decision: compiled, onnxruntime and torch, with their agreement."""
+    import torch
+
+    from mpcq.export import export_onnx, load_onnx_policy
+    from mpcq.paths import surrogate_path
+    from mpcq.pipeline import train_default_surrogate
+    from mpcq.policy import load_policy
+
+    path = surrogate_path("paper", 3)
+    if not (path / "model.json").exists():
+        train_default_surrogate("paper", 3)
+    policy = load_policy(path, "paper")
+    compiled, labels = timed(policy.act, X, Xr)
+    onnx_policy = load_onnx_policy(export_onnx(policy, work / "surrogate.onnx"), "paper")
+    onnx_stats, onnx_labels = timed(onnx_policy.act, X, Xr)
+    torch.set_num_threads(1)
+    net = policy.torch_module().double().eval()
+    mean = torch.as_tensor(policy.mean)
+    scale = torch.as_tensor(policy.scale)
+
+    def torch_act(x_qs: np.ndarray, x_ref: np.ndarray) -> int:
+        features = torch.as_tensor(policy._features(x_qs[None], x_ref[None]))
+        with torch.no_grad():
+            return int(net((features - mean) / scale).argmax())
+
+    torch_stats, torch_labels = timed(torch_act, X, Xr)
+    return {
+        "model": str(path),
+        "hidden": policy.hidden,
+        "decisions": len(X),
+        "compiled": compiled,
+        "onnxruntime": onnx_stats,
+        "torch": torch_stats,
+        "same_label_onnxruntime": float(np.mean(onnx_labels == labels)),
+        "same_label_torch": float(np.mean(torch_labels == labels)),
+    }
 
 
 def drive_section(work: Path, periods: int) -> dict:
@@ -204,6 +261,10 @@ def main() -> None:
             "paper_N3_c_median_us": 1.0,
             "npc_drive_N5_c_p99_us": 25.0,
             "met": paper["c_loop"]["median_us"] <= 1.0 and drive["c_loop"]["p99_us"] <= 25.0,
+            "paper_N3_mpc_solve_median_us": 10.0,
+            "mpc_solve_met": paper["exact_mpc_solve"]["median_us"] <= 10.0,
+            "surrogate_compiled_median_us": 5.0,
+            "surrogate_met": paper["surrogate"]["compiled"]["median_us"] <= 5.0,
         },
     }
     write_json(args.out / "codegen.json", report)
@@ -218,6 +279,20 @@ def _row(name: str, s: dict) -> str:
     )
 
 
+def _surrogate_rows(sur: dict | None) -> list[str]:
+    if not sur:
+        return []
+    hidden = "×".join(str(h) for h in sur["hidden"])
+    return [
+        _row(f"surrogate ({hidden} MLP), compiled `MLPPolicy.act`", sur["compiled"]),
+        _row(
+            f"surrogate in onnxruntime (`mpcq export`; same label {sur['same_label_onnxruntime']:.2%})",
+            sur["onnxruntime"],
+        ),
+        _row(f"surrogate in torch (same label {sur['same_label_torch']:.2%})", sur["torch"]),
+    ]
+
+
 def _size(o: dict) -> str:
     if "text" in o:
         return f"text {o['text']:,} B, data {o['data']:,} B, bss {o['bss']:,} B (file {o['file_bytes']:,} B)"
@@ -228,7 +303,7 @@ def render(report: dict) -> str:
     """The Markdown of ``codegen.json``."""
     m, p, d = report["machine"], report["paper_N3"], report["npc_drive_N5"]
     lines = [
-        "# mpcq codegen: the generated C99 solver",
+        "# Deployment: the generated C99 solver and the learned policy per decision",
         "",
         f"Command: `{report['command']}` · {report['created']} · {m['cpu']}, {m['cores']} cores, one "
         f"thread · {report['compiler']}, `{report['flags']}`.",
@@ -240,6 +315,7 @@ def render(report: dict) -> str:
         _row("generated C, in a C loop (clock_gettime per solve)", p["c_loop"]),
         _row("generated C through ctypes (`CSolver.solve`)", p["ctypes"]),
         _row("`exact` through `MPC.solve`", p["exact_mpc_solve"]),
+        *_surrogate_rows(p.get("surrogate")),
         "",
         f"C loop wall time per solve (untimed batch, mean, best of {REPEATS}): "
         f"{p['c_loop_wall_per_solve_us']:.2f} µs. Median ratios: "
@@ -274,8 +350,10 @@ def render(report: dict) -> str:
         f"{_size(d['object'])}.",
         "",
         f"Targets (generated C median <= 1 µs at paper N = 3; npc-drive N = 5 p99 <= 25 µs): "
-        f"{'met' if report['targets']['met'] else 'not met'}. Timings are from a shared, noisy machine; "
-        "the max is dominated by preemption.",
+        f"{'met' if report['targets']['met'] else 'not met'}; `MPC.solve` median <= 10 µs at paper N = 3: "
+        f"{'met' if report['targets'].get('mpc_solve_met') else 'not met'}; compiled surrogate <= 5 µs: "
+        f"{'met' if report['targets'].get('surrogate_met') else 'not met'}. Timings are from a shared, "
+        "noisy machine; the max is dominated by preemption.",
         "",
     ]
     return "\n".join(lines)

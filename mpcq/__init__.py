@@ -51,6 +51,7 @@ _LAZY_SUBMODULES = frozenset(
         "policy",
         "reproduce",
         "rl",
+        "statespace",
         "surrogate",
         "transfer",
     }

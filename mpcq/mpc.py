@@ -14,6 +14,7 @@ True
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -134,6 +135,7 @@ class MPC:
         self.solver_name = solver
         self._solver = solver_factory(solver)(self.model, **options)
         self._state_limit = self.model.state_limit
+        self._standard = self.scenario.standard
         self._tail: MPC | None = None  # horizon N-1 controller for first_move_costs
 
     @property
@@ -178,19 +180,15 @@ class MPC:
         disturbance : array (N, n), optional
             A preview ``d_j`` added to the dynamics (with the scenario's ``w``).
         """
-        n, m, N = self.scenario.n, self.scenario.m, self.horizon
+        model = self.model
+        n, m, N = model.n, model.m, model.N
         xi = as_state(x_qs, n, "x_qs", self._state_limit)
         rho = None if x_ref is None else as_state(x_ref, n, "x_ref", self._state_limit)
-        masks = step_masks(available, N, m)
+        masks = None if available is None else step_masks(available, N, m)
         if warm_start is not None:
             warm_start = self._check_warm_start(warm_start, masks)
         inst = None
-        if (
-            not self.scenario.standard
-            or reference is not None
-            or u_prev is not None
-            or disturbance is not None
-        ):
+        if not self._standard or reference is not None or u_prev is not None or disturbance is not None:
             inst = instance(self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance)
         elif rho is None:
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
@@ -200,9 +198,10 @@ class MPC:
         """:meth:`solve` on checked inputs (``masks`` from ``step_masks``); ``inst``, an
         :class:`~mpcq.horizon.Instance`, for the general class (built here for a non-standard
         scenario)."""
-        N, m = self.horizon, self.scenario.m
-        if inst is None and not self.scenario.standard:
-            inst = instance(self.model, xi, rho)
+        model = self.model
+        N, m = model.N, model.m
+        if inst is None and not self._standard:
+            inst = instance(model, xi, rho)
         start = time.perf_counter()
         if inst is None:
             raw = self._solver.solve(xi, rho, masks, Deadline(self.time_limit), warm_start)
@@ -213,18 +212,22 @@ class MPC:
                 refuse_general(self._solver)
             raw = self._solver.solve_general(inst, masks, Deadline(self.time_limit), warm_start)
         elapsed = time.perf_counter() - start
-        u = np.asarray(raw.u, dtype=np.int8).reshape(N, m)
+        u = raw.u
+        if not (type(u) is np.ndarray and u.dtype == np.int8 and u.shape == (N, m)):
+            u = np.asarray(u, dtype=np.int8).reshape(N, m)
         if masks is not None and np.any(u[~masks] != 0):
             raise RuntimeError(f"solver {self.solver_name} used a dropped channel")
-        if inst is not None:
-            cost = float(general_cost(self.model, inst, u)) if raw.cost is None else raw.cost
-        else:
-            cost = float(self.model.cost(xi, rho, u)) if raw.cost is None else raw.cost
+        cost = raw.cost
+        if cost is None:
+            cost = float(general_cost(model, inst, u) if inst is not None else model.cost(xi, rho, u))
+        status = raw.status
+        if status == OPTIMAL and not math.isfinite(cost):
+            status = reported_status(status, cost)
         return Solution(
             u=u,
             cost=cost,
             first=self._label(u[0]) if raw.first is None else raw.first,
-            status=reported_status(raw.status, cost),
+            status=status,
             solve_time=elapsed,
             solver=self.solver_name,
             nodes=raw.nodes,

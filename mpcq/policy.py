@@ -99,7 +99,9 @@ class Policy(Protocol):
 def describe(policy: Policy) -> str:
     """``"surrogate (N=3)"``, ``"DQN"``, ``"exact MPC (N=3)"``: how reports name a policy."""
     if policy.kind == "dqn":
-        return "DQN"
+        # an SB3 agent wrapped by mpcq.rl.sb3 is judged as a DQN but keeps its algorithm's name
+        meta = getattr(policy, "meta", {})
+        return meta["architecture"]["name"] if "algorithm" in meta else "DQN"
     name = "exact MPC" if policy.kind == "mpc" else policy.kind
     return f"{name} (N={policy.horizon})"
 

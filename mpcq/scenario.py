@@ -163,6 +163,8 @@ class Scenario:
     w : ndarray (n,)
         Constant affine term of the discrete model, ``x⁺ = Ad x + Bd u + w`` (zero by default).
 
+    Notes
+    -----
     Use :meth:`from_matrices` (or :meth:`from_dict`, :func:`load_scenario`) to build one; it
     validates everything.
     """
@@ -393,6 +395,37 @@ class Scenario:
             allow_singular_R=bool(data.get("allow_singular_R", False)),
             **{key: data.get(key) for key in ("A", "B", *cls.GENERAL_KEYS)},
         )
+
+    @classmethod
+    def from_statespace(
+        cls,
+        sys: Any,
+        *,
+        P: Any,
+        Q: Any,
+        R: Any,
+        h: float | None = None,
+        H: Any = None,
+        K: Any = None,
+        name: str | None = None,
+        **general: Any,
+    ) -> Scenario:
+        """The scenario of a python-control ``StateSpace`` (continuous: discretised at ``h``;
+        discrete: ``Ad, Bd`` with ``h = sys.dt``; ``sys.C`` is the output matrix; ``D`` must be 0).
+
+        See :func:`mpcq.statespace.from_statespace`; needs ``pip install 'mpcq[control]'``.
+        """
+        from mpcq.statespace import from_statespace
+
+        return from_statespace(sys, P=P, Q=Q, R=R, h=h, H=H, K=K, name=name, **general)
+
+    def to_statespace(self) -> Any:
+        """The plant as a python-control ``StateSpace``: continuous ``(A, B, C, 0)``, or discrete
+        ``(Ad, Bd, C, 0)`` with ``dt = h`` when the discrete model was given (see
+        :func:`mpcq.statespace.to_statespace`)."""
+        from mpcq.statespace import to_statespace
+
+        return to_statespace(self)
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as plain lists (for TOML, JSON and provenance metadata); keys of the general
@@ -647,6 +680,45 @@ def ternary16(seed: int = 0) -> Scenario:
     )
 
 
+def overcomplete(m: int, seed: int = 0) -> Scenario:
+    """n = 4 states, ``m`` channels (DESIGN.md §6): the large-channel family ``overcomplete-m32/64/128``.
+
+    ``B`` is a seeded standard Gaussian (4, m) matrix scaled by ``1/sqrt(m/4)``, so the reach of all
+    channels together (``‖B u‖`` for ``u ∈ {-1,1}^m``, about 2 per axis) is the same for every ``m``
+    and only the resolution grows with ``m``: no two channels are parallel, so ``3^m`` patterns give
+    ``3^m`` distinct directions and no alphabet can be enumerated. ``A`` is block-diagonal with an
+    undamped oscillator (eigenvalues ``±i``) and a lightly damped one (``−0.2 ± 0.5i``): a marginally
+    stable plant that rings and drifts when left alone (``A ≠ 0``, so ``Ad ≠ I`` and the
+    quantised system has dynamics of its own). ``H`` damps both modes (the paper's critically
+    damped ``[[0,1],[-1,-2]]`` and ``−1 ± 0.5i``): the emulation has to remove energy the plant
+    keeps. ``h = 0.05``, ``P = Q = 5·I`` as in ``paper``, ``R = 0.02·I``.
+
+    >>> sc = overcomplete(32)
+    >>> sc.n, sc.m, float(sc.R[0, 0])
+    (4, 32, 0.02)
+    """
+    if not isinstance(m, (int, np.integer)) or m < 1:
+        raise MpcqInputError(f"overcomplete: the channel count must be a positive integer, got {m!r}")
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((4, m)) / np.sqrt(m / 4)
+    A = np.zeros((4, 4))
+    A[:2, :2] = [[0.0, 1.0], [-1.0, 0.0]]
+    A[2:, 2:] = [[-0.2, 0.5], [-0.5, -0.2]]
+    H = np.zeros((4, 4))
+    H[:2, :2] = [[0.0, 1.0], [-1.0, -2.0]]
+    H[2:, 2:] = [[-1.0, 0.5], [-0.5, -1.0]]
+    return Scenario.from_matrices(
+        name=f"overcomplete-m{m}",
+        A=A,
+        B=B,
+        h=0.05,
+        H=H,
+        P=5 * np.eye(4),
+        Q=5 * np.eye(4),
+        R=0.02 * np.eye(m),
+    )
+
+
 def binary_neuromimetic() -> Scenario:
     """The paper's system with on/off channels: ``levels = [0, 1]`` on 8 channels in agonist /
     antagonist pairs, two per direction of each axis, ``B = [[1,1,-1,-1,0,0,0,0],[0,0,0,0,1,1,-1,-1]]``.
@@ -726,20 +798,29 @@ BUILTIN_SCENARIOS = {
     "paper-rotated": paper_rotated,
     "paper-skewed": paper_skewed,
     "ternary16": ternary16,
+    "overcomplete-m32": lambda: overcomplete(32),
+    "overcomplete-m64": lambda: overcomplete(64),
+    "overcomplete-m128": lambda: overcomplete(128),
     "binary-neuromimetic": binary_neuromimetic,
     "npc-drive": npc_drive,
 }
 
 
-def load_scenario(spec: str | Path | Scenario = "paper") -> Scenario:
+def load_scenario(spec: Any = "paper", **statespace_keys: Any) -> Scenario:
     """A built-in scenario (``paper``, ``paper-rotated``, ``paper-skewed``, ``ternary16``,
-    ``binary-neuromimetic``, ``npc-drive``) or a TOML file.
+    ``overcomplete-m32``/``-m64``/``-m128``, ``binary-neuromimetic``, ``npc-drive``), a TOML file or
+    a python-control ``StateSpace``.
 
     Parameters
     ----------
-    spec : str, Path or Scenario
+    spec : str, Path, Scenario or control.StateSpace
         A built-in name, or a path to a TOML file with top-level keys ``name, A, B, h, H`` (or
         ``K``), ``P, Q, R`` (matrices as arrays of rows). A :class:`Scenario` is returned as is.
+        A ``StateSpace`` lacks the weights (and a continuous one the sample time): they come as
+        keywords, ``load_scenario(sys, h=0.05, H=..., P=..., Q=..., R=...)`` being
+        :meth:`Scenario.from_statespace` ``(sys, ...)``.
+    **statespace_keys
+        The keywords of :meth:`Scenario.from_statespace`; only with a ``StateSpace``.
 
     Raises
     ------
@@ -751,6 +832,15 @@ def load_scenario(spec: str | Path | Scenario = "paper") -> Scenario:
     >>> load_scenario("paper").Phi.shape
     (2, 2)
     """
+    from mpcq.statespace import is_statespace
+
+    if is_statespace(spec):
+        return Scenario.from_statespace(spec, **statespace_keys)
+    if statespace_keys:
+        raise MpcqInputError(
+            f"load_scenario takes {', '.join(sorted(statespace_keys))} only with a control.StateSpace "
+            "(a built-in name, a TOML file or a Scenario carries its own)"
+        )
     if isinstance(spec, Scenario):
         return spec
     text = str(spec)

@@ -92,7 +92,10 @@ def train_surrogate(
 
 
 def evaluate(
-    model: Annotated[Path, typer.Argument(help="A policy folder from train-surrogate or train-dqn.")],
+    model: Annotated[
+        Path,
+        typer.Argument(help="A policy folder from train-surrogate or train-dqn, or a Stable-Baselines3 zip."),
+    ],
     data: Annotated[
         Path | None,
         typer.Option(help="Labelled dataset for a surrogate's decisions (default the model's test split)."),
@@ -101,17 +104,29 @@ def evaluate(
         Path | None, typer.Option(help="Report folder (default benchmarks/results/<model name>).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the closed-loop dropout draws.")] = 0,
+    algo: Annotated[
+        str | None,
+        typer.Option(help="An SB3 zip's algorithm: dqn, ppo, a2c or maskable-ppo (default: detected)."),
+    ] = None,
+    scenario: Annotated[
+        str | None,
+        typer.Option(
+            "--scenario", "-s", help="Checked against the model's; needed by an SB3 zip that records none."
+        ),
+    ] = None,
 ) -> None:
     """Closed loop of any policy from the test points, with and without dropout (Figs. 2b, 3a, 3b).
 
     A surrogate is also scored decision by decision (accuracy, regret, confusion) on a labelled
     dataset and compared in closed loop with the exact MPC it learned; a DQN is compared with the
-    reward-matched exact MPC at N = 3 and the paper-weights one. The model names its scenario.
+    reward-matched exact MPC at N = 3 and the paper-weights one. The model names its scenario. A
+    Stable-Baselines3 agent (a zip from `mpcq.rl.sb3.save_model` or `model.save`) is judged like a
+    DQN.
     """
     from mpcq.pipeline import evaluate_model
 
     with console.status("evaluating (exact first-move costs, closed loop)"):
-        report, folder = evaluate_model(model, data, out, seed)
+        report, folder = evaluate_model(model, data, out, seed, algo=algo, scenario=scenario)
     print_markdown(report.to_markdown())
     console.print(f"report: {folder / 'report.md'}, figures: {folder}/*.png")
 

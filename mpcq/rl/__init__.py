@@ -1,6 +1,8 @@
 """Reinforcement learning for the emulation task (Section III-B of the paper).
 
-Importing this package registers the gymnasium environment ``mpcq/Emulation-v0``.
+Importing this package registers the gymnasium environment ``mpcq/Emulation-v0``. Our DQN is
+:mod:`mpcq.rl.dqn`; :mod:`mpcq.rl.sb3` runs Stable-Baselines3 models trained on the environment as
+mpcq policies (``pip install 'mpcq[rl]'``).
 """
 
 from mpcq.rl.env import EmulationEnv, register

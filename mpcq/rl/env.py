@@ -36,6 +36,8 @@ from mpcq.horizon import switching_effort
 from mpcq.scenario import Scenario, load_scenario
 from mpcq.simulate import ChannelDropout
 
+__all__ = ["ENV_ID", "EmulationEnv", "action_mask", "observation", "register"]
+
 ENV_ID = "mpcq/Emulation-v0"
 
 
@@ -142,24 +144,13 @@ class EmulationEnv(gym.Env):
         self._draw_mask()
         info = self._info()
         info["invalid_action"] = invalid
-        info["pattern"] = np.asarray(pattern, dtype=np.int8)
+        info["pattern"] = np.array(pattern, dtype=np.int8)  # a copy: infos must not share arrays
         return self._obs(), reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ masks
     def action_masks(self) -> np.ndarray:
         """Bool (K,): the directions available for the next action."""
-        sc = self.scenario
-        out = np.zeros(self.action_space.n, dtype=bool)
-        al = sc.alphabet(self.mask)
-        out[al.labels] = True
-        if sc.max_step is not None:  # and reachable from the last pattern in one step
-            within = np.abs(al.patterns - self.u_prev) <= sc.max_step
-            reachable = np.all(within, axis=1)
-            if not reachable.any() and self.mask is not None:
-                # a dropped channel is forced to 0, whatever its limit: waive the dropped ones'
-                reachable = np.all(within | ~self.mask, axis=1)
-            out[al.labels] &= reachable
-        return out
+        return action_mask(self.scenario, self.mask, self.u_prev)
 
     def _draw_mask(self) -> None:
         self.mask = self.dropout.sample(self.np_random, self.scenario.m) if self.dropout.active else None
@@ -167,16 +158,48 @@ class EmulationEnv(gym.Env):
             self.mask = None
 
     def _obs(self) -> np.ndarray:
-        parts = [self.x_ref - self.x_qs, self.x_ref]
-        if self.scenario.switching:
-            parts.append(self.u_prev.astype(float))
-        return np.concatenate(parts)
+        return observation(self.scenario, self.x_qs, self.x_ref, self.u_prev)
 
     def _info(self) -> dict:
         return {
             "action_mask": self.action_masks(),
             "channel_mask": np.ones(self.scenario.m, bool) if self.mask is None else self.mask.copy(),
         }
+
+
+def observation(sc: Scenario, x_qs: Any, x_ref: Any, u_prev: Any = None) -> np.ndarray:
+    """The environment's state for states ``x_qs, x_ref`` (n,) or (B, n): ``[e, x_ref]`` with
+    ``e = x_ref − x_qs``, and the last pattern ``u_prev`` (default 0) where switching terms make
+    the decision depend on it. What a policy trained on the environment is given (e.g. by
+    :func:`mpcq.rl.sb3.sb3_policy`).
+
+    >>> import mpcq
+    >>> observation(mpcq.load_scenario("paper"), [0.5, 0.0], [0.6, 0.1]).round(3).tolist()
+    [0.1, 0.1, 0.6, 0.1]
+    """
+    x_qs, x_ref = np.asarray(x_qs, float), np.asarray(x_ref, float)
+    parts = [x_ref - x_qs, x_ref]
+    if sc.switching:
+        last = np.zeros(sc.m) if u_prev is None else np.asarray(u_prev, float)
+        parts.append(np.broadcast_to(last, (*x_ref.shape[:-1], sc.m)))
+    return np.concatenate(parts, axis=-1)
+
+
+def action_mask(sc: Scenario, channel_mask: np.ndarray | None = None, u_prev: Any = None) -> np.ndarray:
+    """Bool (K,): the directions available with the channels ``channel_mask`` (None: all) and,
+    under step limits, reachable in one step from the last pattern ``u_prev`` (default 0)."""
+    out = np.zeros(len(sc.alphabet()), dtype=bool)
+    al = sc.alphabet(channel_mask)
+    out[al.labels] = True
+    if sc.max_step is not None:  # and reachable from the last pattern in one step
+        last = np.zeros(sc.m) if u_prev is None else np.asarray(u_prev)
+        within = np.abs(al.patterns - last) <= sc.max_step
+        reachable = np.all(within, axis=1)
+        if not reachable.any() and channel_mask is not None:
+            # a dropped channel is forced to 0, whatever its limit: waive the dropped ones'
+            reachable = np.all(within | ~channel_mask, axis=1)
+        out[al.labels] &= reachable
+    return out
 
 
 def register() -> None:
