@@ -98,7 +98,8 @@ nav:
           - DQN targets: recorded/dqn_targets.md
           - Reproduction of the paper: recorded/reproduce/report.md
           - npc-drive: recorded/npc_drive.md
-          - C code generation: recorded/codegen.md
+          - Deployment (C code generation, exported surrogate): recorded/codegen.md
+          - Exact at scale: recorded/scale.md
   - CLI reference: cli.md
   - API reference:
       - api/index.md

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH"
-all=(exact_solvers surrogate_targets dqn_targets bench bench-N3 evaluate reproduce npc_drive codegen)
+all=(exact_solvers surrogate_targets dqn_targets bench bench-N3 evaluate reproduce npc_drive codegen scale)
 targets=("${@:-${all[@]}}")
 for target in "${targets[@]}"; do
     echo "== $target"
@@ -16,6 +16,7 @@ for target in "${targets[@]}"; do
         dqn_targets) python benchmarks/dqn_targets.py ;;
         npc_drive) python benchmarks/npc_drive.py ;;
         codegen) python benchmarks/codegen.py ;;
+        scale) python benchmarks/scale.py ;;
         # trains surrogates/paper-N<h>-default (and its datasets) where missing, for each horizon
         bench) mpcq bench --horizon 1,2,3,5,8,10 --train --out benchmarks/results/bench ;;
         # the Quickstart's main job ends with this one (its surrogate from `bench` above)

@@ -135,9 +135,11 @@ def test_bad_arguments_exit_2(args, words):
 def test_solve_has_a_default_time_limit_and_says_when_it_is_hit():
     proc = run("solve", "--help")
     assert "--time-limit" in proc.stdout and "10" in proc.stdout
+    # osqp-bnb: exact proves this N = 14 instance within the limit (its lattice dynamic program)
     proc = run(
-        "solve", "--x-qs", "0.9,0", "--x-ref", "1,0", "--horizon", "14", "--time-limit", "0.02", "--json"
-    )
+        "solve", "--x-qs", "0.9,0", "--x-ref", "1,0", "--horizon", "14", "--solver", "osqp-bnb",
+        "--time-limit", "0.02", "--json",
+    )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["status"] == "time_limit"
     assert "time limit was hit" in proc.stderr and "not proven optimal" in proc.stderr

@@ -133,7 +133,10 @@ HARD = dict(x_qs=[0.431, -0.974], x_ref=[0.395, -0.989], horizon=12)
 
 @pytest.mark.parametrize("solver", ["exact", "sphere", "osqp-bnb", "scip", "highs"])
 def test_time_limit_is_never_called_optimal(paper, solver):
-    mpc = mpcq.MPC(paper, horizon=HARD["horizon"], solver=solver, time_limit=0.05)
+    # exact's lattice dynamic program proves this instance in about a millisecond: the search it
+    # replaces (lattice=False) is what can run out of time
+    options = {"lattice": False} if solver == "exact" else {}
+    mpc = mpcq.MPC(paper, horizon=HARD["horizon"], solver=solver, time_limit=0.05, **options)
     sol = mpc.solve(HARD["x_qs"], HARD["x_ref"])
     assert sol.status == "time_limit"
     assert sol.u.shape == (12, 4)

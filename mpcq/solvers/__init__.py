@@ -11,6 +11,7 @@ SOLVERS: dict[str, tuple[str, str]] = {
     "exact": ("mpcq.solvers.bnb", "exact_solver"),
     "alphabet-bnb": ("mpcq.solvers.bnb", "AlphabetBranchAndBound"),
     "sphere": ("mpcq.solvers.sphere", "SphereDecoding"),
+    "box-bnb": ("mpcq.solvers.sphere", "BoxBranchAndBound"),
     "enumerate": ("mpcq.solvers.enumerate", "Enumerate"),
     "scip": ("mpcq.solvers.cvx", "ScipMIQP"),
     "highs": ("mpcq.solvers.cvx", "HighsMILP"),

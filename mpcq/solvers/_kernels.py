@@ -479,3 +479,120 @@ def solve_many(
             out_pos[i],
         )
         out_nodes[i] = ival[NODES]
+
+
+# ---------------------------------------------------------------------- lattice dynamic programming
+@njit(cache=True)
+def lattice_dp(err0, w, Q, P, Bas, Z, dcost, cnt, reach, V, out_pos):
+    """Exact dynamic programming over the lattice of reachable errors (``Ad = I``, lattice alphabet).
+
+    With ``Ad = I`` and every direction a lattice vector ``Bas @ z`` (``z`` integer), the error after
+    ``j`` steps is ``e_0 + Σ_{i<j} w_i + Bas @ n`` for an integer ``n`` with ``|n_a| <= reach_a · j``,
+    so the cost-to-go is a table over those ``n``: ``V_N(n) = eᵀPe``, ``V_j(n) = eᵀQe +
+    min_k [cost_k + V_{j+1}(n + z_k)]``. The forward pass then picks at each step the first position
+    (label order) whose exact completion stays within ``J* + tie(J*)``: the lexicographically smallest
+    sequence within the tie tolerance, the canonical answer. ``V`` is a (N+1, size) workspace.
+    Writes positions to ``out_pos``; returns ``(J*, states evaluated)``.
+    """
+    N, n = w.shape
+    off = np.zeros((N + 1, n))  # e_0 + cumulative drift
+    for a in range(n):
+        off[0, a] = err0[a]
+    for j in range(N):
+        for a in range(n):
+            off[j + 1, a] = off[j, a] + w[j, a]
+    side = np.empty((N + 1, n), dtype=np.int64)
+    stride = np.empty((N + 1, n), dtype=np.int64)
+    size = np.empty(N + 1, dtype=np.int64)
+    for j in range(N + 1):
+        total = 1
+        for a in range(n - 1, -1, -1):
+            side[j, a] = 2 * reach[a] * j + 1
+            stride[j, a] = total
+            total *= side[j, a]
+        size[j] = total
+    coord = np.empty(n, dtype=np.int64)
+    e = np.empty(n)
+    shift = np.empty(Z.shape[1], dtype=np.int64)
+    states = 0
+    for j in range(N, -1, -1):
+        W = P if j == N else Q
+        if j < N:
+            for k in range(cnt[j]):
+                t = 0
+                for a in range(n):
+                    t += Z[j, k, a] * stride[j + 1, a]
+                shift[k] = t
+        for idx in range(size[j]):
+            rem = idx
+            for a in range(n):
+                coord[a] = rem // stride[j, a] - reach[a] * j
+                rem = rem % stride[j, a]
+            for a in range(n):
+                t = off[j, a]
+                for b in range(n):
+                    t += Bas[a, b] * coord[b]
+                e[a] = t
+            val = _quad(e, W)
+            if j < N:
+                base = 0
+                for a in range(n):
+                    base += (coord[a] + reach[a] * (j + 1)) * stride[j + 1, a]
+                best = np.inf
+                for k in range(cnt[j]):
+                    v = dcost[j, k] + V[j + 1, base + shift[k]]
+                    if v < best:
+                        best = v
+                val += best
+            V[j, idx] = val
+        states += size[j]
+    # forward: the first position in label order that can still finish within the target
+    target = V[0, 0] + _tie(V[0, 0])
+    acc = 0.0
+    for a in range(n):
+        coord[a] = 0
+    for j in range(N):
+        for a in range(n):
+            t = off[j, a]
+            for b in range(n):
+                t += Bas[a, b] * coord[b]
+            e[a] = t
+        acc += _quad(e, Q)
+        base = 0
+        for a in range(n):
+            base += (coord[a] + reach[a] * (j + 1)) * stride[j + 1, a]
+        chosen = -1
+        for k in range(cnt[j]):
+            t = 0
+            for a in range(n):
+                t += Z[j, k, a] * stride[j + 1, a]
+            if acc + dcost[j, k] + V[j + 1, base + t] <= target:
+                chosen = k
+                break
+        if chosen < 0:  # rounding left no position within the target: take the cheapest
+            best = np.inf
+            for k in range(cnt[j]):
+                t = 0
+                for a in range(n):
+                    t += Z[j, k, a] * stride[j + 1, a]
+                v = dcost[j, k] + V[j + 1, base + t]
+                if v < best:
+                    best = v
+                    chosen = k
+        out_pos[j] = chosen
+        acc += dcost[j, chosen]
+        for a in range(n):
+            coord[a] += Z[j, chosen, a]
+    return V[0, 0], states
+
+
+@njit(cache=True)
+def lattice_many(X, Xr, drift_map, T, Kc, Lm, Ad, Q, P, S, Bas, Z, dcost, cnt, reach, V, out_pos,
+                 out_cost, out_nodes, err0, w, s, c, D):  # fmt: skip
+    """:func:`lattice_dp` for a batch sharing one set of per-step alphabets; costs are each
+    sequence's ``J`` (:func:`sequence_cost`)."""
+    for i in range(X.shape[0]):
+        prepare(X[i], Xr[i], drift_map, T, Kc, Lm, Ad, err0, w, s, c)
+        _, states = lattice_dp(err0, w, Q, P, Bas, Z, dcost, cnt, reach, V, out_pos[i])
+        out_cost[i] = sequence_cost(err0, Ad, Q, P, w, D, dcost, out_pos[i])
+        out_nodes[i] = states

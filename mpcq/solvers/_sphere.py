@@ -170,3 +170,271 @@ def _general_children(
         choices[d, pos] = v
         count += 1
     nchoice[d] = count
+
+
+# ---------------------------------------------------------------------- box/L1-relaxation branch and bound
+@njit(cache=True)
+def _box_term(g, lo, hi, d):
+    """``min over x in [lo, hi] of 2 g x + d |x|`` (a convex piecewise-linear function of x)."""
+    best = 2.0 * g * lo + d * abs(lo)
+    t = 2.0 * g * hi + d * abs(hi)
+    if t < best:
+        best = t
+    if lo <= 0 <= hi and best > 0.0:
+        best = 0.0
+    return best
+
+
+@njit(cache=True)
+def _dual_bound(At, b, d, lo, hi, r):
+    """The Lagrangian bound ``2νᵀb − ‖ν‖² + Σ_i min_{x_i ∈ [lo_i, hi_i]} (2 (Aᵀν)_i x_i + d_i |x_i|)``
+    at ``ν = r``: a lower bound of ``‖b + Ax‖² + Σ d_i |x_i|`` over the box, for *any* ``ν``."""
+    L, p = At.shape
+    total = 0.0
+    for a in range(p):
+        total += 2.0 * r[a] * b[a] - r[a] * r[a]
+    for i in range(L):
+        g = 0.0
+        for a in range(p):
+            g += At[i, a] * r[a]
+        total += _box_term(g, lo[i], hi[i], d[i])
+    return total
+
+
+@njit(cache=True)
+def _residual(At, b, x, r):
+    L, p = At.shape
+    for a in range(p):
+        r[a] = b[a]
+    for i in range(L):
+        if x[i] != 0.0:
+            for a in range(p):
+                r[a] += At[i, a] * x[i]
+
+
+@njit(cache=True)
+def _value(r, d, x):
+    total = 0.0
+    for a in range(r.shape[0]):
+        total += r[a] * r[a]
+    for i in range(x.shape[0]):
+        total += d[i] * abs(x[i])
+    return total
+
+
+@njit(cache=True)
+def _sweep(At, norms, d, lo, hi, x, r):
+    """One pass of exact coordinate descent on ``‖r‖² + Σ d_i |x_i|`` over the box (``r = b + Ax``)."""
+    L, p = At.shape
+    for i in range(L):
+        if lo[i] == hi[i]:
+            continue
+        old = x[i]
+        nrm = norms[i]
+        g = 0.0
+        for a in range(p):
+            g += At[i, a] * r[a]
+        g -= nrm * old
+        # minimise nrm t² + 2 g t + d |t| on [lo, hi]: soft threshold, then clip (convex in t)
+        if nrm > 0.0:
+            t = 0.0
+            if g > 0.5 * d[i]:
+                t = -(g - 0.5 * d[i]) / nrm
+            elif g < -0.5 * d[i]:
+                t = -(g + 0.5 * d[i]) / nrm
+        else:
+            t = 0.0 if g == 0.0 else (-1.0 if g > 0 else 1.0)
+        if t < lo[i]:
+            t = lo[i]
+        elif t > hi[i]:
+            t = hi[i]
+        if t != old:
+            delta = t - old
+            for a in range(p):
+                r[a] += At[i, a] * delta
+            x[i] = t
+
+
+@njit(cache=True)
+def _round_cost(At, b, d, lo, hi, x, u, r2):
+    """Round ``x`` into the box's integers as ``u`` and return its exact value ``‖b + Au‖² + Σ d|u|``."""
+    for i in range(x.shape[0]):
+        v = np.rint(x[i])
+        if v < lo[i]:
+            v = lo[i]
+        elif v > hi[i]:
+            v = hi[i]
+        u[i] = v
+    _residual(At, b, u, r2)
+    return _value(r2, d, u)
+
+
+@njit(cache=True)
+def _polish(At, norms, d, lo, hi, u, r2):
+    """Greedy one-variable moves on the integer point ``u`` until none improves; returns its value."""
+    L, p = At.shape
+    improved = True
+    while improved:
+        improved = False
+        for i in range(L):
+            best_delta = 0.0
+            best_v = u[i]
+            for v in (-1.0, 0.0, 1.0):
+                if v == u[i] or v < lo[i] or v > hi[i]:
+                    continue
+                step = v - u[i]
+                g = 0.0
+                for a in range(p):
+                    g += At[i, a] * r2[a]
+                change = 2.0 * g * step + norms[i] * step * step + d[i] * (abs(v) - abs(u[i]))
+                if change < best_delta - 1e-15:
+                    best_delta = change
+                    best_v = v
+            if best_v != u[i]:
+                step = best_v - u[i]
+                for a in range(p):
+                    r2[a] += At[i, a] * step
+                u[i] = best_v
+                improved = True
+    return _value(r2, d, u)
+
+
+#: box_search integer slots
+BOX_TOP, BOX_TRAIL, BOX_NODES, BOX_STARTED = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def box_search(At, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval, x, r, best_u, u, r2,
+               st_var, st_lo, st_hi, st_trail, tr_var, tr_lo, tr_hi):  # fmt: skip
+    """Depth-first branch and bound on ``min ‖b + AU‖² + Σ d_i U_i²`` over integer ``U`` in the box
+    ``[lo, hi]`` (ternary: ``U_i² = |U_i|``); resumable in slices of ``budget`` nodes, True when done.
+
+    Each node's bound is the Lagrangian (dual) bound of its box/L1 relaxation at the residual of a
+    few coordinate-descent sweeps (:func:`_dual_bound`): a lower bound for any multiplier, so the cut
+    is rigorous however far the sweeps got. A node is cut when that bound reaches the incumbent
+    ``fval[0]`` less ``1e-11 (1 + |fval|)``. Otherwise the rounded relaxed point offers an incumbent
+    and the node splits on its most fractional variable (weighted by its column norm), or, when the
+    point is integral and the bound still open, on the free variable of largest column norm, nearer
+    side first. ``lo/hi`` are the current domains, restored from the trail when a node is left.
+    """
+    L, p = At.shape
+    stop = ival[BOX_NODES] + budget
+    if ival[BOX_STARTED] == 0:
+        ival[BOX_STARTED] = 1
+        ival[BOX_TOP] = 1
+        ival[BOX_TRAIL] = 0
+        st_var[0] = -1
+        st_trail[0] = 0
+    while ival[BOX_TOP] > 0:
+        if ival[BOX_NODES] >= stop:
+            return False
+        ival[BOX_TOP] -= 1
+        top = ival[BOX_TOP]
+        # restore the parent's domains, then apply this child's
+        while ival[BOX_TRAIL] > st_trail[top]:
+            ival[BOX_TRAIL] -= 1
+            t = ival[BOX_TRAIL]
+            lo[tr_var[t]] = tr_lo[t]
+            hi[tr_var[t]] = tr_hi[t]
+        var = st_var[top]
+        if var >= 0:
+            t = ival[BOX_TRAIL]
+            tr_var[t] = var
+            tr_lo[t] = lo[var]
+            tr_hi[t] = hi[var]
+            ival[BOX_TRAIL] = t + 1
+            lo[var] = st_lo[top]
+            hi[var] = st_hi[top]
+        ival[BOX_NODES] += 1
+        for i in range(L):
+            if x[i] < lo[i]:
+                x[i] = lo[i]
+            elif x[i] > hi[i]:
+                x[i] = hi[i]
+        _residual(At, b, x, r)
+        limit = fval[0] - 1e-11 * (1.0 + abs(fval[0]))
+        cut = False
+        bound = -np.inf
+        count = root_sweeps if var < 0 else sweeps
+        for it in range(count):
+            _sweep(At, norms, d, lo, hi, x, r)
+            if it % 2 == 1 or it == count - 1:
+                bound = _dual_bound(At, b, d, lo, hi, r)
+                if bound >= limit:
+                    cut = True
+                    break
+                primal = _value(r, d, x)
+                # the relaxation's optimum is at most primal: below the incumbent no bound can cut
+                if (primal < limit and var >= 0) or primal - bound <= 1e-9 * (1.0 + abs(primal)):
+                    break
+        if cut:
+            continue
+        value = _round_cost(At, b, d, lo, hi, x, u, r2)
+        if var < 0:
+            value = _polish(At, norms, d, lo, hi, u, r2)
+        if value < fval[0]:
+            fval[0] = value
+            best_u[:] = u
+            limit = fval[0] - 1e-11 * (1.0 + abs(fval[0]))
+            if bound >= limit:
+                continue
+        # branch
+        pick = -1
+        score = 0.0
+        for i in range(L):
+            if lo[i] == hi[i]:
+                continue
+            frac = abs(x[i] - np.rint(x[i]))
+            sc = frac * np.sqrt(norms[i])
+            if frac > 1e-9 and sc > score:
+                score = sc
+                pick = i
+        top = ival[BOX_TOP]
+        trail = ival[BOX_TRAIL]
+        if pick >= 0:
+            below = np.floor(x[pick])
+            above = below + 1.0
+            near_low = x[pick] - below < above - x[pick]
+            # push the far side first so the near side is searched first
+            for side in range(2):
+                low_side = (side == 0) != near_low
+                st_var[top] = pick
+                st_trail[top] = trail
+                if low_side:
+                    st_lo[top] = lo[pick]
+                    st_hi[top] = below
+                else:
+                    st_lo[top] = above
+                    st_hi[top] = hi[pick]
+                top += 1
+        else:
+            best_norm = -1.0
+            for i in range(L):
+                if lo[i] != hi[i] and norms[i] > best_norm:
+                    best_norm = norms[i]
+                    pick = i
+            if pick < 0:  # every variable fixed: the rounded point was this leaf, already offered
+                continue
+            v = np.rint(x[pick])
+            # the values of the domain other than v (far ones first), then v itself
+            for w in (lo[pick], hi[pick], 0.0):
+                if w == v or w < lo[pick] or w > hi[pick]:
+                    continue
+                dup = False
+                for q in range(ival[BOX_TOP], top):
+                    if st_lo[q] == w:
+                        dup = True
+                if dup:
+                    continue
+                st_var[top] = pick
+                st_trail[top] = trail
+                st_lo[top] = w
+                st_hi[top] = w
+                top += 1
+            st_var[top] = pick
+            st_trail[top] = trail
+            st_lo[top] = v
+            st_hi[top] = v
+            top += 1
+        ival[BOX_TOP] = top
+    return True

@@ -1,5 +1,11 @@
 """``exact``: depth-first branch and bound over the direction alphabet, compiled with numba.
 
+When ``Ad = I`` and the directions lie on a lattice (``paper`` and its variants) the reachable
+errors of a horizon are finitely many lattice points and :func:`lattice_basis` lets the solver
+replace the search by an exact dynamic program over them (``_kernels.lattice_dp``): its work is
+fixed by ``N`` (about 0.2 ms at N = 10 and a few ms at N = 20 for ``paper``), with no tail, and it
+returns the same canonical sequence. The search below is used otherwise.
+
 Children of a node are the available directions at that step; each child is bounded below by the
 cost so far plus the unconstrained LQ cost-to-go of its error (``HorizonModel.riccati``), which is
 admissible because the ternary set lies inside R^m. Children are visited in order of that bound and
@@ -18,6 +24,8 @@ import numpy as np
 
 from mpcq.horizon import HorizonModel
 from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
+
+__all__ = ["AlphabetBranchAndBound", "exact_solver", "lattice_basis"]
 
 #: Sequences within the tie tolerance that are kept before falling back to the ordered search.
 CANDIDATES = 64
@@ -64,15 +72,60 @@ class _Packed:
         return self._position[self._steps, labels]
 
 
+#: The lattice dynamic program is used while it evaluates at most this many (state, direction)
+#: pairs per solve (about 20 ms here); beyond it the branch and bound runs.
+LATTICE_WORK = 4_000_000
+
+
+def lattice_basis(Ad: np.ndarray, Bd: np.ndarray, tol: float = 1e-9) -> tuple | None:
+    """``(Bas, Zcols)`` with ``Bd = Bas @ Zcols``, ``Zcols`` integer, when ``Ad = I`` exactly and the
+    columns of ``Bd`` generate a full-rank lattice (``Bas`` is ``n`` of them); else ``None``.
+
+    Then every direction ``Bd u`` is the lattice vector ``Bas @ (Zcols @ u)`` and the errors reachable
+    in ``j`` steps form a finite set of lattice points: the dynamic program of
+    :func:`mpcq.solvers._kernels.lattice_dp` solves the horizon exactly.
+
+    >>> Bas, Z = lattice_basis(np.eye(2), 0.05 * np.array([[1.0, 0, -1, 0], [0, 1, 0, 1]]))
+    >>> Z.tolist()
+    [[1, 0, -1, 0], [0, 1, 0, 1]]
+    """
+    n, m = Bd.shape
+    if not np.array_equal(Ad, np.eye(n)):
+        return None
+    cols: list[int] = []
+    for i in range(m):  # the first n independent columns
+        trial = Bd[:, cols + [i]]
+        if np.linalg.matrix_rank(trial, tol=tol * max(1.0, np.abs(Bd).max())) == len(cols) + 1:
+            cols.append(i)
+        if len(cols) == n:
+            break
+    if len(cols) < n:
+        return None
+    Bas = Bd[:, cols]
+    Z = np.linalg.solve(Bas, Bd)
+    Zint = np.rint(Z)
+    if not np.all(np.abs(Z - Zint) <= tol) or not np.allclose(Bas @ Zint, Bd, rtol=0, atol=1e-13):
+        return None
+    return np.ascontiguousarray(Bas), Zint.astype(np.int64)
+
+
 #: ``exact`` switches to sphere decoding beyond this many directions per step.
 MAX_ALPHABET = 81
+#: ... and from sphere decoding to ``box-bnb`` beyond this many channels.
+BOX_CHANNELS = 16
 
 
-def exact_solver(model: HorizonModel) -> Solver:
-    """The default exact solver: the alphabet search when the alphabet is small, else sphere decoding.
+def exact_solver(model: HorizonModel, *, lattice: bool = True) -> Solver:
+    """The default exact solver: the alphabet search when the alphabet is small, else sphere decoding
+    up to ``BOX_CHANNELS`` channels and the box/L1-relaxation branch and bound beyond.
 
-    The alphabet search returns the canonical (lexicographically smallest) optimal sequence; sphere
-    decoding returns an optimal sequence.
+    The alphabet search returns the canonical (lexicographically smallest) optimal sequence (by the
+    lattice dynamic program when ``Ad = I`` and the alphabet is a lattice, as for ``paper``); sphere
+    decoding and ``box-bnb`` return an optimal sequence. Sphere decoding's unconstrained bound
+    collapses when ``m ≫ n`` (measured: ``overcomplete-m32``, N = 3, p95 2.3 s against 1.9 ms for
+    ``box-bnb``) but it is the faster of the two on ``ternary16`` (0.12 ms against 0.19 ms median).
+    ``lattice=False`` keeps the alphabet search from using the lattice dynamic program (a baseline,
+    or to exercise the search).
     """
     from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
 
@@ -82,19 +135,20 @@ def exact_solver(model: HorizonModel) -> Solver:
 
         return GeneralBranchAndBound(model)
     if sc.m <= MAX_ENUMERATED_CHANNELS and (len(sc.alphabet()) <= MAX_ALPHABET or sc.allow_singular_R):
-        return AlphabetBranchAndBound(model)
-    from mpcq.solvers.sphere import SphereDecoding
+        return AlphabetBranchAndBound(model, lattice=lattice)
+    from mpcq.solvers.sphere import BoxBranchAndBound, SphereDecoding
 
-    return SphereDecoding(model)
+    return SphereDecoding(model) if sc.m <= BOX_CHANNELS else BoxBranchAndBound(model)
 
 
 class AlphabetBranchAndBound(Solver):
-    """Exact depth-first branch and bound over direction sequences (compiled)."""
+    """Exact depth-first branch and bound over direction sequences (compiled); the lattice
+    dynamic program instead where it applies (``lattice=True``, see :func:`lattice_basis`)."""
 
     name = "alphabet-bnb"
     needs_alphabet = True
 
-    def __init__(self, model: HorizonModel) -> None:
+    def __init__(self, model: HorizonModel, *, lattice: bool = True) -> None:
         from mpcq.solvers import _kernels
 
         super().__init__(model)
@@ -130,6 +184,21 @@ class AlphabetBranchAndBound(Solver):
         self._c = np.zeros(N + 1)
         self._kmax = kmax
         self._no_warm = np.full(N, -1, dtype=np.int64)
+        self._lattice = lattice_basis(sc.Ad, sc.Bd) if lattice else None
+        if self._lattice is not None:
+            Zfull = sc.alphabet().patterns.astype(np.int64) @ self._lattice[1].T
+            self._reach = np.abs(Zfull).max(axis=0).astype(np.int64)
+            sizes = np.array([np.prod(2 * self._reach * j + 1, dtype=float) for j in range(N + 1)])
+            if sizes[:N].sum() * kmax + sizes[N] > LATTICE_WORK:
+                self._lattice = None
+            else:
+                self._V = np.zeros((N + 1, int(sizes.max())))
+
+    def _lattice_steps(self, pk: _Packed) -> np.ndarray:
+        """Integer lattice coordinates (N, kmax, n) of each step's directions."""
+        if getattr(pk, "Z", None) is None:
+            pk.Z = np.ascontiguousarray(pk._patterns.astype(np.int64) @ self._lattice[1].T)
+        return pk.Z
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         """A solve of the general class on this scenario (a given reference, ``u_prev`` or
@@ -171,8 +240,22 @@ class AlphabetBranchAndBound(Solver):
         err0, w, s, c = self._err0, self._w, self._s, self._c
         ival, fval = self._ival, self._fval
         Ad, Q, P, S = self._consts[4], self._Q, self._P, self._S
-        warm = self._no_warm if warm_start is None else pk.positions_of(warm_start)
         out = np.zeros(N, dtype=np.int64)
+        if self._lattice is not None:
+            # exact and canonical without search; a warm start has nothing to add
+            k.prepare(x_qs, x_ref, *self._consts, err0, w, s, c)
+            _, states = k.lattice_dp(
+                err0, w, Q, P, self._lattice[0], self._lattice_steps(pk), pk.dcost, pk.cnt, self._reach,
+                self._V, out,
+            )  # fmt: skip
+            return RawSolution(
+                u=pk.patterns(out),
+                status=OPTIMAL,
+                nodes=int(states),
+                cost=float(k.sequence_cost(err0, Ad, Q, P, w, pk.D, pk.dcost, out)),
+                first=int(pk.first_labels[out[0]]),
+            )
+        warm = self._no_warm if warm_start is None else pk.positions_of(warm_start)
         budget = 1 << 62 if deadline.remaining() is None else SLICE
         total = k.run_one(
             x_qs,
@@ -242,6 +325,14 @@ class AlphabetBranchAndBound(Solver):
         out_cost = np.zeros(B)
         out_nodes = np.zeros(B, dtype=np.int64)
         drift_map, T, Kc, Lm, Ad = self._consts
+        if self._lattice is not None:
+            self._k.lattice_many(
+                np.ascontiguousarray(X, float), np.ascontiguousarray(Xr, float), drift_map, T, Kc, Lm, Ad,
+                self._Q, self._P, self._S, self._lattice[0], self._lattice_steps(pk), pk.dcost, pk.cnt,
+                self._reach, self._V, out_pos, out_cost, out_nodes, self._err0, self._w, self._s, self._c,
+                pk.D,
+            )  # fmt: skip
+            return pk.patterns(out_pos), out_cost, out_nodes
         self._k.solve_many(
             np.ascontiguousarray(X, float),
             np.ascontiguousarray(Xr, float),
