@@ -59,11 +59,16 @@ SURROGATE = {
     "test": {"n": 2_000, "steps": 100},
     "hidden": (256, 256),
     "epochs": 60,
+    # the drive's switching count varies by about 10 % from one period to the next while the loop
+    # settles (measured: 68 and 76 switchings in two periods of the exact N = 5 loop), so the
+    # comparison runs both controllers over ten periods
+    "periods": 10,
 }
 
 
-def surrogate_loop(exact_loop: dict, quick: bool) -> dict:
-    """Generate, train and score the N = 5 surrogate of the drive, and run its closed loop."""
+def surrogate_loop(quick: bool) -> dict:
+    """Generate, train and score the N = 5 surrogate of the drive, and run its closed loop beside
+    the exact MPC's over the same periods."""
     import mpcq.dataset as ds
     from mpcq.converter import simulate_drive
     from mpcq.paths import dataset_path, surrogate_path
@@ -84,7 +89,9 @@ def surrogate_loop(exact_loop: dict, quick: bool) -> dict:
     policy, history = train_surrogate(train, config)
     policy.save(surrogate_path("npc-drive", N, "default").with_name(f"npc-drive-N{N}-default{suffix}"))
     test_scores = score_test_split(policy, test)
-    loop = simulate_drive(N, periods=1 if quick else 2, settle_periods=1, policy=policy).summary()
+    periods = 1 if quick else SURROGATE["periods"]
+    exact_loop = simulate_drive(N, periods=periods, settle_periods=1).summary()
+    loop = simulate_drive(N, periods=periods, settle_periods=1, policy=policy).summary()
     thd_rel = loop["thd_percent"] / exact_loop["thd_percent"] - 1.0
     freq_rel = loop["switching_frequency_hz"] / exact_loop["switching_frequency_hz"] - 1.0
     return {
@@ -100,6 +107,7 @@ def surrogate_loop(exact_loop: dict, quick: bool) -> dict:
         },
         "features": policy.features,
         "closed_loop": loop,
+        "exact_closed_loop": exact_loop,
         "thd_relative_to_exact": thd_rel,
         "switching_frequency_relative_to_exact": freq_rel,
         "targets_met": bool(abs(thd_rel) <= 0.05 and abs(freq_rel) <= 0.05),
@@ -183,7 +191,7 @@ def main() -> None:
             entry["same_optimal_cost"] = float(np.mean(np.abs(costs - exact[:k]) <= tol))
             entry["ratio_to_exact"] = entry["median_us"] / peers[N]["exact"]["median_us"]
     print("surrogate of the N = 5 MPC", flush=True)
-    learned = surrogate_loop(loops[max(loop_horizons)], args.quick) if 5 in loops else None
+    learned = surrogate_loop(args.quick)
     report = {
         "schema": SCHEMA,
         "command": " ".join(["python", *sys.argv]),
@@ -262,7 +270,7 @@ def render(report: dict) -> str:
     learned = report.get("surrogate")
     if learned:
         loop, test, train = learned["closed_loop"], learned["test"], learned["train"]
-        exact = report["closed_loop"][str(learned["horizon"])]
+        exact = learned["exact_closed_loop"]
         lines += [
             "",
             f"Surrogate of the N = {learned['horizon']} MPC (features {', '.join(learned['features'])}; "
@@ -270,7 +278,8 @@ def render(report: dict) -> str:
             f"{train['generation_s']:.0f} s; hidden {learned['training']['hidden']}, "
             f"{learned['training']['epochs_run']} epochs in {learned['training']['seconds']:.0f} s): "
             f"test split ({test['rows']} rows) optimal-aware accuracy {test['optimal_aware_accuracy']:.2%}, "
-            f"mean regret {test['mean_regret']:.2e}. Closed loop against the exact MPC's:",
+            f"mean regret {test['mean_regret']:.2e}. Closed loop against the exact MPC's over "
+            f"{loop['periods']} fundamental periods (after one settling period):",
             "",
             "| controller | THD | switching frequency per device | decision median | p99 |",
             "|---|---|---|---|---|",
