@@ -109,6 +109,10 @@ def lattice_basis(Ad: np.ndarray, Bd: np.ndarray, tol: float = 1e-9) -> tuple | 
     return np.ascontiguousarray(Bas), Zint.astype(np.int64)
 
 
+#: The lattice dynamic program replaces the search from this horizon on (benchmarks/results/scale.md,
+#: paper: N = 3 median 18.3 µs either way; N = 5 p95 69 µs against the search's 107 µs, max 4 ms
+#: against 50 ms; N = 10 p95 0.27 ms against 38 ms).
+LATTICE_MIN_HORIZON = 5
 #: ``exact`` switches to sphere decoding beyond this many directions per step.
 MAX_ALPHABET = 81
 #: ... and from sphere decoding to ``box-bnb`` beyond this many channels.
@@ -184,7 +188,10 @@ class AlphabetBranchAndBound(Solver):
         self._c = np.zeros(N + 1)
         self._kmax = kmax
         self._no_warm = np.full(N, -1, dtype=np.int64)
-        self._lattice = lattice_basis(sc.Ad, sc.Bd) if lattice else None
+        # the dynamic program's work grows with N but has no tail; below LATTICE_MIN_HORIZON the
+        # search is as fast at the median and cheaper to call
+        use_lattice = lattice and N >= LATTICE_MIN_HORIZON
+        self._lattice = lattice_basis(sc.Ad, sc.Bd) if use_lattice else None
         if self._lattice is not None:
             Zfull = sc.alphabet().patterns.astype(np.int64) @ self._lattice[1].T
             self._reach = np.abs(Zfull).max(axis=0).astype(np.int64)
