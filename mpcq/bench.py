@@ -72,20 +72,32 @@ class BenchConfig:
 
 
 # ---------------------------------------------------------------------- solver measurement
-def _measure(scenario: dict, solver: str, horizon: int, X, Xr, masks, budget: float, queue) -> None:
+def instance_keywords(inst: dict, i: int) -> dict:
+    """The general-class keywords (``u_prev``, ``reference``) of instance ``i`` of an instance set."""
+    return {key: value[i] for key, value in inst.get("general", {}).items()}
+
+
+def _measure(
+    scenario: dict, solver: str, horizon: int, X, Xr, masks, budget: float, queue, general=None
+) -> None:
     """Worker: solve the instances in order until the budget is spent; report times and results."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     try:
         from mpcq.mpc import MPC
 
+        general = general or {}
+        inst = {"general": general}
         mpc = MPC(Scenario.from_dict(scenario), horizon, solver=solver, time_limit=budget)
-        mpc.solve(X[0], Xr[0], None if masks is None else masks[0])  # warm-up: compile, canonicalise
+        x_ref = (lambda i: None) if Xr is None else (lambda i: Xr[i])  # noqa: E731
+        # warm-up: compile, canonicalise
+        mpc.solve(X[0], x_ref(0), None if masks is None else masks[0], **instance_keywords(inst, 0))
         times, costs, nodes, statuses, firsts = [], [], [], [], []
         start = time.perf_counter()
         for i in range(len(X)):
+            keywords = instance_keywords(inst, i)
             t0 = time.perf_counter()
-            sol = mpc.solve(X[i], Xr[i], None if masks is None else masks[i])
+            sol = mpc.solve(X[i], x_ref(i), None if masks is None else masks[i], **keywords)
             times.append(time.perf_counter() - t0)
             costs.append(sol.cost)
             nodes.append(sol.nodes)
@@ -97,7 +109,7 @@ def _measure(scenario: dict, solver: str, horizon: int, X, Xr, masks, budget: fl
         if hasattr(mpc._solver, "solve_many"):
             t0 = time.perf_counter()
             mpc_fast = MPC(Scenario.from_dict(scenario), horizon, solver=solver)
-            mpc_fast.solve_batch(X, Xr, available=masks)
+            mpc_fast.solve_batch(X, Xr, available=masks, **general)
             batch_per_s = len(X) / (time.perf_counter() - t0)
         queue.put(
             dict(
@@ -122,12 +134,14 @@ def measure_solver(
     Xr: np.ndarray,
     masks: np.ndarray | None,
     budget: float,
+    general: dict | None = None,
 ) -> dict:
-    """Run :func:`_measure` in a forked worker; kill it (``over budget``) if it overruns."""
+    """Run :func:`_measure` in a forked worker; kill it (``over budget``) if it overruns.
+    ``general`` holds per-instance ``u_prev`` / ``reference`` arrays of the general class."""
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
     proc = ctx.Process(
-        target=_measure, args=(scenario.to_dict(), solver, horizon, X, Xr, masks, budget, queue)
+        target=_measure, args=(scenario.to_dict(), solver, horizon, X, Xr, masks, budget, queue, general)
     )
     proc.start()
     try:
@@ -146,8 +160,9 @@ def instance_set(sc: Scenario, horizon: int, count: int, seed: int) -> dict:
     """Seeded instances, a third each: on-path closed-loop test states, off-path ones (``x_qs``
     pushed by noise, as ``--perturb 0.02``), and on-path ones with one channel dropped: the exact
     MPC's closed loop from unit-circle starts (``mpcq generate --split test``), with the exact
-    solver's canonical labels."""
-    from mpcq.dataset import GenerationConfig, generate_chunk, vectors
+    solver's canonical labels. In the general class the rows' ``u_prev`` and ``reference`` come
+    along (``"general"``), and a tracking scenario has no ``Xr`` (None)."""
+    from mpcq.dataset import GenerationConfig, generate_chunk, row_context, vectors
 
     third = count // 3
     steps = 25
@@ -166,11 +181,15 @@ def instance_set(sc: Scenario, horizon: int, count: int, seed: int) -> dict:
         tables = [generate_chunk(cfg, c)[0] for c in range(cfg.chunks)]
         parts.append((cfg, tables))
     X, Xr, masks, kind, labels = [], [], [], [], []
+    general: dict[str, list] = {}
     m = sc.m
     for cfg, tables in parts:
         for t in tables:
             X.append(vectors(t, "x_qs"))
-            Xr.append(vectors(t, "x_ref"))
+            if not sc.tracking:
+                Xr.append(vectors(t, "x_ref"))
+            for key, value in row_context(t, horizon).items():
+                general.setdefault(key, []).append(value)
             labels.append(t.column("label").to_numpy())
             if cfg.dropout:
                 masks.append(vectors(t, "mask"))
@@ -178,11 +197,18 @@ def instance_set(sc: Scenario, horizon: int, count: int, seed: int) -> dict:
             else:
                 masks.append(np.ones((t.num_rows, m), bool))
                 kind += ["off_path" if p else "on_path" for p in t.column("perturbed").to_pylist()]
-    X, Xr, masks = np.vstack(X), np.vstack(Xr), np.vstack(masks)
+    X, masks = np.vstack(X), np.vstack(masks)
     labels, kind = np.concatenate(labels), np.array(kind)
     rng = np.random.default_rng([seed, horizon, 3])
     order = rng.permutation(len(X))  # mix the kinds so a budget-limited prefix has all of them
-    return dict(X=X[order], Xr=Xr[order], masks=masks[order], kind=kind[order], labels=labels[order])
+    return dict(
+        X=X[order],
+        Xr=np.vstack(Xr)[order] if Xr else None,
+        masks=masks[order],
+        kind=kind[order],
+        labels=labels[order],
+        general={key: np.concatenate(value)[order] for key, value in general.items()},
+    )
 
 
 # ---------------------------------------------------------------------- the run
@@ -238,7 +264,8 @@ def bench_horizon(
         "solvers": {},
     }
     log(f"N={horizon}: exact")
-    exact = measure_solver(sc, "exact", horizon, X, Xr, masks, 10 * budget)
+    general = inst["general"]
+    exact = measure_solver(sc, "exact", horizon, X, Xr, masks, 10 * budget, general)
     if "error" in exact:
         raise RuntimeError(f"exact failed at N={horizon}: {exact['error']}")
     j_star = np.array(exact["costs"])
@@ -251,7 +278,7 @@ def bench_horizon(
                 entry["solvers"][name] = {"error": "not installed (pip install -e '.[bench]')"}
                 continue
         log(f"N={horizon}: {name}")
-        res = exact if name == "exact" else measure_solver(sc, name, horizon, X, Xr, masks, budget)
+        res = exact if name == "exact" else measure_solver(sc, name, horizon, X, Xr, masks, budget, general)
         if "error" in res:
             entry["solvers"][name] = {"error": res["error"]}
             continue
@@ -292,21 +319,24 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
     from mpcq.mpc import MPC
 
     X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
-    policy.act(X[0], Xr[0])
+    general = inst.get("general", {})
+    x_ref = (lambda i: None) if Xr is None else (lambda i: Xr[i])  # noqa: E731
+    policy.act(X[0], x_ref(0), **instance_keywords(inst, 0))
     times = []
     for i in range(len(X)):
+        keywords = instance_keywords(inst, i)
         t0 = time.perf_counter()
-        policy.act(X[i], Xr[i], masks[i])
+        policy.act(X[i], x_ref(i), masks[i], **keywords)
         times.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
-    pred = policy.act_batch(X, Xr, available=masks)
+    pred = policy.act_batch(X, Xr, available=masks, **general)
     batch = len(X) / (time.perf_counter() - t0)
     mpc = MPC(sc, horizon)
-    chosen = mpc.first_move_cost(X, Xr, pred, available=masks)
-    best = mpc.solve_batch(X, Xr, available=masks).cost
+    chosen = mpc.first_move_cost(X, Xr, pred, available=masks, **general)
+    best = mpc.solve_batch(X, Xr, available=masks, **general).cost
     optimal, regret = score(chosen, best)
     per_kind = {str(k): float(optimal[kind == k].mean()) for k in np.unique(kind)}
-    loop = closed_loop_report(policy, sc).to_dict() if sc.n == 2 else None
+    loop = closed_loop_report(policy, sc).to_dict() if sc.n == 2 and not sc.tracking else None
     return dict(
         model=str(policy.meta.get("path", "")),
         hidden=policy.meta["architecture"]["hidden"],
