@@ -171,7 +171,9 @@ def simulate(
                 tail = sol.u[-1:] if sc.switching else np.zeros((1, sc.m), dtype=np.int8)
                 warm = np.vstack([sol.u[1:], tail])
         else:
-            label = int(policy.act(x_qs, x_ref, available=mask))
+            # a learned policy of a switching scenario measures its move from u_prev too
+            extra = {"u_prev": u_prev} if sc.switching else {}
+            label = int(policy.act(x_qs, x_ref, available=mask, **extra))
             al = sc.alphabet(mask)
             if not al.contains(label):
                 raise ValueError(f"the policy chose direction {label}, unavailable under the mask")

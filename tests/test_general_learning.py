@@ -129,3 +129,19 @@ def test_a_drive_surrogate_uses_u_prev_and_never_breaks_a_step_limit(drive_data)
     assert np.isfinite(summary["thd_percent"])
     with pytest.raises(MpcqInputError, match="default reference"):
         policy.act(X[0], reference=np.ones((3, 2)), u_prev=ups[0])
+
+
+def test_the_closed_loop_gives_a_learned_policy_its_previous_pattern(tmp_path):
+    """simulate() hands u_prev to a learned policy of a switching scenario, so its moves keep the
+    step limits along the whole loop (u_{-1} = 0)."""
+    sc = general_scenario(0)  # emulation (has H), mixed levels, C != I, w, S, S1, max_step
+    config = ds.GenerationConfig(scenario_data=sc.to_dict(), horizon=2, n=400, steps=40)
+    with_table = ds.generate_chunk(config, 0)[0]
+    assert "u_prev" in with_table.column_names
+    data = tmp_path / "rows.parquet"
+    ds.generate(config, data, workers=1)
+    policy, _ = train_surrogate(data, TrainConfig(epochs=3, hidden=(16, 16)))
+    assert "u_prev" in policy.features
+    traj = mpcq.simulate(sc, policy, x0=[0.6, -0.2], steps=40)
+    patterns = np.vstack([np.zeros((1, sc.m), np.int8), traj.patterns])
+    assert not breaks_step_limits(sc, np.diff(patterns.astype(int), axis=0)).any()
