@@ -101,10 +101,12 @@ class MPC:
     horizon : int
         Prediction horizon ``N >= 1``.
     solver : str
-        ``"exact"`` (default: compiled branch and bound over the direction alphabet, or sphere
-        decoding in u-space when the alphabet is too large), ``"alphabet-bnb"``, ``"sphere"``,
-        ``"enumerate"`` (brute force), ``"scip"`` (MIQP), ``"highs"`` (exact MILP),
-        ``"osqp-bnb"`` (QP-relaxation branch and bound).
+        ``"exact"`` (default: compiled branch and bound over the direction alphabet, a dynamic
+        program over the lattice errors when ``Ad = I`` and the directions form a lattice (N >= 5),
+        sphere decoding in u-space when the alphabet is too large, ``box-bnb`` beyond 16 channels,
+        and the state-space branch and bound of the general class), ``"alphabet-bnb"``,
+        ``"sphere"``, ``"box-bnb"``, ``"enumerate"`` (brute force), ``"scip"`` (MIQP), ``"highs"``
+        (exact MILP), ``"osqp-bnb"`` (QP-relaxation branch and bound), ``"gurobi"``, ``"daqp"``.
     time_limit : float, optional
         Seconds per solve. A solve that runs out returns its best sequence with status
         ``"time_limit"``, never ``"optimal"``.
