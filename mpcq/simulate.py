@@ -72,7 +72,8 @@ class Trajectory:
     Attributes
     ----------
     x_ref, x_qs : ndarray (T+1, n)
-        The emulated LTI trajectory and the quantised one.
+        The emulated LTI trajectory and the quantised one (``x_ref`` is None for a tracking
+        scenario, whose run follows ``reference`` instead).
     labels : ndarray (T,)
         Direction labels applied.
     patterns : ndarray (T, m) int8
@@ -89,10 +90,16 @@ class Trajectory:
     patterns: np.ndarray
     masks: np.ndarray | None
     status: list
+    #: (T+1, p) the output reference r_k followed, for a tracking scenario (None otherwise)
+    reference: np.ndarray | None = None
+    #: (p, n) the output matrix the reference is compared through (with ``reference``)
+    C: np.ndarray | None = None
 
     @property
     def errors(self) -> np.ndarray:
-        """``e = x_ref − x_qs`` per step, (T+1, n)."""
+        """``e = x_ref − x_qs`` per step, (T+1, n); for a tracking run ``r_k − C x_qs(k)``, (T+1, p)."""
+        if self.reference is not None:
+            return self.reference - self.x_qs @ self.C.T
         return self.x_ref - self.x_qs
 
     @property
@@ -120,8 +127,12 @@ def simulate(
     x_qs0: Any = None,
     dropout: Any = None,
     seed: int = 0,
+    reference: Any = None,
 ) -> Trajectory:
     """Run ``policy`` closed loop for ``steps`` steps from ``x0``.
+
+    A tracking scenario (no ``H``) follows ``reference`` instead of an emulated system: ``x0`` is
+    then its initial state, and at step ``k`` the controller sees ``r_k .. r_{k+N}``.
 
     Parameters
     ----------
@@ -136,15 +147,15 @@ def simulate(
         Channels dropped at random each step (int: how many; float: probability per channel).
     seed : int
         Seed of the dropout draws.
+    reference : array (steps + N, p) or callable, optional
+        A tracking scenario's output reference: ``r_0 .. r_{steps+N-1}`` as rows (``N`` the
+        controller's horizon), or ``reference(k) -> (p,)``. Required for a tracking scenario.
     """
     from mpcq.mpc import MPC
 
     sc = load_scenario(scenario)
-    if sc.tracking:
-        raise MpcqInputError(
-            f"scenario '{sc.name}' is a tracking scenario (no H to emulate): run its closed loop with "
-            "MPC.solve(..., reference=...) per step (npc-drive: mpcq simulate --scenario npc-drive)"
-        )
+    if sc.tracking or reference is not None:
+        return _simulate_tracking(sc, policy, x0, steps, reference, dropout, seed)
     x_ref = as_state(x0, sc.n, "x0")
     x_qs = x_ref.copy() if x_qs0 is None else as_state(x_qs0, sc.n, "x_qs0")
     if not isinstance(steps, (int, np.integer)) or steps < 1:
@@ -196,6 +207,73 @@ def simulate(
         patterns=np.array(patterns, dtype=np.int8),
         masks=np.array(masks) if drop.active else None,
         status=status,
+    )
+
+
+def _reference_rows(sc: Scenario, reference: Any, count: int) -> np.ndarray:
+    """``r_0 .. r_{count-1}`` (count, p) from an array or a callable, checked."""
+    if reference is None:
+        raise MpcqInputError(
+            f"scenario '{sc.name}' is a tracking scenario (no H to emulate): give simulate() a "
+            f"reference, ({count}, {sc.p}) rows r_k or a function k -> r_k"
+        )
+    rows = np.array([reference(k) for k in range(count)], dtype=float) if callable(reference) else None
+    if rows is None:
+        rows = np.asarray(reference, dtype=float)
+    if rows.ndim != 2 or rows.shape[1] != sc.p or len(rows) < count:
+        raise MpcqInputError(
+            f"reference must hold at least {count} rows of {sc.p} outputs (steps + horizon), got {rows.shape}"
+        )
+    if not np.all(np.isfinite(rows)):
+        raise MpcqInputError("reference contains NaN or infinite entries")
+    return rows[:count]
+
+
+def _simulate_tracking(sc, policy, x0, steps, reference, dropout, seed) -> Trajectory:
+    """:func:`simulate` of a tracking run: the controller follows the reference window of each
+    step with ``u_prev`` carried along; records the output reference beside the states."""
+    from mpcq.alphabet import MAX_PATTERNS
+    from mpcq.mpc import MPC
+
+    x_qs = as_state(x0, sc.n, "x0")
+    if not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise MpcqInputError(f"steps must be a positive integer, got {steps!r}")
+    N = policy.horizon
+    refs = _reference_rows(sc, reference, steps + N)
+    drop = _as_dropout(dropout)
+    rng = np.random.default_rng(seed)
+    states, labels, patterns, masks, status = [x_qs], [], [], [], []
+    u_prev = np.zeros(sc.m, dtype=np.int8)
+    for k in range(steps):
+        mask = drop.sample(rng, sc.m) if drop.active else None
+        window = refs[k : k + N + 1] if N + 1 + k <= len(refs) else refs[-(N + 1) :]
+        if isinstance(policy, MPC):
+            sol = policy.solve(x_qs, None, available=mask, reference=window, u_prev=u_prev)
+            status.append(sol.status)
+            if sol.status == "infeasible":  # channels hold, or drop where they must
+                pattern = u_prev if mask is None else np.where(mask, u_prev, 0).astype(np.int8)
+            else:
+                pattern = sol.u[0]
+        else:
+            pattern = policy.act_pattern(x_qs, None, available=mask, reference=window, u_prev=u_prev)
+            status.append("policy")
+        pattern = np.asarray(pattern, dtype=np.int8)
+        enumerable = sc.pattern_count <= MAX_PATTERNS
+        labels.append(int(sc.alphabet().label_of_pattern(pattern)) if enumerable else -1)
+        x_qs = sc.Ad @ x_qs + sc.Bd @ pattern + sc.wvec
+        u_prev = pattern
+        states.append(x_qs)
+        patterns.append(pattern)
+        masks.append(np.ones(sc.m, bool) if mask is None else mask)
+    return Trajectory(
+        x_ref=None,
+        x_qs=np.array(states),
+        labels=np.array(labels, dtype=np.int64),
+        patterns=np.array(patterns, dtype=np.int8),
+        masks=np.array(masks) if drop.active else None,
+        status=status,
+        reference=refs[: steps + 1],
+        C=sc.Cmat,
     )
 
 

@@ -145,3 +145,36 @@ def test_the_closed_loop_gives_a_learned_policy_its_previous_pattern(tmp_path):
     traj = mpcq.simulate(sc, policy, x0=[0.6, -0.2], steps=40)
     patterns = np.vstack([np.zeros((1, sc.m), np.int8), traj.patterns])
     assert not breaks_step_limits(sc, np.diff(patterns.astype(int), axis=0)).any()
+
+
+def test_simulate_follows_a_reference_on_a_tracking_scenario():
+    """A tracking scenario's closed loop: each step solves with its reference window and the
+    applied u_prev; the recorded run equals the same loop written by hand."""
+    sc = mpcq.Scenario.from_matrices(
+        Ad=[[1.0, 0.1], [0.0, 1.0]],
+        Bd=[[0.0, 0.005], [0.1, 0.05]],
+        h=0.1,
+        C=[[1.0, 0.0]],
+        Q=[[1.0]],
+        P=[[5.0]],
+        R=0.01 * np.eye(2),
+        levels=[[0, 1], [-2, -1, 0, 1, 2]],
+        S1=[0.02, 0.01],
+        max_step=[1, 1],
+    )
+    mpc = mpcq.MPC(sc, 4)
+    ref = 0.2 * np.sin(0.05 * np.arange(40))[:, None]
+    traj = mpcq.simulate(sc, mpc, [0.0, 0.0], 30, reference=ref)
+    x, u_prev = np.zeros(2), np.zeros(2, np.int8)
+    for k in range(30):
+        sol = mpc.solve(x, reference=ref[k : k + 5], u_prev=u_prev)
+        assert np.array_equal(sol.u[0], traj.patterns[k])
+        x, u_prev = sc.Ad @ x + sc.Bd @ sol.u[0], sol.u[0]
+    assert np.allclose(traj.x_qs[-1], x)
+    assert traj.errors.shape == (31, 1) and traj.tracking_cost < np.sum(ref[1:31] ** 2)
+    callable_run = mpcq.simulate(sc, mpc, [0.0, 0.0], 30, reference=lambda k: [0.2 * np.sin(0.05 * k)])
+    assert np.array_equal(callable_run.patterns, traj.patterns)
+    with pytest.raises(MpcqInputError, match="reference"):
+        mpcq.simulate(sc, mpc, [0.0, 0.0], 30)
+    with pytest.raises(MpcqInputError, match="at least 34 rows"):
+        mpcq.simulate(sc, mpc, [0.0, 0.0], 30, reference=ref[:10])
