@@ -116,6 +116,7 @@ nav:
       - mpcq.features: api/features.md
       - mpcq.policy: api/policy.md
       - mpcq.surrogate: api/surrogate.md
+      - mpcq.heads: api/heads.md
       - mpcq.rl: api/rl.md
       - mpcq.transfer: api/transfer.md
       - mpcq.evaluate: api/evaluate.md

@@ -3,6 +3,7 @@
     python benchmarks/scale.py             # the recorded run (about 15 minutes)
     python benchmarks/scale.py --quick     # a smoke run (about a minute)
     python benchmarks/scale.py --render-only   # scale.md and scale.png from scale.json
+    python benchmarks/scale.py --learned   # only the learned section (about a minute), into scale.json
 
 Instances (seeded): ``x_ref`` uniform in the unit disk (unit ball for n = 4), ``x_qs = x_ref +
 N(0, 0.05²)``, no channel mask; every solver sees the same instances in the same order. ``exact``
@@ -13,6 +14,15 @@ where both solvers proved optimality. On ``paper`` the former alphabet search (t
 switched off) is measured too, under a budget, as the baseline the lattice program replaces; on the
 overcomplete family, sphere decoding (``solver="sphere"``) is the baseline ``box-bnb`` replaces.
 Everything runs in this one process with one thread per library.
+
+The learned section (``--learned``, issue 14's learned targets) on ``overcomplete-m64``, N = 3:
+``mpcq generate --n 10000`` (the train split's defaults, in-process), ``train-surrogate`` defaults
+(per-channel level heads, :mod:`mpcq.heads`; one torch thread), then the closed loop of the policy
+and of the exact MPC from 8 seeded unit-sphere starts × 40 steps (Σ‖e‖², no dropout), and again from
+starts at radius 2 (twice as far out as the training starts: the support warning's case). Decision
+latency: ``act_pattern`` against ``MPC.solve`` on the exact closed loop's states. ``guided`` (the
+policy's rollout as incumbent, :mod:`mpcq.solvers.guided`) against unguided ``exact`` (box-bnb) on
+the same states: time, nodes, statuses and costs.
 
 Results: ``benchmarks/results/scale.{json,md,png}``.
 """
@@ -159,6 +169,166 @@ def _row(name: str, e: dict) -> str:
 HEADER = "| solver | n | median ms | p95 ms | max ms | proven optimal | agree |"
 
 
+def closed_loop(policy, sc: Scenario, starts: np.ndarray, steps: int) -> tuple[float, list]:
+    """Σ‖e‖² over closed-loop runs from ``starts`` and the (x_qs, x_ref) pairs decided on."""
+    from mpcq.heads import run_pattern_policy
+
+    total, states = 0.0, []
+    for x0 in starts:
+        refs, qs, _ = run_pattern_policy(policy, x0, steps, sc)
+        total += float(np.sum((refs - qs)[1:] ** 2))
+        states += list(zip(qs[:-1], refs[:-1], strict=True))
+    return total, states
+
+
+def learned_block(args, log) -> dict:
+    """The learned targets of issue 14 on overcomplete-m64, N = 3 (see the module docs)."""
+    import tempfile
+    import warnings
+
+    from mpcq import dataset as ds
+    from mpcq.policy import OutOfSupportWarning, load_policy
+    from mpcq.surrogate import TrainConfig, train_surrogate
+
+    name, N = "overcomplete-m64", 3
+    sc = mpcq.load_scenario(name)
+    out: dict = {"scenario": name, "N": N}
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "train.parquet"
+        t0 = time.perf_counter()
+        gen = ds.generate(ds.train_split_config(name, N, n=args.learned_rows), data)
+        out["generation"] = {"rows": gen.rows, "seconds": time.perf_counter() - t0, "workers": "in-process"}
+        log(f"generated {gen.rows} rows in {out['generation']['seconds']:.1f} s")
+        policy, history = train_surrogate(data, TrainConfig(threads=1, epochs=args.learned_epochs))
+        policy.save(Path(tmp) / "model")
+        policy = load_policy(Path(tmp) / "model", sc)
+        m = policy.meta["metrics"]
+        out["training"] = {
+            "seconds": history.seconds,
+            "epochs_run": len(history.loss),
+            "val_accuracy_per_channel": m["val_accuracy"],
+            "val_pattern_match": m["val_pattern_match"],
+            "hidden": policy.hidden,
+            "features": policy.features,
+        }
+        log(f"trained in {history.seconds:.1f} s: val {m['val_accuracy']:.2%} per channel")
+    exact = mpcq.MPC(sc, N)
+    rng = np.random.default_rng(args.learned_seed)
+    starts = rng.normal(size=(8, sc.n))
+    starts /= np.linalg.norm(starts, axis=1, keepdims=True)
+    for radius, key in ((1.0, "closed_loop"), (2.0, "closed_loop_radius2")):
+        before = policy.out_of_support
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", OutOfSupportWarning)
+            cost_policy, _ = closed_loop(policy, sc, radius * starts, 40)
+        cost_exact, states = closed_loop(exact, sc, radius * starts, 40)
+        out[key] = {
+            "starts": 8, "steps": 40, "radius": radius, "policy_cost": cost_policy, "exact_cost": cost_exact,
+            "ratio": cost_policy / cost_exact, "out_of_support_decisions": policy.out_of_support - before,
+        }  # fmt: skip
+        if radius == 1.0:
+            unit_states = states
+        log(f"closed loop r={radius}: policy {cost_policy:.4f} exact {cost_exact:.4f}")
+    X = np.array([s[0] for s in unit_states])
+    Xr = np.array([s[1] for s in unit_states])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OutOfSupportWarning)
+        policy.act_pattern(X[0], Xr[0])
+        t_pol = []
+        for x, xr in zip(X, Xr, strict=True):
+            t = time.perf_counter()
+            policy.act_pattern(x, xr)
+            t_pol.append(time.perf_counter() - t)
+        guided = mpcq.MPC(sc, N, solver="guided", guide=policy)
+        ref, res = run(exact, X, Xr, 1e9), run(guided, X, Xr, 1e9)
+        ref, res = run(exact, X, Xr, 1e9), run(guided, X, Xr, 1e9)  # second pass: warm caches for both
+    out["latency"] = {
+        "policy_median_us": float(np.median(t_pol) * 1e6),
+        "policy_p95_us": float(np.percentile(t_pol, 95) * 1e6),
+        "exact_median_us": float(np.median(ref["times"]) * 1e6),
+        "speedup_median": float(np.median(ref["times"]) / np.median(t_pol)),
+    }
+    stats = guided._solver.stats
+    out["guided"] = {
+        "unguided": summary(ref),
+        "guided": summary(res, ref),
+        "unguided_mean_nodes": float(np.mean(ref["nodes"])),
+        "guided_mean_nodes": float(np.mean(res["nodes"])),
+        "speedup_median": float(np.median(ref["times"]) / np.median(res["times"])),
+        "speedup_total": float(np.sum(ref["times"]) / np.sum(res["times"])),
+        "same_statuses": ref["statuses"] == res["statuses"],
+        "proposal_optimal_rate": stats["proposal_optimal"] / max(stats["proposed"], 1),
+        "first_move_equal_rate": stats["first_optimal"] / max(stats["proposed"], 1),
+        "deferred": stats["deferred"],
+        "solves": stats["solves"],
+    }
+    far = mpcq.MPC(sc, N, solver="guided", guide=policy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OutOfSupportWarning)
+        for x0 in 2.0 * starts:
+            far.solve(x0, x0)
+    out["guided"]["deferred_at_radius2_starts"] = far._solver.stats["deferred"]
+    return out
+
+
+def render_learned(e: dict) -> list[str]:
+    g, lat, cl, far = e["guided"], e["latency"], e["closed_loop"], e["closed_loop_radius2"]
+    t = e["training"]
+    return [
+        f"## Learned policy past the alphabet: {e['scenario']}, N = {e['N']}",
+        "",
+        f"Dataset: `mpcq generate --n {e['generation']['rows']}` defaults, "
+        f"{e['generation']['seconds']:.1f} s ({e['generation']['workers']}). Policy: per-channel level "
+        f"heads {t['hidden']} on {t['features']}, {t['epochs_run']} epochs in {t['seconds']:.0f} s; "
+        f"validation {t['val_accuracy_per_channel']:.2%} of channels right, "
+        f"{t['val_pattern_match']:.2%} of whole patterns.",
+        "",
+        "| | policy Σ‖e‖² | exact MPC Σ‖e‖² | ratio | out-of-support decisions |",
+        "|---|---|---|---|---|",
+        f"| 8 unit-sphere starts × 40 steps | {cl['policy_cost']:.4f} | {cl['exact_cost']:.4f} | "
+        f"{cl['ratio']:.3f} | {cl['out_of_support_decisions']} |",
+        f"| same starts at radius 2 | {far['policy_cost']:.4f} | {far['exact_cost']:.4f} | "
+        f"{far['ratio']:.3f} | {far['out_of_support_decisions']} |",
+        "",
+        f"Decision latency (on the exact loop's {g['unguided']['instances']} states): policy "
+        f"{lat['policy_median_us']:.1f} µs median (p95 {lat['policy_p95_us']:.1f}), exact "
+        f"{lat['exact_median_us']:.0f} µs median: {lat['speedup_median']:.1f}x.",
+        "",
+        "| same states | median ms | p95 ms | mean nodes | proven optimal |",
+        "|---|---|---|---|---|",
+        f"| exact (box-bnb) | {g['unguided']['median_ms']:.3f} | {g['unguided']['p95_ms']:.3f} | "
+        f"{g['unguided_mean_nodes']:.1f} | {g['unguided']['proven_optimal']:.0%} |",
+        f"| guided | {g['guided']['median_ms']:.3f} | {g['guided']['p95_ms']:.3f} | "
+        f"{g['guided_mean_nodes']:.1f} | {g['guided']['proven_optimal']:.0%} |",
+        "",
+        f"guided / unguided speed-up: {g['speedup_median']:.2f}x median, {g['speedup_total']:.2f}x "
+        f"total; same statuses: {g['same_statuses']}; cost disagreements: "
+        f"{g['guided'].get('cost_disagreements', 0)}. "
+        f"The policy's rollout was already optimal in {g['proposal_optimal_rate']:.1%} of the solves "
+        f"(first move equal to the exact one: {g['first_move_equal_rate']:.1%}); from the radius-2 starts "
+        f"guided deferred to the exact search in {g['deferred_at_radius2_starts']} of 8 solves.",
+        "",
+    ]
+
+
+def learned_targets(e: dict) -> list[str]:
+    g, lat, cl = e["guided"], e["latency"], e["closed_loop"]
+
+    def verdict(ok):
+        return "met" if ok else "NOT met"
+
+    us, speedup = lat["policy_median_us"], lat["speedup_median"]
+    return [
+        f"learned closed loop within 3 % of exact: ratio {cl['ratio']:.3f} — {verdict(cl['ratio'] <= 1.03)}",
+        f"learned decision <= 100 µs: {us:.1f} µs — {verdict(us <= 100)}",
+        f"learned >= 10x faster than exact: {speedup:.1f}x — {verdict(speedup >= 10)}",
+        f"guided >= 3x faster than unguided, same proofs: {g['speedup_median']:.2f}x, same statuses "
+        f"{g['same_statuses']} — {verdict(g['speedup_median'] >= 3 and g['same_statuses'])}",
+        f"generation of 10 000 rows <= 5 min: {e['generation']['seconds']:.1f} s — "
+        f"{verdict(e['generation']['seconds'] <= 300)}",
+    ]
+
+
 def render_md(report: dict) -> str:
     a = report["arguments"]
     lines = [
@@ -189,7 +359,11 @@ def render_md(report: dict) -> str:
         ]
         lines += [_row(name, e) for name, e in entry.items() if isinstance(e, dict)]
         lines.append("")
+    if "learned" in report:
+        lines += render_learned(report["learned"])
     lines += ["## Targets (issue 14)", ""] + [f"* {t}" for t in targets(report)]
+    if "learned" in report:
+        lines += [f"* {t}" for t in learned_targets(report["learned"])]
     return "\n".join(lines) + "\n"
 
 
@@ -281,6 +455,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="few instances, short budgets")
     parser.add_argument("--render-only", action="store_true", help="re-render md/png from the json")
+    parser.add_argument("--learned", action="store_true", help="run only the learned section, merged in")
+    parser.add_argument("--learned-rows", type=int, default=10_000)
+    parser.add_argument("--learned-epochs", type=int, default=None, help="default: the architecture's")
+    parser.add_argument("--learned-seed", type=int, default=0, help="seed of the unit-sphere starts")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     from mpcq.io import atomic_path, read_report, write_json
@@ -288,6 +466,15 @@ def main() -> None:
     jpath = args.out / "scale.json"
     if args.render_only:
         report = read_report(jpath, SCHEMA, "scale benchmark")
+    elif args.learned:
+        report = read_report(jpath, SCHEMA, "scale benchmark")
+        started = time.perf_counter()
+        report["learned"] = learned_block(
+            args, lambda text: print(f"[{time.perf_counter() - started:7.1f} s] {text}", flush=True)
+        )
+        report["learned"]["command"] = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
+        report["learned"]["date"] = datetime.now(UTC).isoformat(timespec="seconds")
+        write_json(jpath, report)
     else:
         settings = dict(
             paper_horizons=list(PAPER_HORIZONS), channels=list(CHANNELS), over_horizons=list(OVER_HORIZONS),

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from mpcq.errors import MpcqInputError
+from mpcq.features import alphabet_enumerable
 from mpcq.io import atomic_path
 from mpcq.scenario import Scenario, load_scenario
 from mpcq.simulate import PAPER_TEST_PROTOCOL
@@ -66,6 +67,10 @@ FEATURES = {
 LABEL_DEFINITION = (
     "full-alphabet index of the MPC's optimal first move u_0 (among optimal sequences the "
     "lexicographically smallest label sequence, for the alphabet solvers)"
+)
+NO_LABEL_DEFINITION = (
+    "-1 throughout: the scenario's patterns cannot be enumerated (m > 13), so the target is the "
+    "pattern column, the optimal first move u_0 itself (status optimal; no tie rule)"
 )
 
 
@@ -288,7 +293,8 @@ def generate_chunk(config: GenerationConfig, chunk: int):
     # a tracking scenario has no system to emulate: its rows hold the (constant) reference instead
     x_ref = None if sc.tracking else start_points
     reference = tracking_reference(sc, config.horizon) if sc.tracking else None
-    zero = sc.alphabet().zero_label
+    # past the alphabet (m > 13) rows have no labels: the pattern column is the target
+    zero = sc.alphabet().zero_label if alphabet_enumerable(sc) else -1
     prev = np.full(B, zero, dtype=np.int32)
     u_prev = np.zeros((B, m), np.int8)  # u_{-1} = 0 (DESIGN.md §5's default)
     variants = 2 if config.perturb > 0 else 1
@@ -414,7 +420,6 @@ def metadata(
     from mpcq import __version__
 
     sc = config.scenario_object()
-    al = sc.alphabet()
     mpc = _mpc_for(config)
     return {
         "schema": f"mpcq-dataset/{SCHEMA_VERSION}",
@@ -427,13 +432,7 @@ def metadata(
         "scenario_fingerprint": sc.fingerprint,
         "horizon": config.horizon,
         "weights": {"P": sc.P.tolist(), "Q": sc.Q.tolist(), "R": sc.R.tolist()},
-        "alphabet": {
-            "size": len(al),
-            "directions": al.directions.tolist(),
-            "patterns": al.patterns.tolist(),
-            "costs": al.costs.tolist(),
-            "zero_label": al.zero_label,
-        },
+        "alphabet": alphabet_record(sc),
         "solver": {"name": config.solver, "method": mpc.method, "time_limit": config.time_limit},
         "seed": config.seed,
         "split": config.split,
@@ -445,11 +444,27 @@ def metadata(
             "zero over the horizon (the output origin; see the reference column)" if sc.tracking else None
         ),
         "features": FEATURES,
-        "label": LABEL_DEFINITION,
+        "label": LABEL_DEFINITION if alphabet_enumerable(sc) else NO_LABEL_DEFINITION,
         "rows": rows,
         "dropped_not_optimal": dropped,
         "keep_unsolved": config.keep_unsolved,
         "config_fingerprint": config.fingerprint(),
+    }
+
+
+def alphabet_record(sc: Scenario) -> dict:
+    """The alphabet as a dataset records it; past the alphabet (m > 13 ternary channels)
+    ``{"enumerable": False, "size": None, "pattern_count": "3^m as a decimal string"}``."""
+    if not alphabet_enumerable(sc):
+        return {"enumerable": False, "size": None, "pattern_count": str(sc.pattern_count)}
+    al = sc.alphabet()
+    return {
+        "enumerable": True,
+        "size": len(al),
+        "directions": al.directions.tolist(),
+        "patterns": al.patterns.tolist(),
+        "costs": al.costs.tolist(),
+        "zero_label": al.zero_label,
     }
 
 
@@ -753,9 +768,9 @@ def load_dataset(path: str | Path, *, scenario: Scenario | str | None = None, ho
                 f"{path} was generated for scenario '{meta['scenario']['name']}', not for "
                 f"'{sc.name}' (their matrices differ); generate a dataset for this scenario"
             )
-        al = sc.alphabet()
-        if meta["alphabet"]["size"] != len(al) or not np.allclose(
-            meta["alphabet"]["directions"], al.directions, atol=1e-9
+        if meta["alphabet"].get("size") is not None and (
+            meta["alphabet"]["size"] != len(sc.alphabet())
+            or not np.allclose(meta["alphabet"]["directions"], sc.alphabet().directions, atol=1e-9)
         ):
             raise MpcqInputError(f"{path}: its direction alphabet differs from scenario '{sc.name}''s")
     if horizon is not None and meta["horizon"] != horizon:
@@ -794,7 +809,7 @@ def info(path: str | Path) -> dict:
     """Summary of a dataset for ``mpcq dataset info``: metadata, row counts, label histogram."""
     table, meta = load_dataset(path)
     labels = table.column("label").to_numpy()
-    hist = np.bincount(labels[labels >= 0], minlength=meta["alphabet"]["size"])
+    hist = np.bincount(labels[labels >= 0], minlength=meta["alphabet"].get("size") or 0)
     status = {}
     for s in table.column("status").to_pylist():
         status[s] = status.get(s, 0) + 1

@@ -236,6 +236,8 @@ class ClosedLoopRow:
     policy_cost: float  #: the policy's Σ‖e‖² over all starts
     yardsticks: dict[str, float]  #: each yardstick MPC's Σ‖e‖², same starts and masks
     feasible: float  #: fraction of the policy's runs whose every move was available
+    #: the policy's decisions on states outside its training support (None: it records no support)
+    out_of_support: int | None = None
 
     @property
     def ratio(self) -> float:
@@ -249,6 +251,7 @@ class ClosedLoopRow:
             "yardsticks": dict(self.yardsticks),
             "ratio": self.ratio,
             "feasible": self.feasible,
+            "out_of_support": self.out_of_support,
         }
 
 
@@ -306,7 +309,13 @@ class ClosedLoopReport:
             scenario=data["scenario"],
             protocol=ClosedLoopProtocol(data["starts"], data["steps"], data["seed"]),
             rows=tuple(
-                ClosedLoopRow(r["dropout"], r["policy_cost"], dict(r["yardsticks"]), r["feasible"])
+                ClosedLoopRow(
+                    r["dropout"],
+                    r["policy_cost"],
+                    dict(r["yardsticks"]),
+                    r["feasible"],
+                    r.get("out_of_support"),
+                )
                 for r in data["rows"]
             ),
         )
@@ -332,6 +341,14 @@ class ClosedLoopReport:
             )
         if self.dropout_ratio is not None:
             lines += ["", f"{who} cost with dropout / without: {self.dropout_ratio:.3f}."]
+        outside = [row for row in self.rows if row.out_of_support]
+        if outside:
+            lines += [
+                "",
+                f"{who} decided outside the support of its training inputs "
+                + ", ".join(f"{row.out_of_support} times with {row.dropout} dropped" for row in outside)
+                + " (extrapolation).",
+            ]
         return "\n".join(lines)
 
 
@@ -350,9 +367,11 @@ def closed_loop_report(
     for dropout in dropouts:
         if dropout >= sc.m:
             continue
+        before = getattr(policy, "out_of_support", None)
         runs = protocol.run(policy, sc, dropout)
+        outside = None if before is None else policy.out_of_support - before
         costs = {name: total_cost(protocol.run(mpc, sc, dropout)) for name, mpc in refs.items()}
-        rows.append(ClosedLoopRow(dropout, total_cost(runs), costs, feasible_fraction(runs)))
+        rows.append(ClosedLoopRow(dropout, total_cost(runs), costs, feasible_fraction(runs), outside))
         trajectories[dropout] = runs
     return ClosedLoopReport(describe(policy), sc.name, protocol, tuple(rows), trajectories)
 

@@ -18,7 +18,14 @@ import numpy as np
 from mpcq.errors import MpcqInputError
 from mpcq.scenario import Scenario
 
-__all__ = ["EMULATION_FEATURES", "FEATURE_DEFINITIONS", "FeatureMap", "compute_features", "default_features"]
+__all__ = [
+    "EMULATION_FEATURES",
+    "FEATURE_DEFINITIONS",
+    "FeatureMap",
+    "alphabet_enumerable",
+    "compute_features",
+    "default_features",
+]
 
 #: Features a policy can use, each a function of (scenario, x_qs, x_ref) over a batch.
 FEATURE_DEFINITIONS = {
@@ -35,6 +42,14 @@ FEATURE_DEFINITIONS = {
 EMULATION_FEATURES = ("e", "v", "x_ref", "qdir", "qres")
 
 
+def alphabet_enumerable(sc: Scenario) -> bool:
+    """Whether the scenario's patterns can be enumerated (``3^m`` at most
+    :data:`~mpcq.alphabet.MAX_PATTERNS`): only then do labels, ``qdir`` and ``qres`` exist."""
+    from mpcq.alphabet import MAX_PATTERNS
+
+    return sc.pattern_count <= MAX_PATTERNS
+
+
 def default_features(sc: Scenario) -> list[str]:
     """``[e, v, qdir, qres]``, plus ``x_qs`` unless ``Ad = I``; ``[x_qs]`` for a tracking scenario;
     plus ``u_prev`` when switching terms or step limits make the decision depend on it.
@@ -43,7 +58,8 @@ def default_features(sc: Scenario) -> list[str]:
     function of ``(e, v)`` alone; otherwise the drift ``(Ad − Φ) Φ^j x_ref`` needs a state too. The
     quantised direction ``qdir`` and its residual ``qres`` are functions of those; they tell the
     network where the state lies relative to the direction grid (measured on ``paper``: test
-    accuracy 99.2–99.5 % with them, 98.1–98.6 % with ``[e, v]`` alone).
+    accuracy 99.2–99.5 % with them, 98.1–98.6 % with ``[e, v]`` alone). Without an enumerable
+    alphabet (:func:`alphabet_enumerable`) there is no direction grid: ``[e, v, x_qs]``.
     """
     previous = ["u_prev"] if sc.switching else []
     if sc.tracking:
@@ -51,7 +67,8 @@ def default_features(sc: Scenario) -> list[str]:
         # the state, as npc-drive's does), so the state and the previous pattern decide the move
         return ["x_qs", *previous]
     base = ["e", "v"] if np.allclose(sc.Ad, np.eye(sc.n), atol=1e-12) else ["e", "v", "x_qs"]
-    return [*base, "qdir", "qres", *previous]
+    grid = ["qdir", "qres"] if alphabet_enumerable(sc) else []
+    return [*base, *grid, *previous]
 
 
 class FeatureMap:
@@ -73,6 +90,11 @@ class FeatureMap:
             raise MpcqInputError(
                 f"feature '{bad}' needs the system to emulate (H); tracking scenario '{sc.name}' "
                 "has none: use x_qs and u_prev"
+            )
+        if any(name in ("qdir", "qres") for name in names) and not alphabet_enumerable(sc):
+            raise MpcqInputError(
+                f"features qdir/qres need the direction alphabet, and scenario '{sc.name}' has too many "
+                "patterns to enumerate: use e, v, x_qs"
             )
         if "u_prev" in names and not sc.switching:
             raise MpcqInputError(
@@ -100,6 +122,19 @@ class FeatureMap:
         self._matrix = np.vstack(rows).T.copy() if rows else np.zeros((2 * n, 0))
         # column order of the output, as blocks of n: linear features in order, then qdir/qres
         self._order = [name for name in names if name in linear]
+
+    def linear_part(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(matrix, columns)``: the features linear in ``z = [x_qs, x_ref]`` are
+        ``(z @ matrix)`` (2n, L), and sit at ``columns`` (L,) of this map's output."""
+        n, m = self._n, self._sc.m
+        widths = [m if name == "u_prev" else n for name in self.names]
+        starts = np.concatenate([[0], np.cumsum(widths)[:-1]])
+        columns = [
+            np.arange(starts[self.names.index(name)], starts[self.names.index(name)] + n)
+            for name in self._order
+        ]
+        matrix = self._matrix[:, : n * len(self._order)]
+        return matrix, (np.concatenate(columns) if columns else np.zeros(0, np.int64))
 
     def _nearest(self, step: np.ndarray) -> np.ndarray:
         if len(self._dirs) > 256 or len(step) > 4096:

@@ -95,8 +95,11 @@ class SurrogateFit:
             "| | |",
             "|---|---|",
             f"| epochs | {len(h.loss)} (best {h.best_epoch + 1}), {h.seconds:.1f} s |",
-            f"| train / val accuracy | {m['train_accuracy']:.2%} / {m['val_accuracy']:.2%} |",
+            f"| train / val accuracy{' (per channel)' if 'val_pattern_match' in m else ''} | "
+            f"{m['train_accuracy']:.2%} / {m['val_accuracy']:.2%} |",
         ]
+        if "val_pattern_match" in m:
+            lines.append(f"| val whole-pattern match | {m['val_pattern_match']:.2%} |")
         if "test" in m:
             t = m["test"]
             lines += [
@@ -135,7 +138,8 @@ def fit_surrogate(
         raise MpcqInputError(f"no dataset at {data}: make it with `mpcq generate --n 10000` or pass --data")
     load_dataset(data, scenario=scenario, horizon=horizon)  # refuse a mismatched dataset before training
     policy, history = train_surrogate(data, config or TrainConfig(), progress=progress)
-    if test is not None:
+    # decision scores need labels: a policy past the alphabet is judged in closed loop instead
+    if test is not None and getattr(policy, "has_labels", True):
         policy.meta["metrics"]["test"] = score_test_split(policy, test)
     policy.meta["metrics"]["latency"] = latency(policy)
     policy.save(out)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import warnings
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -41,7 +42,7 @@ from mpcq._mlp_kernel import compiled_act
 from mpcq.alphabet import normalise_mask
 from mpcq.checks import as_state, as_states, batch_masks, mask_groups
 from mpcq.errors import MpcqInputError
-from mpcq.features import FeatureMap
+from mpcq.features import FeatureMap, alphabet_enumerable
 from mpcq.io import atomic_path
 from mpcq.scenario import Scenario, load_scenario
 
@@ -49,6 +50,7 @@ __all__ = [
     "CHECKPOINT_KINDS",
     "CHECKPOINT_VERSION",
     "MLPPolicy",
+    "OutOfSupportWarning",
     "Policy",
     "blocked_labels",
     "build_network",
@@ -57,6 +59,7 @@ __all__ = [
     "load_policy",
     "network_layers",
     "previous_patterns",
+    "support_box",
 ]
 
 CHECKPOINT_VERSION = 1
@@ -152,6 +155,65 @@ class MLPPolicy:
         W1, b1 = self.layers[0]
         self._first = ((W1 / self.scale).T.copy(), b1 - (W1 / self.scale) @ self.mean)
         self._rest = [(W.T.copy(), b) for W, b in self.layers[1:]]
+        support = meta.get("support")
+        self._box = None if support is None else (np.asarray(support["low"]), np.asarray(support["high"]))
+        if support is not None:
+            # single decisions check the features linear in z = [x_qs, x_ref] only (one product;
+            # qdir/qres are functions of them): cheap beside the compiled act
+            matrix, columns = self._features.linear_part()
+            self._zbox = (
+                np.ascontiguousarray(matrix),
+                np.ascontiguousarray(self._box[0][columns]),
+                np.ascontiguousarray(self._box[1][columns]),
+            )
+        #: decisions taken on states outside the training support (see :meth:`in_support`)
+        self.out_of_support = 0
+        self._warned = False
+
+    def in_support(self, x_qs: Any, x_ref: Any = None, u_prev: Any = None) -> np.ndarray:
+        """Whether states (B, n) (or one (n,)) lie inside the support of the training inputs: every
+        feature within its training ``[low, high]`` widened by :data:`SUPPORT_MARGIN` of its range
+        (the checkpoint's ``support``; True everywhere for a checkpoint without one)."""
+        xq = np.atleast_2d(np.asarray(x_qs, float))
+        xr = None if x_ref is None else np.atleast_2d(np.asarray(x_ref, float))
+        if self._box is None:
+            return np.ones(len(xq), bool)
+        up = None if u_prev is None else np.atleast_2d(np.asarray(u_prev, float))
+        return self._inside(self._features(xq, xr, up))
+
+    def _inside(self, F: np.ndarray) -> np.ndarray:
+        low, high = self._box
+        return np.all((F - low >= 0) & (high - F >= 0), axis=1)
+
+    def _note_single(self, x_qs: Any, x_ref: Any) -> None:
+        """:meth:`_note_support` for one decision, on the linear features (see ``_zbox``)."""
+        matrix, low, high = self._zbox
+        xq = x_qs if type(x_qs) is np.ndarray and x_qs.dtype == np.float64 else np.asarray(x_qs, float)
+        if x_ref is None:
+            xr = np.zeros(self._n)
+        else:
+            xr = (
+                x_ref if type(x_ref) is np.ndarray and x_ref.dtype == np.float64 else np.asarray(x_ref, float)
+            )
+        if _box_outside(xq, xr, matrix, low, high):
+            self._note_support(np.full((1, len(self._box[0])), np.inf))
+
+    def _note_support(self, F: np.ndarray) -> None:
+        """Count (and, the first time, warn about) decisions on features ``F`` outside the support."""
+        if self._box is None:
+            return
+        outside = int(len(F) - self._inside(F).sum())
+        if outside:
+            self.out_of_support += outside
+            if not self._warned:
+                self._warned = True
+                warnings.warn(
+                    f"{self!r}: a state lies outside the support of its training inputs (its features "
+                    "leave the training box): its decisions there are extrapolation; counted in "
+                    "policy.out_of_support (warned once per policy)",
+                    OutOfSupportWarning,
+                    stacklevel=3,
+                )
 
     def __repr__(self) -> str:
         hidden = [W.shape[0] for W, _ in self.layers[:-1]]
@@ -227,16 +289,18 @@ class MLPPolicy:
         up = self._context(1, **general)
         # one compiled call (mpcq._mlp_kernel), the same labels as the numpy path below
         label = compiled_act(self, x_qs, x_ref, available, None if up is None else up[0])
-        if label is not None:
-            return label
-        xq = as_state(x_qs, self._n, "x_qs")[None]
-        xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
-        scores = self.logits(xq, xr, up)[0]
-        mask = None if available is None else normalise_mask(available, self.scenario.m)
-        blocked = self._unavailable(mask, None if up is None else up[0])
-        if blocked is not None:
-            scores[blocked] = -np.inf
-        return int(np.argmax(scores))
+        if label is None:
+            xq = as_state(x_qs, self._n, "x_qs")[None]
+            xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
+            scores = self.logits(xq, xr, up)[0]
+            mask = None if available is None else normalise_mask(available, self.scenario.m)
+            blocked = self._unavailable(mask, None if up is None else up[0])
+            if blocked is not None:
+                scores[blocked] = -np.inf
+            label = int(np.argmax(scores))
+        if self._box is not None:  # after the act: its inputs are checked by then
+            self._note_single(x_qs, x_ref)
+        return label
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The pattern (m,) int8 of the move :meth:`act` picks (the cheapest available pattern of
@@ -251,6 +315,8 @@ class MLPPolicy:
         X = as_states(Xqs, n, "Xqs")
         Xr = None if Xref is None else as_states(Xref, n, "Xref")
         up = self._context(len(X), **general)
+        if self._box is not None:
+            self._note_support(self._features(X, Xr, up))
         scores = self.logits(X, Xr, up)
         masks = batch_masks(available, len(X), m)
         if up is not None and self._step_limited:
@@ -297,6 +363,61 @@ class MLPPolicy:
         return path
 
 
+_BOX_KERNEL = None
+
+
+def _box_outside(x_qs: np.ndarray, x_ref: np.ndarray, matrix, low, high) -> bool:
+    """Whether ``[x_qs, x_ref] @ matrix`` leaves ``[low, high]`` (compiled on first use: a numpy
+    version costs more than the compiled act it guards)."""
+    global _BOX_KERNEL
+    if _BOX_KERNEL is None:
+        import numba
+
+        @numba.njit(cache=True)
+        def kernel(xq, xr, M, lo, hi):  # pragma: no cover - compiled
+            n = xq.shape[0]
+            for j in range(M.shape[1]):
+                f = 0.0
+                for i in range(n):
+                    f += xq[i] * M[i, j] + xr[i] * M[n + i, j]
+                if f < lo[j] or f > hi[j]:
+                    return True
+            return False
+
+        _BOX_KERNEL = kernel
+    return bool(_BOX_KERNEL(x_qs, x_ref, matrix, low, high))
+
+
+class OutOfSupportWarning(UserWarning):
+    """A learned policy decided on a state outside the support of its training inputs."""
+
+
+#: The support box is the training features' ``[min, max]`` widened by this fraction of the range
+#: on each side: states on the training distribution's edge are in, twice as far out is not.
+SUPPORT_MARGIN = 0.05
+
+
+def support_box(features: np.ndarray, names: list[str]) -> dict:
+    """The ``support`` record of a checkpoint: per-feature ``[low, high]`` of the training inputs
+    ``features`` (rows, F), widened by :data:`SUPPORT_MARGIN` of each range.
+
+    >>> box = support_box(np.array([[0.0, 1.0], [1.0, 3.0]]), ["e"])
+    >>> box["low"], box["high"]
+    ([-0.05, 0.9], [1.05, 3.1])
+    """
+    low, high = features.min(axis=0), features.max(axis=0)
+    pad = SUPPORT_MARGIN * (high - low)
+    return {
+        "kind": "box",
+        "features": list(names),
+        "low": (low - pad).tolist(),
+        "high": (high + pad).tolist(),
+        "margin": SUPPORT_MARGIN,
+        "rule": "a state is inside when every feature lies in [low, high]: the training rows' "
+        f"per-feature min/max widened by {SUPPORT_MARGIN:g} of the range on each side",
+    }
+
+
 def previous_patterns(scenario: Scenario, u_prev: Any, count: int) -> np.ndarray:
     """``u_prev`` as checked patterns (count, m) int8: one (m,) pattern for all rows or (count, m)."""
     m = scenario.m
@@ -305,7 +426,12 @@ def previous_patterns(scenario: Scenario, u_prev: Any, count: int) -> np.ndarray
         arr = np.broadcast_to(arr, (count, m))
     if arr.shape != (count, m):
         raise MpcqInputError(f"u_prev must have shape ({m},) or ({count}, {m}), got {arr.shape}")
-    scenario.alphabet().pattern_index(arr)  # every entry one of its channel's levels
+    if alphabet_enumerable(scenario):
+        scenario.alphabet().pattern_index(arr)  # every entry one of its channel's levels
+    else:
+        for i, lv in enumerate(scenario.levels):
+            if not np.isin(arr[:, i], lv).all():
+                raise MpcqInputError(f"u_prev: channel {i} takes the levels {list(lv)} only")
     return np.ascontiguousarray(arr, dtype=np.int8)
 
 
@@ -355,7 +481,10 @@ def network_layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
 # ---------------------------------------------------------------------- checkpoints
 def checkpoint_header(kind: str, sc: Scenario) -> dict:
     """The metadata every policy checkpoint starts with: schema, kind, version, time, scenario."""
-    al = sc.alphabet()
+    alphabet = {"enumerable": False, "size": None, "pattern_count": str(sc.pattern_count)}
+    if alphabet_enumerable(sc):
+        al = sc.alphabet()
+        alphabet = {"size": len(al), "directions": al.directions.tolist()}
     return {
         "schema": f"{kind}/{CHECKPOINT_VERSION}",
         "kind": kind,
@@ -363,7 +492,7 @@ def checkpoint_header(kind: str, sc: Scenario) -> dict:
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "scenario": sc.to_dict(),
         "scenario_fingerprint": sc.fingerprint,
-        "alphabet": {"size": len(al), "directions": al.directions.tolist()},
+        "alphabet": alphabet,
     }
 
 
@@ -419,15 +548,25 @@ def load_policy(
                 f"{path} was trained for scenario '{sc.name}', not '{expected.name}' (their matrices "
                 "differ); train a model for this scenario or transfer it with `mpcq transfer`"
             )
-    al = sc.alphabet()
-    if len(al) != meta["alphabet"]["size"] or not np.allclose(al.directions, meta["alphabet"]["directions"]):
-        raise MpcqInputError(f"{path}: its alphabet does not match its scenario; retrain")
+    channels = meta["architecture"].get("output") == "channels"
+    if meta["alphabet"].get("size") is not None:
+        al = sc.alphabet()
+        if len(al) != meta["alphabet"]["size"] or not np.allclose(
+            al.directions, meta["alphabet"]["directions"]
+        ):
+            raise MpcqInputError(f"{path}: its alphabet does not match its scenario; retrain")
+    elif not channels:
+        raise MpcqInputError(f"{path}: a classifier checkpoint without an alphabet; retrain")
     count = len(meta["architecture"]["hidden"]) + 1
     try:
         layers = [(state[f"layer{i}.weight"].numpy(), state[f"layer{i}.bias"].numpy()) for i in range(count)]
         mean, scale = state["norm.mean"].numpy(), state["norm.scale"].numpy()
     except KeyError as err:
         raise MpcqInputError(f"{weights_path} lacks tensor {err}; retrain") from None
+    if channels:  # per-channel level heads (mpcq.heads)
+        from mpcq.heads import ChannelPolicy
+
+        return ChannelPolicy(sc, layers, mean, scale, meta["features"], meta)
     if layers[-1][0].shape[0] != len(al):
         raise MpcqInputError(
             f"{path}: the network has {layers[-1][0].shape[0]} outputs for {len(al)} directions"
@@ -441,15 +580,24 @@ def latency(policy: Policy, count: int = 2000, seed: int = 0) -> dict:
     n = policy.scenario.n
     X = rng.uniform(-1, 1, (count, n))
     Xr = X + rng.normal(scale=0.05, size=(count, n))
+    # a policy without labels (past the alphabet) is timed on the patterns it decides
+    labels = getattr(policy, "has_labels", True)
+    act = policy.act if labels else policy.act_pattern
+    # timing states are synthetic, not decisions: they leave the support count and warning as they were
+    counted = (getattr(policy, "out_of_support", None), getattr(policy, "_warned", None))
     times = []
-    for i in range(count):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OutOfSupportWarning)
+        for i in range(count):
+            t0 = time.perf_counter()
+            act(X[i], Xr[i])
+            times.append(time.perf_counter() - t0)
+        big_X, big_Xr = np.tile(X, (10, 1)), np.tile(Xr, (10, 1))
         t0 = time.perf_counter()
-        policy.act(X[i], Xr[i])
-        times.append(time.perf_counter() - t0)
-    big_X, big_Xr = np.tile(X, (10, 1)), np.tile(Xr, (10, 1))
-    t0 = time.perf_counter()
-    policy.act_batch(big_X, big_Xr)
-    batch = time.perf_counter() - t0
+        (policy.act_batch if labels else policy.act_pattern_batch)(big_X, big_Xr)
+        batch = time.perf_counter() - t0
+    if counted[0] is not None:
+        policy.out_of_support, policy._warned = counted
     return {
         "single_median_us": float(np.median(times) * 1e6),
         "single_p95_us": float(np.percentile(times, 95) * 1e6),

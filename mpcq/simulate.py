@@ -181,6 +181,13 @@ def simulate(
                 pattern, label = sol.u[0], sol.first
                 tail = sol.u[-1:] if sc.switching else np.zeros((1, sc.m), dtype=np.int8)
                 warm = np.vstack([sol.u[1:], tail])
+        elif not getattr(policy, "has_labels", True):
+            # past the alphabet a policy gives patterns (DESIGN.md §5's act_pattern), no labels
+            pattern = np.asarray(policy.act_pattern(x_qs, x_ref, available=mask), dtype=np.int8)
+            if mask is not None and np.any(pattern[~mask] != 0):
+                raise ValueError("the policy used a dropped channel")
+            label = -1
+            status.append("policy")
         else:
             # a learned policy of a switching scenario measures its move from u_prev too
             extra = {"u_prev": u_prev} if sc.switching else {}

@@ -24,12 +24,13 @@ from typing import Any
 import numpy as np
 
 from mpcq.errors import MpcqInputError
-from mpcq.features import FEATURE_DEFINITIONS, compute_features, default_features
-from mpcq.policy import MLPPolicy, build_network, checkpoint_header, load_policy, network_layers
+from mpcq.features import FEATURE_DEFINITIONS, alphabet_enumerable, compute_features, default_features
+from mpcq.policy import MLPPolicy, build_network, checkpoint_header, load_policy, network_layers, support_box
 from mpcq.scenario import Scenario
 
 __all__ = [
     "ARCHITECTURES",
+    "HEADS",
     "SurrogatePolicy",
     "TrainConfig",
     "TrainingHistory",
@@ -46,6 +47,11 @@ ARCHITECTURES: dict[str, dict[str, Any]] = {
     "paper": dict(hidden=[1200, 1200, 1200], epochs=20, lr=1e-3, batch=128, symmetry=False),
     "default": dict(hidden=[128, 128], epochs=120, lr=3e-3, batch=128),
 }
+
+
+#: Output heads: ``classes`` (a softmax over the direction alphabet's labels) and ``channels``
+#: (one softmax over the levels of each channel, :mod:`mpcq.heads`; the only one past the alphabet).
+HEADS = ("classes", "channels")
 
 
 @dataclass(frozen=True)
@@ -69,8 +75,13 @@ class TrainConfig:
     symmetry: bool | None = None
     features: list[str] | None = None  #: default: default_features(scenario)
     threads: int = 2  #: torch CPU threads
+    #: ``classes`` or ``channels`` (see :data:`HEADS`); default: ``classes`` where the scenario's
+    #: alphabet can be enumerated, else ``channels``
+    head: str | None = None
 
     def __post_init__(self) -> None:
+        if self.head is not None and self.head not in HEADS:
+            raise MpcqInputError(f"unknown head '{self.head}'; choose {' or '.join(HEADS)}")
         if self.arch not in ARCHITECTURES:
             raise MpcqInputError(f"unknown architecture '{self.arch}'; choose {', '.join(ARCHITECTURES)}")
         if self.hidden is not None:
@@ -160,7 +171,10 @@ def train_surrogate(
     *,
     progress: Callable[[int, int, dict], None] | None = None,
 ) -> tuple[MLPPolicy, TrainingHistory]:
-    """Train a classifier on the dataset ``data`` (from ``mpcq generate``).
+    """Train a surrogate on the dataset ``data`` (from ``mpcq generate``): a classifier over the
+    direction labels, or per-channel level heads (``head="channels"``, :mod:`mpcq.heads`; the
+    default when the scenario's patterns cannot be enumerated). The checkpoint records the support
+    of its training inputs (:func:`mpcq.policy.support_box`).
 
     Rows are split into training and validation *by trajectory*; features are standardised with
     the training rows' statistics (stored in the model); the weights kept are those of the epoch
@@ -170,24 +184,51 @@ def train_surrogate(
     import torch
 
     from mpcq.dataset import load_dataset, row_context, vectors
+    from mpcq.heads import channel_grid, level_targets
 
     cfg = config.resolved()
     table, dmeta = load_dataset(data)
     sc = Scenario.from_dict(dmeta["scenario"])
     features = cfg["features"] or default_features(sc)
-    labels = table.column("label").to_numpy().astype(np.int64)
-    keep = labels >= 0
+    head = cfg["head"] or ("classes" if alphabet_enumerable(sc) else "channels")
+    cfg["head"] = head
+    channels = head == "channels"
+    if not (channels or alphabet_enumerable(sc)):
+        raise MpcqInputError(
+            f"scenario '{sc.name}' has too many patterns for a classifier over directions: "
+            "use --head channels"
+        )
+    if channels and sc.max_step is not None:
+        raise MpcqInputError(
+            f"scenario '{sc.name}' has step limits (max_step): per-channel heads do not support them, "
+            "use --head classes"
+        )
+    if channels:
+        # the target is the optimal first pattern itself, channel by channel (as level indices)
+        grid, allowed = channel_grid(sc)
+        keep = table.column("status").to_numpy(zero_copy_only=False) == "optimal"
+        labels = level_targets(vectors(table, "pattern")[keep].astype(np.int64), grid)
+    else:
+        labels = table.column("label").to_numpy().astype(np.int64)
+        keep = labels >= 0
     x_qs = vectors(table, "x_qs")[keep]
     x_ref = vectors(table, "x_ref")[keep] if "x_ref" in table.column_names else None
     u_prev = row_context(table, dmeta["horizon"]).get("u_prev")
     u_prev = None if u_prev is None else u_prev[keep]
-    labels = labels[keep]
+    if not channels:
+        labels = labels[keep]
     if "mask" in table.column_names:
         raise MpcqInputError("train on a dataset without --dropout: masks are applied at decision time")
     traj = table.column("trajectory").to_numpy()[keep]
     val = split_by_trajectory(traj, cfg["val_fraction"], cfg["seed"])
     X = compute_features(features, sc, x_qs, x_ref, u_prev)
-    mirror = mirror_labels(sc) if cfg["symmetry"] else None
+    if channels:
+        # -u is as good for the mirrored state as u is for the state when w = 0 and the level sets
+        # are symmetric; the grid is then symmetric too, so level index g mirrors to G - 1 - g
+        exact = sc.w is None and all(tuple(sorted(-v for v in lv)) == tuple(lv) for lv in sc.levels)
+        mirror = np.arange(len(grid))[::-1] if cfg["symmetry"] and exact else None
+    else:
+        mirror = mirror_labels(sc) if cfg["symmetry"] else None
     if mirror is not None:
         # the mirrored state's optimal first move is the mirrored move (mirror_labels): exact extra data
         Xm = compute_features(
@@ -203,7 +244,25 @@ def train_surrogate(
     Xtr, ytr = X[~val], labels[~val]
     if mirror is not None:
         Xtr, ytr = np.vstack([Xtr, Xm[~val]]), np.concatenate([ytr, ym[~val]])
-    K = len(sc.alphabet())
+    K = sc.m * len(grid) if channels else len(sc.alphabet())
+    if channels:
+        G = len(grid)
+        blocked = torch.tensor(np.where(allowed, 0.0, -1e9), dtype=torch.float32)
+
+        def loss_of(logits, y):  # the channels' cross-entropies summed, averaged over rows
+            scores = (logits.view(len(y), sc.m, G) + blocked).reshape(-1, G)
+            return torch.nn.functional.cross_entropy(scores, y.reshape(-1), reduction="sum") / len(y)
+
+        def hits(logits, y):  # per row, the fraction of channels given their optimal level
+            pred = (logits.view(len(y), sc.m, G) + blocked).argmax(2)
+            return (pred == torch.as_tensor(y)).double().mean(1)
+    else:
+
+        def loss_of(logits, y):
+            return torch.nn.functional.cross_entropy(logits, y)
+
+        def hits(logits, y):
+            return (logits.argmax(1) == torch.as_tensor(y)).double()
 
     torch.manual_seed(cfg["seed"])
     torch.set_num_threads(cfg["threads"])
@@ -226,16 +285,16 @@ def train_surrogate(
         for i in range(0, len(xt), cfg["batch"]):
             idx = order[i : i + cfg["batch"]]
             logits = net(xt[idx])
-            loss = torch.nn.functional.cross_entropy(logits, yt[idx])
+            loss = loss_of(logits, yt[idx])
             opt.zero_grad()
             loss.backward()
             opt.step()
             total += float(loss.detach()) * len(idx)
-            correct += int((logits.argmax(1) == yt[idx]).sum())
+            correct += float(hits(logits.detach(), yt[idx]).sum())
         sched.step()
         net.eval()
         with torch.no_grad():
-            val_acc = float((net(xv).argmax(1).numpy() == yv).mean())
+            val_acc = float(hits(net(xv), yv).mean())
         history.loss.append(total / len(xt))
         history.train_accuracy.append(correct / len(xt))
         history.val_accuracy.append(val_acc)
@@ -255,6 +314,11 @@ def train_surrogate(
     history.seconds = time.perf_counter() - start
     net.load_state_dict(best_state)
     layers = network_layers(net)
+    extra: dict[str, Any] = {}
+    if channels:
+        with torch.no_grad():
+            pred = (net(xv).view(len(yv), sc.m, G) + blocked).argmax(2).numpy()
+        extra["val_pattern_match"] = float(np.all(pred == yv, axis=1).mean())
     meta = {
         **checkpoint_header("mpcq-surrogate", sc),
         "horizon": dmeta["horizon"],
@@ -272,7 +336,18 @@ def train_surrogate(
             "inputs": X.shape[1],
             "outputs": K,
             "name": cfg["arch"],
+            **(
+                {
+                    "output": "channels",
+                    "levels": grid.tolist(),
+                    "decode": "argmax per channel, dropped channels 0",
+                }
+                if channels
+                else {"output": "classes"}
+            ),
         },
+        # every row of the dataset (and its exact mirror) is a training input of the policy's law
+        "support": support_box(X if mirror is None else np.vstack([X, Xm]), features),
         "training": {
             **cfg,
             "epochs_run": len(history.loss),
@@ -292,6 +367,19 @@ def train_surrogate(
             "split": dmeta.get("split"),
             "solver": dmeta.get("solver"),
         },
-        "metrics": {"train_accuracy": history.train_accuracy[history.best_epoch], "val_accuracy": best},
+        "metrics": {
+            "train_accuracy": history.train_accuracy[history.best_epoch],
+            "val_accuracy": best,
+            **extra,
+            **(
+                {"accuracy": "per channel: the fraction of channels at their optimal level"}
+                if channels
+                else {}
+            ),
+        },
     }
+    if channels:
+        from mpcq.heads import ChannelPolicy
+
+        return ChannelPolicy(sc, layers, mean, scale, features, meta), history
     return MLPPolicy(sc, layers, mean, scale, features, meta), history

@@ -163,6 +163,11 @@ def dataset_info(path: Annotated[Path, typer.Argument(help="A dataset written by
         table.add_row(key, value)
     console.print(table)
     hist = summary["label_histogram"]
+    if not meta["alphabet"].get("enumerable", True):
+        console.print(
+            "no label histogram: the patterns cannot be enumerated (the pattern column is the label)"
+        )
+        return
     top = max(hist) or 1
     directions = meta["alphabet"]["directions"]
     histogram = Table(title="label histogram")

@@ -45,8 +45,16 @@ def train_surrogate(
     out: Annotated[
         Path | None, typer.Option(help="Checkpoint folder (default surrogates/<scenario>-N<h>-<arch>).")
     ] = None,
+    head: Annotated[
+        str | None,
+        typer.Option(
+            help="classes (softmax over directions) or channels (one softmax per channel's levels); "
+            "default: channels when the scenario's patterns cannot be enumerated (m > 13), else classes."
+        ),
+    ] = None,
 ) -> None:
-    """Train a classifier of the MPC's optimal first move on a generated dataset."""
+    """Train a surrogate of the MPC's optimal first move on a generated dataset (a classifier over
+    directions, or per-channel level heads past the alphabet)."""
     from mpcq.cli.common import parse_ints
     from mpcq.errors import MpcqInputError
     from mpcq.paths import dataset_path, surrogate_path
@@ -59,6 +67,7 @@ def train_surrogate(
         hidden=None if hidden is None else tuple(parse_ints(hidden, "--hidden")),
         epochs=epochs,
         seed=seed,
+        head=head,
     )
     data = data or dataset_path(name, horizon, "train")
     if not data.exists():

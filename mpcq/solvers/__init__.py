@@ -16,6 +16,8 @@ SOLVERS: dict[str, tuple[str, str]] = {
     "scip": ("mpcq.solvers.cvx", "ScipMIQP"),
     "highs": ("mpcq.solvers.cvx", "HighsMILP"),
     "osqp-bnb": ("mpcq.solvers.osqp_bnb", "OsqpBranchAndBound"),
+    # certified learned mode: MPC(..., solver="guided", guide=policy) (mpcq.solvers.guided)
+    "guided": ("mpcq.solvers.guided", "GuidedSolver"),
     # optional peers (pip install -e '.[bench]')
     "gurobi": ("mpcq.solvers.peers", "GurobiMIQP"),
     "daqp": ("mpcq.solvers.peers", "DaqpBranchAndBound"),

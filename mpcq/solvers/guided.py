@@ -1,0 +1,118 @@
+"""``guided``: the certified learned mode — a policy proposes, the exact search proves or corrects.
+
+``MPC(scenario, N, solver="guided", guide=policy)`` (``guide``: any policy with ``act_pattern``, e.g.
+a :class:`~mpcq.heads.ChannelPolicy` or a surrogate loaded with :func:`mpcq.policy.load_policy`).
+Each solve
+
+1. asks the guide for a whole sequence: its first pattern at ``(x_qs, x_ref)``, then its pattern at
+   each predicted state of the quantised and emulated systems (a rollout of the policy, ``N`` calls);
+2. hands that sequence to the exact solver (``exact``'s choice for the scenario, e.g. ``box-bnb``)
+   as its incumbent, beside the caller's ``warm_start`` if any (the cheaper of the two is kept);
+3. returns the exact search's answer and status unchanged: ``"optimal"`` only when the search proved
+   it, ``"time_limit"`` when the deadline stopped it (with the best of the proposal and what it found).
+
+Outside the support of the guide's training inputs (:meth:`mpcq.policy.MLPPolicy.in_support`)
+the proposal is not used: the exact search runs as it would unguided. :attr:`GuidedSolver.stats`
+counts solves, proposals, deferrals and how often the proposal was already optimal (its cost within
+the tie tolerance ``1e-9 (1 + |J*|)`` of the proven optimum), and whether its first move was.
+
+Examples
+--------
+>>> import numpy as np, mpcq
+>>> from mpcq.solvers.guided import GuidedSolver
+>>> guide = mpcq.MPC("paper", horizon=3)  # any policy with act_pattern will do
+>>> mpc = mpcq.MPC("paper", horizon=3, solver="guided", guide=guide)
+>>> sol = mpc.solve([0.5, 0.0], [0.6, 0.1])
+>>> sol.status, mpc._solver.stats["proposal_optimal"]
+('optimal', 1)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from mpcq.errors import MpcqInputError
+from mpcq.horizon import HorizonModel
+from mpcq.solvers.base import OPTIMAL, Deadline, RawSolution, Solver
+
+__all__ = ["GuidedSolver", "propose_sequence"]
+
+
+def propose_sequence(
+    policy: Any, model: HorizonModel, x_qs: np.ndarray, x_ref: np.ndarray, masks
+) -> np.ndarray:
+    """The policy's rollout over the horizon (N, m) int8: its pattern at each predicted state pair,
+    under each step's mask."""
+    sc = model.scenario
+    U = np.zeros((model.N, model.m), np.int8)
+    xi, rho = np.asarray(x_qs, float), np.asarray(x_ref, float)
+    for j in range(model.N):
+        mask = None if masks is None else masks[j]
+        U[j] = policy.act_pattern(xi, rho, mask)
+        xi = sc.Ad @ xi + sc.Bd @ U[j]
+        rho = sc.Phi @ rho
+    return U
+
+
+class GuidedSolver(Solver):
+    """A learned proposal as the exact search's incumbent (see the module docs).
+
+    Parameters
+    ----------
+    model : HorizonModel
+    guide : policy
+        Anything with ``act_pattern(x_qs, x_ref, available)`` for this scenario; ``in_support`` is used
+        where it has one.
+    exact : str
+        The registered solver that proves (default ``exact``); it must take a ``warm_start``.
+    """
+
+    name = "guided"
+
+    def __init__(self, model: HorizonModel, guide: Any = None, exact: str = "exact") -> None:
+        from mpcq.solvers import solver_factory
+
+        super().__init__(model)
+        if guide is None or not hasattr(guide, "act_pattern"):
+            raise MpcqInputError(
+                "solver 'guided' needs a policy to propose moves: MPC(..., solver='guided', guide=policy)"
+            )
+        if guide.scenario.fingerprint != model.scenario.fingerprint:
+            raise MpcqInputError(
+                f"the guide controls scenario '{guide.scenario.name}', not '{model.scenario.name}'"
+            )
+        if exact == "guided":
+            raise MpcqInputError("solver 'guided' needs an exact solver to prove with, not itself")
+        self.guide = guide
+        self.exact = solver_factory(exact)(model)
+        self.name = f"guided({self.exact.name})"
+        self.stats = {"solves": 0, "proposed": 0, "deferred": 0, "proposal_optimal": 0, "first_optimal": 0}
+
+    @property
+    def proposal_optimal_rate(self) -> float:
+        """The fraction of proposals (made in support and proven) that were already optimal."""
+        return self.stats["proposal_optimal"] / max(self.stats["proposed"], 1)
+
+    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
+        model = self.model
+        self.stats["solves"] += 1
+        in_support = getattr(self.guide, "in_support", None)
+        if in_support is not None and not bool(in_support(x_qs, x_ref)[0]):
+            # outside the guide's training inputs its proposal is a guess: defer to the exact search
+            self.stats["deferred"] += 1
+            return self.exact.solve(x_qs, x_ref, masks, deadline, warm_start)
+        proposal = propose_sequence(self.guide, model, x_qs, x_ref, masks)
+        incumbent = proposal
+        proposal_cost = float(model.cost(x_qs, x_ref, proposal))
+        if warm_start is not None and float(model.cost(x_qs, x_ref, warm_start)) < proposal_cost:
+            incumbent = warm_start
+        raw = self.exact.solve(x_qs, x_ref, masks, deadline, incumbent)
+        if raw.status == OPTIMAL:
+            self.stats["proposed"] += 1
+            best = float(model.cost(x_qs, x_ref, raw.u)) if raw.cost is None else raw.cost
+            tol = 1e-9 * (1 + abs(best))
+            self.stats["proposal_optimal"] += int(proposal_cost <= best + tol)
+            self.stats["first_optimal"] += int(np.array_equal(proposal[0], raw.u[0]))
+        return raw

@@ -1,0 +1,211 @@
+"""The learned pipeline past the alphabet (m = 20: 3^20 patterns, no labels), the certified
+``guided`` mode and the training-support warning."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import mpcq
+import mpcq.dataset as ds
+from mpcq.errors import MpcqInputError
+from mpcq.heads import ChannelPolicy, run_pattern_policy
+from mpcq.policy import OutOfSupportWarning, latency, load_policy
+from mpcq.scenario import overcomplete
+from mpcq.surrogate import TrainConfig, train_surrogate
+
+M = 20
+SC = overcomplete(M)
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    """generate (a few hundred rows) -> train (a few epochs) -> save -> load."""
+    root = tmp_path_factory.mktemp("scale")
+    data = root / "m20.parquet"
+    config = ds.GenerationConfig(n=1200, steps=20, scenario=SC.name, scenario_data=SC.to_dict())
+    ds.generate(config, data, workers=1)
+    # one torch thread: two spin-waiting threads on a shared 2-core machine are far slower
+    policy, _ = train_surrogate(data, TrainConfig(hidden=(128, 128), epochs=30, threads=1))
+    policy.save(root / "model")
+    return data, load_policy(root / "model", kinds=("surrogate",))
+
+
+def test_dataset_past_the_alphabet_labels_patterns(pipeline):
+    data, _ = pipeline
+    table, meta = ds.load_dataset(data, scenario=SC, horizon=3)
+    assert table.num_rows == 1200
+    assert meta["alphabet"] == {"enumerable": False, "size": None, "pattern_count": str(3**M)}
+    assert (table.column("label").to_numpy() == -1).all()
+    patterns = ds.vectors(table, "pattern")
+    assert patterns.shape == (1200, M) and set(np.unique(patterns)) <= {-1, 0, 1}
+    assert set(table.column("status").to_pylist()) == {"optimal"}
+    # the pattern column is the MPC's optimal first move: re-solving a row gives its cost
+    row = 7
+    sol = mpcq.MPC(SC, 3).solve(ds.vectors(table, "x_qs")[row], ds.vectors(table, "x_ref")[row])
+    assert sol.cost == pytest.approx(table.column("cost").to_numpy()[row], rel=1e-9)
+    assert ds.info(data)["label_histogram"] == []
+
+
+def test_channel_head_checkpoint_and_act_pattern(pipeline):
+    data, policy = pipeline
+    assert isinstance(policy, ChannelPolicy) and policy.kind == "surrogate"
+    arch = policy.meta["architecture"]
+    assert arch["output"] == "channels" and arch["levels"] == [-1, 0, 1] and arch["outputs"] == 3 * M
+    assert policy.features == ["e", "v", "x_qs"]
+    assert policy.meta["metrics"]["val_accuracy"] > 0.8  # per channel, after 30 epochs
+    table, _ = ds.load_dataset(data)
+    X, Xr = ds.vectors(table, "x_qs")[:50], ds.vectors(table, "x_ref")[:50]
+    batch = policy.act_pattern_batch(X, Xr)
+    assert batch.dtype == np.int8 and batch.shape == (50, M)
+    assert np.array_equal(policy.act_pattern(X[3], Xr[3]), batch[3])
+    mask = np.ones(M, bool)
+    mask[:5] = False
+    assert not policy.act_pattern(X[3], Xr[3], mask)[:5].any()  # dropped channels stay 0
+    with pytest.raises(MpcqInputError, match="act_pattern"):
+        policy.act(X[3], Xr[3])
+    with pytest.raises(MpcqInputError, match="act_pattern"):
+        policy.act_batch(X, Xr)
+    with warnings.catch_warnings():  # latency() draws states from a box wider than the support
+        warnings.simplefilter("ignore", OutOfSupportWarning)
+        assert latency(policy, count=200)["single_median_us"] > 0
+
+
+def test_closed_loop_of_channel_policy_runs(pipeline):
+    _, policy = pipeline
+    x0 = np.array([0.5, -0.3, 0.2, 0.4])
+    refs, states, patterns = run_pattern_policy(policy, x0, 20)
+    exact = run_pattern_policy(mpcq.MPC(SC, 3), x0, 20)
+    assert patterns.shape == (20, M) and np.isfinite(states).all()
+    cost = np.sum((refs - states)[1:] ** 2)
+    exact_cost = np.sum((exact[0] - exact[1])[1:] ** 2)
+
+    class Idle:  # every channel off: the plant drifts on its own
+        scenario = SC
+
+        def act_pattern(self, x_qs, x_ref=None, available=None):
+            return np.zeros(M, np.int8)
+
+    idle = run_pattern_policy(Idle(), x0, 20)
+    assert exact_cost <= cost < 0.5 * np.sum((idle[0] - idle[1])[1:] ** 2)
+
+
+def _instances(count: int, radius: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        x_ref = rng.normal(size=4)
+        x_ref *= radius * rng.random() / np.linalg.norm(x_ref)
+        out.append((x_ref + 0.1 * rng.normal(size=4), x_ref))
+    return out
+
+
+def test_guided_solves_equal_exact_and_count_proposals(pipeline):
+    _, policy = pipeline
+    exact = mpcq.MPC(SC, 3)
+    guided = mpcq.MPC(SC, 3, solver="guided", guide=policy)
+    for x_qs, x_ref in _instances(25, 1.0, 3):
+        a, b = exact.solve(x_qs, x_ref), guided.solve(x_qs, x_ref)
+        assert a.status == b.status == "optimal"
+        assert b.cost == pytest.approx(a.cost, rel=1e-9, abs=1e-12)
+    stats = guided._solver.stats
+    assert stats["solves"] == 25 and stats["proposed"] + stats["deferred"] == 25
+    assert 0 <= stats["proposal_optimal"] <= stats["proposed"]
+    assert guided.method == "guided(box-bnb)"
+
+
+class _WorstGuide:
+    """A deliberately bad proposer: every channel fully on, whatever the state."""
+
+    def __init__(self, sc):
+        self.scenario = sc
+
+    def act_pattern(self, x_qs, x_ref=None, available=None):
+        u = np.ones(self.scenario.m, np.int8)
+        return u if available is None else np.where(available, u, 0).astype(np.int8)
+
+
+def test_guided_never_optimal_with_a_worse_cost():
+    """Certified mode on `paper` against brute force: a bad proposal is corrected, never reported."""
+    brute = mpcq.MPC("paper", 3, solver="enumerate")
+    for guide in (_WorstGuide(brute.scenario), mpcq.MPC("paper", 3)):
+        guided = mpcq.MPC("paper", 3, solver="guided", guide=guide)
+        for x_qs, x_ref in _instances(15, 1.5, 5):
+            x_qs, x_ref = x_qs[:2], x_ref[:2]
+            a, b = brute.solve(x_qs, x_ref), guided.solve(x_qs, x_ref)
+            assert b.status == "optimal" and b.cost <= a.cost + 1e-9 * (1 + abs(a.cost))
+            assert b.cost >= a.cost - 1e-9 * (1 + abs(a.cost))
+    # the MPC's rollout (re-solved at each predicted state) is a proposal like any other
+    assert guided._solver.stats["proposed"] == 15
+
+
+def test_guided_time_limit_is_not_optimal(pipeline):
+    _, policy = pipeline
+    exact = mpcq.MPC(SC, 3)
+    rng = np.random.default_rng(1)
+    hardest = max(
+        ((x_ref + 0.5 * rng.normal(size=4), x_ref) for x_ref in 2 * rng.normal(size=(50, 4))),
+        key=lambda pair: exact.solve(*pair).nodes,
+    )
+    assert exact.solve(*hardest).nodes > 64  # more than one slice of the search
+    guided = mpcq.MPC(SC, 3, solver="guided", guide=_WorstGuide(SC), time_limit=1e-6)
+    assert guided.solve(*hardest).status == "time_limit"
+
+
+def test_guided_refuses_without_a_guide():
+    with pytest.raises(MpcqInputError, match="guide"):
+        mpcq.MPC("paper", 3, solver="guided")
+    with pytest.raises(MpcqInputError, match="not 'paper'"):
+        mpcq.MPC("paper", 3, solver="guided", guide=_WorstGuide(SC))
+
+
+def test_support_warns_once_outside_and_guided_defers(pipeline):
+    data, policy = pipeline
+    policy = load_policy(data.parent / "model")  # a fresh run: nothing counted, nothing warned
+    table, _ = ds.load_dataset(data)
+    X, Xr = ds.vectors(table, "x_qs"), ds.vectors(table, "x_ref")
+    box = policy.meta["support"]
+    assert box["kind"] == "box" and len(box["low"]) == 12
+    assert policy.in_support(X, Xr).all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", OutOfSupportWarning)
+        for i in range(0, 1200, 120):  # training states: silent
+            policy.act_pattern(X[i], Xr[i])
+    assert policy.out_of_support == 0
+    far = 3.0 * X[:5]  # three times as far out as the training starts (unit ball)
+    assert not policy.in_support(far, far).any()
+    with pytest.warns(OutOfSupportWarning, match="outside the support"):
+        policy.act_pattern(far[0], far[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", OutOfSupportWarning)  # once per run: no second warning
+        policy.act_pattern_batch(far[1:], far[1:])
+    assert policy.out_of_support == 5
+    guided = mpcq.MPC(SC, 3, solver="guided", guide=policy)
+    sol = guided.solve(far[0], far[0])
+    assert sol.status == "optimal" and guided._solver.stats["deferred"] == 1
+    assert sol.cost == pytest.approx(mpcq.MPC(SC, 3).solve(far[0], far[0]).cost, rel=1e-9)
+
+
+def test_cli_generate_and_train_past_the_alphabet(tmp_path):
+    """`mpcq generate` and `mpcq train-surrogate` on a built-in 32-channel scenario, as a user runs them."""
+    import subprocess
+    import sys
+
+    def run(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "mpcq", *args], capture_output=True, text=True, timeout=300
+        )
+
+    data, model = tmp_path / "m32.parquet", tmp_path / "model"
+    gen = run("generate", "--scenario", "overcomplete-m32", "--n", "200", "--steps", "10", "--out", str(data))
+    assert gen.returncode == 0, gen.stderr
+    common = ("train-surrogate", "--data", str(data), "--scenario", "overcomplete-m32", "--epochs", "2")
+    refused = run(*common, "--head", "classes", "--out", str(model))
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr
+    assert "--head channels" in refused.stderr
+    trained = run(*common, "--out", str(model))
+    assert trained.returncode == 0, trained.stderr
+    assert "per channel" in trained.stdout
+    assert isinstance(load_policy(model, "overcomplete-m32"), ChannelPolicy)
