@@ -159,18 +159,32 @@ _FLOAT = np.dtype(np.float64)
 _UNIT_STRIDE = (_FLOAT.itemsize,)
 
 
-def _decide(xq, xr, first, grid, layers, dims, blocked):  # pragma: no cover - compiled
-    """Label of the best unblocked direction for one state pair; -1 for a non-finite input.
+#: added to the label a decision returns when its state lies outside the support box
+OUTSIDE = 1 << 40
+
+
+def _decide(xq, xr, first, grid, layers, dims, blocked, box):  # pragma: no cover - compiled
+    """Label of the best unblocked direction for one state pair; -1 for a non-finite input; the
+    label plus :data:`OUTSIDE` when the state leaves the support box.
 
     ``first`` stacks ``Wz`` (2n rows), ``Dq`` (Kd rows) and ``b1``; ``grid`` stacks ``S`` (2n rows)
     and the directions; ``layers[l]`` holds a later layer's transposed weights with its bias as the
-    last row, padded to the widest layer; ``dims`` are the widths (H1, ..., K). Few arguments,
-    because each one costs the dispatcher time.
+    last row, padded to the widest layer; ``dims`` are the widths (H1, ..., K); ``box`` stacks the
+    linear features' matrix (2n rows) and their support's low and high rows (no columns: no box).
+    Few arguments, because each one costs the dispatcher time.
     """
     n = xq.shape[0]
     for i in range(n):
         if not (np.isfinite(xq[i]) and np.isfinite(xr[i])):
             return -1
+    outside = 0
+    for j in range(box.shape[1]):
+        f = 0.0
+        for i in range(n):
+            f += xq[i] * box[i, j] + xr[i] * box[n + i, j]
+        if f < box[2 * n, j] or f > box[2 * n + 1, j]:
+            outside = OUTSIDE
+            break
     H = dims[0]
     kd = grid.shape[0] - 2 * n
     h = first[2 * n + kd, :H].copy()
@@ -225,13 +239,13 @@ def _decide(xq, xr, first, grid, layers, dims, blocked):  # pragma: no cover - c
     for k in range(h.shape[0]):
         if not blocked[k] and (arg < 0 or h[k] > best):  # strict: the first maximum, as np.argmax
             best, arg = h[k], k
-    return arg
+    return arg + outside
 
 
 #: the one signature the kernel is compiled for (the arrays CompiledForward packs)
 SIGNATURE = (
     "int64(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, :, ::1], "
-    "int64[::1], boolean[::1])"
+    "int64[::1], boolean[::1], float64[:, ::1])"
 )
 _KERNEL: list = []
 
@@ -269,6 +283,13 @@ class CompiledForward:
             self._layers[layer, : Wt.shape[0], : Wt.shape[1]] = Wt
             self._layers[layer, Wt.shape[0], : len(b)] = b
         self.free = np.zeros(widths[-1], dtype=np.bool_)  #: the "nothing blocked" mask
+        #: the support box the kernel checks (see :meth:`with_support`); none by default
+        self.box = np.zeros((2 * n + 2, 0))
+
+    def with_support(self, matrix: np.ndarray, low: np.ndarray, high: np.ndarray) -> CompiledForward:
+        """Check the support box of the linear features ``[x_qs, x_ref] @ matrix`` in the kernel."""
+        self.box = np.ascontiguousarray(np.vstack([matrix, low[None, :], high[None, :]]), dtype=float)
+        return self
 
     def _first_for(self, u_prev: np.ndarray | None) -> np.ndarray:
         """Layer one with ``u_prev @ Wu`` added to its bias row (cached: few patterns occur)."""
@@ -290,7 +311,8 @@ class CompiledForward:
         """The label (``-1`` when an input is not finite)."""
         # the kernel is looked up, not kept, so a policy that has decided still pickles
         kernel = _KERNEL[0] if _KERNEL else _kernel()
-        return kernel(xq, xr, self._first_for(u_prev), self._grid, self._layers, self._dims, blocked)
+        first = self._first_for(u_prev)
+        return kernel(xq, xr, first, self._grid, self._layers, self._dims, blocked, self.box)
 
 
 def compiled_forward(policy: Any) -> CompiledForward | None:
@@ -300,6 +322,8 @@ def compiled_forward(policy: Any) -> CompiledForward | None:
     if fast is _UNSET:
         plan = forward_plan(policy)
         fast = None if plan is None or not plan.rest else CompiledForward(plan)
+        if fast is not None and getattr(policy, "_zbox", None) is not None:
+            fast.with_support(*policy._zbox)
         policy._compiled_forward = fast
     return fast
 
@@ -330,4 +354,7 @@ def compiled_act(
         as_state(x_qs, n, "x_qs")
         if x_ref is not None:
             as_state(x_ref, n, "x_ref")
-    return label
+    if label >= OUTSIDE:
+        label -= OUTSIDE
+        policy._note_outside()
+    return int(label)

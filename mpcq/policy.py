@@ -198,6 +198,10 @@ class MLPPolicy:
         if _box_outside(xq, xr, matrix, low, high):
             self._note_support(np.full((1, len(self._box[0])), np.inf))
 
+    def _note_outside(self) -> None:
+        """One decision outside the support (the compiled act found it)."""
+        self._note_support(np.full((1, len(self._box[0])), np.inf))
+
     def _note_support(self, F: np.ndarray) -> None:
         """Count (and, the first time, warn about) decisions on features ``F`` outside the support."""
         if self._box is None:
@@ -287,17 +291,19 @@ class MLPPolicy:
         ``u_prev`` (m,), the pattern applied before, for scenarios with switching terms or step
         limits."""
         up = self._context(1, **general)
-        # one compiled call (mpcq._mlp_kernel), the same labels as the numpy path below
+        # one compiled call (mpcq._mlp_kernel: the support box checked inside), the same labels as
+        # the numpy path below
         label = compiled_act(self, x_qs, x_ref, available, None if up is None else up[0])
-        if label is None:
-            xq = as_state(x_qs, self._n, "x_qs")[None]
-            xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
-            scores = self.logits(xq, xr, up)[0]
-            mask = None if available is None else normalise_mask(available, self.scenario.m)
-            blocked = self._unavailable(mask, None if up is None else up[0])
-            if blocked is not None:
-                scores[blocked] = -np.inf
-            label = int(np.argmax(scores))
+        if label is not None:
+            return label
+        xq = as_state(x_qs, self._n, "x_qs")[None]
+        xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
+        scores = self.logits(xq, xr, up)[0]
+        mask = None if available is None else normalise_mask(available, self.scenario.m)
+        blocked = self._unavailable(mask, None if up is None else up[0])
+        if blocked is not None:
+            scores[blocked] = -np.inf
+        label = int(np.argmax(scores))
         if self._box is not None:  # after the act: its inputs are checked by then
             self._note_single(x_qs, x_ref)
         return label
