@@ -77,6 +77,11 @@ def instance_keywords(inst: dict, i: int) -> dict:
     return {key: value[i] for key, value in inst.get("general", {}).items()}
 
 
+def _row(Xr: np.ndarray | None, i: int) -> np.ndarray | None:
+    """Instance ``i``'s ``x_ref`` (None for a tracking scenario, which has none)."""
+    return None if Xr is None else Xr[i]
+
+
 def _measure(
     scenario: dict, solver: str, horizon: int, X, Xr, masks, budget: float, queue, general=None
 ) -> None:
@@ -89,15 +94,14 @@ def _measure(
         general = general or {}
         inst = {"general": general}
         mpc = MPC(Scenario.from_dict(scenario), horizon, solver=solver, time_limit=budget)
-        x_ref = (lambda i: None) if Xr is None else (lambda i: Xr[i])  # noqa: E731
         # warm-up: compile, canonicalise
-        mpc.solve(X[0], x_ref(0), None if masks is None else masks[0], **instance_keywords(inst, 0))
+        mpc.solve(X[0], _row(Xr, 0), None if masks is None else masks[0], **instance_keywords(inst, 0))
         times, costs, nodes, statuses, firsts = [], [], [], [], []
         start = time.perf_counter()
         for i in range(len(X)):
             keywords = instance_keywords(inst, i)
             t0 = time.perf_counter()
-            sol = mpc.solve(X[i], x_ref(i), None if masks is None else masks[i], **keywords)
+            sol = mpc.solve(X[i], _row(Xr, i), None if masks is None else masks[i], **keywords)
             times.append(time.perf_counter() - t0)
             costs.append(sol.cost)
             nodes.append(sol.nodes)
@@ -320,13 +324,12 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
 
     X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
     general = inst.get("general", {})
-    x_ref = (lambda i: None) if Xr is None else (lambda i: Xr[i])  # noqa: E731
-    policy.act(X[0], x_ref(0), **instance_keywords(inst, 0))
+    policy.act(X[0], _row(Xr, 0), **instance_keywords(inst, 0))
     times = []
     for i in range(len(X)):
         keywords = instance_keywords(inst, i)
         t0 = time.perf_counter()
-        policy.act(X[i], x_ref(i), masks[i], **keywords)
+        policy.act(X[i], _row(Xr, i), masks[i], **keywords)
         times.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     pred = policy.act_batch(X, Xr, available=masks, **general)
