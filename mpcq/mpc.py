@@ -14,7 +14,6 @@ True
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -222,14 +221,11 @@ class MPC:
         cost = raw.cost
         if cost is None:
             cost = float(general_cost(model, inst, u) if inst is not None else model.cost(xi, rho, u))
-        status = raw.status
-        if status == OPTIMAL and not math.isfinite(cost):
-            status = reported_status(status, cost)
         return Solution(
             u=u,
             cost=cost,
             first=self._label(u[0]) if raw.first is None else raw.first,
-            status=status,
+            status=reported_status(raw.status, cost),
             solve_time=elapsed,
             solver=self.solver_name,
             nodes=raw.nodes,

@@ -108,6 +108,12 @@ class Trajectory:
         return float(np.sum(self.errors[1:] ** 2))
 
 
+def _held(u_prev: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """The move when step limits admit no sequence: every channel holds its level, a dropped one
+    goes to 0."""
+    return u_prev if mask is None else np.where(mask, u_prev, 0).astype(np.int8)
+
+
 def _as_dropout(dropout: Any) -> ChannelDropout:
     if dropout is None or isinstance(dropout, ChannelDropout):
         return dropout or ChannelDropout()
@@ -174,7 +180,7 @@ def simulate(
             sol = policy.solve(x_qs, x_ref, available=mask, warm_start=warm, **extra)
             status.append(sol.status)
             if sol.status == "infeasible":  # the step limits cannot follow a dropout: channels hold or drop
-                pattern = u_prev if mask is None else np.where(mask, u_prev, 0).astype(np.int8)
+                pattern = _held(u_prev, mask)
                 label = int(sc.alphabet().label_of_pattern(pattern))
                 warm = None
             else:
@@ -257,10 +263,7 @@ def _simulate_tracking(sc, policy, x0, steps, reference, dropout, seed) -> Traje
         if isinstance(policy, MPC):
             sol = policy.solve(x_qs, None, available=mask, reference=window, u_prev=u_prev)
             status.append(sol.status)
-            if sol.status == "infeasible":  # channels hold, or drop where they must
-                pattern = u_prev if mask is None else np.where(mask, u_prev, 0).astype(np.int8)
-            else:
-                pattern = sol.u[0]
+            pattern = _held(u_prev, mask) if sol.status == "infeasible" else sol.u[0]
         else:
             pattern = policy.act_pattern(x_qs, None, available=mask, reference=window, u_prev=u_prev)
             status.append("policy")
