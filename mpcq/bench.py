@@ -41,7 +41,7 @@ from mpcq.scenario import Scenario
 __all__ = ["DEFAULT_SOLVERS", "SCHEMA", "BenchConfig", "BenchReport", "instance_set", "machine", "run"]
 
 SCHEMA = "mpcq-bench/2"
-DEFAULT_SOLVERS = ("exact", "scip", "highs", "osqp-bnb", "gurobi", "daqp")
+DEFAULT_SOLVERS = ("exact", "guided", "scip", "highs", "osqp-bnb", "gurobi", "daqp")
 OPTIONAL = {"gurobi": "gurobipy", "daqp": "daqp"}
 
 
@@ -83,9 +83,10 @@ def _row(Xr: np.ndarray | None, i: int) -> np.ndarray | None:
 
 
 def _measure(
-    scenario: dict, solver: str, horizon: int, X, Xr, masks, budget: float, queue, general=None
+    scenario: dict, solver: str, horizon: int, X, Xr, masks, budget: float, queue, general=None, guide=None
 ) -> None:
-    """Worker: solve the instances in order until the budget is spent; report times and results."""
+    """Worker: solve the instances in order until the budget is spent; report times and results
+    (``guide``: the policy that proposes to ``guided``)."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     try:
@@ -93,7 +94,8 @@ def _measure(
 
         general = general or {}
         inst = {"general": general}
-        mpc = MPC(Scenario.from_dict(scenario), horizon, solver=solver, time_limit=budget)
+        options = {"guide": guide} if solver == "guided" else {}
+        mpc = MPC(Scenario.from_dict(scenario), horizon, solver=solver, time_limit=budget, **options)
         # warm-up: compile, canonicalise
         mpc.solve(X[0], _row(Xr, 0), None if masks is None else masks[0], **instance_keywords(inst, 0))
         times, costs, nodes, statuses, firsts = [], [], [], [], []
@@ -109,6 +111,7 @@ def _measure(
             firsts.append(sol.first)
             if time.perf_counter() - start > budget:
                 break
+        stats = dict(getattr(mpc._solver, "stats", {}))  # the guided mode's proposal counts
         batch_per_s = None
         if hasattr(mpc._solver, "solve_many"):
             t0 = time.perf_counter()
@@ -124,6 +127,7 @@ def _measure(
                 firsts=firsts,
                 method=mpc.method,
                 batch_per_s=batch_per_s,
+                stats=stats,
             )
         )
     except Exception as err:  # a peer that is not installed or fails is reported, not fatal
@@ -139,13 +143,16 @@ def measure_solver(
     masks: np.ndarray | None,
     budget: float,
     general: dict | None = None,
+    guide: Any = None,
 ) -> dict:
     """Run :func:`_measure` in a forked worker; kill it (``over budget``) if it overruns.
-    ``general`` holds per-instance ``u_prev`` / ``reference`` arrays of the general class."""
+    ``general`` holds per-instance ``u_prev`` / ``reference`` arrays of the general class; ``guide``
+    the policy of ``guided`` (inherited by the fork, not pickled)."""
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
     proc = ctx.Process(
-        target=_measure, args=(scenario.to_dict(), solver, horizon, X, Xr, masks, budget, queue, general)
+        target=_measure,
+        args=(scenario.to_dict(), solver, horizon, X, Xr, masks, budget, queue, general, guide),
     )
     proc.start()
     try:
@@ -274,6 +281,7 @@ def bench_horizon(
         raise RuntimeError(f"exact failed at N={horizon}: {exact['error']}")
     j_star = np.array(exact["costs"])
     exact_times = np.array(exact["times"])
+    no_labels = bool(np.all(inst["labels"] < 0))  # past the alphabet: patterns, no labels to compare
     for name in ["exact", *[s for s in config.solvers if s != "exact"]]:
         if name in OPTIONAL:
             import importlib.util
@@ -281,8 +289,15 @@ def bench_horizon(
             if importlib.util.find_spec(OPTIONAL[name]) is None:
                 entry["solvers"][name] = {"error": "not installed (pip install -e '.[bench]')"}
                 continue
+        if name == "guided" and not hasattr(policy, "act_pattern"):
+            entry["solvers"][name] = {"error": "needs a surrogate to propose (--train or --surrogate)"}
+            continue
         log(f"N={horizon}: {name}")
-        res = exact if name == "exact" else measure_solver(sc, name, horizon, X, Xr, masks, budget, general)
+        res = (
+            exact
+            if name == "exact"
+            else measure_solver(sc, name, horizon, X, Xr, masks, budget, general, guide=policy)
+        )
         if "error" in res:
             entry["solvers"][name] = {"error": res["error"]}
             continue
@@ -298,12 +313,20 @@ def bench_horizon(
             method=res["method"],
             median_us=float(np.median(times) * 1e6),
             p95_us=float(np.percentile(times, 95) * 1e6),
+            max_us=float(np.max(times) * 1e6),
+            proven_optimal=float(optimal.mean()),
             status_counts=counts,
             optimal_aware_accuracy=float(within.mean()),
-            exact_label_accuracy=float((np.array(res["firsts"]) == inst["labels"][:k]).mean()),
+            exact_label_accuracy=(
+                None if no_labels else float((np.array(res["firsts"]) == inst["labels"][:k]).mean())
+            ),
             batch_per_s=res["batch_per_s"] or float(1e6 / np.median(times * 1e6)),
             ratio_to_exact=float(np.median(times) / np.median(exact_times[:k])),
         )
+        if name == "guided" and res["stats"].get("proposed"):
+            st = res["stats"]
+            solver_entry["proposal_optimal_rate"] = st["proposal_optimal"] / st["proposed"]
+            solver_entry["deferred"] = st.get("deferred", 0)
         if not optimal.all():
             solver_entry["error"] = (
                 f"over budget ({int((~optimal).sum())} of {k} solves hit the {budget:g} s limit)"
@@ -324,29 +347,38 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
 
     X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
     general = inst.get("general", {})
-    policy.act(X[0], _row(Xr, 0), **instance_keywords(inst, 0))
+    # a policy past the alphabet decides patterns (per-channel heads), one with labels decides labels
+    labelled = getattr(policy, "has_labels", True)
+    decide = policy.act if labelled else policy.act_pattern
+    decide(X[0], _row(Xr, 0), **instance_keywords(inst, 0))
     times = []
     for i in range(len(X)):
         keywords = instance_keywords(inst, i)
         t0 = time.perf_counter()
-        policy.act(X[i], _row(Xr, i), masks[i], **keywords)
+        decide(X[i], _row(Xr, i), masks[i], **keywords)
         times.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
-    pred = policy.act_batch(X, Xr, available=masks, **general)
+    decide_batch = policy.act_batch if labelled else policy.act_pattern_batch
+    pred = decide_batch(X, Xr, available=masks, **general)
     batch = len(X) / (time.perf_counter() - t0)
     mpc = MPC(sc, horizon)
-    chosen = mpc.first_move_cost(X, Xr, pred, available=masks, **general)
-    best = mpc.solve_batch(X, Xr, available=masks, **general).cost
-    optimal, regret = score(chosen, best)
+    exact = mpc.solve_batch(X, Xr, available=masks, **general)
+    if labelled:
+        chosen = mpc.first_move_cost(X, Xr, pred, available=masks, **general)
+        same_first = pred == inst["labels"]
+    else:
+        chosen = mpc.first_pattern_cost(X, Xr, pred, available=masks)
+        same_first = np.all(pred == exact.u[:, 0], axis=1)
+    optimal, regret = score(chosen, exact.cost)
     per_kind = {str(k): float(optimal[kind == k].mean()) for k in np.unique(kind)}
-    loop = closed_loop_report(policy, sc).to_dict() if sc.n == 2 and not sc.tracking else None
+    loop = None if sc.tracking else closed_loop_report(policy, sc).to_dict()
     return dict(
         model=str(policy.meta.get("path", "")),
         hidden=policy.meta["architecture"]["hidden"],
         median_us=float(np.median(times) * 1e6),
         p95_us=float(np.percentile(times, 95) * 1e6),
         batch_per_s=float(batch),
-        exact_label_accuracy=float((pred == inst["labels"]).mean()),
+        exact_label_accuracy=float(same_first.mean()),
         optimal_aware_accuracy=float(optimal.mean()),
         optimal_aware_by_kind=per_kind,
         mean_regret=float(np.mean(regret[np.isfinite(regret)])),
@@ -363,8 +395,7 @@ def cell(e: dict) -> str:
         return "over budget" if e["error"] == "over budget" else "n/a"
     if "error" in e:
         return e["error"]
-    us = e["median_us"]
-    text = f"{us:.1f} µs" if us < 1e3 else f"{us / 1e3:.1f} ms" if us < 1e6 else f"{us / 1e6:.1f} s"
+    text = duration(e["median_us"])
     if "ratio_to_exact" in e and e["ratio_to_exact"] != 1.0:
         text += (
             f" ({e['ratio_to_exact']:.0f}×)"
@@ -372,6 +403,55 @@ def cell(e: dict) -> str:
             else f" ({e['ratio_to_exact']:.1f}×)"
         )
     return text
+
+
+def duration(us: float) -> str:
+    """A time in µs as µs, ms or s, for tables.
+
+    >>> duration(12.34), duration(2500.0), duration(3.2e6)
+    ('12.3 µs', '2.5 ms', '3.2 s')
+    """
+    return f"{us:.1f} µs" if us < 1e3 else f"{us / 1e3:.1f} ms" if us < 1e6 else f"{us / 1e6:.1f} s"
+
+
+def detail_table(entry: dict) -> list[str]:
+    """One horizon's tails: per solver (and the surrogate) median, p95, max, proven-optimal share,
+    optimal-aware accuracy, statuses and batched throughput."""
+    lines = [
+        "| | solved | median | p95 | max | proven optimal | optimal-aware | same first move | statuses | "
+        "batched |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, e in entry["solvers"].items():
+        if "median_us" not in e:
+            lines.append(f"| {name} | {e.get('error', 'n/a')} | | | | | | | | |")
+            continue
+        proven = e.get("proven_optimal")
+        label = e.get("exact_label_accuracy")
+        lines.append(
+            f"| {name} | {e['measured']} | {duration(e['median_us'])} | {duration(e['p95_us'])} | "
+            + (f"{duration(e['max_us'])}" if "max_us" in e else "–")
+            + f" | {'–' if proven is None else f'{proven:.1%}'} | {e['optimal_aware_accuracy']:.2%} | "
+            + f"{'–' if label is None else f'{label:.2%}'} | "
+            + ", ".join(f"{k} {v}" for k, v in e["status_counts"].items())
+            + f" | {e['batch_per_s']:,.0f}/s |"
+        )
+    s = entry.get("surrogate", {})
+    if "median_us" in s:
+        lines.append(
+            f"| surrogate | {sum(entry['instances'].values())} | {duration(s['median_us'])} | "
+            f"{duration(s['p95_us'])} | – | – | {s['optimal_aware_accuracy']:.2%} | "
+            f"{s['exact_label_accuracy']:.2%} | – | {s['batch_per_s']:,.0f}/s |"
+        )
+    guided = entry["solvers"].get("guided", {})
+    if "proposal_optimal_rate" in guided:
+        lines += [
+            "",
+            f"guided: the surrogate's proposal was already optimal in {guided['proposal_optimal_rate']:.1%} "
+            f"of the solves; it deferred to the unguided search {guided['deferred']} times (outside its "
+            "training support).",
+        ]
+    return lines
 
 
 def _loop_ratio(loop: dict | None, dropout: int) -> float | None:
@@ -464,18 +544,12 @@ class BenchReport:
             row("surrogate closed loop / exact MPC (no dropout; 1 channel dropped)", loops),
             row("exact / surrogate latency", lambda s: f"{s['speedup_over_exact']:.2f}×"),
             "",
-            "Statuses and accuracy of the solvers (optimal-aware: cost within the tie tolerance of "
-            "exact's; exact-label: the same first move as exact's canonical one):",
-            "",
+            "Per horizon, latency tails and proofs (single calls; optimal-aware: cost within the tie "
+            "tolerance of exact's; same first move: exact's canonical label, or its first pattern where "
+            "the scenario has too many channels for labels; batched: `solve_batch` / `act_batch` rate):",
         ]
         for h in horizons:
-            for name, e in self.horizons[h]["solvers"].items():
-                if "median_us" in e:
-                    lines.append(
-                        f"* N={h} {name}: {e['measured']} solved, statuses {e['status_counts']}, "
-                        f"optimal-aware {e['optimal_aware_accuracy']:.2%}, exact-label "
-                        f"{e['exact_label_accuracy']:.2%}, batched {e['batch_per_s']:,.0f}/s"
-                    )
+            lines += ["", f"**N = {h}**", "", *detail_table(self.horizons[h])]
         missing = [h for h, s in zip(horizons, sur, strict=True) if s.get("missing")]
         if missing:
             lines += [

@@ -25,7 +25,7 @@ from mpcq.horizon import tie_tolerance
 from mpcq.io import check_schema, write_json
 from mpcq.policy import Policy, describe
 from mpcq.scenario import Scenario
-from mpcq.simulate import PAPER_TEST_PROTOCOL, ClosedLoopProtocol, Trajectory
+from mpcq.simulate import ClosedLoopProtocol, Trajectory, default_protocol
 
 __all__ = [
     "ClosedLoopReport",
@@ -324,7 +324,8 @@ class ClosedLoopReport:
         who = self.policy
         names = list(self.rows[0].yardsticks)
         lines = [
-            f"Closed loop on {self.scenario}: {self.protocol.starts} unit-circle starts × "
+            f"Closed loop on {self.scenario}: {self.protocol.starts} starts on the unit circle (unit sphere "
+            f"above 2-D) × "
             f"{self.protocol.steps} steps, tracking cost Σ‖e‖²; with dropout, the same random masks "
             "for every controller.",
             "",
@@ -356,12 +357,14 @@ def closed_loop_report(
     policy: Policy,
     sc: Scenario | None = None,
     *,
-    protocol: ClosedLoopProtocol = PAPER_TEST_PROTOCOL,
+    protocol: ClosedLoopProtocol | None = None,
     dropouts: tuple[int, ...] = (0, 1),
 ) -> ClosedLoopReport:
     """Closed loop of ``policy`` and its :func:`yardsticks` with each number of dropped channels
-    (those that leave at least one channel), all on ``sc`` (default the policy's scenario)."""
+    (those that leave at least one channel), all on ``sc`` (default the policy's scenario), under
+    ``protocol`` (default :func:`~mpcq.simulate.default_protocol`: the paper's on the plane)."""
     sc = sc or policy.scenario
+    protocol = protocol or default_protocol(sc)
     refs = yardsticks(policy, sc)
     rows, trajectories = [], {}
     for dropout in dropouts:
@@ -477,13 +480,14 @@ def evaluate_policy(
     data: str | Path | None,
     out: str | Path,
     *,
-    protocol: ClosedLoopProtocol = PAPER_TEST_PROTOCOL,
+    protocol: ClosedLoopProtocol | None = None,
 ) -> EvaluationReport:
     """The report of ``mpcq evaluate``: decisions on ``data`` (if given) and the closed loop.
 
     Decisions (accuracy, regret, confusion) need a labelled dataset and a policy that learned an MPC
     law (a surrogate). The closed loop runs the policy under ``protocol`` with no channel and with
-    one channel dropped per step, against its :func:`yardsticks`. Writes ``report.json``,
+    one channel dropped per step, against its :func:`yardsticks` (default protocol:
+    :func:`~mpcq.simulate.default_protocol`; none for tracking scenarios). Writes ``report.json``,
     ``report.md``, ``confusion.png`` (with data) and, for 2-D scenarios, ``closed_loop.png`` and
     ``closed_loop_dropout.png`` (the paper's Fig. 2(b) for a surrogate, Figs. 3(a) and 3(b) for a
     DQN) into ``out``; returns the report.
@@ -510,10 +514,10 @@ def evaluate_policy(
             title=f"{sc.name}, N={policy.horizon}: {Path(str(data)).name}",
         )
     loop = None
-    if sc.n == 2:
+    if not sc.tracking:
         loop = closed_loop_report(policy, protocol=protocol)
         for dropout, fig in ((0, "closed_loop.png"), (1, "closed_loop_dropout.png")):
-            if dropout in loop.trajectories:
+            if sc.n == 2 and dropout in loop.trajectories:
                 plot_emulation(
                     loop.trajectories[dropout],
                     out / fig,

@@ -400,6 +400,40 @@ class MPC:
         )
         return out
 
+    def first_pattern_cost(self, Xqs: Any, Xref: Any, patterns: Any, available: Any = None) -> np.ndarray:
+        """``J`` with the first pattern fixed to ``patterns[b]`` (B, m): its stage cost plus the exact
+        horizon-(N−1) optimum after it; ``inf`` where it uses a dropped channel or a level a channel
+        does not have. Needs no alphabet (the paper's problem shape, any ``m``).
+
+        >>> import mpcq
+        >>> mpc = mpcq.MPC("paper", 3)
+        >>> u0 = mpc.solve([0.5, 0.0], [0.6, 0.1]).u[0]
+        >>> bool(np.isclose(mpc.first_pattern_cost([[0.5, 0.0]], [[0.6, 0.1]], [u0])[0],
+        ...                 mpc.solve([0.5, 0.0], [0.6, 0.1]).cost))
+        True
+        """
+        sc = self.scenario
+        if not self._error_form:
+            raise MpcqInputError(
+                f"first_pattern_cost covers the paper's problem shape; scenario '{sc.name}' is in the "
+                "general class: use first_move_costs with labels"
+            )
+        X, Xr = self._batch_states(Xqs, Xref)
+        U = np.asarray(patterns)
+        if U.shape != (len(X), sc.m):
+            raise MpcqInputError(f"patterns must have shape ({len(X)}, {sc.m}), got {U.shape}")
+        U = U.astype(float)
+        masks = batch_masks(available, len(X), sc.m)
+        ok = np.all([np.isin(U[:, j], sc.levels[j]) for j in range(sc.m)], axis=0)
+        if masks is not None:
+            ok &= ~np.any((U != 0) & ~masks, axis=1)
+        out = np.full(len(X), np.inf)
+        moves = np.einsum("bi,ij,bj->b", U[ok], sc.R, U[ok])
+        out[ok] = self._after_first_move(
+            X[ok], Xr[ok], U[ok] @ sc.Bd.T, moves, None if masks is None else masks[ok]
+        )
+        return out
+
     def _batch_states(self, Xqs: Any, Xref: Any) -> tuple[np.ndarray, np.ndarray]:
         """Checked ``(Xqs, Xref)`` for the first-move entry points, of one length."""
         n = self.scenario.n

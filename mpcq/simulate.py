@@ -289,10 +289,12 @@ def _simulate_tracking(sc, policy, x0, steps, reference, dropout, seed) -> Traje
 
 @dataclass(frozen=True)
 class ClosedLoopProtocol:
-    """How closed loops are tested: ``starts`` points evenly on the unit circle, ``steps`` steps from
+    """How closed loops are tested: ``starts`` points evenly on the unit circle (``n = 2``; seeded
+    points uniform on the unit sphere for ``n > 2``, see :func:`start_points`), ``steps`` steps from
     each; start ``i`` draws its dropout masks from ``seed + i``, so every controller sees the same.
 
-    :data:`PAPER_TEST_PROTOCOL` is the paper's: 12 starts × 70 steps (its 840 test samples).
+    :data:`PAPER_TEST_PROTOCOL` is the paper's: 12 starts × 70 steps (its 840 test samples);
+    :data:`SPHERE_TEST_PROTOCOL` the one for ``n > 2`` scenarios (8 starts × 40 steps).
 
     Examples
     --------
@@ -316,16 +318,40 @@ class ClosedLoopProtocol:
         return self.starts * self.steps
 
     def run(self, controller: Any, scenario: Scenario | str, dropout: Any = 0) -> list[Trajectory]:
-        """Closed-loop runs of ``controller`` (a policy or an MPC) from the unit-circle starts."""
+        """Closed-loop runs of ``controller`` (a policy or an MPC) from the protocol's starts."""
         sc = load_scenario(scenario)
         return [
             simulate(sc, controller, x0, self.steps, dropout=dropout, seed=self.seed + i)
-            for i, x0 in enumerate(unit_circle_points(self.starts))
+            for i, x0 in enumerate(start_points(self.starts, sc.n, self.seed))
         ]
 
 
 #: The paper's closed-loop test: 12 unit-circle starts × 70 steps, seed 0.
 PAPER_TEST_PROTOCOL = ClosedLoopProtocol()
+#: The closed-loop test of scenarios with ``n > 2`` states (issue 14's): 8 unit-sphere starts × 40 steps.
+SPHERE_TEST_PROTOCOL = ClosedLoopProtocol(starts=8, steps=40)
+
+
+def default_protocol(sc: Scenario) -> ClosedLoopProtocol:
+    """The closed-loop test for ``sc``: the paper's on the plane, :data:`SPHERE_TEST_PROTOCOL` above it."""
+    return PAPER_TEST_PROTOCOL if sc.n == 2 else SPHERE_TEST_PROTOCOL
+
+
+def start_points(count: int, n: int = 2, seed: int = 0) -> np.ndarray:
+    """``count`` closed-loop starts on the unit sphere of R^n: evenly spaced on the circle for
+    ``n = 2`` (:func:`unit_circle_points`), seeded uniform draws (normalised Gaussians) above.
+
+    >>> start_points(4, 2).round(3).tolist()
+    [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [-0.0, -1.0]]
+    >>> bool(np.allclose(np.linalg.norm(start_points(3, 4, seed=1), axis=1), 1.0))
+    True
+    """
+    if n == 2:
+        return unit_circle_points(count)
+    if n < 2:
+        return np.array([[1.0 if i % 2 == 0 else -1.0] for i in range(count)])
+    d = np.random.default_rng(seed).normal(size=(count, n))
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
 def unit_circle_points(count: int, phase: float = 0.0) -> np.ndarray:

@@ -51,6 +51,57 @@ def test_bench_with_a_surrogate(tmp_path, paper):
     assert bench.BenchReport.read(files[0]).to_markdown() == report.to_markdown()
 
 
+def test_bench_past_the_alphabet_with_guided_and_tails(tmp_path):
+    """m = 20 (no labels): per-channel surrogate, guided beside exact, tails and proofs, the
+    unit-sphere closed loop; every guided solve proven and equal to exact's cost."""
+    from mpcq.scenario import overcomplete
+
+    sc = overcomplete(20)
+    data = tmp_path / "m20.parquet"
+    config = ds.GenerationConfig(n=1000, steps=20, horizon=2, scenario=sc.name, scenario_data=sc.to_dict())
+    ds.generate(config, data, workers=1)
+    policy, _ = train_surrogate(data, TrainConfig(hidden=(64, 64), epochs=20, threads=1))
+    config = bench.BenchConfig(horizons=(2,), solvers=("exact", "guided"), instances=24, budget=5.0)
+    report = bench.run(sc, config, {2: policy}, "test", log=lambda _: None)
+    entry = report.horizons["2"]
+    for name in ("exact", "guided"):
+        e = entry["solvers"][name]
+        assert "error" not in e and e["proven_optimal"] == 1.0 and e["optimal_aware_accuracy"] == 1.0, e
+        assert e["median_us"] <= e["p95_us"] <= e["max_us"]
+        assert e["exact_label_accuracy"] is None  # no labels past the alphabet
+    assert 0.0 <= entry["solvers"]["guided"]["proposal_optimal_rate"] <= 1.0
+    sur = entry["surrogate"]
+    assert 0.0 <= sur["exact_label_accuracy"] <= sur["optimal_aware_accuracy"] + 1e-12 <= 1.0 + 1e-12
+    assert sur["feasible"] == 1.0 and sur["mean_regret"] >= 0.0
+    loop = ClosedLoopReport.from_dict(sur["closed_loop"])
+    assert (loop.protocol.starts, loop.protocol.steps) == (8, 40) and loop.nominal.ratio >= 1.0 - 1e-9
+    markdown = report.to_markdown()
+    assert (
+        "| guided | 24 |" in markdown
+        and "**N = 2**" in markdown
+        and "proposal was already optimal" in markdown
+    )
+    assert all(f.stat().st_size > 0 for f in report.write(tmp_path / "report"))
+
+
+def test_first_pattern_cost_matches_solve_and_refuses_dropped_channels(paper):
+    mpc = mpcq.MPC(paper, 3)
+    X, Xr = np.array([[0.5, 0.0], [0.2, -0.4]]), np.array([[0.6, 0.1], [0.0, -0.3]])
+    sols = [mpc.solve(x, r) for x, r in zip(X, Xr, strict=True)]
+    U = np.array([s.u[0] for s in sols])
+    assert np.allclose(mpc.first_pattern_cost(X, Xr, U), [s.cost for s in sols])
+    assert np.allclose(mpc.first_pattern_cost(X, Xr, U), mpc.first_move_cost(X, Xr, [s.first for s in sols]))
+    used = np.flatnonzero(U[0])[0]
+    mask = np.ones((2, paper.m), bool)
+    mask[0, used] = False
+    assert np.isinf(mpc.first_pattern_cost(X, Xr, U, available=mask)[0])
+    bad = U.copy()
+    bad[1, 0] = 2
+    assert np.isinf(mpc.first_pattern_cost(X, Xr, bad)[1])
+    with pytest.raises(mpcq.MpcqInputError, match="patterns must have shape"):
+        mpc.first_pattern_cost(X, Xr, U[:1])
+
+
 def test_slow_solver_is_reported_over_budget(paper):
     config = bench.BenchConfig(horizons=(8,), solvers=("exact", "highs"), instances=6, budget=0.05)
     entry = bench.bench_horizon(paper, 8, config, None, log=lambda _: None)
