@@ -113,12 +113,18 @@ def decision_quality(
     x_ref: np.ndarray,
     labels: np.ndarray,
     masks: np.ndarray | None = None,
+    *,
+    patterns: np.ndarray | None = None,
     **general: Any,
 ) -> DecisionQuality:
     """Accuracy and regret of ``policy.act_batch`` on states with known optimal ``labels``;
-    ``general`` holds per-row ``u_prev`` (B, m) and ``reference`` (B, N+1, p) of the general class."""
+    ``general`` holds per-row ``u_prev`` (B, m) and ``reference`` (B, N+1, p) of the general class.
+    A policy past the alphabet (no labels: per-channel heads) is scored on its patterns
+    (:meth:`~mpcq.MPC.first_pattern_cost`) against the optimal first ``patterns`` (B, m)."""
     from mpcq.mpc import MPC
 
+    if not getattr(policy, "has_labels", True):
+        return _pattern_quality(policy, sc, horizon, x_qs, x_ref, patterns, masks)
     pred = np.asarray(policy.act_batch(x_qs, x_ref, available=masks, **general))
     costs = MPC(sc, horizon).first_move_costs(x_qs, x_ref, available=masks, **general)
     best = costs.min(axis=1)
@@ -143,6 +149,26 @@ def decision_quality(
     )
 
 
+def _pattern_quality(policy, sc, horizon, x_qs, x_ref, patterns, masks) -> DecisionQuality:
+    """:func:`decision_quality` of a pattern policy: exact-label accuracy is the share of first
+    patterns equal to the dataset's optimal one (no per-class table or confusion: no labels)."""
+    from mpcq.mpc import MPC
+
+    pred = np.asarray(policy.act_pattern_batch(x_qs, x_ref, available=masks))
+    mpc = MPC(sc, horizon)
+    chosen = mpc.first_pattern_cost(x_qs, x_ref, pred, available=masks)
+    optimal, regret = score(chosen, mpc.solve_batch(x_qs, x_ref, available=masks).cost)
+    same = np.zeros(len(pred), bool) if patterns is None else np.all(pred == patterns, axis=1)
+    return DecisionQuality(
+        rows=int(len(pred)),
+        exact_label_accuracy=float(same.mean()),
+        optimal_aware_accuracy=float(optimal.mean()),
+        feasible=float(np.isfinite(chosen).mean()),
+        mean_regret=float(np.mean(regret[np.isfinite(regret)])) if np.isfinite(regret).any() else np.inf,
+        max_regret=float(np.max(regret)),
+    )
+
+
 class LabelledStates(NamedTuple):
     """The labelled rows of a dataset (:func:`labelled_states`)."""
 
@@ -154,6 +180,8 @@ class LabelledStates(NamedTuple):
     meta: dict  #: the dataset's metadata
     #: per-row keywords of the general class: ``u_prev`` (B, m), ``reference`` (B, N+1, p)
     general: dict = {}
+    #: (B, m) optimal first patterns (the labels of a dataset past the alphabet, whose ``label`` is -1)
+    patterns: np.ndarray | None = None
 
     def rows(
         self, which: np.ndarray
@@ -171,7 +199,10 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> LabelledSta
 
     table, meta = load_dataset(data, scenario=sc, horizon=horizon)
     labels = table.column("label").to_numpy()
-    keep = labels >= 0
+    patterns = vectors(table, "pattern") if "pattern" in table.column_names else None
+    # past the alphabet every label is -1 and the optimal pattern is the label
+    by_pattern = patterns is not None and not (labels >= 0).any()
+    keep = table.column("status").to_numpy() == "optimal" if by_pattern else labels >= 0
     masks = vectors(table, "mask")[keep] if "mask" in table.column_names else None
     perturbed = (
         table.column("perturbed").to_numpy()[keep]
@@ -180,7 +211,16 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> LabelledSta
     )
     x_ref = vectors(table, "x_ref")[keep] if "x_ref" in table.column_names else None
     general = {key: value[keep] for key, value in row_context(table, horizon).items()}
-    return LabelledStates(vectors(table, "x_qs")[keep], x_ref, labels[keep], masks, perturbed, meta, general)
+    return LabelledStates(
+        vectors(table, "x_qs")[keep],
+        x_ref,
+        labels[keep],
+        masks,
+        perturbed,
+        meta,
+        general,
+        patterns[keep] if by_pattern else None,
+    )
 
 
 def dataset_quality(policy: Policy, data: str | Path) -> tuple[dict[str, DecisionQuality], dict]:
@@ -191,8 +231,17 @@ def dataset_quality(policy: Policy, data: str | Path) -> tuple[dict[str, Decisio
     for name, rows in (("on_path", ~states.perturbed), ("off_path", states.perturbed)):
         if rows.any():
             x_qs, x_ref, labels, masks, general = states.rows(rows)
+            patterns = None if states.patterns is None else states.patterns[rows]
             out[name] = decision_quality(
-                policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks, **general
+                policy,
+                policy.scenario,
+                policy.horizon,
+                x_qs,
+                x_ref,
+                labels,
+                masks,
+                patterns=patterns,
+                **general,
             )
     return out, states.meta
 
@@ -432,7 +481,8 @@ class EvaluationReport:
             lines += ["", f"Data: `{self.data}` ({self.data_split} split).", ""]
             lines += DecisionQuality.table(self.decisions)
         for name, q in self.decisions.items():
-            lines += ["", f"Per-class optimal-aware accuracy ({name}):", "", *q.per_class_table()]
+            if q.per_class:  # none past the alphabet (no labels)
+                lines += ["", f"Per-class optimal-aware accuracy ({name}):", "", *q.per_class_table()]
         if self.closed_loop is not None:
             lines += ["", self.closed_loop.to_markdown()]
         return "\n".join(lines) + "\n"
@@ -507,12 +557,16 @@ def evaluate_policy(
                 "to score it on: drop --data to evaluate its closed loop"
             )
         decisions, meta = dataset_quality(policy, data)
+        if not decisions:
+            raise MpcqInputError(f"{data} has no optimally labelled rows to score the policy on")
         split = meta["split"]
-        plot_confusion(
-            np.array(next(iter(decisions.values())).confusion),
-            out / "confusion.png",
-            title=f"{sc.name}, N={policy.horizon}: {Path(str(data)).name}",
-        )
+        confusion = next(iter(decisions.values())).confusion
+        if confusion:  # a label confusion matrix (none past the alphabet: patterns, no labels)
+            plot_confusion(
+                np.array(confusion),
+                out / "confusion.png",
+                title=f"{sc.name}, N={policy.horizon}: {Path(str(data)).name}",
+            )
     loop = None
     if not sc.tracking:
         loop = closed_loop_report(policy, protocol=protocol)

@@ -206,10 +206,12 @@ def evaluate_model(
     scenario's test split; a DQN or an SB3 agent only in closed loop. ``scenario`` is checked
     against the one the model records (an SB3 zip saved with plain ``model.save`` records none and
     needs it). Returns ``(report, out)``."""
+    from dataclasses import replace
+
     from mpcq.evaluate import evaluate_policy
     from mpcq.paths import results_dir
     from mpcq.policy import load_policy
-    from mpcq.simulate import ClosedLoopProtocol
+    from mpcq.simulate import default_protocol
 
     model = Path(model)
     if model.suffix == ".zip":
@@ -227,7 +229,8 @@ def evaluate_model(
                 f"no dataset at {data}: make it with `mpcq generate --split test` or pass --data"
             )
     out = Path(out) if out is not None else results_dir(model.stem if model.suffix == ".zip" else model.name)
-    return evaluate_policy(policy, data, out, protocol=ClosedLoopProtocol(seed=seed)), out
+    protocol = replace(default_protocol(policy.scenario), seed=seed)
+    return evaluate_policy(policy, data, out, protocol=protocol), out
 
 
 @dataclass(frozen=True)

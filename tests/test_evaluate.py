@@ -43,3 +43,40 @@ def test_reports_with_another_schema_are_refused_in_one_line(tmp_path):
         read_report(tmp_path / "missing.json", ClosedLoopReport.SCHEMA)
     with pytest.raises(MpcqInputError, match="schema None"):
         ClosedLoopReport.from_dict({"rows": []})
+
+
+def test_evaluate_cli_past_the_alphabet(tmp_path):
+    """A per-channel surrogate on m = 20 (no labels): scored on its first patterns against the test
+    split, its closed loop from the unit-sphere starts (8 × 40), exit 0, a report without a label
+    confusion matrix."""
+    import subprocess
+    import sys
+
+    from mpcq.scenario import overcomplete
+    from mpcq.simulate import SPHERE_TEST_PROTOCOL
+    from mpcq.surrogate import TrainConfig, train_surrogate
+
+    sc = overcomplete(20)
+    common = dict(steps=20, horizon=2, scenario=sc.name, scenario_data=sc.to_dict())
+    ds.generate(ds.GenerationConfig(n=800, **common), tmp_path / "train.parquet", workers=1)
+    ds.generate(ds.GenerationConfig(n=120, split="test", **common), tmp_path / "test.parquet", workers=1)
+    policy, _ = train_surrogate(
+        tmp_path / "train.parquet", TrainConfig(hidden=(64, 64), epochs=10, threads=1)
+    )
+    policy.save(tmp_path / "model")
+    res = subprocess.run(
+        [sys.executable, "-m", "mpcq", "evaluate", "model", "--data", "test.parquet", "--out", "ev"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    report = json.loads((tmp_path / "ev" / "report.json").read_text())
+    on_path = report["decisions"]["on_path"]
+    assert on_path["rows"] == 120 and on_path["feasible"] == 1.0
+    assert 0.0 <= on_path["exact_label_accuracy"] <= on_path["optimal_aware_accuracy"] <= 1.0
+    loop = report["closed_loop"]
+    assert (loop["starts"], loop["steps"]) == (SPHERE_TEST_PROTOCOL.starts, SPHERE_TEST_PROTOCOL.steps)
+    assert loop["rows"][0]["ratio"] >= 1.0 - 1e-9
+    assert not (tmp_path / "ev" / "confusion.png").exists()
