@@ -73,7 +73,17 @@ def score_test_split(policy: Any, path: str | Path) -> dict:
 
     states = labelled_states(path, policy.scenario, policy.horizon)
     x_qs, x_ref, labels, masks, general = states.rows(slice(None))
-    quality = decision_quality(policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks, **general)
+    quality = decision_quality(
+        policy,
+        policy.scenario,
+        policy.horizon,
+        x_qs,
+        x_ref,
+        labels,
+        masks,
+        patterns=states.patterns,
+        **general,
+    )
     return {"path": str(path), **quality.summary()}
 
 
@@ -138,8 +148,7 @@ def fit_surrogate(
         raise MpcqInputError(f"no dataset at {data}: make it with `mpcq generate --n 10000` or pass --data")
     load_dataset(data, scenario=scenario, horizon=horizon)  # refuse a mismatched dataset before training
     policy, history = train_surrogate(data, config or TrainConfig(), progress=progress)
-    # decision scores need labels: a policy past the alphabet is judged in closed loop instead
-    if test is not None and getattr(policy, "has_labels", True):
+    if test is not None:  # past the alphabet the split's optimal patterns are the labels
         policy.meta["metrics"]["test"] = score_test_split(policy, test)
     policy.meta["metrics"]["latency"] = latency(policy)
     policy.save(out)
