@@ -10,13 +10,17 @@ schema (``bench.json``): ``{"schema": "mpcq-bench/2", "command", "created", "mac
 "scenario", "instances", "seed", "budget_s", "horizons": {N: {"instances": {kind: count},
 "solvers": {name: SolverEntry}, "surrogate": SurrogateEntry | {"missing": hint}}}}`` where a
 SolverEntry holds ``measured`` (instances solved in the budget), ``median_us``, ``p95_us``,
-``batch_per_s``, ``status_counts``, ``optimal_aware_accuracy`` (cost within the tie tolerance of
-exact's), ``exact_label_accuracy`` (same first label as exact's canonical one), ``ratio_to_exact``
+``max_us``, ``proven_optimal`` (share of solves with status ``optimal``), ``batch_per_s``,
+``status_counts``, ``optimal_aware_accuracy`` (cost within the tie tolerance of exact's),
+``exact_label_accuracy`` (same first label as exact's canonical one; null past the alphabet),
+for ``guided`` ``proposal_optimal_rate`` and ``deferred``, ``ratio_to_exact``
 (median over median, same instances) or ``error`` (``"over budget"`` or why it could not run); a
-SurrogateEntry holds the same latency fields, ``exact_label_accuracy``, ``optimal_aware_accuracy``,
+SurrogateEntry holds the same latency fields, ``exact_label_accuracy`` (past the alphabet: the
+same first pattern as exact's), ``optimal_aware_accuracy``,
 ``mean_regret``, ``max_regret``, ``feasible``, per-kind accuracies, and ``closed_loop`` (an
 :class:`~mpcq.evaluate.ClosedLoopReport`: tracking cost against the exact MPC under the paper's
-closed-loop test, with and without one channel dropped per step).
+closed-loop test (:func:`mpcq.simulate.default_protocol`: 8 unit-sphere starts × 40 steps above
+2-D), with and without one channel dropped per step).
 """
 
 from __future__ import annotations
