@@ -33,9 +33,21 @@ def save_figure(fig, path: str | Path) -> Path:
 
 
 def plot_emulation(trajectories: Sequence[Trajectory], path: str | Path, title: str = "") -> Path:
-    """The paper's Fig. 2(a): LTI trajectories (blue) and quantised trajectories (red)."""
+    """The paper's Fig. 2(a): LTI trajectories (blue) and quantised trajectories (red). Above 2-D,
+    the emulation error ‖x_qs − x_ref‖ of each run over time (log) beside the same picture in the
+    first two coordinates."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    if trajectories[0].x_qs.shape[1] > 2:
+        fig, (ex, ax) = plt.subplots(1, 2, figsize=(11, 4.8))
+        for traj in trajectories:  # from step 1: the runs start with no error
+            norms = np.linalg.norm(traj.errors[1:], axis=1)
+            ex.semilogy(np.arange(1, len(norms) + 1), np.maximum(norms, 1e-12), lw=1.0)
+        ex.set_xlabel("step k")
+        ex.set_ylabel("‖x_qs − x_ref‖")
+        ex.grid(alpha=0.3, which="both")
+        ex.set_title(f"emulation error, {len(trajectories)} unit-sphere starts", fontsize=10)
+    else:
+        fig, ax = plt.subplots(figsize=(5.5, 5.5))
     for i, traj in enumerate(trajectories):
         ax.plot(*traj.x_ref[:, :2].T, color="tab:blue", lw=1.4, label="LTI system" if i == 0 else None)
         ax.plot(

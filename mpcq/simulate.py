@@ -391,7 +391,8 @@ def check_format(fmt: str) -> None:
 
 @dataclass(frozen=True)
 class SimulationReport:
-    """``mpcq simulate``: a controller's closed loops from unit-circle starts (Fig. 2(a))."""
+    """``mpcq simulate``: a controller's closed loops from unit-circle starts (Fig. 2(a)), or
+    unit-sphere ones above 2-D."""
 
     scenario: str
     title: str
@@ -404,7 +405,8 @@ class SimulationReport:
                 "start": traj.x_ref[0].tolist(),
                 "tracking_cost": traj.tracking_cost,
                 "max_error": float(np.linalg.norm(traj.errors, axis=1).max()),
-                "not_optimal": int(sum(s != "optimal" for s in traj.status)),
+                # a learned policy's steps ("policy") are not solves
+                "not_optimal": int(sum(s not in ("optimal", "policy") for s in traj.status)),
                 "time_limit": int(sum(s == "time_limit" for s in traj.status)),
             }
             for traj in self.trajectories
@@ -413,7 +415,8 @@ class SimulationReport:
     def to_markdown(self) -> str:
         steps = len(self.trajectories[0].labels)
         lines = [
-            f"Closed loop ({self.title}), {steps} steps from {len(self.trajectories)} unit-circle points:",
+            f"Closed loop ({self.title}), {steps} steps from {len(self.trajectories)} points on the unit "
+            + ("circle:" if self.trajectories[0].x_qs.shape[1] == 2 else "sphere:"),
             "",
             "| start | Σ‖e‖² | max ‖e‖ | not optimal |",
             "|---|---|---|---|",
@@ -426,7 +429,8 @@ class SimulationReport:
         return "\n".join(lines) + "\n"
 
     def write(self, out: Any, fmt: str = "parquet") -> list:
-        """``trajectories.<fmt>`` (parquet or csv) and ``emulation.png`` into ``out``."""
+        """``trajectories.<fmt>`` (parquet or csv) and ``emulation.png`` into ``out`` (above 2-D the
+        figure shows the error norms over time and the first two coordinates)."""
         from pathlib import Path
 
         from mpcq.io import atomic_path
@@ -454,16 +458,20 @@ def simulate_unit_circle(
     seed: int = 0,
     progress: Any = None,
 ) -> SimulationReport:
-    """``controller`` in closed loop from ``points`` starts evenly on the unit circle (2-D); start
-    ``i`` draws its dropout from ``seed + i``. ``progress(done, total)`` after each start."""
+    """``controller`` (an MPC or a policy) in closed loop from ``points`` starts evenly on the unit
+    circle (2-D; seeded on the unit sphere above, :func:`start_points` with ``seed``); start ``i``
+    draws its dropout from ``seed + i``. ``progress(done, total)`` after each start."""
     sc = load_scenario(scenario)
     if points < 1:
         raise MpcqInputError(f"--points must be >= 1, got {points}")
-    if sc.n != 2:
-        raise MpcqInputError(f"simulate draws unit-circle starts in 2-D; scenario '{sc.name}' has n={sc.n}")
+    if sc.tracking:
+        raise MpcqInputError(
+            f"scenario '{sc.name}' tracks an output reference: run mpcq.simulate(..., reference=...) "
+            "from Python, or `mpcq simulate --scenario npc-drive` for the drive"
+        )
     drop = _as_dropout(dropout)
     trajs = []
-    for i, x0 in enumerate(unit_circle_points(points)):
+    for i, x0 in enumerate(start_points(points, sc.n, seed)):
         trajs.append(simulate(sc, controller, x0, steps, dropout=drop, seed=seed + i))
         if progress is not None:
             progress(i + 1, points)

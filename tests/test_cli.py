@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -75,6 +76,34 @@ def test_simulate_writes_trajectories_and_figure(tmp_path):
     png = (out / "emulation.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert not list(out.glob("*.part"))
+
+
+def test_simulate_above_two_dimensions_and_with_a_policy(tmp_path):
+    """overcomplete-m32 (n = 4): unit-sphere starts and the error figure; a trained policy drives
+    the loop with --model (its steps are no solves, so none is counted as not optimal)."""
+    proc = run(
+        "simulate", "--scenario", "overcomplete-m32", "--horizon", "1", "--points", "2", "--steps", "6",
+        "--out", str(tmp_path / "sphere"),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "unit sphere" in " ".join(proc.stdout.split())
+    frame = pd.read_parquet(tmp_path / "sphere" / "trajectories.parquet")
+    starts = frame[frame["step"] == 0][[f"x_qs_{i}" for i in range(4)]].to_numpy()
+    assert starts.shape == (2, 4) and np.allclose(np.linalg.norm(starts, axis=1), 1.0)
+    assert (tmp_path / "sphere" / "emulation.png").read_bytes()[:4] == b"\x89PNG"
+    from mpcq import dataset as ds
+    from mpcq.surrogate import TrainConfig, train_surrogate
+
+    ds.generate(ds.GenerationConfig(n=400, steps=20, horizon=1), tmp_path / "d.parquet", workers=1)
+    policy, _ = train_surrogate(tmp_path / "d.parquet", TrainConfig(hidden=(16,), epochs=3, threads=1))
+    policy.save(tmp_path / "model")
+    proc = run("simulate", "--model", str(tmp_path / "model"), "--points", "2", "--steps", "5",
+               "--out", str(tmp_path / "policy"))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    report_rows = [line for line in proc.stdout.splitlines() if line.strip().startswith(("+", "-"))]
+    assert len(report_rows) == 2 and all(line.split()[-1] == "0" for line in report_rows)
+    wrong = run("simulate", "--model", str(tmp_path / "model"), "--scenario", "overcomplete-m32")
+    assert wrong.returncode == 2 and "trained for scenario 'paper'" in wrong.stderr
 
 
 @pytest.fixture

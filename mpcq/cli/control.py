@@ -101,7 +101,12 @@ def simulate(
     scenario: ScenarioOpt = "paper",
     horizon: HorizonOpt = 3,
     solver: SolverOpt = "exact",
-    points: Annotated[int, typer.Option(help="Initial points evenly spaced on the unit circle.")] = 8,
+    points: Annotated[
+        int,
+        typer.Option(
+            help="Initial points evenly spaced on the unit circle (seeded on the sphere above 2-D)."
+        ),
+    ] = 8,
     steps: Annotated[int, typer.Option(help="Closed-loop steps per trajectory.")] = 100,
     dropout: Annotated[int, typer.Option(help="Channels dropped at random every step.")] = 0,
     dropout_p: Annotated[float, typer.Option(help="Or: probability that each channel drops.")] = 0.0,
@@ -113,15 +118,16 @@ def simulate(
     ] = 2,
     model: Annotated[
         Path | None,
-        typer.Option(help="npc-drive: a trained policy folder drives the loop instead of the MPC."),
+        typer.Option(help="A trained policy (folder, .onnx) drives the loop instead of the MPC."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/simulate"),
 ) -> None:
     """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a).
 
+    Above 2-D the starts are seeded on the unit sphere and the figure shows the emulation error.
+    --model runs a trained policy (surrogate, DQN, per-channel heads, ONNX) instead of the MPC.
     On npc-drive: the inverter's closed loop over whole fundamental periods, with the field's
-    figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure;
-    --model runs a trained surrogate of the drive instead of the MPC.
+    figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure.
     """
     from mpcq.cli.common import print_markdown
     from mpcq.converter import is_drive
@@ -134,19 +140,18 @@ def simulate(
     if is_drive(sc):
         _simulate_drive(horizon, solver, periods, limit, out, model)
         return
-    if model is not None:
-        from mpcq.errors import MpcqInputError
-
-        raise MpcqInputError(
-            "--model is for npc-drive; evaluate a policy of this scenario with `mpcq evaluate`"
-        )
     check_format(fmt)  # before any solve
-    mpc = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
+    if model is not None:
+        from mpcq.policy import load_policy
+
+        controller = load_policy(model, sc)
+    else:
+        controller = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
     with count_progress() as bar:
         task = bar.add_task("simulating", total=points)
         report = simulate_unit_circle(
             sc,
-            mpc,
+            controller,
             points=points,
             steps=steps,
             dropout=ChannelDropout(count=dropout, p=dropout_p),
