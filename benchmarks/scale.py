@@ -3,7 +3,7 @@
     python benchmarks/scale.py             # the recorded run (about 15 minutes)
     python benchmarks/scale.py --quick     # a smoke run (about a minute)
     python benchmarks/scale.py --render-only   # scale.md and scale.png from scale.json
-    python benchmarks/scale.py --learned   # only the learned section (about a minute), into scale.json
+    python benchmarks/scale.py --learned   # only the learned section (about 3 minutes), into scale.json
 
 Instances (seeded): ``x_ref`` uniform in the unit disk (unit ball for n = 4), ``x_qs = x_ref +
 N(0, 0.05²)``, no channel mask; every solver sees the same instances in the same order. ``exact``
@@ -17,12 +17,14 @@ Everything runs in this one process with one thread per library.
 
 The learned section (``--learned``, issue 14's learned targets) on ``overcomplete-m64``, N = 3:
 ``mpcq generate --n 10000`` (the train split's defaults, in-process), ``train-surrogate`` defaults
-(per-channel level heads, :mod:`mpcq.heads`; one torch thread), then the closed loop of the policy
-and of the exact MPC from 8 seeded unit-sphere starts × 40 steps (Σ‖e‖², no dropout), and again from
+(per-channel level heads with the checkpoint's default ``decode="search"``, :mod:`mpcq.heads`; one
+torch thread), then the closed loop of the policy, of its heads alone (``decode="argmax"``) and of
+the exact MPC from 8 seeded unit-sphere starts × 40 steps (Σ‖e‖², no dropout), and again from
 starts at radius 2 (twice as far out as the training starts: the support warning's case). Decision
 latency: ``act_pattern`` against ``MPC.solve`` on the exact closed loop's states. ``guided`` (the
-policy's rollout as incumbent, :mod:`mpcq.solvers.guided`) against unguided ``exact`` (box-bnb) on
-the same states: time, nodes, statuses and costs.
+policy's searched sequence as incumbent, :mod:`mpcq.solvers.guided`) against unguided ``exact``
+(box-bnb) on the same states: time, nodes, statuses and costs; and the same at N = 5 with an N = 5
+policy of its own (``--no-learned-n5`` leaves it out: it adds about two minutes).
 
 Results: ``benchmarks/results/scale.{json,md,png}``.
 """
@@ -181,75 +183,45 @@ def closed_loop(policy, sc: Scenario, starts: np.ndarray, steps: int) -> tuple[f
     return total, states
 
 
-def learned_block(args, log) -> dict:
-    """The learned targets of issue 14 on overcomplete-m64, N = 3 (see the module docs)."""
-    import tempfile
-    import warnings
-
+def _trained_policy(name: str, N: int, args, log, tmp: Path) -> tuple:
+    """``mpcq generate`` + ``train-surrogate`` defaults in-process: (policy, generation, training)."""
     from mpcq import dataset as ds
-    from mpcq.policy import OutOfSupportWarning, load_policy
+    from mpcq.policy import load_policy
     from mpcq.surrogate import TrainConfig, train_surrogate
 
-    name, N = "overcomplete-m64", 3
-    sc = mpcq.load_scenario(name)
-    out: dict = {"scenario": name, "N": N}
-    with tempfile.TemporaryDirectory() as tmp:
-        data = Path(tmp) / "train.parquet"
-        t0 = time.perf_counter()
-        gen = ds.generate(ds.train_split_config(name, N, n=args.learned_rows), data)
-        out["generation"] = {"rows": gen.rows, "seconds": time.perf_counter() - t0, "workers": "in-process"}
-        log(f"generated {gen.rows} rows in {out['generation']['seconds']:.1f} s")
-        policy, history = train_surrogate(data, TrainConfig(threads=1, epochs=args.learned_epochs))
-        policy.save(Path(tmp) / "model")
-        policy = load_policy(Path(tmp) / "model", sc)
-        m = policy.meta["metrics"]
-        out["training"] = {
-            "seconds": history.seconds,
-            "epochs_run": len(history.loss),
-            "val_accuracy_per_channel": m["val_accuracy"],
-            "val_pattern_match": m["val_pattern_match"],
-            "hidden": policy.hidden,
-            "features": policy.features,
-        }
-        log(f"trained in {history.seconds:.1f} s: val {m['val_accuracy']:.2%} per channel")
-    exact = mpcq.MPC(sc, N)
-    rng = np.random.default_rng(args.learned_seed)
-    starts = rng.normal(size=(8, sc.n))
-    starts /= np.linalg.norm(starts, axis=1, keepdims=True)
-    for radius, key in ((1.0, "closed_loop"), (2.0, "closed_loop_radius2")):
-        before = policy.out_of_support
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", OutOfSupportWarning)
-            cost_policy, _ = closed_loop(policy, sc, radius * starts, 40)
-        cost_exact, states = closed_loop(exact, sc, radius * starts, 40)
-        out[key] = {
-            "starts": 8, "steps": 40, "radius": radius, "policy_cost": cost_policy, "exact_cost": cost_exact,
-            "ratio": cost_policy / cost_exact, "out_of_support_decisions": policy.out_of_support - before,
-        }  # fmt: skip
-        if radius == 1.0:
-            unit_states = states
-        log(f"closed loop r={radius}: policy {cost_policy:.4f} exact {cost_exact:.4f}")
-    X = np.array([s[0] for s in unit_states])
-    Xr = np.array([s[1] for s in unit_states])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", OutOfSupportWarning)
-        policy.act_pattern(X[0], Xr[0])
-        t_pol = []
-        for x, xr in zip(X, Xr, strict=True):
-            t = time.perf_counter()
-            policy.act_pattern(x, xr)
-            t_pol.append(time.perf_counter() - t)
-        guided = mpcq.MPC(sc, N, solver="guided", guide=policy)
-        ref, res = run(exact, X, Xr, 1e9), run(guided, X, Xr, 1e9)
-        ref, res = run(exact, X, Xr, 1e9), run(guided, X, Xr, 1e9)  # second pass: warm caches for both
-    out["latency"] = {
-        "policy_median_us": float(np.median(t_pol) * 1e6),
-        "policy_p95_us": float(np.percentile(t_pol, 95) * 1e6),
-        "exact_median_us": float(np.median(ref["times"]) * 1e6),
-        "speedup_median": float(np.median(ref["times"]) / np.median(t_pol)),
+    data = tmp / f"train-N{N}.parquet"
+    t0 = time.perf_counter()
+    gen = ds.generate(ds.train_split_config(name, N, n=args.learned_rows), data)
+    generation = {"rows": gen.rows, "seconds": time.perf_counter() - t0, "workers": "in-process"}
+    log(f"N = {N}: generated {gen.rows} rows in {generation['seconds']:.1f} s")
+    policy, history = train_surrogate(data, TrainConfig(threads=1, epochs=args.learned_epochs))
+    policy.save(tmp / f"model-N{N}")
+    policy = load_policy(tmp / f"model-N{N}", name)
+    m = policy.meta["metrics"]
+    training = {
+        "seconds": history.seconds,
+        "epochs_run": len(history.loss),
+        "val_accuracy_per_channel": m["val_accuracy"],
+        "val_pattern_match": m["val_pattern_match"],
+        "hidden": policy.hidden,
+        "features": policy.features,
+        "decode": policy.decode,
     }
+    log(f"N = {N}: trained in {history.seconds:.1f} s: val {m['val_accuracy']:.2%} per channel")
+    return policy, generation, training
+
+
+def _guided_block(policy, sc: Scenario, N: int, X: np.ndarray, Xr: np.ndarray) -> tuple[dict, dict]:
+    """``guided`` against unguided ``exact`` on the same states: (the guided entry, the unguided run)."""
+    exact = mpcq.MPC(sc, N)
+    guided = mpcq.MPC(sc, N, solver="guided", guide=policy)
+    ref, res = run(exact, X, Xr, 1e9), run(guided, X, Xr, 1e9)
+    ref, res = run(exact, X, Xr, 1e9), run(guided, X, Xr, 1e9)  # second pass: warm caches for both
     stats = guided._solver.stats
-    out["guided"] = {
+    ceiling = _proposal_ceiling(exact._solver, X, Xr)
+    entry = {
+        **ceiling,
+        "N": N,
         "unguided": summary(ref),
         "guided": summary(res, ref),
         "unguided_mean_nodes": float(np.mean(ref["nodes"])),
@@ -262,6 +234,101 @@ def learned_block(args, log) -> dict:
         "deferred": stats["deferred"],
         "solves": stats["solves"],
     }
+    return entry, ref
+
+
+def _proposal_ceiling(solver, X: np.ndarray, Xr: np.ndarray) -> dict:
+    """What any proposal can save box-bnb on these states: its solve warm-started with the proven
+    optimum itself (the best incumbent there is, from the start), and the time of its root alone
+    (a zero time limit with one-node slices stops the search after the root)."""
+    from mpcq.solvers.base import Deadline
+
+    optima = [solver.solve(x, xr, None, Deadline(None)).u for x, xr in zip(X, Xr, strict=True)]
+    for _ in range(2):  # the second pass is recorded, as for the solvers
+        times, nodes, root = [], [], []
+        for x, xr, u in zip(X, Xr, optima, strict=True):
+            t = time.perf_counter()
+            nodes.append(solver.solve(x, xr, None, Deadline(None), u).nodes)
+            times.append(time.perf_counter() - t)
+        solver.SLICE = 1
+        for x, xr in zip(X, Xr, strict=True):
+            t = time.perf_counter()
+            solver.solve(x, xr, None, Deadline(0.0))
+            root.append(time.perf_counter() - t)
+        del solver.SLICE  # back to the class's slices
+    return {
+        "oracle_median_ms": float(np.median(times) * 1e3),
+        "oracle_mean_nodes": float(np.mean(nodes)),
+        "root_median_ms": float(np.median(root) * 1e3),
+    }
+
+
+def learned_block(args, log) -> dict:
+    """The learned targets of issue 14 on overcomplete-m64, N = 3, and guided at N = 5 (see the
+    module docs)."""
+    import tempfile
+    import warnings
+
+    from mpcq.policy import OutOfSupportWarning
+
+    name, N = "overcomplete-m64", 3
+    sc = mpcq.load_scenario(name)
+    out: dict = {"scenario": name, "N": N}
+    with tempfile.TemporaryDirectory() as tmp:
+        policy, out["generation"], out["training"] = _trained_policy(name, N, args, log, Path(tmp))
+        policy5 = None
+        if args.learned_n5:
+            policy5, gen5, train5 = _trained_policy(name, 5, args, log, Path(tmp))
+    exact = mpcq.MPC(sc, N)
+    rng = np.random.default_rng(args.learned_seed)
+    starts = rng.normal(size=(8, sc.n))
+    starts /= np.linalg.norm(starts, axis=1, keepdims=True)
+    decode = policy.decode
+    for radius, key in ((1.0, "closed_loop"), (2.0, "closed_loop_radius2")):
+        before = policy.out_of_support
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", OutOfSupportWarning)
+            cost_policy, _ = closed_loop(policy, sc, radius * starts, 40)
+            outside = policy.out_of_support - before
+            policy.decode = "argmax"  # the heads alone, for comparison
+            cost_argmax, _ = closed_loop(policy, sc, radius * starts, 40)
+            policy.decode = decode
+        cost_exact, states = closed_loop(exact, sc, radius * starts, 40)
+        out[key] = {
+            "starts": 8, "steps": 40, "radius": radius, "policy_cost": cost_policy, "exact_cost": cost_exact,
+            "ratio": cost_policy / cost_exact, "out_of_support_decisions": outside,
+            "decode": decode, "argmax_cost": cost_argmax, "argmax_ratio": cost_argmax / cost_exact,
+        }  # fmt: skip
+        if radius == 1.0:
+            unit_states = states
+        log(
+            f"closed loop r={radius}: policy {cost_policy:.4f}, argmax {cost_argmax:.4f}, "
+            f"exact {cost_exact:.4f}"
+        )
+    X = np.array([s[0] for s in unit_states])
+    Xr = np.array([s[1] for s in unit_states])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OutOfSupportWarning)
+        policy.act_pattern(X[0], Xr[0])
+        t_pol = []
+        for x, xr in zip(X, Xr, strict=True):
+            t = time.perf_counter()
+            policy.act_pattern(x, xr)
+            t_pol.append(time.perf_counter() - t)
+        out["guided"], ref = _guided_block(policy, sc, N, X, Xr)
+        if policy5 is not None:
+            # the N = 5 policy guides the N = 5 search on the states of the N = 5 exact loop
+            _, states5 = closed_loop(mpcq.MPC(sc, 5), sc, starts, 40)
+            X5, Xr5 = np.array([s[0] for s in states5]), np.array([s[1] for s in states5])
+            out["guided_N5"], _ = _guided_block(policy5, sc, 5, X5, Xr5)
+            out["guided_N5"].update(generation=gen5, training=train5)
+            log(f"guided N = 5: {out['guided_N5']['speedup_median']:.2f}x")
+    out["latency"] = {
+        "policy_median_us": float(np.median(t_pol) * 1e6),
+        "policy_p95_us": float(np.percentile(t_pol, 95) * 1e6),
+        "exact_median_us": float(np.median(ref["times"]) * 1e6),
+        "speedup_median": float(np.median(ref["times"]) / np.median(t_pol)),
+    }
     far = mpcq.MPC(sc, N, solver="guided", guide=policy)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", OutOfSupportWarning)
@@ -273,7 +340,7 @@ def learned_block(args, log) -> dict:
 
 def render_learned(e: dict) -> list[str]:
     g, lat, cl, far = e["guided"], e["latency"], e["closed_loop"], e["closed_loop_radius2"]
-    t = e["training"]
+    t, nan = e["training"], float("nan")
     return [
         f"## Learned policy past the alphabet: {e['scenario']}, N = {e['N']}",
         "",
@@ -281,14 +348,18 @@ def render_learned(e: dict) -> list[str]:
         f"{e['generation']['seconds']:.1f} s ({e['generation']['workers']}). Policy: per-channel level "
         f"heads {t['hidden']} on {t['features']}, {t['epochs_run']} epochs in {t['seconds']:.0f} s; "
         f"validation {t['val_accuracy_per_channel']:.2%} of channels right, "
-        f"{t['val_pattern_match']:.2%} of whole patterns.",
+        f"{t['val_pattern_match']:.2%} of whole patterns. Decode: `{t.get('decode', 'argmax')}` "
+        "(`search`: a single-level search on the MPC's cost J over the whole sequence from the heads' "
+        "pattern, mpcq.heads; `argmax`: the heads alone).",
         "",
-        "| | policy Σ‖e‖² | exact MPC Σ‖e‖² | ratio | out-of-support decisions |",
-        "|---|---|---|---|---|",
-        f"| 8 unit-sphere starts × 40 steps | {cl['policy_cost']:.4f} | {cl['exact_cost']:.4f} | "
-        f"{cl['ratio']:.3f} | {cl['out_of_support_decisions']} |",
-        f"| same starts at radius 2 | {far['policy_cost']:.4f} | {far['exact_cost']:.4f} | "
-        f"{far['ratio']:.3f} | {far['out_of_support_decisions']} |",
+        "| | policy Σ‖e‖² | ratio | heads alone (argmax) Σ‖e‖² | ratio | exact MPC Σ‖e‖² "
+        "| out-of-support decisions |",
+        "|---|---|---|---|---|---|---|",
+        *(
+            f"| {label} | {c['policy_cost']:.4f} | {c['ratio']:.3f} | {c.get('argmax_cost', nan):.4f} | "
+            f"{c.get('argmax_ratio', nan):.3f} | {c['exact_cost']:.4f} | {c['out_of_support_decisions']} |"
+            for label, c in (("8 unit-sphere starts × 40 steps", cl), ("same starts at radius 2", far))
+        ),
         "",
         f"Decision latency (on the exact loop's {g['unguided']['instances']} states): policy "
         f"{lat['policy_median_us']:.1f} µs median (p95 {lat['policy_p95_us']:.1f}), exact "
@@ -300,13 +371,55 @@ def render_learned(e: dict) -> list[str]:
         f"{g['unguided_mean_nodes']:.1f} | {g['unguided']['proven_optimal']:.0%} |",
         f"| guided | {g['guided']['median_ms']:.3f} | {g['guided']['p95_ms']:.3f} | "
         f"{g['guided_mean_nodes']:.1f} | {g['guided']['proven_optimal']:.0%} |",
+        *_ceiling_lines(g),
         "",
         f"guided / unguided speed-up: {g['speedup_median']:.2f}x median, {g['speedup_total']:.2f}x "
         f"total; same statuses: {g['same_statuses']}; cost disagreements: "
         f"{g['guided'].get('cost_disagreements', 0)}. "
-        f"The policy's rollout was already optimal in {g['proposal_optimal_rate']:.1%} of the solves "
+        f"The policy's proposal was already optimal in {g['proposal_optimal_rate']:.1%} of the solves "
         f"(first move equal to the exact one: {g['first_move_equal_rate']:.1%}); from the radius-2 starts "
         f"guided deferred to the exact search in {g['deferred_at_radius2_starts']} of 8 solves.",
+        "",
+        *_render_guided_n5(e.get("guided_N5")),
+    ]
+
+
+def _ceiling_lines(g: dict) -> list[str]:
+    """The oracle row (box-bnb warm-started with the optimum) and the root's time, where recorded."""
+    if "oracle_median_ms" not in g:
+        return []
+    ratio = g["unguided"]["median_ms"] / g["oracle_median_ms"]
+    return [
+        f"| box-bnb given the optimum as incumbent (any proposal's ceiling) | "
+        f"{g['oracle_median_ms']:.3f} | | {g['oracle_mean_nodes']:.1f} | |",
+        "",
+        f"The best any proposal can do here is the optimum itself as the incumbent from the start: "
+        f"{ratio:.2f}x (every node whose bound is below J* must still be searched to prove it); the root "
+        f"alone takes {g['root_median_ms']:.3f} ms median.",
+    ]
+
+
+def _render_guided_n5(g: dict | None) -> list[str]:
+    if g is None:
+        return []
+    t = g["training"]
+    return [
+        f"Guided at N = 5 (its own policy: `mpcq generate --n {g['generation']['rows']}` at N = 5, "
+        f"{g['generation']['seconds']:.0f} s; {t['epochs_run']} epochs, {t['val_accuracy_per_channel']:.2%} "
+        f"of channels, {t['val_pattern_match']:.2%} of patterns), on the N = 5 exact loop's "
+        f"{g['unguided']['instances']} states:",
+        "",
+        "| same states, N = 5 | median ms | p95 ms | mean nodes | proven optimal |",
+        "|---|---|---|---|---|",
+        f"| exact (box-bnb) | {g['unguided']['median_ms']:.3f} | {g['unguided']['p95_ms']:.3f} | "
+        f"{g['unguided_mean_nodes']:.1f} | {g['unguided']['proven_optimal']:.0%} |",
+        f"| guided | {g['guided']['median_ms']:.3f} | {g['guided']['p95_ms']:.3f} | "
+        f"{g['guided_mean_nodes']:.1f} | {g['guided']['proven_optimal']:.0%} |",
+        *_ceiling_lines(g),
+        "",
+        f"N = 5 guided / unguided: {g['speedup_median']:.2f}x median, {g['speedup_total']:.2f}x total; same "
+        f"statuses: {g['same_statuses']}; cost disagreements: {g['guided'].get('cost_disagreements', 0)}; "
+        f"proposal already optimal in {g['proposal_optimal_rate']:.1%} of the solves.",
         "",
     ]
 
@@ -324,6 +437,15 @@ def learned_targets(e: dict) -> list[str]:
         f"learned >= 10x faster than exact: {speedup:.1f}x — {verdict(speedup >= 10)}",
         f"guided >= 3x faster than unguided, same proofs: {g['speedup_median']:.2f}x, same statuses "
         f"{g['same_statuses']} — {verdict(g['speedup_median'] >= 3 and g['same_statuses'])}",
+        *(
+            [
+                f"(N = 5) guided >= 3x faster than unguided, same proofs: {g5['speedup_median']:.2f}x, "
+                f"same statuses {g5['same_statuses']} — "
+                f"{verdict(g5['speedup_median'] >= 3 and g5['same_statuses'])}"
+            ]
+            if (g5 := e.get("guided_N5"))
+            else []
+        ),
         f"generation of 10 000 rows <= 5 min: {e['generation']['seconds']:.1f} s — "
         f"{verdict(e['generation']['seconds'] <= 300)}",
     ]
@@ -459,6 +581,10 @@ def main() -> None:
     parser.add_argument("--learned-rows", type=int, default=10_000)
     parser.add_argument("--learned-epochs", type=int, default=None, help="default: the architecture's")
     parser.add_argument("--learned-seed", type=int, default=0, help="seed of the unit-sphere starts")
+    parser.add_argument(
+        "--learned-n5", action=argparse.BooleanOptionalAction, default=True,
+        help="also train an N = 5 policy and measure guided at N = 5 (about 3 more minutes)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     from mpcq.io import atomic_path, read_report, write_json

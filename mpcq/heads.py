@@ -5,13 +5,29 @@ A classifier over directions needs the alphabet, and ``3^m`` classes cannot be e
 pattern ``u_0`` channel by channel. The network's last layer has ``m × G`` outputs (``G`` levels on
 the union grid of the channels' level sets, ``{-1, 0, 1}`` for ternary channels), one softmax per
 channel, trained with the per-channel cross-entropies summed (:func:`mpcq.surrogate.train_surrogate`
-with ``head="channels"``). A decision is decoded by an argmax per channel over the levels that
-channel has, with dropped channels forced to 0. The features must exist for any ``m``
-(``e``, ``v``, ``x_qs``; not the alphabet's ``qdir``/``qres``).
+with ``head="channels"``). The features must exist for any ``m`` (``e``, ``v``, ``x_qs``; not the
+alphabet's ``qdir``/``qres``).
+
+A decision is decoded from the heads' scores in one of two ways (:data:`DECODES`, the checkpoint's
+``architecture.decode``, :attr:`ChannelPolicy.decode`):
+
+* ``"argmax"``: each channel's best-scored level (dropped channels 0);
+* ``"search"`` (the default for new checkpoints): that pattern, with the tail of the horizon at 0,
+  is the start of a single-variable level search on the MPC's own cost ``J`` over the whole
+  sequence (:mod:`mpcq._heads_kernel`, in the least-squares form of
+  :func:`mpcq.solvers.sphere.least_squares_form`); the first pattern of the local minimum it ends
+  in is the decision. A per-channel argmax gets almost every channel right and few whole patterns
+  (one wrong channel is a wrong pattern), and the closed loop pays for the wrong ones; the search
+  repairs them against the cost the MPC minimises, in a few passes of ``O(N m N n)`` each. It needs
+  the standard class (no switching terms, no step limits: ``J`` is then the condensed quadratic).
+
+:meth:`ChannelPolicy.act_sequence` returns the searched sequence (N, m) itself: the incumbent the
+``guided`` solver (:mod:`mpcq.solvers.guided`) hands the exact search, in one call.
 
 The checkpoint is the ordinary surrogate checkpoint of :mod:`mpcq.policy` with
-``architecture.output = "channels"`` and ``architecture.levels`` (the grid); :func:`mpcq.policy.load_policy`
-loads it as a :class:`ChannelPolicy`.
+``architecture.output = "channels"``, ``architecture.levels`` (the grid) and ``architecture.decode``;
+:func:`mpcq.policy.load_policy` loads it as a :class:`ChannelPolicy` (a checkpoint without a
+decode setting decodes by ``"argmax"``, as it was trained to be judged).
 
 Examples
 --------
@@ -36,7 +52,25 @@ from mpcq.features import alphabet_enumerable
 from mpcq.policy import MLPPolicy
 from mpcq.scenario import Scenario
 
-__all__ = ["ChannelPolicy", "channel_grid", "decode_channels", "level_targets", "run_pattern_policy"]
+__all__ = [
+    "DECODES",
+    "ChannelPolicy",
+    "channel_grid",
+    "checkpoint_decode",
+    "decode_channels",
+    "level_targets",
+    "run_pattern_policy",
+]
+
+#: How a :class:`ChannelPolicy` turns its scores into a pattern (see the module docs).
+DECODES = ("argmax", "search")
+
+
+def checkpoint_decode(architecture: dict) -> str:
+    """The decode setting of a channel-head checkpoint's ``architecture`` ("argmax" for a
+    checkpoint written before the setting existed, whose ``decode`` was a description)."""
+    decode = architecture.get("decode")
+    return decode if decode in DECODES else "argmax"
 
 
 def channel_grid(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +113,14 @@ class ChannelPolicy(MLPPolicy):
     :meth:`act_pattern` works for every ``m``; :meth:`act` and :meth:`act_batch` return the
     full-alphabet label of the decided pattern's direction where an alphabet exists, and raise
     MpcqInputError past it (use :meth:`act_pattern`). Step limits are not supported (the decoder
-    would need the reachable levels); switching terms are (through the ``u_prev`` feature).
+    would need the reachable levels); switching terms are, with ``decode="argmax"`` only (through
+    the ``u_prev`` feature).
+
+    Attributes
+    ----------
+    decode : str
+        ``"argmax"`` or ``"search"`` (:data:`DECODES`); from the checkpoint, settable, and saved
+        by :meth:`save`.
     """
 
     def __init__(self, scenario: Scenario, layers, mean, scale, features, meta) -> None:
@@ -97,6 +138,9 @@ class ChannelPolicy(MLPPolicy):
         #: whether :meth:`act` can return labels (an enumerable alphabet)
         self.has_labels = alphabet_enumerable(scenario)
         self._G = len(self.grid)
+        self._kernel_args: tuple | None = None
+        self._search_form: tuple | None = None
+        self.decode = checkpoint_decode(meta["architecture"])
         # single decisions on features all linear in z = [x_qs, x_ref] (the default e, v, x_qs) fold
         # the feature map into the first layer: one product from z, as the compiled classifier does
         self._fold = None
@@ -104,11 +148,47 @@ class ChannelPolicy(MLPPolicy):
         if len(columns) == self._first[0].shape[0] and np.array_equal(columns, np.arange(len(columns))):
             Wt, b1 = self._first
             self._fold = (np.ascontiguousarray(matrix @ Wt), b1)
-            self._grid8 = self.grid.astype(np.int8)
-            self._uniform = bool(self.allowed.all())
 
     def __repr__(self) -> str:
         return f"ChannelPolicy({self.scenario.name!r}, N={self.horizon}, hidden={self.hidden})"
+
+    @property
+    def decode(self) -> str:
+        return self._decode
+
+    @decode.setter
+    def decode(self, value: str) -> None:
+        if value not in DECODES:
+            raise MpcqInputError(f"unknown decode '{value}'; choose {' or '.join(DECODES)}")
+        if value == "search":
+            self._check_searchable()
+        self._decode = value
+        # kept in the metadata, so a saved policy decodes as it did when saved
+        self.meta["architecture"] = {**self.meta["architecture"], "decode": value}
+
+    def _check_searchable(self) -> None:
+        if not self.scenario.standard:
+            raise MpcqInputError(
+                f"scenario '{self.scenario.name}' has switching terms or step limits: the level search "
+                "decodes the standard class only; use decode='argmax'"
+            )
+        if self.horizon < 1:
+            raise MpcqInputError("this checkpoint names no MPC horizon for the level search; retrain it")
+
+    def _search_arrays(self) -> tuple:
+        """``(At, offset, diag)`` of the level search for the policy's horizon (built once)."""
+        if self._search_form is None:
+            from mpcq.horizon import HorizonModel
+            from mpcq.solvers.sphere import least_squares_form
+
+            form = least_squares_form(HorizonModel(self.scenario, self.horizon))
+            self._search_form = (
+                form.At,
+                np.ascontiguousarray(form.offset),
+                np.ascontiguousarray(np.vstack([form.norms, form.d])),
+            )
+            self._search_work = (np.zeros(form.At.shape[0]), np.zeros(form.At.shape[1]))
+        return self._search_form
 
     def act_pattern_batch(
         self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any
@@ -121,14 +201,28 @@ class ChannelPolicy(MLPPolicy):
         up = self._context(len(X), **general)
         return self._decide(X, Xr, up, batch_masks(available, len(X), m))
 
-    def _decide(self, X, Xr, up, masks) -> np.ndarray:
+    def _decide(self, X, Xr, up, masks, sequences: bool = False) -> np.ndarray:
         F = self._features(X, Xr, up)
         self._note_support(F)
         Wt, b = self._first
         h = F @ Wt + b
         for Wt, b in self._rest:
             h = np.maximum(h, 0.0) @ Wt + b
-        return decode_channels(h.reshape(len(X), self.scenario.m, self._G), self.grid, self.allowed, masks)
+        m = self.scenario.m
+        if self.decode == "argmax" and not sequences:
+            return decode_channels(h.reshape(len(X), m, self._G), self.grid, self.allowed, masks)
+        from mpcq._heads_kernel import channel_kernels
+
+        At, offset, diag = self._search_arrays()
+        out = np.zeros((len(X), At.shape[0]))
+        full = np.ones((len(X), m), bool) if masks is None else np.ascontiguousarray(masks, dtype=bool)
+        Xr = np.zeros_like(X) if Xr is None else np.ascontiguousarray(Xr)
+        channel_kernels()[1](
+            np.ascontiguousarray(h), np.ascontiguousarray(X), Xr, self.grid.astype(float), self.allowed, full,
+            True, At, offset, diag, out,
+        )  # fmt: skip
+        U = out.astype(np.int8).reshape(len(X), -1, m)
+        return U if sequences else U[:, 0]
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The pattern (m,) int8 decided for one state (pair)."""
@@ -141,19 +235,72 @@ class ChannelPolicy(MLPPolicy):
             mask = np.asarray(available, dtype=bool)
             if mask.shape != (m,):
                 raise MpcqInputError(f"available must be a bool array of shape ({m},), got {mask.shape}")
-        if self._fold is None or up is not None or not self._uniform:
-            return self._decide(xq, xr, up, mask)[0]
-        if self._box is not None:
-            self._note_single(xq[0], None if xr is None else xr[0])
-        Wz, b1 = self._fold
-        n = self._n
-        h = xq[0] @ Wz[:n] + b1
-        if xr is not None:
-            h += xr[0] @ Wz[n:]
-        for Wt, b in self._rest:
-            h = np.maximum(h, 0.0) @ Wt + b
-        pattern = self._grid8[np.argmax(h.reshape(m, self._G), axis=1)]
-        return pattern if mask is None else np.where(mask, pattern, 0).astype(np.int8)
+        if self.decode == "search" or (self._fold is not None and up is None):
+            return self._searched(xq, xr, up, mask, self.decode == "search")[:m].astype(np.int8)
+        return self._decide(xq, xr, up, mask)[0]
+
+    def act_sequence(self, x_qs: Any, x_ref: Any = None, available: Any = None) -> np.ndarray:
+        """The level search's whole sequence (N, m) int8 for one state pair, whatever
+        :attr:`decode` says: the heads' first pattern, the tail at 0, searched on ``J`` (its first
+        pattern is :meth:`act_pattern`'s with ``decode="search"``). ``available`` (m,) masks the
+        first step only.
+
+        It is a feasible sequence of a cost no higher than the start's, not a proven optimum: the
+        ``guided`` solver hands it to the exact search as its incumbent.
+        """
+        self._check_searchable()
+        n, m = self._n, self.scenario.m
+        xq = as_state(x_qs, n, "x_qs")[None]
+        xr = None if x_ref is None else as_state(x_ref, n, "x_ref")[None]
+        mask = None
+        if available is not None:
+            mask = np.asarray(available, dtype=bool)
+            if mask.shape != (m,):
+                raise MpcqInputError(f"available must be a bool array of shape ({m},), got {mask.shape}")
+        return self._searched(xq, xr, None, mask).reshape(self.horizon, m).astype(np.int8)
+
+    def _searched(
+        self, xq: np.ndarray, xr: np.ndarray | None, up, mask: np.ndarray | None, search: bool = True
+    ) -> np.ndarray:
+        """The searched sequence (N·m,) float for one state pair (1, n) (the heads' pattern alone,
+        (m,), when not ``search``): one compiled call where the features fold into the first layer,
+        else the numpy network and the compiled search."""
+        if self._fold is None or up is not None:
+            return self._decide(xq, xr, up, None if mask is None else mask[None], sequences=True)[0].ravel()
+        from mpcq._heads_kernel import OUTSIDE_FLAG, channel_kernels
+
+        if self._kernel_args is None:
+            Wz, b1 = self._fold
+            widths = [len(b1), *(len(b) for _, b in self._rest)]
+            layers = np.zeros((len(self._rest), max(widths) + 1, max(widths)))
+            for k, (Wt, b) in enumerate(self._rest):
+                layers[k, : Wt.shape[0], : Wt.shape[1]] = Wt
+                layers[k, Wt.shape[0], : len(b)] = b
+            box = np.zeros((2 * self._n + 2, 0))
+            if self._box is not None:
+                matrix, low, high = self._zbox
+                box = np.ascontiguousarray(np.vstack([matrix, low[None, :], high[None, :]]), dtype=float)
+            m, n = self.scenario.m, self._n
+            self._kernel_args = (
+                np.ascontiguousarray(np.vstack([Wz, b1[None, :]])), layers, np.array(widths, np.int64), box,
+                self.grid.astype(float), np.ascontiguousarray(self.allowed), np.ones(m, bool), np.zeros(n),
+                # no search: its arrays are not built (nor needed outside the standard class)
+                (np.zeros((m, 1)), np.zeros((1, 2 * n)), np.zeros((2, m)), np.zeros(m), np.zeros(1)),
+            )  # fmt: skip
+        first, layers, dims, box, grid, allowed, free, zero, plain = self._kernel_args
+        At, offset, diag, U, r = plain
+        if search:
+            At, offset, diag = self._search_arrays()
+            U, r = self._search_work
+        # the work arrays are the policy's: copy the result out
+        flag = channel_kernels()[0](
+            np.ascontiguousarray(xq[0]), zero if xr is None else np.ascontiguousarray(xr[0]), first, layers,
+            dims, box, grid, allowed,
+            free if mask is None else np.ascontiguousarray(mask), search, At, offset, diag, U, r,
+        )  # fmt: skip
+        if flag & OUTSIDE_FLAG:
+            self._note_outside()
+        return U.copy()
 
     def _labels(self, patterns: np.ndarray) -> np.ndarray:
         if not self.has_labels:

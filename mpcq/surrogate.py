@@ -78,10 +78,20 @@ class TrainConfig:
     #: ``classes`` or ``channels`` (see :data:`HEADS`); default: ``classes`` where the scenario's
     #: alphabet can be enumerated, else ``channels``
     head: str | None = None
+    #: how a ``channels`` head decodes (:data:`mpcq.heads.DECODES`): ``argmax`` per channel, or
+    #: ``search`` (a level search on the MPC's cost from it); default: ``search`` where the
+    #: scenario is of the standard class, else ``argmax``
+    decode: str | None = None
 
     def __post_init__(self) -> None:
+        from mpcq.heads import DECODES
+
         if self.head is not None and self.head not in HEADS:
             raise MpcqInputError(f"unknown head '{self.head}'; choose {' or '.join(HEADS)}")
+        if self.decode is not None and self.decode not in DECODES:
+            raise MpcqInputError(f"unknown decode '{self.decode}'; choose {' or '.join(DECODES)}")
+        if self.decode is not None and self.head == "classes":
+            raise MpcqInputError("decode applies to --head channels only; leave it out for a classifier")
         if self.arch not in ARCHITECTURES:
             raise MpcqInputError(f"unknown architecture '{self.arch}'; choose {', '.join(ARCHITECTURES)}")
         if self.hidden is not None:
@@ -203,6 +213,15 @@ def train_surrogate(
             f"scenario '{sc.name}' has step limits (max_step): per-channel heads do not support them, "
             "use --head classes"
         )
+    if channels:
+        cfg["decode"] = cfg["decode"] or ("search" if sc.standard else "argmax")
+        if cfg["decode"] == "search" and not sc.standard:
+            raise MpcqInputError(
+                f"scenario '{sc.name}' has switching terms: the level search decodes the standard class "
+                "only, use --decode argmax"
+            )
+    elif cfg["decode"] is not None:
+        raise MpcqInputError("decode applies to --head channels only; leave it out for a classifier")
     if channels:
         # the target is the optimal first pattern itself, channel by channel (as level indices)
         grid, allowed = channel_grid(sc)
@@ -340,7 +359,7 @@ def train_surrogate(
                 {
                     "output": "channels",
                     "levels": grid.tolist(),
-                    "decode": "argmax per channel, dropped channels 0",
+                    "decode": cfg["decode"],
                 }
                 if channels
                 else {"output": "classes"}

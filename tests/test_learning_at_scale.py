@@ -89,7 +89,67 @@ def test_closed_loop_of_channel_policy_runs(pipeline):
             return np.zeros(M, np.int8)
 
     idle = run_pattern_policy(Idle(), x0, 20)
-    assert exact_cost <= cost < 0.5 * np.sum((idle[0] - idle[1])[1:] ** 2)
+    # the searched decode can beat the MPC on Σ‖e‖² (the MPC also pays for its inputs): no lower bound
+    assert cost < min(1.5 * exact_cost, 0.5 * np.sum((idle[0] - idle[1])[1:] ** 2))
+
+
+def test_search_decode_is_a_local_minimum_of_the_mpc_cost(pipeline):
+    """decode="search": no single level change lowers J, and J is no higher than the heads' start."""
+    data, policy = pipeline
+    assert policy.decode == "search" and policy.meta["architecture"]["decode"] == "search"
+    model = mpcq.MPC(SC, 3)
+    table, _ = ds.load_dataset(data)
+    X, Xr = ds.vectors(table, "x_qs")[:6], ds.vectors(table, "x_ref")[:6]
+    mask = np.ones(M, bool)
+    mask[[2, 11]] = False
+    for x, xr in zip(X, Xr, strict=True):
+        U = policy.act_sequence(x, xr, mask)
+        assert U.shape == (3, M) and U.dtype == np.int8 and not U[0, [2, 11]].any()
+        assert np.array_equal(policy.act_pattern(x, xr, mask), U[0])
+        assert np.array_equal(policy.act_pattern(np.repeat(x, 2)[::2], xr, mask), U[0])  # a strided view
+        J = model.cost(x, xr, U)
+        moves = []
+        for j in range(3):
+            for i in range(M):
+                if j == 0 and not mask[i]:
+                    continue
+                for v in (-1, 0, 1):
+                    if v != U[j, i]:
+                        V = U.copy()
+                        V[j, i] = v
+                        moves.append(V)
+        assert model.model.cost(x, xr, np.array(moves)).min() >= J - 1e-12 * (1 + J)
+        policy.decode = "argmax"
+        start = np.zeros((3, M), np.int8)
+        start[0] = policy.act_pattern(x, xr, mask)
+        policy.decode = "search"
+        assert model.cost(x, xr, start) >= J - 1e-12
+    # the batch path decides as the single one
+    batch = policy.act_pattern_batch(X, Xr, mask)
+    assert all(np.array_equal(batch[k], policy.act_pattern(X[k], Xr[k], mask)) for k in range(6))
+
+
+def test_decode_setting_is_checked_and_kept_in_the_checkpoint(pipeline, tmp_path):
+    from mpcq.heads import checkpoint_decode
+
+    data, policy = pipeline
+    with pytest.raises(MpcqInputError, match="unknown decode"):
+        policy.decode = "beam"
+    with pytest.raises(MpcqInputError, match="unknown decode"):
+        TrainConfig(decode="beam")
+    with pytest.raises(MpcqInputError, match="channels only"):
+        TrainConfig(head="classes", decode="search")
+    # checkpoints written before the setting carried a description: they decode by argmax
+    assert checkpoint_decode({"decode": "argmax per channel, dropped channels 0"}) == "argmax"
+    policy.decode = "argmax"
+    try:
+        policy.save(tmp_path / "model")
+    finally:
+        policy.decode = "search"
+    reloaded = load_policy(tmp_path / "model")
+    assert reloaded.decode == reloaded.meta["architecture"]["decode"] == "argmax"  # as it was saved
+    x, xr = ds.vectors(ds.load_dataset(data)[0], "x_qs")[0], ds.vectors(ds.load_dataset(data)[0], "x_ref")[0]
+    assert np.array_equal(reloaded.act_pattern(x, xr), reloaded.act_pattern_batch(x[None], xr[None])[0])
 
 
 def _instances(count: int, radius: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -110,6 +170,8 @@ def test_guided_solves_equal_exact_and_count_proposals(pipeline):
         a, b = exact.solve(x_qs, x_ref), guided.solve(x_qs, x_ref)
         assert a.status == b.status == "optimal"
         assert b.cost == pytest.approx(a.cost, rel=1e-9, abs=1e-12)
+        # box-bnb reports J itself now: it must be the rollout's
+        assert a.cost == pytest.approx(exact.cost(x_qs, x_ref, a.u), rel=1e-11, abs=1e-12)
     stats = guided._solver.stats
     assert stats["solves"] == 25 and stats["proposed"] + stats["deferred"] == 25
     assert 0 <= stats["proposal_optimal"] <= stats["proposed"]
@@ -205,7 +267,10 @@ def test_cli_generate_and_train_past_the_alphabet(tmp_path):
     refused = run(*common, "--head", "classes", "--out", str(model))
     assert refused.returncode == 2 and "Traceback" not in refused.stderr
     assert "--head channels" in refused.stderr
-    trained = run(*common, "--out", str(model))
+    bad = run(*common, "--decode", "beam", "--out", str(model))
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "unknown decode" in bad.stderr
+    trained = run(*common, "--decode", "argmax", "--out", str(model))
     assert trained.returncode == 0, trained.stderr
     assert "per channel" in trained.stdout
-    assert isinstance(load_policy(model, "overcomplete-m32"), ChannelPolicy)
+    policy = load_policy(model, "overcomplete-m32")
+    assert isinstance(policy, ChannelPolicy) and policy.decode == "argmax"

@@ -52,6 +52,13 @@ def train_surrogate(
             "default: channels when the scenario's patterns cannot be enumerated (m > 13), else classes."
         ),
     ] = None,
+    decode: Annotated[
+        str | None,
+        typer.Option(
+            help="How channel heads decode: argmax (per channel) or search (a level search on the MPC's "
+            "cost from the argmax; default for the standard class)."
+        ),
+    ] = None,
 ) -> None:
     """Train a surrogate of the MPC's optimal first move on a generated dataset (a classifier over
     directions, or per-channel level heads past the alphabet)."""
@@ -68,6 +75,7 @@ def train_surrogate(
         epochs=epochs,
         seed=seed,
         head=head,
+        decode=decode,
     )
     data = data or dataset_path(name, horizon, "train")
     if not data.exists():

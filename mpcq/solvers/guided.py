@@ -4,17 +4,22 @@
 a :class:`~mpcq.heads.ChannelPolicy` or a surrogate loaded with :func:`mpcq.policy.load_policy`).
 Each solve
 
-1. asks the guide for a whole sequence: its first pattern at ``(x_qs, x_ref)``, then its pattern at
-   each predicted state of the quantised and emulated systems (a rollout of the policy, ``N`` calls);
+1. asks the guide for a whole sequence: in one call where it offers ``act_sequence`` for this
+   horizon (a :class:`~mpcq.heads.ChannelPolicy`: its level search on ``J`` from the heads'
+   pattern), else its first pattern at ``(x_qs, x_ref)``, then its pattern at each predicted state
+   of the quantised and emulated systems (a rollout of the policy, ``N`` calls);
 2. hands that sequence to the exact solver (``exact``'s choice for the scenario, e.g. ``box-bnb``)
    as its incumbent, beside the caller's ``warm_start`` if any (the cheaper of the two is kept);
 3. returns the exact search's answer and status unchanged: ``"optimal"`` only when the search proved
    it, ``"time_limit"`` when the deadline stopped it (with the best of the proposal and what it found).
 
 Outside the support of the guide's training inputs (:meth:`mpcq.policy.MLPPolicy.in_support`)
-the proposal is not used: the exact search runs as it would unguided. :attr:`GuidedSolver.stats`
-counts solves, proposals, deferrals and how often the proposal was already optimal (its cost within
-the tie tolerance ``1e-9 (1 + |J*|)`` of the proven optimum), and whether its first move was.
+the proposal is not used: the exact search runs as it would unguided. A guide proposing through
+``act_sequence`` checks its support in the same compiled call (its ``out_of_support`` count
+grows, and it warns once, as for any decision there) instead of in a separate one first.
+:attr:`GuidedSolver.stats` counts solves, proposals, deferrals and how often the proposal was
+already optimal (its cost within the tie tolerance ``1e-9 (1 + |J*|)`` of the proven optimum), and
+whether its first move was.
 
 Examples
 --------
@@ -36,16 +41,29 @@ import numpy as np
 from mpcq.errors import MpcqInputError
 from mpcq.horizon import HorizonModel
 from mpcq.solvers.base import OPTIMAL, Deadline, RawSolution, Solver
+from mpcq.solvers.sphere import least_squares_form
 
 __all__ = ["GuidedSolver", "propose_sequence"]
+
+
+def _proposes_sequences(policy: Any, model: HorizonModel) -> bool:
+    return (
+        hasattr(policy, "act_sequence")
+        and getattr(policy, "horizon", None) == model.N
+        and model.scenario.standard
+    )
 
 
 def propose_sequence(
     policy: Any, model: HorizonModel, x_qs: np.ndarray, x_ref: np.ndarray, masks
 ) -> np.ndarray:
-    """The policy's rollout over the horizon (N, m) int8: its pattern at each predicted state pair,
-    under each step's mask."""
+    """The policy's proposal over the horizon (N, m) int8: its ``act_sequence`` where it has one for
+    ``model.N`` (under the first step's mask; later steps' masks zero their channels), else its
+    pattern at each predicted state pair, under each step's mask."""
     sc = model.scenario
+    if _proposes_sequences(policy, model):
+        U = policy.act_sequence(x_qs, x_ref, None if masks is None else masks[0])
+        return U if masks is None else np.where(masks, U, 0).astype(np.int8)
     U = np.zeros((model.N, model.m), np.int8)
     xi, rho = np.asarray(x_qs, float), np.asarray(x_ref, float)
     for j in range(model.N):
@@ -89,6 +107,26 @@ class GuidedSolver(Solver):
         self.exact = solver_factory(exact)(model)
         self.name = f"guided({self.exact.name})"
         self.stats = {"solves": 0, "proposed": 0, "deferred": 0, "proposal_optimal": 0, "first_optimal": 0}
+        # J of a sequence in the least-squares form (one small product) instead of a rollout: the
+        # rollout cost more than the proposal saved
+        self._form = least_squares_form(model) if model.scenario.standard else None
+        #: whether the guide proposes in one act_sequence call (which checks its support too)
+        self._sequence = _proposes_sequences(guide, model)
+
+    def _cost(self, x_qs, x_ref, U: np.ndarray) -> float:
+        if self._form is None:
+            return float(self.model.cost(x_qs, x_ref, U))
+        from mpcq._heads_kernel import least_squares_value
+
+        At, _, d, _, offset = self._form
+        xq, xr = np.asarray(x_qs, float), np.asarray(x_ref, float)
+        e0 = xq - xr
+        flat = np.ascontiguousarray(U, dtype=float).ravel()
+        return float(e0 @ self.model.scenario.Q @ e0 + least_squares_value(At, offset, d, xq, xr, flat))
+
+    def _defer(self, x_qs, x_ref, masks, deadline: Deadline, warm_start) -> RawSolution:
+        self.stats["deferred"] += 1
+        return self.exact.solve(x_qs, x_ref, masks, deadline, warm_start)
 
     @property
     def proposal_optimal_rate(self) -> float:
@@ -98,20 +136,24 @@ class GuidedSolver(Solver):
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
         self.stats["solves"] += 1
+        # outside the guide's training inputs its proposal is a guess: defer to the exact search
         in_support = getattr(self.guide, "in_support", None)
-        if in_support is not None and not bool(in_support(x_qs, x_ref)[0]):
-            # outside the guide's training inputs its proposal is a guess: defer to the exact search
-            self.stats["deferred"] += 1
-            return self.exact.solve(x_qs, x_ref, masks, deadline, warm_start)
+        if not self._sequence and in_support is not None and not bool(in_support(x_qs, x_ref)[0]):
+            return self._defer(x_qs, x_ref, masks, deadline, warm_start)
+        outside_before = getattr(self.guide, "out_of_support", 0)
         proposal = propose_sequence(self.guide, model, x_qs, x_ref, masks)
+        if self._sequence and getattr(self.guide, "out_of_support", 0) > outside_before:
+            return self._defer(x_qs, x_ref, masks, deadline, warm_start)
         incumbent = proposal
-        proposal_cost = float(model.cost(x_qs, x_ref, proposal))
-        if warm_start is not None and float(model.cost(x_qs, x_ref, warm_start)) < proposal_cost:
+        proposal_cost = self._cost(x_qs, x_ref, proposal)
+        if warm_start is not None and self._cost(x_qs, x_ref, warm_start) < proposal_cost:
             incumbent = warm_start
         raw = self.exact.solve(x_qs, x_ref, masks, deadline, incumbent)
         if raw.status == OPTIMAL:
             self.stats["proposed"] += 1
-            best = float(model.cost(x_qs, x_ref, raw.u)) if raw.cost is None else raw.cost
+            if raw.cost is None:
+                raw.cost = self._cost(x_qs, x_ref, raw.u)  # MPC takes it as computed
+            best = raw.cost
             tol = 1e-9 * (1 + abs(best))
             self.stats["proposal_optimal"] += int(proposal_cost <= best + tol)
             self.stats["first_optimal"] += int(np.array_equal(proposal[0], raw.u[0]))

@@ -13,6 +13,8 @@ Hessian positive definite (true whenever ``R`` is) and says so in one line other
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import scipy.linalg
 
@@ -20,7 +22,7 @@ from mpcq.errors import MpcqInputError
 from mpcq.horizon import HorizonModel
 from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
 
-__all__ = ["BoxBranchAndBound", "SphereDecoding", "level_domains"]
+__all__ = ["BoxBranchAndBound", "LeastSquaresForm", "SphereDecoding", "least_squares_form", "level_domains"]
 
 #: Nodes per slice when a time limit is set.
 SLICE = 5000
@@ -181,6 +183,60 @@ class SphereDecoding(Solver):
         return RawSolution(u=u, status=OPTIMAL, nodes=nodes)
 
 
+class LeastSquaresForm(NamedTuple):
+    """``J(U) = e_0ᵀQe_0 + ‖b + AU‖² + Σ_i d_i U_i²`` for the flattened ``U`` (N·m,) at any levels,
+    with ``b = offset @ [x_qs, x_ref]`` (see :func:`least_squares_form`)."""
+
+    At: np.ndarray  #: ``Aᵀ`` (N·m, p), contiguous
+    norms: np.ndarray  #: the squared column norms of ``A`` (N·m,)
+    d: np.ndarray  #: the diagonal weights (N·m,)
+    Cw: np.ndarray  #: the square root of ``diag(Q, …, Q, P)`` on ``e_1..e_N``
+    offset: np.ndarray  #: ``[x_qs, x_ref]`` to ``b`` (p, 2n)
+
+
+def least_squares_form(model: HorizonModel) -> LeastSquaresForm:
+    """The MPC cost as a least-squares term plus a diagonal one (the form :class:`BoxBranchAndBound`
+    relaxes and :mod:`mpcq.heads` searches).
+
+    ``R = diag(d) + R'`` with ``d`` the diagonal of a diagonal ``R``, else ``λ_min(R)``; ``R'``'s
+    square root goes into extra rows of ``A``. ``A, b`` are the weighted prediction of the errors
+    ``e_1..e_N``.
+
+    >>> import mpcq
+    >>> model = HorizonModel(mpcq.load_scenario("overcomplete-m32"), 2)
+    >>> form = least_squares_form(model)
+    >>> x, r, U = np.full(4, 0.3), np.full(4, 0.2), np.ones(64)
+    >>> b = form.offset @ np.concatenate([x, r])
+    >>> e0 = x - r
+    >>> J = e0 @ model.scenario.Q @ e0 + np.sum((b + form.At.T @ U) ** 2) + form.d @ U**2
+    >>> bool(np.isclose(J, model.cost(x, r, U.reshape(2, 32))))
+    True
+    """
+    sc = model.scenario
+    N, n, m = model.N, model.n, model.m
+
+    def root(M: np.ndarray) -> np.ndarray:
+        # C with CᵀC = M for a semidefinite M (Q may be singular)
+        lam, vec = np.linalg.eigh((M + M.T) / 2)
+        return np.sqrt(np.clip(lam, 0, None))[:, None] * vec.T
+
+    blocks = [root(sc.Q)] * (N - 1) + [root(sc.P)]
+    Cw = scipy.linalg.block_diag(*blocks)
+    A = Cw @ model.gamma[n:]
+    if np.count_nonzero(sc.R - np.diag(np.diag(sc.R))) == 0:
+        d = np.diag(sc.R).copy()
+    else:
+        lam = float(np.linalg.eigvalsh(sc.R)[0])
+        d = np.full(m, max(lam, 0.0))
+        A = np.vstack([A, np.kron(np.eye(N), root(sc.R - np.diag(d)))])
+    At = np.ascontiguousarray(A.T)
+    # free_error's e_1..e_N are Ad^j x_qs - Phi^j x_ref: linear in [x_qs, x_ref]
+    offset = np.zeros((A.shape[0], 2 * n))
+    offset[: Cw.shape[0], :n] = Cw @ model.ad_powers[1:].reshape(N * n, n)
+    offset[: Cw.shape[0], n:] = -Cw @ model.phi_powers[1:].reshape(N * n, n)
+    return LeastSquaresForm(At, np.einsum("ia,ia->i", At, At), np.tile(d, N), Cw, offset)
+
+
 class BoxBranchAndBound(Solver):
     """Exact branch and bound in u-space with the box/L1 relaxation as its bound (``box-bnb``).
 
@@ -210,31 +266,11 @@ class BoxBranchAndBound(Solver):
 
         super().__init__(model)
         self._k = _sphere
-        sc = model.scenario
-        N, n, m = model.N, model.n, model.m
-        L = N * m
-
-        def root(M: np.ndarray) -> np.ndarray:
-            # C with CᵀC = M for a semidefinite M (Q may be singular)
-            lam, vec = np.linalg.eigh((M + M.T) / 2)
-            return np.sqrt(np.clip(lam, 0, None))[:, None] * vec.T
-
-        blocks = [root(sc.Q)] * (N - 1) + [root(sc.P)]
-        Cw = scipy.linalg.block_diag(*blocks)
-        A = Cw @ model.gamma[n:]
-        self._Cw = Cw
-        if np.count_nonzero(sc.R - np.diag(np.diag(sc.R))) == 0:
-            d = np.diag(sc.R).copy()
-        else:
-            lam = float(np.linalg.eigvalsh(sc.R)[0])
-            d = np.full(m, max(lam, 0.0))
-            A = np.vstack([A, np.kron(np.eye(N), root(sc.R - np.diag(d)))])
-        self._p_err = Cw.shape[0]
-        self._At = np.ascontiguousarray(A.T)
-        self._norms = np.einsum("ia,ia->i", self._At, self._At)
-        self._d = np.tile(d, N)
-        p = A.shape[0]
-        self._L, self._p = L, p
+        form = least_squares_form(model)
+        self._Cw = form.Cw
+        self._p_err = form.Cw.shape[0]
+        self._At, self._norms, self._d = form.At, form.norms, form.d
+        self._L, self._p = form.At.shape
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
@@ -272,7 +308,12 @@ class BoxBranchAndBound(Solver):
         if not np.isfinite(fval[0]):  # out of time before the root's rounding: do nothing
             return RawSolution(u=np.zeros((N, m), np.int8), status=TIME_LIMIT, nodes=nodes)
         u = np.rint(best).reshape(N, m).astype(np.int8)
-        return RawSolution(u=u, status=TIME_LIMIT if timed_out else OPTIMAL, nodes=nodes)
+        # J of the answer from a fresh residual (ternary: d u² = d |u|), so MPC need not roll it out
+        r2 = np.zeros(p)
+        self._k._residual(self._At, b, best, r2)
+        e0 = np.asarray(x_qs, float) - np.asarray(x_ref, float)
+        cost = float(e0 @ model.scenario.Q @ e0 + self._k._value(r2, self._d, best))
+        return RawSolution(u=u, status=TIME_LIMIT if timed_out else OPTIMAL, nodes=nodes, cost=cost)
 
 
 def level_domains(
