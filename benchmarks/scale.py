@@ -183,6 +183,30 @@ def closed_loop(policy, sc: Scenario, starts: np.ndarray, steps: int) -> tuple[f
     return total, states
 
 
+class ZeroStartSearch:
+    """The channel policy's level search started from ``u = 0`` instead of the heads' pattern (no
+    network at all): the baseline that shows what the learned heads add to the search."""
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+        grid = policy.grid.astype(float)
+        self._scores = np.zeros((1, policy.scenario.m * len(grid)))
+        self._scores[0, int(np.flatnonzero(grid == 0)[0]) :: len(grid)] = 1.0  # level 0 wins everywhere
+        self._grid = grid
+
+    def act_pattern(self, x_qs, x_ref=None, available=None):
+        from mpcq._heads_kernel import channel_kernels
+
+        p, m = self.policy, self.policy.scenario.m
+        At, offset, diag = p._search_arrays()
+        out = np.zeros((1, At.shape[0]))
+        mask = np.ones((1, m), bool) if available is None else np.asarray(available, bool)[None]
+        xq = np.asarray(x_qs, float)[None]
+        xr = np.zeros_like(xq) if x_ref is None else np.asarray(x_ref, float)[None]
+        channel_kernels()[1](self._scores, xq, xr, self._grid, p.allowed, mask, True, At, offset, diag, out)
+        return out[0, :m].astype(np.int8)
+
+
 def _trained_policy(name: str, N: int, args, log, tmp: Path) -> tuple:
     """``mpcq generate`` + ``train-surrogate`` defaults in-process: (policy, generation, training)."""
     from mpcq import dataset as ds
@@ -293,11 +317,13 @@ def learned_block(args, log) -> dict:
             policy.decode = "argmax"  # the heads alone, for comparison
             cost_argmax, _ = closed_loop(policy, sc, radius * starts, 40)
             policy.decode = decode
+            cost_zero, _ = closed_loop(ZeroStartSearch(policy), sc, radius * starts, 40)
         cost_exact, states = closed_loop(exact, sc, radius * starts, 40)
         out[key] = {
             "starts": 8, "steps": 40, "radius": radius, "policy_cost": cost_policy, "exact_cost": cost_exact,
             "ratio": cost_policy / cost_exact, "out_of_support_decisions": outside,
             "decode": decode, "argmax_cost": cost_argmax, "argmax_ratio": cost_argmax / cost_exact,
+            "zero_start_cost": cost_zero, "zero_start_ratio": cost_zero / cost_exact,
         }  # fmt: skip
         if radius == 1.0:
             unit_states = states
@@ -352,12 +378,14 @@ def render_learned(e: dict) -> list[str]:
         "(`search`: a single-level search on the MPC's cost J over the whole sequence from the heads' "
         "pattern, mpcq.heads; `argmax`: the heads alone).",
         "",
-        "| | policy Σ‖e‖² | ratio | heads alone (argmax) Σ‖e‖² | ratio | exact MPC Σ‖e‖² "
-        "| out-of-support decisions |",
-        "|---|---|---|---|---|---|---|",
+        "| | policy Σ‖e‖² | ratio | heads alone (argmax) Σ‖e‖² | ratio | search from u = 0 (no network) "
+        "Σ‖e‖² | ratio | exact MPC Σ‖e‖² | out-of-support decisions |",
+        "|---|---|---|---|---|---|---|---|---|",
         *(
             f"| {label} | {c['policy_cost']:.4f} | {c['ratio']:.3f} | {c.get('argmax_cost', nan):.4f} | "
-            f"{c.get('argmax_ratio', nan):.3f} | {c['exact_cost']:.4f} | {c['out_of_support_decisions']} |"
+            f"{c.get('argmax_ratio', nan):.3f} | {c.get('zero_start_cost', nan):.4f} | "
+            f"{c.get('zero_start_ratio', nan):.3f} | {c['exact_cost']:.4f} | "
+            f"{c['out_of_support_decisions']} |"
             for label, c in (("8 unit-sphere starts × 40 steps", cl), ("same starts at radius 2", far))
         ),
         "",
