@@ -31,6 +31,7 @@ __all__ = [
     "compiled_forward",
     "forward_plan",
     "state_vector",
+    "unit_vector",
 ]
 
 #: relative agreement the folded plan must reach with the policy's own feature map
@@ -139,6 +140,21 @@ def forward_plan(policy: Any) -> ForwardPlan | None:
     if not np.allclose(got, want, rtol=PLAN_RTOL, atol=PLAN_RTOL * (1 + np.abs(want).max())):
         return None
     return plan
+
+
+def unit_vector(value: Any, shape: tuple) -> bool:
+    """Whether ``value`` is a C-contiguous float64 array of ``shape`` (n,): what a compiled entry
+    point with a fixed signature takes as is.
+
+    >>> unit_vector(np.zeros(3), (3,)), unit_vector(np.zeros((3, 2))[:, 0], (3,))
+    (True, False)
+    """
+    return (
+        type(value) is np.ndarray
+        and value.dtype is _FLOAT
+        and value.shape == shape
+        and value.strides == _UNIT_STRIDE
+    )
 
 
 def state_vector(value: Any, n: int, name: str) -> np.ndarray:
@@ -275,6 +291,7 @@ class CompiledForward:
         self._Wu = plan.Wu
         self._with_prev: dict[bytes, np.ndarray] = {}
         self.zero_state = np.zeros(n)  #: x_ref for policies whose features do not use it
+        self.shape = (n,)  #: the shape of a state
         self._grid = np.vstack([plan.S if plan.grid else np.zeros((2 * n, n)), plan.dirs])
         widths = [len(plan.b1), *(len(b) for _, b in plan.rest)]
         self._dims = np.array(widths, dtype=np.int64)
@@ -311,7 +328,7 @@ class CompiledForward:
         """The label (``-1`` when an input is not finite)."""
         # the kernel is looked up, not kept, so a policy that has decided still pickles
         kernel = _KERNEL[0] if _KERNEL else _kernel()
-        first = self._first_for(u_prev)
+        first = self._first if self._Wu is None else self._first_for(u_prev)
         return kernel(xq, xr, first, self._grid, self._layers, self._dims, blocked, self.box)
 
 
@@ -338,22 +355,27 @@ def compiled_act(
     policy has no compiled form. ``u_prev`` (m,) is the checked previous pattern of a switching
     scenario (its step limits block labels). Bad input raises the same one-line errors as the numpy
     path."""
-    fast = compiled_forward(policy)
+    fast = policy.__dict__.get("_compiled_forward", _UNSET)
+    if fast is _UNSET:
+        fast = compiled_forward(policy)
     if fast is None or (x_ref is None and policy._features.uses_x_ref):
         return None  # the numpy path (or its error for a missing x_ref)
-    n = policy._n
-    xq = state_vector(x_qs, n, "x_qs")
-    xr = fast.zero_state if x_ref is None else state_vector(x_ref, n, "x_ref")
+    xq, xr = x_qs, fast.zero_state if x_ref is None else x_ref
+    if not (unit_vector(xq, fast.shape) and unit_vector(xr, fast.shape)):
+        n = policy._n
+        xq = state_vector(x_qs, n, "x_qs")
+        xr = fast.zero_state if x_ref is None else state_vector(x_ref, n, "x_ref")
     blocked = fast.free
-    mask = None if available is None else normalise_mask(available, policy.scenario.m)
-    if mask is not None or u_prev is not None:
+    if available is not None or u_prev is not None:
+        mask = None if available is None else normalise_mask(available, policy.scenario.m)
         found = policy._unavailable(mask, u_prev)
-        blocked = fast.free if found is None else found
+        if found is not None:
+            blocked = found
     label = fast(xq, xr, blocked, u_prev)
     if label < 0:  # a NaN or infinite entry: as_state says which
-        as_state(x_qs, n, "x_qs")
+        as_state(x_qs, policy._n, "x_qs")
         if x_ref is not None:
-            as_state(x_ref, n, "x_ref")
+            as_state(x_ref, policy._n, "x_ref")
     if label >= OUTSIDE:
         label -= OUTSIDE
         policy._note_outside()

@@ -85,6 +85,26 @@ class BatchSolution:
     solver: str
 
 
+def _solution(
+    u: np.ndarray, cost: float, first: int, status: str, solve_time: float, solver: str, nodes: int
+) -> Solution:
+    """``Solution(u, cost, first, status, solve_time, solver, nodes)``, the same frozen object, with
+    its fields set at once rather than by the frozen ``__init__``'s ``object.__setattr__`` per field
+    (a microsecond: a tenth of a decision at N = 3)."""
+    sol = _NEW(Solution)
+    _SET(sol, "__dict__", {
+        "u": u, "cost": cost, "first": first, "status": status, "solve_time": solve_time,
+        "solver": solver, "nodes": nodes,
+    })  # fmt: skip
+    return sol
+
+
+_NEW, _SET = object.__new__, object.__setattr__
+#: the deadline of every solve without a time limit (it holds no state)
+_NO_LIMIT = Deadline(None)
+_INT8 = np.dtype(np.int8)
+
+
 def _group_rows(masks: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """``(mask, row indices)`` for each distinct row of ``masks`` (B, m), in sorted mask order."""
     return [(mask, np.flatnonzero(rows)) for mask, rows in mask_groups(masks)]
@@ -204,31 +224,32 @@ class MPC:
         if inst is None and not self._standard:
             inst = instance(model, xi, rho)
         start = time.perf_counter()
+        deadline = _NO_LIMIT if self.time_limit is None else Deadline(self.time_limit)
         if inst is None:
-            raw = self._solver.solve(xi, rho, masks, Deadline(self.time_limit), warm_start)
+            raw = self._solver.solve(xi, rho, masks, deadline, warm_start)
         else:
             if not hasattr(self._solver, "solve_general"):
                 from mpcq.solvers.general import refuse_general
 
                 refuse_general(self._solver)
-            raw = self._solver.solve_general(inst, masks, Deadline(self.time_limit), warm_start)
+            raw = self._solver.solve_general(inst, masks, deadline, warm_start)
         elapsed = time.perf_counter() - start
         u = raw.u
-        if not (type(u) is np.ndarray and u.dtype == np.int8 and u.shape == (N, m)):
+        if not (type(u) is np.ndarray and u.dtype is _INT8 and u.shape == (N, m)):
             u = np.asarray(u, dtype=np.int8).reshape(N, m)
         if masks is not None and np.any(u[~masks] != 0):
             raise RuntimeError(f"solver {self.solver_name} used a dropped channel")
         cost = raw.cost
         if cost is None:
             cost = float(general_cost(model, inst, u) if inst is not None else model.cost(xi, rho, u))
-        return Solution(
-            u=u,
-            cost=cost,
-            first=self._label(u[0]) if raw.first is None else raw.first,
-            status=reported_status(raw.status, cost),
-            solve_time=elapsed,
-            solver=self.solver_name,
-            nodes=raw.nodes,
+        return _solution(
+            u,
+            cost,
+            self._label(u[0]) if raw.first is None else raw.first,
+            reported_status(raw.status, cost),
+            elapsed,
+            self.solver_name,
+            raw.nodes,
         )
 
     def solve_batch(

@@ -290,7 +290,8 @@ class MLPPolicy:
         """The label of the best *available* move for one state (pair); ``general`` may hold
         ``u_prev`` (m,), the pattern applied before, for scenarios with switching terms or step
         limits."""
-        up = self._context(1, **general)
+        # (the previous pattern matters to a switching scenario only; nothing else to check without general)
+        up = self._context(1, **general) if general or self.scenario.switching else None
         # one compiled call (mpcq._mlp_kernel: the support box checked inside), the same labels as
         # the numpy path below
         label = compiled_act(self, x_qs, x_ref, available, None if up is None else up[0])

@@ -2,7 +2,9 @@
 
 Everything here works on plain arrays so one compiled function serves every scenario. The
 alphabet search keeps its whole state in a workspace of arrays, so a solve can be run in slices of
-a few thousand nodes and stopped between slices when a time limit is reached.
+a few hundred nodes and stopped between slices when a time limit is reached. A single decision is
+one call of :func:`solve_one`'s entry point (fixed signature, the constants and the workspace packed
+in a few arrays, the search inlined into it), which also writes the answer's patterns.
 """
 
 from __future__ import annotations
@@ -13,8 +15,12 @@ from numba import njit
 # integer workspace slots
 DEPTH, NODES, NCAND, OVERFLOW = 0, 1, 2, 3
 
+#: The search's parts are inlined into the entry points: a compiled call passing many arrays costs
+#: more (about 10 ns an array, counting its references) than the work of a node.
+_inlined = njit(cache=True, inline="always")
 
-@njit(cache=True)
+
+@_inlined
 def _quad(x, M):
     n = x.shape[0]
     total = 0.0
@@ -26,12 +32,12 @@ def _quad(x, M):
     return total
 
 
-@njit(cache=True)
+@_inlined
 def _tie(best):
     return 1e-9 * (1.0 + abs(best))
 
 
-@njit(cache=True)
+@_inlined
 def prepare(x_qs, x_ref, drift_map, T, Kc, Lm, Ad, err0, w, s, c):
     """Fill the error ``err0``, the drifts ``w`` and the affine part ``(s, c)`` of the LQ bound."""
     N, n = w.shape
@@ -73,7 +79,7 @@ def prepare(x_qs, x_ref, drift_map, T, Kc, Lm, Ad, err0, w, s, c):
         c[j] = _quad(w[j], T[j]) + 2.0 * wt + cprime
 
 
-@njit(cache=True)
+@_inlined
 def _offer(total, seq, last, ival, fval, cand_cost, cand_seq):
     """Record a leaf: keep every sequence within the tie tolerance of the best cost found."""
     N = cand_seq.shape[1]
@@ -100,14 +106,18 @@ def _offer(total, seq, last, ival, fval, cand_cost, cand_seq):
             ival[OVERFLOW] = 1
 
 
-@njit(cache=True)
-def _expand(j, err, acc, Ad, Q, w, S, s, c, D, dS, cnt, base, vals, order):
+@_inlined
+def _expand(j, err, acc, Ad, Q, w, S, s, c, D, dS, cnt, base, vals, order, grad, limit, kept):
     """Value of every child of a node at depth ``j``: cost so far plus the LQ bound of the tail.
 
     With ``b = Ad e + w_j`` and ``V(x) = xᵀSx + 2sᵀx + c`` the child of direction ``d`` is worth
     ``acc + eᵀQe + V(b) + 2(Sb + s)ᵀd + [dᵀSd + cost(d)]``; the bracket is precomputed (``dS``).
-    At the last step ``S = P, s = 0, c = 0`` and the value is the exact cost of the leaf. The
-    children are left in ``order`` sorted by value (stable, so ties keep label order).
+    At the last step ``S = P, s = 0, c = 0`` and the value is the exact cost of the leaf.
+
+    Children whose value exceeds ``limit`` (the incumbent plus the tie tolerance) are dropped: the
+    incumbent only improves, so :func:`search` would cut them when it reached them. The others are
+    left in ``vals``/``order`` (``kept[j]`` of them) in label order, unsorted: the search selects
+    the least one at each visit, as few are visited before a cut (cheaper than sorting all of them).
     """
     n = err.shape[0]
     K = cnt[j]
@@ -117,29 +127,47 @@ def _expand(j, err, acc, Ad, Q, w, S, s, c, D, dS, cnt, base, vals, order):
             t += Ad[a, b] * err[b]
         base[j, a] = t
     head = acc + _quad(err, Q) + _quad(base[j], S[j + 1]) + c[j + 1]
-    grad = np.empty(n)
     for a in range(n):
         t = s[j + 1, a]
         for b in range(n):
             t += S[j + 1, a, b] * base[j, b]
         grad[a] = t
         head += 2.0 * s[j + 1, a] * base[j, a]
+    count = 0
     for k in range(K):
         lin = 0.0
         for a in range(n):
             lin += grad[a] * D[j, k, a]
         v = head + 2.0 * lin + dS[j, k]
-        # insertion sort: K is small and the result must be stable
-        r = k
-        while r > 0 and vals[j, r - 1] > v:
-            vals[j, r] = vals[j, r - 1]
-            order[j, r] = order[j, r - 1]
-            r -= 1
-        vals[j, r] = v
-        order[j, r] = k
+        if v - 1e-12 * (1.0 + abs(v)) > limit:  # the search's own cut, with its slack
+            continue
+        vals[j, count] = v
+        order[j, count] = k
+        count += 1
+    kept[j] = count
 
 
-@njit(cache=True)
+@_inlined
+def _select(j, r, vals, order, kept):
+    """Move the least child among ``r..kept[j]-1`` (ties: the smaller label) to slot ``r``: the
+    children are visited in the order of a stable sort by value."""
+    best, kb, at = vals[j, r], order[j, r], r
+    for q in range(r + 1, kept[j]):
+        v = vals[j, q]
+        if v < best or (v == best and order[j, q] < kb):
+            best, kb, at = v, order[j, q], q
+    vals[j, at] = vals[j, r]
+    order[j, at] = order[j, r]
+    vals[j, r] = best
+    order[j, r] = kb
+
+
+@_inlined
+def _limit(fval):
+    return fval[0] + _tie(fval[0])
+
+
+@_inlined
 def search(
     err0,
     Ad,
@@ -164,6 +192,8 @@ def search(
     order,
     cand_cost,
     cand_seq,
+    kept,
+    grad,
 ):
     """Run (or resume) the depth-first search for at most ``budget`` more nodes; True when done.
 
@@ -178,24 +208,26 @@ def search(
         pos[0] = 0
         ival[DEPTH] = 0
         ival[NODES] += 1
-        _expand(0, err0, 0.0, Ad, Q, w, S, s, c, D, dS, cnt, base, vals, order)
+        _expand(0, err0, 0.0, Ad, Q, w, S, s, c, D, dS, cnt, base, vals, order, grad, _limit(fval), kept)
     while ival[DEPTH] >= 0:
         j = ival[DEPTH]
-        if j == N - 1:  # children are leaves: offer the ones that tie with or beat the best
-            for r in range(cnt[j]):
-                if vals[j, r] > fval[0] + _tie(fval[0]):
-                    break
-                _offer(vals[j, r], seq, order[j, r], ival, fval, cand_cost, cand_seq)
+        if j == N - 1:  # children are leaves: the least first, then the others that tie with it
+            if kept[j] > 0:
+                _select(j, 0, vals, order, kept)
+                for r in range(kept[j]):
+                    if vals[j, r] <= _limit(fval):
+                        _offer(vals[j, r], seq, order[j, r], ival, fval, cand_cost, cand_seq)
             ival[DEPTH] = j - 1
             continue
         if ival[NODES] >= stop:
             return False
         r = pos[j]
-        if r >= cnt[j]:
+        if r >= kept[j]:
             ival[DEPTH] = j - 1
             continue
+        _select(j, r, vals, order, kept)
         bound = vals[j, r]
-        if bound - 1e-12 * (1.0 + abs(bound)) > fval[0] + _tie(fval[0]):
+        if bound - 1e-12 * (1.0 + abs(bound)) > _limit(fval):
             ival[DEPTH] = j - 1
             continue
         k = order[j, r]
@@ -208,11 +240,14 @@ def search(
         pos[child] = 0
         ival[DEPTH] = child
         ival[NODES] += 1
-        _expand(child, err[child], acc[child], Ad, Q, w, S, s, c, D, dS, cnt, base, vals, order)
+        _expand(
+            child, err[child], acc[child], Ad, Q, w, S, s, c, D, dS, cnt, base, vals, order, grad,
+            _limit(fval), kept,
+        )  # fmt: skip
     return True
 
 
-@njit(cache=True)
+@_inlined
 def sequence_cost(err0, Ad, Q, P, w, D, dcost, positions):
     """``J`` of a direction sequence given by its positions in the per-step alphabets."""
     N, n = w.shape
@@ -231,14 +266,14 @@ def sequence_cost(err0, Ad, Q, P, w, D, dcost, positions):
     return total + _quad(err, P)
 
 
-@njit(cache=True)
+@_inlined
 def seed_incumbent(total, positions, ival, fval, cand_cost, cand_seq):
     """Offer a known sequence (e.g. the shifted previous solution) before the search starts."""
     N = positions.shape[0]
     _offer(total, positions[: N - 1], positions[N - 1], ival, fval, cand_cost, cand_seq)
 
 
-@njit(cache=True)
+@_inlined
 def pick(ival, fval, cand_cost, cand_seq):
     """Index of the lexicographically smallest candidate within the tie tolerance of the best."""
     N = cand_seq.shape[1]
@@ -308,7 +343,7 @@ def lexicographic_search(err0, Ad, Q, P, w, S, s, c, D, dcost, cnt, target, out)
     return np.inf
 
 
-@njit(cache=True)
+@_inlined
 def _reset(ival, fval):
     ival[DEPTH] = -2
     ival[NODES] = 0
@@ -317,7 +352,7 @@ def _reset(ival, fval):
     fval[0] = np.inf
 
 
-@njit(cache=True)
+@_inlined
 def finish(err0, Ad, Q, P, w, S, s, c, D, dcost, cnt, ival, fval, cand_cost, cand_seq, out_pos):
     """Write the chosen sequence's positions to ``out_pos`` and return its cost."""
     if ival[NCAND] == 0:  # no leaf reached (out of time at once): the caller falls back
@@ -331,154 +366,170 @@ def finish(err0, Ad, Q, P, w, S, s, c, D, dcost, cnt, ival, fval, cand_cost, can
     return cand_cost[r]
 
 
-@njit(cache=True)
-def run_one(
-    x_qs,
-    x_ref,
-    drift_map,
-    T,
-    Kc,
-    Lm,
-    Ad,
-    Q,
-    P,
-    S,
-    D,
-    dcost,
-    dS,
-    cnt,
-    warm_pos,
-    budget,
-    err0,
-    w,
-    s,
-    c,
-    ival,
-    fval,
-    err,
-    acc,
-    pos,
-    seq,
-    base,
-    vals,
-    order,
-    cand_cost,
-    cand_seq,
-    out_pos,
-):
-    """One solve in one call: set up, seed with ``warm_pos`` (if its first entry is >= 0), search
-    up to ``budget`` nodes and, when the search completed, pick the answer.
+# ---------------------------------------------------------------------- packed arguments
+# Each array handed to a compiled function from Python costs its dispatcher time (tens of ns), so
+# the entry points take the constants and the workspace packed in a few arrays. Each split below is
+# one plain-slicing function, compiled for the kernels and called as is from Python, so the two
+# sides cannot disagree on a layout.
 
-    Returns the chosen cost, or NaN when the budget ran out first (resume with :func:`search`).
+
+def model_constants(drift_map, T, Kc, Lm, S, Ad, Q, P) -> np.ndarray:
+    """The per-model constants stacked in one (5N + 4, n, n) array (see :func:`split_model`)."""
+    return np.ascontiguousarray(np.concatenate([drift_map, T, Kc, Lm, S, Ad[None], Q[None], P[None]]))
+
+
+def split_model(M, N):
+    """``(drift_map, T, Kc, Lm, S, Ad, Q, P)`` of :func:`model_constants`."""
+    return (
+        M[:N], M[N : 2 * N], M[2 * N : 3 * N], M[3 * N : 4 * N], M[4 * N : 5 * N + 1], M[5 * N + 1],
+        M[5 * N + 2], M[5 * N + 3],
+    )  # fmt: skip
+
+
+def step_tables(dcost, dS, cnt, idle, labels) -> tuple[np.ndarray, np.ndarray]:
+    """One set of per-step alphabets as ``(DC, PI)``: the float tables ``dcost``, ``dS`` (N, kmax)
+    stacked, and the integers ``cnt`` (N,), ``idle`` (N,: each step's position of the zero
+    pattern) and ``labels`` (the first step's full-alphabet labels) in a row (see :func:`split_tables`)."""
+    DC = np.ascontiguousarray(np.concatenate([dcost, dS]), dtype=np.float64)
+    PI = np.concatenate([cnt, idle, labels]).astype(np.int64)
+    return DC, PI
+
+
+def split_tables(DC, PI, N):
+    """``(dcost, dS, cnt, idle, labels)`` of :func:`step_tables`."""
+    return DC[:N], DC[N:], PI[:N], PI[N : 2 * N], PI[2 * N :]
+
+
+def workspace(N: int, n: int, kmax: int, candidates: int) -> tuple:
+    """A search workspace ``(E, F, vals, IW, order, cand_seq)`` (see :func:`split_workspace`)."""
+    return (
+        np.zeros((4 * N + 4, n)),
+        np.zeros(2 * N + 3 + candidates),
+        np.zeros((N, kmax)),
+        np.zeros(IVAL + 4 * N, dtype=np.int64),
+        np.zeros((N, kmax), dtype=np.int64),
+        np.zeros((candidates, N), dtype=np.int64),
+    )
+
+
+#: integer slots of the workspace's header (DEPTH, NODES, NCAND, OVERFLOW and spare ones)
+IVAL = 8
+
+
+def split_workspace(E, F, IW, N):
+    """The named parts of :func:`workspace`'s ``E``, ``F`` and ``IW``: ``(err0, w, s, err, base, grad,
+    c, acc, fval, cand_cost, ival, pos, seq, kept, out)``."""
+    return (
+        E[0], E[1 : N + 1], E[N + 1 : 2 * N + 2], E[2 * N + 2 : 3 * N + 3], E[3 * N + 3 : 4 * N + 3],
+        E[4 * N + 3], F[: N + 1], F[N + 1 : 2 * N + 2], F[2 * N + 2 : 2 * N + 3], F[2 * N + 3 :],
+        IW[:IVAL], IW[IVAL : IVAL + N], IW[IVAL + N : IVAL + 2 * N], IW[IVAL + 2 * N : IVAL + 3 * N],
+        IW[IVAL + 3 * N : IVAL + 4 * N],
+    )  # fmt: skip
+
+
+# inlined where they are used, so the views cost nothing (a call would count references on each)
+_split_model = njit(cache=True, inline="always")(split_model)
+_split_tables = njit(cache=True, inline="always")(split_tables)
+_split_workspace = njit(cache=True, inline="always")(split_workspace)
+
+
+@_inlined
+def run_one(x_qs, x_ref, M, D, DC, PI, E, F, vals, IW, order, cand_seq, warm_pos, budget):
+    """One solve in one call: set up, seed with ``warm_pos`` (if its first entry is >= 0), search
+    up to ``budget`` nodes and, when the search completed, pick the answer (positions in ``out``).
+
+    Returns the chosen cost, or NaN when the budget ran out first (resume with :func:`resume`).
     """
+    N = D.shape[0]
+    drift_map, T, Kc, Lm, S, Ad, Q, P = _split_model(M, N)
+    dcost, dS, cnt, _, _ = _split_tables(DC, PI, N)
+    err0, w, s, err, base, grad, c, acc, fval, cand_cost, ival, pos, seq, kept, out = _split_workspace(
+        E, F, IW, N
+    )
     prepare(x_qs, x_ref, drift_map, T, Kc, Lm, Ad, err0, w, s, c)
     _reset(ival, fval)
     if warm_pos[0] >= 0:
         seed_incumbent(
             sequence_cost(err0, Ad, Q, P, w, D, dcost, warm_pos), warm_pos, ival, fval, cand_cost, cand_seq
         )
-    if not search(
-        err0,
-        Ad,
-        Q,
-        w,
-        S,
-        s,
-        c,
-        D,
-        dcost,
-        dS,
-        cnt,
-        budget,
-        ival,
-        fval,
-        err,
-        acc,
-        pos,
-        seq,
-        base,
-        vals,
-        order,
-        cand_cost,
-        cand_seq,
-    ):
+    if not resume(M, D, DC, PI, E, F, vals, IW, order, cand_seq, budget):
         return np.nan
-    return finish(err0, Ad, Q, P, w, S, s, c, D, dcost, cnt, ival, fval, cand_cost, cand_seq, out_pos)
+    return finish(err0, Ad, Q, P, w, S, s, c, D, dcost, cnt, ival, fval, cand_cost, cand_seq, out)
+
+
+@_inlined
+def resume(M, D, DC, PI, E, F, vals, IW, order, cand_seq, budget):
+    """:func:`search` on the packed arguments: at most ``budget`` more nodes; True when done."""
+    N = D.shape[0]
+    _, _, _, _, S, Ad, Q, _ = _split_model(M, N)
+    dcost, dS, cnt, _, _ = _split_tables(DC, PI, N)
+    err0, w, s, err, base, grad, c, acc, fval, cand_cost, ival, pos, seq, kept, _ = _split_workspace(
+        E, F, IW, N
+    )
+    return search(
+        err0, Ad, Q, w, S, s, c, D, dcost, dS, cnt, budget, ival, fval, err, acc, pos, seq, base, vals,
+        order, cand_cost, cand_seq, kept, grad,
+    )  # fmt: skip
+
+
+@_inlined
+def conclude(M, D, DC, PI, pat, E, F, vals, IW, order, cand_seq, total, u):
+    """After a search that stopped (``total`` is NaN) or ended: the answer's patterns in ``u`` (N, m)
+    and ``(cost, nodes, first label)``. A search stopped before its first leaf does nothing (every
+    step's zero pattern)."""
+    N = D.shape[0]
+    _, _, _, _, S, Ad, Q, P = _split_model(M, N)
+    dcost, _, cnt, idle, labels = _split_tables(DC, PI, N)
+    err0, w, s, _, _, _, c, _, fval, cand_cost, ival, _, _, _, out = _split_workspace(E, F, IW, N)
+    if np.isnan(total):
+        total = finish(err0, Ad, Q, P, w, S, s, c, D, dcost, cnt, ival, fval, cand_cost, cand_seq, out)
+    if not np.isfinite(total):
+        out[:] = idle
+        total = sequence_cost(err0, Ad, Q, P, w, D, dcost, out)
+    for j in range(N):
+        for i in range(u.shape[1]):
+            u[j, i] = pat[j, out[j], i]
+    return total, ival[NODES], labels[out[0]]
+
+
+#: the one signature :func:`solve_one` is compiled for (the arrays ``AlphabetBranchAndBound`` packs)
+SIGNATURE = (
+    "Tuple((float64, int64, int64))(float64[::1], float64[::1], float64[:, :, ::1], float64[:, :, ::1], "
+    "float64[:, ::1], int64[::1], int8[:, :, ::1], float64[:, ::1], float64[::1], float64[:, ::1], "
+    "int64[::1], int64[:, ::1], int64[:, ::1], int64[::1], int64, int8[:, ::1])"
+)
+
+
+def _solve_one(x_qs, x_ref, M, D, DC, PI, pat, E, F, vals, IW, order, cand_seq, warm_pos, budget, u):
+    """:func:`run_one` and, when the search ended, :func:`conclude`: ``(cost, nodes, first label)``
+    with the patterns in ``u``; ``(NaN, nodes, -1)`` when the budget ran out first."""
+    total = run_one(x_qs, x_ref, M, D, DC, PI, E, F, vals, IW, order, cand_seq, warm_pos, budget)
+    if np.isnan(total):
+        return total, IW[NODES], -1
+    return conclude(M, D, DC, PI, pat, E, F, vals, IW, order, cand_seq, total, u)
+
+
+#: compiled at import (or loaded from the cache): the one body of the search that is compiled
+_compiled_solve_one = njit(SIGNATURE, cache=True)(_solve_one)
+
+
+def solve_one():
+    """The compiled :func:`_solve_one`'s entry point: with one fixed signature the call skips
+    numba's type dispatch, so every argument must be exactly of that type (C-contiguous, those
+    dtypes; the caller guarantees it)."""
+    overload = _compiled_solve_one.overloads.get(_compiled_solve_one.signatures[0])
+    return getattr(overload, "entry_point", _compiled_solve_one)
 
 
 @njit(cache=True)
-def solve_many(
-    X,
-    Xr,
-    drift_map,
-    T,
-    Kc,
-    Lm,
-    Ad,
-    Q,
-    P,
-    S,
-    D,
-    dcost,
-    dS,
-    cnt,
-    out_pos,
-    out_cost,
-    out_nodes,
-    err0,
-    w,
-    s,
-    c,
-    ival,
-    fval,
-    err,
-    acc,
-    pos,
-    seq,
-    base,
-    vals,
-    order,
-    cand_cost,
-    cand_seq,
-):
-    """Solve a batch of instances sharing one set of per-step alphabets, with no time limit."""
+def solve_many(X, Xr, M, D, DC, PI, pat, E, F, vals, IW, order, cand_seq, U, out_cost, out_nodes):
+    """Solve a batch of instances sharing one set of per-step alphabets, with no time limit: the
+    patterns in ``U`` (B, N, m), the costs and node counts in ``out_cost``, ``out_nodes``."""
     no_warm = np.full(D.shape[0], -1, dtype=np.int64)
     for i in range(X.shape[0]):
-        out_cost[i] = run_one(
-            X[i],
-            Xr[i],
-            drift_map,
-            T,
-            Kc,
-            Lm,
-            Ad,
-            Q,
-            P,
-            S,
-            D,
-            dcost,
-            dS,
-            cnt,
-            no_warm,
-            1 << 62,
-            err0,
-            w,
-            s,
-            c,
-            ival,
-            fval,
-            err,
-            acc,
-            pos,
-            seq,
-            base,
-            vals,
-            order,
-            cand_cost,
-            cand_seq,
-            out_pos[i],
+        out_cost[i], out_nodes[i], _ = _compiled_solve_one(
+            X[i], Xr[i], M, D, DC, PI, pat, E, F, vals, IW, order, cand_seq, no_warm, 1 << 62, U[i]
         )
-        out_nodes[i] = ival[NODES]
 
 
 # ---------------------------------------------------------------------- lattice dynamic programming

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mpcq._mlp_kernel import state_vector, unit_vector
 from mpcq.horizon import HorizonModel
 from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
 
@@ -31,12 +32,17 @@ __all__ = ["AlphabetBranchAndBound", "exact_solver", "lattice_basis"]
 CANDIDATES = 64
 #: Nodes per slice when a time limit is set (a slice takes well under a millisecond here).
 SLICE = 256
+#: The node budget of a solve without a time limit: unbounded.
+UNLIMITED = 1 << 62
+
+_INT8, _NAN = np.dtype(np.int8), float("nan")
 
 
 class _Packed:
-    """Per-step alphabets as padded arrays for the kernels."""
+    """Per-step alphabets as padded arrays for the kernels (``DC``, ``PI`` and ``pat``: as
+    :func:`mpcq.solvers._kernels.step_tables` packs them for the compiled entry points)."""
 
-    def __init__(self, alphabets: list, full, kmax: int, n: int, S: np.ndarray) -> None:
+    def __init__(self, alphabets: list, full, kmax: int, n: int, S: np.ndarray, kernels) -> None:
         N = len(alphabets)
         self.alphabets = alphabets
         self.D = np.zeros((N, kmax, n))
@@ -60,6 +66,9 @@ class _Packed:
         self._position = np.full((N, len(full)), -1, dtype=np.int64)
         for j, al in enumerate(alphabets):
             self._position[j, al.labels] = np.arange(len(al))
+        self.pat = self._patterns
+        idle = self.positions_of(np.zeros((N, m), dtype=np.int8))  # "do nothing" at every step
+        self.DC, self.PI = kernels.step_tables(self.dcost, self.dS, self.cnt, idle, self.first_labels)
 
     def patterns(self, positions: np.ndarray) -> np.ndarray:
         """Patterns (N, m) of positions (N,), or (B, N, m) of positions (B, N)."""
@@ -169,25 +178,16 @@ class AlphabetBranchAndBound(Solver):
         )
         self._consts = (model.drift_map.copy(), T, Kc, Lm, sc.Ad.copy())
         self._S, self._Q, self._P = S, sc.Q.copy(), sc.P.copy()
+        self._M = _kernels.model_constants(*self._consts[:4], S, sc.Ad, sc.Q, sc.P)
         self._packs: dict[bytes | None, _Packed] = {}
-        # workspace
-        self._ival = np.zeros(4, dtype=np.int64)
-        self._fval = np.zeros(1)
-        self._err = np.zeros((N + 1, n))
-        self._acc = np.zeros(N + 1)
-        self._pos = np.zeros(N, dtype=np.int64)
-        self._seq = np.zeros(N, dtype=np.int64)
-        self._base = np.zeros((N, n))
-        self._vals = np.zeros((N, kmax))
-        self._order = np.zeros((N, kmax), dtype=np.int64)
-        self._cand_cost = np.zeros(CANDIDATES)
-        self._cand_seq = np.zeros((CANDIDATES, N), dtype=np.int64)
-        self._err0 = np.zeros(n)
-        self._w = np.zeros((N, n))
-        self._s = np.zeros((N + 1, n))
-        self._c = np.zeros(N + 1)
+        self._work = _kernels.workspace(N, n, kmax, CANDIDATES)
+        E, F, _, IW, _, _ = self._work
+        # the parts the lattice program uses, views of the workspace
+        self._err0, self._w, self._s, *_, self._c = _kernels.split_workspace(E, F, IW, N)[:7]
         self._kmax = kmax
         self._no_warm = np.full(N, -1, dtype=np.int64)
+        self._solve_one = _kernels.solve_one()  # compiled (or loaded from the cache) now
+        self._vector, self._u_shape = (n,), (N, model.m)
         # the dynamic program's work grows with N but has no tail; below LATTICE_MIN_HORIZON the
         # search is as fast at the median and cheaper to call
         use_lattice = lattice and N >= LATTICE_MIN_HORIZON
@@ -221,103 +221,52 @@ class AlphabetBranchAndBound(Solver):
         if key not in self._packs:
             full = self.model.scenario.alphabet()
             self._packs[key] = _Packed(
-                step_alphabets(self.model, masks), full, self._kmax, self.model.n, self._S
+                step_alphabets(self.model, masks), full, self._kmax, self.model.n, self._S, self._k
             )
         return self._packs[key]
 
-    def _workspace(self) -> tuple:
-        return (
-            self._ival,
-            self._fval,
-            self._err,
-            self._acc,
-            self._pos,
-            self._seq,
-            self._base,
-            self._vals,
-            self._order,
-            self._cand_cost,
-            self._cand_seq,
-        )
-
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        k = self._k
-        pk = self._pack(masks)
-        N = self.model.N
-        err0, w, s, c = self._err0, self._w, self._s, self._c
-        ival, fval = self._ival, self._fval
-        Ad, Q, P, S = self._consts[4], self._Q, self._P, self._S
-        out = np.zeros(N, dtype=np.int64)
+        pk = self._packs.get(None if masks is None else masks.tobytes()) or self._pack(masks)
         if self._lattice is not None:
-            # exact and canonical without search; a warm start has nothing to add
-            k.prepare(x_qs, x_ref, *self._consts, err0, w, s, c)
-            _, states = k.lattice_dp(
-                err0, w, Q, P, self._lattice[0], self._lattice_steps(pk), pk.dcost, pk.cnt, self._reach,
-                self._V, out,
-            )  # fmt: skip
-            return RawSolution(
-                u=pk.patterns(out),
-                status=OPTIMAL,
-                nodes=int(states),
-                cost=float(k.sequence_cost(err0, Ad, Q, P, w, pk.D, pk.dcost, out)),
-                first=int(pk.first_labels[out[0]]),
-            )
+            return self._solve_lattice(x_qs, x_ref, pk)
+        # the compiled entry point takes exactly C-contiguous float64 vectors (as MPC.solve's are)
+        if not (unit_vector(x_qs, self._vector) and unit_vector(x_ref, self._vector)):
+            n = self.model.n
+            x_qs, x_ref = state_vector(x_qs, n, "x_qs"), state_vector(x_ref, n, "x_ref")
         warm = self._no_warm if warm_start is None else pk.positions_of(warm_start)
-        budget = 1 << 62 if deadline.remaining() is None else SLICE
-        total = k.run_one(
-            x_qs,
-            x_ref,
-            *self._consts,
-            Q,
-            P,
-            S,
-            pk.D,
-            pk.dcost,
-            pk.dS,
-            pk.cnt,
-            warm,
-            budget,
-            err0,
-            w,
-            s,
-            c,
-            *self._workspace(),
-            out,
+        limited = deadline.remaining() is not None
+        u = np.empty(self._u_shape, _INT8)
+        M, work = self._M, self._work
+        # one call: set up, search, pick, write u; NaN when a time limit's first slice ran out
+        total, nodes, first = self._solve_one(
+            x_qs, x_ref, M, pk.D, pk.DC, pk.PI, pk.pat, *work, warm, SLICE if limited else UNLIMITED, u
         )
-        timed_out = False
-        if np.isnan(total):
-            while not k.search(
-                err0, Ad, Q, w, S, s, c, pk.D, pk.dcost, pk.dS, pk.cnt, budget, *self._workspace()
-            ):
+        status = OPTIMAL
+        if total != total:
+            while not self._k.resume(M, pk.D, pk.DC, pk.PI, *work, SLICE):
                 if deadline.expired():
-                    timed_out = True
+                    status = TIME_LIMIT
                     break
-            total = k.finish(
-                err0,
-                Ad,
-                Q,
-                P,
-                w,
-                S,
-                s,
-                c,
-                pk.D,
-                pk.dcost,
-                pk.cnt,
-                ival,
-                fval,
-                self._cand_cost,
-                self._cand_seq,
-                out,
-            )
-        if not np.isfinite(total):  # out of time before the first leaf: do nothing
-            out = pk.positions_of(np.zeros((N, self.model.m), dtype=np.int8))
-            total = k.sequence_cost(err0, Ad, Q, P, w, pk.D, pk.dcost, out)
+            # out of time before the first leaf: every step's zero pattern (do nothing)
+            total, nodes, first = self._k.conclude(M, pk.D, pk.DC, pk.PI, pk.pat, *work, np.nan, u)
+        return RawSolution(u, status, nodes, _NAN, total, first)  # positional: half the time of keywords
+
+    def _solve_lattice(self, x_qs, x_ref, pk: _Packed) -> RawSolution:
+        """:meth:`solve` by the lattice dynamic program: exact and canonical without search (a warm
+        start has nothing to add)."""
+        k = self._k
+        err0, w, s, c = self._err0, self._w, self._s, self._c
+        out = np.zeros(self.model.N, dtype=np.int64)
+        k.prepare(x_qs, x_ref, *self._consts, err0, w, s, c)
+        _, states = k.lattice_dp(
+            err0, w, self._Q, self._P, self._lattice[0], self._lattice_steps(pk), pk.dcost, pk.cnt,
+            self._reach, self._V, out,
+        )  # fmt: skip
         return RawSolution(
             u=pk.patterns(out),
-            status=TIME_LIMIT if timed_out else OPTIMAL,
-            nodes=int(ival[1]),
-            cost=float(total),
+            status=OPTIMAL,
+            nodes=int(states),
+            cost=float(k.sequence_cost(err0, self._consts[4], self._Q, self._P, w, pk.D, pk.dcost, out)),
             first=int(pk.first_labels[out[0]]),
         )
 
@@ -328,11 +277,11 @@ class AlphabetBranchAndBound(Solver):
         """
         pk = self._pack(masks)
         B, N = len(X), self.model.N
-        out_pos = np.zeros((B, N), dtype=np.int64)
         out_cost = np.zeros(B)
         out_nodes = np.zeros(B, dtype=np.int64)
         drift_map, T, Kc, Lm, Ad = self._consts
         if self._lattice is not None:
+            out_pos = np.zeros((B, N), dtype=np.int64)
             self._k.lattice_many(
                 np.ascontiguousarray(X, float), np.ascontiguousarray(Xr, float), drift_map, T, Kc, Lm, Ad,
                 self._Q, self._P, self._S, self._lattice[0], self._lattice_steps(pk), pk.dcost, pk.cnt,
@@ -340,28 +289,9 @@ class AlphabetBranchAndBound(Solver):
                 pk.D,
             )  # fmt: skip
             return pk.patterns(out_pos), out_cost, out_nodes
+        U = np.zeros((B, N, self.model.m), dtype=np.int8)
         self._k.solve_many(
-            np.ascontiguousarray(X, float),
-            np.ascontiguousarray(Xr, float),
-            drift_map,
-            T,
-            Kc,
-            Lm,
-            Ad,
-            self._Q,
-            self._P,
-            self._S,
-            pk.D,
-            pk.dcost,
-            pk.dS,
-            pk.cnt,
-            out_pos,
-            out_cost,
-            out_nodes,
-            self._err0,
-            self._w,
-            self._s,
-            self._c,
-            *self._workspace(),
-        )
-        return pk.patterns(out_pos), out_cost, out_nodes
+            np.ascontiguousarray(X, float), np.ascontiguousarray(Xr, float), self._M, pk.D, pk.DC, pk.PI,
+            pk.pat, *self._work, U, out_cost, out_nodes,
+        )  # fmt: skip
+        return U, out_cost, out_nodes
