@@ -14,9 +14,10 @@ Each solve
    it, ``"time_limit"`` when the deadline stopped it (with the best of the proposal and what it found).
 
 Outside the support of the guide's training inputs (:meth:`mpcq.policy.MLPPolicy.in_support`)
-the proposal is not used: the exact search runs as it would unguided. A guide proposing through
-``act_sequence`` checks its support in the same compiled call (its ``out_of_support`` count
-grows, and it warns once, as for any decision there) instead of in a separate one first.
+the proposal is not used: the exact search runs as it would unguided. A guide that counts its
+decisions outside (``out_of_support``: mpcq's policies, checked inside their compiled call) is
+judged by its first decision's count, so the check costs nothing extra (it warns once, as for any
+decision there); another guide's ``in_support`` is asked first.
 :attr:`GuidedSolver.stats` counts solves, proposals, deferrals and how often the proposal was
 already optimal (its cost within the tie tolerance ``1e-9 (1 + |J*|)`` of the proven optimum), and
 whether its first move was.
@@ -55,20 +56,27 @@ def _proposes_sequences(policy: Any, model: HorizonModel) -> bool:
 
 
 def propose_sequence(
-    policy: Any, model: HorizonModel, x_qs: np.ndarray, x_ref: np.ndarray, masks
-) -> np.ndarray:
+    policy: Any, model: HorizonModel, x_qs: np.ndarray, x_ref: np.ndarray, masks, in_support_only=False
+) -> np.ndarray | None:
     """The policy's proposal over the horizon (N, m) int8: its ``act_sequence`` where it has one for
     ``model.N`` (under the first step's mask; later steps' masks zero their channels), else its
-    pattern at each predicted state pair, under each step's mask."""
+    pattern at each predicted state pair, under each step's mask. With ``in_support_only``, None
+    when the policy's first decision was outside its training support (its ``out_of_support``
+    count grew: the policies of :mod:`mpcq.policy` check it inside their compiled call)."""
     sc = model.scenario
+    outside = getattr(policy, "out_of_support", 0)
     if _proposes_sequences(policy, model):
         U = policy.act_sequence(x_qs, x_ref, None if masks is None else masks[0])
+        if in_support_only and getattr(policy, "out_of_support", 0) > outside:
+            return None
         return U if masks is None else np.where(masks, U, 0).astype(np.int8)
     U = np.zeros((model.N, model.m), np.int8)
     xi, rho = np.asarray(x_qs, float), np.asarray(x_ref, float)
     for j in range(model.N):
         mask = None if masks is None else masks[j]
         U[j] = policy.act_pattern(xi, rho, mask)
+        if j == 0 and in_support_only and getattr(policy, "out_of_support", 0) > outside:
+            return None
         xi = sc.Ad @ xi + sc.Bd @ U[j]
         rho = sc.Phi @ rho
     return U
@@ -110,8 +118,6 @@ class GuidedSolver(Solver):
         # J of a sequence in the least-squares form (one small product) instead of a rollout: the
         # rollout cost more than the proposal saved
         self._form = least_squares_form(model) if model.scenario.standard else None
-        #: whether the guide proposes in one act_sequence call (which checks its support too)
-        self._sequence = _proposes_sequences(guide, model)
 
     def _cost(self, x_qs, x_ref, U: np.ndarray) -> float:
         if self._form is None:
@@ -136,13 +142,15 @@ class GuidedSolver(Solver):
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
         self.stats["solves"] += 1
-        # outside the guide's training inputs its proposal is a guess: defer to the exact search
+        # outside the guide's training inputs its proposal is a guess: defer to the exact search. A
+        # guide that counts its decisions outside (mpcq's policies, inside their compiled call) says
+        # so through its count; another is asked first
+        counts = hasattr(self.guide, "out_of_support")
         in_support = getattr(self.guide, "in_support", None)
-        if not self._sequence and in_support is not None and not bool(in_support(x_qs, x_ref)[0]):
+        if not counts and in_support is not None and not bool(in_support(x_qs, x_ref)[0]):
             return self._defer(x_qs, x_ref, masks, deadline, warm_start)
-        outside_before = getattr(self.guide, "out_of_support", 0)
-        proposal = propose_sequence(self.guide, model, x_qs, x_ref, masks)
-        if self._sequence and getattr(self.guide, "out_of_support", 0) > outside_before:
+        proposal = propose_sequence(self.guide, model, x_qs, x_ref, masks, in_support_only=counts)
+        if proposal is None:
             return self._defer(x_qs, x_ref, masks, deadline, warm_start)
         incumbent = proposal
         proposal_cost = self._cost(x_qs, x_ref, proposal)
