@@ -393,13 +393,7 @@ def render_learned(e: dict) -> list[str]:
         f"{lat['policy_median_us']:.1f} µs median (p95 {lat['policy_p95_us']:.1f}), exact "
         f"{lat['exact_median_us']:.0f} µs median: {lat['speedup_median']:.1f}x.",
         "",
-        "| same states | median ms | p95 ms | mean nodes | proven optimal |",
-        "|---|---|---|---|---|",
-        f"| exact (box-bnb) | {g['unguided']['median_ms']:.3f} | {g['unguided']['p95_ms']:.3f} | "
-        f"{g['unguided_mean_nodes']:.1f} | {g['unguided']['proven_optimal']:.0%} |",
-        f"| guided | {g['guided']['median_ms']:.3f} | {g['guided']['p95_ms']:.3f} | "
-        f"{g['guided_mean_nodes']:.1f} | {g['guided']['proven_optimal']:.0%} |",
-        *_ceiling_lines(g),
+        *_guided_table(g, "same states"),
         "",
         f"guided / unguided speed-up: {g['speedup_median']:.2f}x median, {g['speedup_total']:.2f}x "
         f"total; same statuses: {g['same_statuses']}; cost disagreements: "
@@ -409,6 +403,19 @@ def render_learned(e: dict) -> list[str]:
         f"guided deferred to the exact search in {g['deferred_at_radius2_starts']} of 8 solves.",
         "",
         *_render_guided_n5(e.get("guided_N5")),
+    ]
+
+
+def _guided_table(g: dict, title: str) -> list[str]:
+    """Unguided vs guided box-bnb on the same states, then the proposal's ceiling."""
+    return [
+        f"| {title} | median ms | p95 ms | mean nodes | proven optimal |",
+        "|---|---|---|---|---|",
+        f"| exact (box-bnb) | {g['unguided']['median_ms']:.3f} | {g['unguided']['p95_ms']:.3f} | "
+        f"{g['unguided_mean_nodes']:.1f} | {g['unguided']['proven_optimal']:.0%} |",
+        f"| guided | {g['guided']['median_ms']:.3f} | {g['guided']['p95_ms']:.3f} | "
+        f"{g['guided_mean_nodes']:.1f} | {g['guided']['proven_optimal']:.0%} |",
+        *_ceiling_lines(g),
     ]
 
 
@@ -437,13 +444,7 @@ def _render_guided_n5(g: dict | None) -> list[str]:
         f"of channels, {t['val_pattern_match']:.2%} of patterns), on the N = 5 exact loop's "
         f"{g['unguided']['instances']} states:",
         "",
-        "| same states, N = 5 | median ms | p95 ms | mean nodes | proven optimal |",
-        "|---|---|---|---|---|",
-        f"| exact (box-bnb) | {g['unguided']['median_ms']:.3f} | {g['unguided']['p95_ms']:.3f} | "
-        f"{g['unguided_mean_nodes']:.1f} | {g['unguided']['proven_optimal']:.0%} |",
-        f"| guided | {g['guided']['median_ms']:.3f} | {g['guided']['p95_ms']:.3f} | "
-        f"{g['guided_mean_nodes']:.1f} | {g['guided']['proven_optimal']:.0%} |",
-        *_ceiling_lines(g),
+        *_guided_table(g, "same states, N = 5"),
         "",
         f"N = 5 guided / unguided: {g['speedup_median']:.2f}x median, {g['speedup_total']:.2f}x total; same "
         f"statuses: {g['same_statuses']}; cost disagreements: {g['guided'].get('cost_disagreements', 0)}; "

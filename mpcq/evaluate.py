@@ -36,6 +36,7 @@ __all__ = [
     "decision_quality",
     "evaluate_policy",
     "score",
+    "states_quality",
     "yardsticks",
 ]
 
@@ -223,6 +224,16 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> LabelledSta
     )
 
 
+def states_quality(policy: Policy, states: LabelledStates, which: Any = slice(None)) -> DecisionQuality:
+    """:func:`decision_quality` of ``policy`` on the selected rows of labelled ``states`` (their
+    optimal patterns too, past the alphabet)."""
+    x_qs, x_ref, labels, masks, general = states.rows(which)
+    patterns = None if states.patterns is None else states.patterns[which]
+    return decision_quality(
+        policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks, patterns=patterns, **general
+    )
+
+
 def dataset_quality(policy: Policy, data: str | Path) -> tuple[dict[str, DecisionQuality], dict]:
     """A surrogate's decisions on a labelled dataset, split into on-path and off-path rows, and the
     dataset's metadata."""
@@ -230,19 +241,7 @@ def dataset_quality(policy: Policy, data: str | Path) -> tuple[dict[str, Decisio
     out = {}
     for name, rows in (("on_path", ~states.perturbed), ("off_path", states.perturbed)):
         if rows.any():
-            x_qs, x_ref, labels, masks, general = states.rows(rows)
-            patterns = None if states.patterns is None else states.patterns[rows]
-            out[name] = decision_quality(
-                policy,
-                policy.scenario,
-                policy.horizon,
-                x_qs,
-                x_ref,
-                labels,
-                masks,
-                patterns=patterns,
-                **general,
-            )
+            out[name] = states_quality(policy, states, rows)
     return out, states.meta
 
 

@@ -69,21 +69,9 @@ def ensure_test_split(
 
 def score_test_split(policy: Any, path: str | Path) -> dict:
     """A surrogate's scalar test figures on a labelled split (what its checkpoint records)."""
-    from mpcq.evaluate import decision_quality, labelled_states
+    from mpcq.evaluate import labelled_states, states_quality
 
-    states = labelled_states(path, policy.scenario, policy.horizon)
-    x_qs, x_ref, labels, masks, general = states.rows(slice(None))
-    quality = decision_quality(
-        policy,
-        policy.scenario,
-        policy.horizon,
-        x_qs,
-        x_ref,
-        labels,
-        masks,
-        patterns=states.patterns,
-        **general,
-    )
+    quality = states_quality(policy, labelled_states(path, policy.scenario, policy.horizon))
     return {"path": str(path), **quality.summary()}
 
 
