@@ -21,6 +21,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mpcq._mlp_kernel import compiled_screen
+
+screen_state = compiled_screen()  # the support screen shared with mpcq._mlp_kernel
+
 __all__ = ["MAX_PASSES", "OUTSIDE_FLAG", "channel_kernels", "least_squares_value"]
 
 #: the bit the single-decision kernel sets when the state leaves the support box
@@ -123,18 +127,10 @@ def _decide(xq, xr, first, layers, dims, box, grid, allowed, mask, search, At, o
     """One decision into ``U`` (N·m,): the heads' first pattern, then the level search when
     ``search``; returns -1 for a non-finite input, else :data:`OUTSIDE_FLAG` when the state leaves
     the support box (``box``: the linear features' matrix (2n rows), their low and high rows)."""
-    n = xq.shape[0]
-    for i in range(n):
-        if not (np.isfinite(xq[i]) and np.isfinite(xr[i])):
-            return -1
-    flag = 0
-    for j in range(box.shape[1]):
-        f = 0.0
-        for i in range(n):
-            f += xq[i] * box[i, j] + xr[i] * box[n + i, j]
-        if f < box[2 * n, j] or f > box[2 * n + 1, j]:
-            flag = OUTSIDE_FLAG
-            break
+    screen = screen_state(xq, xr, box)
+    if screen < 0:
+        return -1
+    flag = OUTSIDE_FLAG if screen else 0
     scores = _network(xq, xr, first, layers, dims)
     _argmax_levels(scores, grid, allowed, mask, U)
     if search:

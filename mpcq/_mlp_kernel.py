@@ -179,6 +179,38 @@ _UNIT_STRIDE = (_FLOAT.itemsize,)
 OUTSIDE = 1 << 40
 
 
+def _screen_state(xq, xr, box):  # pragma: no cover - compiled
+    """-1 for a non-finite state pair, 1 when its linear features leave the support box (``box``:
+    their matrix (2n rows), then the low and high rows; no columns: no box), else 0. Shared by the
+    compiled decisions of this module and :mod:`mpcq._heads_kernel` (:func:`compiled_screen`)."""
+    n = xq.shape[0]
+    for i in range(n):
+        if not (np.isfinite(xq[i]) and np.isfinite(xr[i])):
+            return -1
+    for j in range(box.shape[1]):
+        f = 0.0
+        for i in range(n):
+            f += xq[i] * box[i, j] + xr[i] * box[n + i, j]
+        if f < box[2 * n, j] or f > box[2 * n + 1, j]:
+            return 1
+    return 0
+
+
+#: :func:`_screen_state` compiled, bound on first use (numba stays off ``import mpcq``); the
+#: kernels call it by this name
+screen_state = None
+
+
+def compiled_screen():
+    """:func:`_screen_state` compiled (inlined into the kernels that call it)."""
+    global screen_state
+    if screen_state is None:
+        from numba import njit
+
+        screen_state = njit(cache=True, inline="always")(_screen_state)
+    return screen_state
+
+
 def _decide(xq, xr, first, grid, layers, dims, blocked, box):  # pragma: no cover - compiled
     """Label of the best unblocked direction for one state pair; -1 for a non-finite input; the
     label plus :data:`OUTSIDE` when the state leaves the support box.
@@ -190,17 +222,10 @@ def _decide(xq, xr, first, grid, layers, dims, blocked, box):  # pragma: no cove
     Few arguments, because each one costs the dispatcher time.
     """
     n = xq.shape[0]
-    for i in range(n):
-        if not (np.isfinite(xq[i]) and np.isfinite(xr[i])):
-            return -1
-    outside = 0
-    for j in range(box.shape[1]):
-        f = 0.0
-        for i in range(n):
-            f += xq[i] * box[i, j] + xr[i] * box[n + i, j]
-        if f < box[2 * n, j] or f > box[2 * n + 1, j]:
-            outside = OUTSIDE
-            break
+    screen = screen_state(xq, xr, box)
+    if screen < 0:
+        return -1
+    outside = OUTSIDE if screen else 0
     H = dims[0]
     kd = grid.shape[0] - 2 * n
     h = first[2 * n + kd, :H].copy()
@@ -272,6 +297,7 @@ def _kernel():
     if not _KERNEL:
         from numba import njit
 
+        compiled_screen()  # _decide calls it
         dispatcher = njit(SIGNATURE, cache=True)(_decide)
         overload = dispatcher.overloads.get(dispatcher.signatures[0])
         _KERNEL.append(getattr(overload, "entry_point", dispatcher))
