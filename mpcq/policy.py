@@ -168,7 +168,6 @@ class MLPPolicy:
             )
         #: decisions taken on states outside the training support (see :meth:`in_support`)
         self.out_of_support = 0
-        self._full_patterns: np.ndarray | None = None  # the full alphabet's patterns, row = label
         self._warned = False
 
     def in_support(self, x_qs: Any, x_ref: Any = None, u_prev: Any = None) -> np.ndarray:
@@ -316,9 +315,7 @@ class MLPPolicy:
         constant ones the policy was trained on)."""
         label = self.act(x_qs, x_ref, available, **general)
         if available is None:  # the full alphabet's row of a label is the label
-            if self._full_patterns is None:
-                self._full_patterns = self.scenario.alphabet().patterns
-            return self._full_patterns[label].copy()
+            return self.scenario.alphabet().patterns[label].copy()
         return label_pattern(self.scenario, label, available)
 
     def act_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> np.ndarray:

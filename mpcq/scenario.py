@@ -568,6 +568,8 @@ class Scenario:
 
         Cached per mask, so repeated calls are cheap.
         """
+        if available is None and None in self._alphabets:  # the common call, on hot paths
+            return self._alphabets[None]
         from mpcq.alphabet import Alphabet, normalise_mask
 
         mask = normalise_mask(available, self.m)
