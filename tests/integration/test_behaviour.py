@@ -1,0 +1,53 @@
+"""Behaviour is unchanged by reorganisation: every recorded answer is reproduced exactly.
+
+``tests/data/behaviour.npz`` was written by :mod:`tests.integration.behaviour` on the code as it
+stood before the package was split into layers; the same functions run on today's code must give
+the same labels, patterns, costs, statuses and node counts (costs to the last bit, where the same
+arithmetic runs; within 1e-12 relative where a merge reordered it).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from . import behaviour
+
+RECORD = Path(__file__).parent.parent / "data" / "behaviour.npz"
+
+
+@pytest.fixture(scope="module")
+def now() -> dict:
+    return behaviour.record()
+
+
+@pytest.fixture(scope="module")
+def recorded() -> dict:
+    with np.load(RECORD) as data:
+        return {key: data[key] for key in data.files}
+
+
+def test_the_record_covers_the_same_cases(now, recorded):
+    assert sorted(now) == sorted(recorded)
+
+
+@pytest.mark.parametrize("section", [s.__name__ for s in behaviour.SECTIONS])
+def test_answers_equal_the_record(now, recorded, section):
+    prefixes = {
+        "exact_solvers": ("solve/", "batch/", "first_move_costs/"),
+        "general_solvers": ("solve/npc-drive", "solve/tracking-example", "first_move_costs/tracking"),
+        "closed_loops": ("simulate/",),
+        "datasets": ("dataset/",),
+        "drive": ("drive/",),
+        "environment": ("env/",),
+        "pattern_loop": ("pattern_loop/",),
+    }[section]
+    keys = [k for k in recorded if k.startswith(prefixes)]
+    assert keys
+    for key in keys:
+        want, got = recorded[key], np.asarray(now[key])
+        assert got.shape == want.shape, key
+        if want.dtype.kind == "f":
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=key)
+        else:
+            np.testing.assert_array_equal(got, want, err_msg=key)
