@@ -104,29 +104,29 @@ nav:
   - API reference:
       - api/index.md
       - mpcq: api/mpcq.md
-      - mpcq.scenario: api/scenario.md
-      - mpcq.statespace: api/statespace.md
-      - mpcq.alphabet: api/alphabet.md
-      - mpcq.horizon: api/horizon.md
-      - mpcq.mpc: api/mpc.md
+      - mpcq.core.scenario: api/scenario.md
+      - mpcq.core.statespace: api/statespace.md
+      - mpcq.core.alphabet: api/alphabet.md
+      - mpcq.core.horizon: api/horizon.md
+      - mpcq.loop.mpc: api/mpc.md
       - mpcq.solvers: api/solvers.md
       - mpcq.simulate: api/simulate.md
-      - mpcq.converter: api/converter.md
-      - mpcq.dataset: api/dataset.md
-      - mpcq.features: api/features.md
-      - mpcq.policy: api/policy.md
-      - mpcq.surrogate: api/surrogate.md
-      - mpcq.heads: api/heads.md
-      - mpcq.rl: api/rl.md
-      - mpcq.transfer: api/transfer.md
-      - mpcq.evaluate: api/evaluate.md
-      - mpcq.bench: api/bench.md
-      - mpcq.pipeline: api/pipeline.md
-      - mpcq.reproduce: api/reproduce.md
-      - mpcq.export: api/export.md
-      - mpcq.codegen: api/codegen.md
-      - mpcq.plots: api/plots.md
-      - mpcq.io: api/io.md
-      - mpcq.checks: api/checks.md
-      - mpcq.paths: api/paths.md
-      - mpcq.errors: api/errors.md
+      - mpcq.evaluate.drives: api/converter.md
+      - mpcq.data.dataset: api/dataset.md
+      - mpcq.learn.features: api/features.md
+      - mpcq.learn.policy: api/policy.md
+      - mpcq.learn.surrogate: api/surrogate.md
+      - mpcq.learn.heads: api/heads.md
+      - mpcq.learn.rl: api/rl.md
+      - mpcq.learn.transfer: api/transfer.md
+      - mpcq.evaluate.reports: api/evaluate.md
+      - mpcq.apps.bench: api/bench.md
+      - mpcq.apps.pipeline: api/pipeline.md
+      - mpcq.apps.reproduce: api/reproduce.md
+      - mpcq.deploy.onnx: api/export.md
+      - mpcq.deploy.codegen: api/codegen.md
+      - mpcq.common.plots: api/plots.md
+      - mpcq.common.io: api/io.md
+      - mpcq.common.checks: api/checks.md
+      - mpcq.apps.paths: api/paths.md
+      - mpcq.common.errors: api/errors.md

@@ -6,7 +6,7 @@
 1. ``paper``, N = 3, on the instances of ``benchmarks/exact_solvers.py`` (x_ref uniform in the unit
    disk, x_qs = x_ref + U[-h, h]^n, no mask; 10 000, seeded): the generated C called in a C loop
    (each solve timed with ``clock_gettime``), the same C through ``ctypes`` one call at a time
-   (``mpcq.codegen.CSolver.solve``, the Python overhead included), and ``exact`` through
+   (``mpcq.deploy.codegen.CSolver.solve``, the Python overhead included), and ``exact`` through
    ``MPC.solve``; every cost checked against exact's, and the label agreement. Also the C loop at
    N = 1..5, and the size of the object file of ``cc -O2 -std=c99 -c mpcq_solver.c``.
    Beside them, the N = 3 surrogate (``surrogates/paper-N3-default``, trained with the defaults
@@ -39,7 +39,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
-from mpcq.codegen import STRICT_FLAGS, CSolver, compile_object, compile_shared, generate_c  # noqa: E402
+from mpcq.deploy.codegen import STRICT_FLAGS, CSolver, compile_object, compile_shared, generate_c  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-codegen/1"
@@ -157,10 +157,10 @@ def surrogate_rows(work: Path, X: np.ndarray, Xr: np.ndarray) -> dict:
     """The N = 3 surrogate per decision: compiled, onnxruntime and torch, with their agreement."""
     import torch
 
-    from mpcq.export import export_onnx, load_onnx_policy
-    from mpcq.paths import surrogate_path
-    from mpcq.pipeline import train_default_surrogate
-    from mpcq.policy import load_policy
+    from mpcq.apps.paths import surrogate_path
+    from mpcq.apps.pipeline import train_default_surrogate
+    from mpcq.deploy.onnx import export_onnx, load_onnx_policy
+    from mpcq.learn.checkpoint import load_policy
 
     path = surrogate_path("paper", 3)
     if not (path / "model.json").exists():
@@ -193,7 +193,7 @@ def surrogate_rows(work: Path, X: np.ndarray, Xr: np.ndarray) -> dict:
 
 
 def drive_section(work: Path, periods: int) -> dict:
-    from mpcq.converter import simulate_drive
+    from mpcq.evaluate.drives import simulate_drive
 
     sc, N = mpcq.load_scenario("npc-drive"), 5
     print(f"npc-drive: exact closed loop N={N}", flush=True)
@@ -238,8 +238,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
-    from mpcq.bench import machine
-    from mpcq.io import atomic_path, write_json
+    from mpcq.apps.bench.runner import machine
+    from mpcq.common.io import atomic_path, write_json
 
     if shutil.which("cc") is None:
         sys.exit("benchmarks/codegen.py: no C compiler 'cc' on PATH")

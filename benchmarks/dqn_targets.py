@@ -6,9 +6,9 @@ at random per step, against the reward-matched exact MPC (Q = P = I, R = 0, N = 
 objective) and the paper-weights MPC (N = 3). Writes dqn_targets.{json,md} and dqn_learning_curves.png.
 
 Peers (issue 16): Stable-Baselines3's DQN with its defaults and with our DQNConfig's hyperparameters
-(`mpcq.rl.sb3.dqn_like`), and sb3-contrib's MaskablePPO with its defaults and with our γ, each trained on
+(`mpcq.learn.rl.sb3.dqn_like`), and sb3-contrib's MaskablePPO with its defaults and with our γ, each trained on
 mpcq/Emulation-v0 (our DQN's training environment) for our DQN's budget of episodes × steps
-environment steps, per seed, and judged through `mpcq.rl.sb3.sb3_policy` by the same closed loop.
+environment steps, per seed, and judged through `mpcq.learn.rl.sb3.sb3_policy` by the same closed loop.
 
     python benchmarks/dqn_targets.py [--seeds 5] [--episodes 300] [--peers sb3-dqn,maskable-ppo]
     python benchmarks/dqn_targets.py --peers-only   # rerun the peers, keep the recorded DQN runs
@@ -30,14 +30,14 @@ import numpy as np
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-dqn-targets/2"  #: /2 adds "peers"; a /1 file is read for --peers-only
-#: peer name -> (mpcq.rl.sb3 algorithm, hyperparameters from our DQNConfig: "defaults", "dqn-like" or
+#: peer name -> (mpcq.learn.rl.sb3 algorithm, hyperparameters from our DQNConfig: "defaults", "dqn-like" or
 #: "ppo-gamma", description)
 PEERS = {
     "sb3-dqn": ("dqn", "defaults", "SB3 DQN, SB3's defaults"),
     "sb3-dqn-tuned": (
         "dqn",
         "dqn-like",
-        "SB3 DQN with our DQNConfig's hyperparameters (mpcq.rl.sb3.dqn_like)",
+        "SB3 DQN with our DQNConfig's hyperparameters (mpcq.learn.rl.sb3.dqn_like)",
     ),
     "maskable-ppo": ("maskable-ppo", "defaults", "sb3-contrib MaskablePPO, its defaults"),
     "maskable-ppo-tuned": (
@@ -50,7 +50,7 @@ PEERS = {
 
 def peer_hyperparameters(kind: str, base) -> dict:
     """A peer's constructor keywords (see ``PEERS``)."""
-    from mpcq.rl.sb3 import dqn_like
+    from mpcq.learn.rl.sb3 import dqn_like
 
     if kind == "dqn-like":
         return dqn_like(base)
@@ -73,15 +73,15 @@ def main() -> None:
         "--peers-only", action="store_true", help="Keep the recorded DQN runs of the JSON; (re)run the peers."
     )
     args = parser.parse_args()
-    from mpcq.evaluate import closed_loop_report
-    from mpcq.io import atomic_path, read_report, write_json
+    from mpcq.common.io import atomic_path, read_report, write_json
+    from mpcq.evaluate.closed_loop import closed_loop_report
 
     if args.render_only:
         report = read_report(args.out / "dqn_targets.json", SCHEMA, "DQN-targets report")
         with atomic_path(args.out / "dqn_targets.md") as tmp:
             tmp.write_text(render(report))
         return
-    from mpcq.rl.dqn import DQNConfig, train_dqn
+    from mpcq.learn.rl.dqn import DQNConfig, train_dqn
 
     base = DQNConfig() if args.episodes is None else replace(DQNConfig(), episodes=args.episodes)
     peers = [name for name in args.peers.split(",") if name]
@@ -151,7 +151,7 @@ def main() -> None:
 
 def recorded_runs(path: Path) -> dict:
     """The recorded report (this schema or /1, which lacks the peers) whose DQN runs are kept."""
-    from mpcq.io import read_report
+    from mpcq.common.io import read_report
 
     try:
         return read_report(path, SCHEMA, "DQN-targets report")
@@ -162,8 +162,8 @@ def recorded_runs(path: Path) -> dict:
 def run_peers(names: list[str], base, seeds: int) -> dict:
     """Each peer trained for ``base.episodes × base.steps`` environment steps per seed in our DQN's
     training environment, judged by the same closed loop."""
-    from mpcq.evaluate import closed_loop_report
-    from mpcq.rl.sb3 import train_sb3
+    from mpcq.evaluate.closed_loop import closed_loop_report
+    from mpcq.learn.rl.sb3 import train_sb3
 
     timesteps = base.episodes * base.steps
     # one torch thread: SB3 steps its tiny networks one observation at a time, and a second thread
@@ -215,8 +215,8 @@ def by_loss(report: dict) -> dict[str, list[dict]]:
 
 
 def plot(report: dict, path: Path) -> Path:
-    from mpcq.evaluate import ClosedLoopReport
-    from mpcq.plots import plot_learning_curves
+    from mpcq.common.plots import plot_learning_curves
+    from mpcq.evaluate.closed_loop import ClosedLoopReport
 
     groups = by_loss(report)
     first = report["runs"][0]
@@ -233,7 +233,7 @@ def plot(report: dict, path: Path) -> Path:
 
 def render(report: dict) -> str:
     """The Markdown of ``dqn_targets.json``."""
-    from mpcq.evaluate import ClosedLoopReport
+    from mpcq.evaluate.closed_loop import ClosedLoopReport
 
     cfg = report["config"]
     loops = {id(run): ClosedLoopReport.from_dict(run["closed_loop"]) for run in report["runs"]}
@@ -289,7 +289,7 @@ def _our_steps(report: dict) -> str:
 
 def render_peers(report: dict) -> list[str]:
     """The peers' section of the Markdown: per run, then per agent beside our DQN's losses."""
-    from mpcq.evaluate import ClosedLoopReport
+    from mpcq.evaluate.closed_loop import ClosedLoopReport
 
     peers = report["peers"]
     cfg = report["config"]
@@ -304,7 +304,7 @@ def render_peers(report: dict) -> list[str]:
         f"DQN does (starts in the unit disk, episodes end at ‖e‖ > {cfg['error_bound']}, no dropout while "
         f"training; {peers.get('threads', cfg['threads'])} torch thread(s), ours {cfg['threads']}), then "
         "runs the same closed loop through "
-        "`mpcq.rl.sb3.sb3_policy`. The peers see the environment's raw observation `[e, x_ref]` and reward "
+        "`mpcq.learn.rl.sb3.sb3_policy`. The peers see the environment's raw observation `[e, x_ref]` and reward "
         "`−‖e‖²`; our DQN scales them (`e / h`, `r / h²`) and charges an episode that leaves the bound "
         "as if its error stayed forever.",
         "",

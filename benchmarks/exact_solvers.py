@@ -32,8 +32,9 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
-from mpcq.bench import machine, measure_solver  # noqa: E402
-from mpcq.scenario import Scenario, ternary16  # noqa: E402
+from mpcq.apps.bench.runner import machine, measure_solver  # noqa: E402
+from mpcq.core.scenario import Scenario
+from mpcq.core.scenarios.overcomplete import ternary16  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-exact-solvers/1"
@@ -54,7 +55,7 @@ def instances(sc: Scenario, count: int, seed: int) -> tuple[np.ndarray, np.ndarr
 
 
 def measure(scenario: Scenario, solver: str, horizon: int, X, Xr, budget: float) -> dict:
-    """One solver on the instances in a killable one-thread worker (mpcq.bench's measurement)."""
+    """One solver on the instances in a killable one-thread worker (mpcq.apps.bench's measurement)."""
     return measure_solver(scenario, solver, horizon, X, Xr, None, budget)
 
 
@@ -121,7 +122,7 @@ def closed_loop(horizon: int, steps: int, starts: int) -> dict:
     sc = mpcq.load_scenario("paper")
     mpc = mpcq.MPC(sc, horizon)
     mpc.solve([0.9, 0.0], [1.0, 0.0])
-    from mpcq.simulate import unit_circle_points
+    from mpcq.loop.protocol import unit_circle_points
 
     times = []
     for x0 in unit_circle_points(starts):
@@ -170,7 +171,7 @@ def main() -> None:
     from rich.console import Console
     from rich.markdown import Markdown
 
-    from mpcq.io import atomic_path, write_json
+    from mpcq.common.io import atomic_path, write_json
 
     console = Console()
     sc = mpcq.load_scenario("paper")

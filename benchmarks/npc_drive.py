@@ -69,11 +69,11 @@ SURROGATE = {
 def surrogate_loop(quick: bool) -> dict:
     """Generate, train and score the N = 5 surrogate of the drive, and run its closed loop beside
     the exact MPC's over the same periods."""
-    import mpcq.dataset as ds
-    from mpcq.converter import simulate_drive
-    from mpcq.paths import dataset_path, surrogate_path
-    from mpcq.pipeline import score_test_split
-    from mpcq.surrogate import TrainConfig, train_surrogate
+    import mpcq.data as ds
+    from mpcq.apps.paths import dataset_path, surrogate_path
+    from mpcq.apps.pipeline import score_test_split
+    from mpcq.evaluate.drives import simulate_drive
+    from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
     N = SURROGATE["horizon"]
     train_opts = {"n": 4000, "steps": 400} if quick else SURROGATE["train"]
@@ -117,7 +117,7 @@ def surrogate_loop(quick: bool) -> dict:
 def measure(solver: str, N: int, states: np.ndarray, prevs: np.ndarray, budget: float) -> dict:
     """Single solves of the instances in order until the budget is spent."""
     import mpcq
-    from mpcq.errors import MpcqInputError
+    from mpcq.common.errors import MpcqInputError
 
     try:
         mpc = mpcq.MPC("npc-drive", N, solver=solver, time_limit=budget)
@@ -155,10 +155,10 @@ def main() -> None:
     parser.add_argument("--budget", type=float, default=20.0, help="seconds per solver and horizon")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
-    from mpcq.bench import machine
-    from mpcq.converter import simulate_drive
-    from mpcq.horizon import tie_tolerance
-    from mpcq.io import atomic_path, write_json
+    from mpcq.apps.bench.runner import machine
+    from mpcq.common.io import atomic_path, write_json
+    from mpcq.core.optimality import tie_tolerance
+    from mpcq.evaluate.drives import simulate_drive
 
     loops = {}
     loop_horizons = (1, 3) if args.quick else (1, 3, 5)

@@ -17,7 +17,7 @@ Everything runs in this one process with one thread per library.
 
 The learned section (``--learned``, issue 14's learned targets) on ``overcomplete-m64``, N = 3:
 ``mpcq generate --n 10000`` (the train split's defaults, in-process), ``train-surrogate`` defaults
-(per-channel level heads with the checkpoint's default ``decode="search"``, :mod:`mpcq.heads`; one
+(per-channel level heads with the checkpoint's default ``decode="search"``, :mod:`mpcq.learn.heads`; one
 torch thread), then the closed loop of the policy, of its heads alone (``decode="argmax"``) and of
 the exact MPC from 8 seeded unit-sphere starts × 40 steps (Σ‖e‖², no dropout), and again from
 starts at radius 2 (twice as far out as the training starts: the support warning's case). Decision
@@ -44,8 +44,9 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
-from mpcq.bench import machine  # noqa: E402
-from mpcq.scenario import Scenario  # noqa: E402
+from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.learn.heads_kernel import channel_kernels  # noqa: E402
+from mpcq.core.scenario import Scenario  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-scale/1"
@@ -173,13 +174,11 @@ HEADER = "| solver | n | median ms | p95 ms | max ms | proven optimal | agree |"
 
 def closed_loop(policy, sc: Scenario, starts: np.ndarray, steps: int) -> tuple[float, list]:
     """Σ‖e‖² over closed-loop runs from ``starts`` and the (x_qs, x_ref) pairs decided on."""
-    from mpcq.heads import run_pattern_policy
-
     total, states = 0.0, []
     for x0 in starts:
-        refs, qs, _ = run_pattern_policy(policy, x0, steps, sc)
-        total += float(np.sum((refs - qs)[1:] ** 2))
-        states += list(zip(qs[:-1], refs[:-1], strict=True))
+        run = mpcq.simulate(sc, policy, x0, steps)
+        total += run.tracking_cost
+        states += list(zip(run.x_qs[:-1], run.x_ref[:-1], strict=True))
     return total, states
 
 
@@ -187,15 +186,17 @@ class ZeroStartSearch:
     """The channel policy's level search started from ``u = 0`` instead of the heads' pattern (no
     network at all): the baseline that shows what the learned heads add to the search."""
 
+    kind, has_labels, description = "surrogate", False, "level search from u = 0"
+
     def __init__(self, policy) -> None:
         self.policy = policy
+        self.scenario, self.horizon = policy.scenario, policy.horizon
         grid = policy.grid.astype(float)
         self._scores = np.zeros((1, policy.scenario.m * len(grid)))
         self._scores[0, int(np.flatnonzero(grid == 0)[0]) :: len(grid)] = 1.0  # level 0 wins everywhere
         self._grid = grid
 
-    def act_pattern(self, x_qs, x_ref=None, available=None):
-        from mpcq._heads_kernel import channel_kernels
+    def act_pattern(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None):
 
         p, m = self.policy, self.policy.scenario.m
         At, offset, diag = p._search_arrays()
@@ -209,9 +210,9 @@ class ZeroStartSearch:
 
 def _trained_policy(name: str, N: int, args, log, tmp: Path) -> tuple:
     """``mpcq generate`` + ``train-surrogate`` defaults in-process: (policy, generation, training)."""
-    from mpcq import dataset as ds
-    from mpcq.policy import load_policy
-    from mpcq.surrogate import TrainConfig, train_surrogate
+    import mpcq.data as ds
+    from mpcq.learn.checkpoint import load_policy
+    from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
     data = tmp / f"train-N{N}.parquet"
     t0 = time.perf_counter()
@@ -293,7 +294,7 @@ def learned_block(args, log) -> dict:
     import tempfile
     import warnings
 
-    from mpcq.policy import OutOfSupportWarning
+    from mpcq.common.errors import OutOfSupportWarning
 
     name, N = "overcomplete-m64", 3
     sc = mpcq.load_scenario(name)
@@ -376,7 +377,7 @@ def render_learned(e: dict) -> list[str]:
         f"validation {t['val_accuracy_per_channel']:.2%} of channels right, "
         f"{t['val_pattern_match']:.2%} of whole patterns. Decode: `{t.get('decode', 'argmax')}` "
         "(`search`: a single-level search on the MPC's cost J over the whole sequence from the heads' "
-        "pattern, mpcq.heads; `argmax`: the heads alone).",
+        "pattern, mpcq.learn.heads; `argmax`: the heads alone).",
         "",
         "| | policy Σ‖e‖² | ratio | heads alone (argmax) Σ‖e‖² | ratio | search from u = 0 (no network) "
         "Σ‖e‖² | ratio | exact MPC Σ‖e‖² | out-of-support decisions |",
@@ -565,7 +566,7 @@ def render_png(report: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    from mpcq.io import atomic_path
+    from mpcq.common.io import atomic_path
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     paper = report["paper"]
@@ -616,7 +617,7 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
-    from mpcq.io import atomic_path, read_report, write_json
+    from mpcq.common.io import atomic_path, read_report, write_json
 
     jpath = args.out / "scale.json"
     if args.render_only:

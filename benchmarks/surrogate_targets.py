@@ -41,8 +41,9 @@ def timed_generate(folder: Path, args: list[str]) -> float:
 
 
 def evaluate(policy, test: Path, offpath: Path) -> dict:
-    from mpcq.dataset import load_dataset, vectors
-    from mpcq.evaluate import closed_loop_report, decision_quality
+    from mpcq.data.store import load_dataset, vectors
+    from mpcq.evaluate.closed_loop import closed_loop_report
+    from mpcq.evaluate.decisions import decision_quality
 
     sc = policy.scenario
     out = {}
@@ -71,15 +72,15 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--render-only", action="store_true", help="Redraw the Markdown from the JSON.")
     args = parser.parse_args()
-    from mpcq.io import atomic_path, read_report, write_json
+    from mpcq.common.io import atomic_path, read_report, write_json
 
     if args.render_only:
         report = read_report(args.out / "surrogate_targets.json", SCHEMA, "surrogate-targets report")
         with atomic_path(args.out / "surrogate_targets.md") as tmp:
             tmp.write_text(render(report))
         return
-    from mpcq.policy import latency
-    from mpcq.surrogate import TrainConfig, train_surrogate
+    from mpcq.apps.bench.timing import policy_latency
+    from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
     scratch = Path(tempfile.mkdtemp(prefix="mpcq-surrogate-"))
     gen_times = []
@@ -111,7 +112,7 @@ def main() -> None:
             "train_seconds": history.seconds,
             "epochs_run": len(history.loss),
             "val_accuracy": max(history.val_accuracy),
-            "latency": latency(policy),
+            "latency": policy_latency(policy),
             **evaluate(policy, test, offpath),
         }
         report["models"].append(entry)
@@ -124,7 +125,7 @@ def main() -> None:
 
 def render(report: dict) -> str:
     """The Markdown of ``surrogate_targets.json`` (``--render-only`` redraws it from the file)."""
-    from mpcq.evaluate import ClosedLoopReport
+    from mpcq.evaluate.closed_loop import ClosedLoopReport
 
     g = report["generate_10000_wall_s"]
     lines = [

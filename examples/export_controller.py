@@ -1,7 +1,7 @@
 """Deploy a learned controller as one ONNX graph and run it without mpcq (DESIGN.md §7).
 
 Trains a tiny surrogate of the paper's MPC (N = 3) on a small generated dataset, or loads the
-policy folder given as the argument, exports it with :func:`mpcq.export.export_onnx` and runs the
+policy folder given as the argument, exports it with :func:`mpcq.deploy.onnx.export_onnx` and runs the
 file with plain onnxruntime: raw ``x_qs``, ``x_ref`` and a channel mask in, the label out (the
 features, the nearest quantised direction and the mask are inside the graph). It prints how often
 the graph picks the Python policy's move on the paper's test split, with all channels and with one
@@ -21,12 +21,12 @@ import numpy as np
 import onnxruntime as ort
 
 import mpcq
-from mpcq import dataset as ds
-from mpcq.export import export_onnx
-from mpcq.surrogate import TrainConfig, train_surrogate
+import mpcq.data as ds
+from mpcq.deploy.onnx import export_onnx
+from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
 
-def tiny_surrogate(folder: Path) -> mpcq.policy.MLPPolicy:
+def tiny_surrogate(folder: Path) -> mpcq.learn.mlp.MLPPolicy:
     """A small surrogate of the paper's MPC (1000 rows, 32x32, a few epochs): seconds, not minutes."""
     data = folder / "train.parquet"
     if not data.exists():

@@ -1,74 +1,62 @@
 """mpcq: model predictive control of neuromimetic quantised systems.
 
-Light to import: numpy and scipy only; cvxpy, torch and matplotlib load where they are used.
-The submodules in ``_LAZY_SUBMODULES`` (``mpcq.transfer``, ``mpcq.rl``, ``mpcq.dataset``, ...) are
-reachable after a plain ``import mpcq`` and are imported on first access (PEP 562).
+The package is a house of layers (docs/design.md), each a subpackage importing only those below
+it: ``common``, ``core``, ``solvers``, ``loop``, ``data``, ``learn``, ``evaluate``, ``deploy``,
+``apps``, ``cli``. ``import mpcq`` loads the light floors only (numpy and scipy: scenarios, the
+solvers' contract, the MPC and the closed loop); the other layers, and the names that live there
+(:func:`load_policy`, :func:`load_surrogate`), are imported on first access (PEP 562), as is
+``mpcq.transfer`` (DESIGN.md's name for :mod:`mpcq.learn.transfer`).
 """
 
 import importlib
-import importlib.util
 
-from mpcq.errors import MpcqInputError
-from mpcq.mpc import MPC, Solution
-from mpcq.policy import Policy, load_policy
-from mpcq.scenario import Scenario, load_scenario
-from mpcq.simulate import simulate
-
-__version__ = "0.1.0"
+from mpcq.common.errors import MpcqInputError
+from mpcq.common.version import __version__
+from mpcq.core.loading import load_scenario
+from mpcq.core.policy import PatternPolicy, Policy
+from mpcq.core.scenario import Scenario
+from mpcq.loop.mpc import MPC, Solution
+from mpcq.loop.rollout import simulate
 
 __all__ = [
     "MPC",
     "MpcqInputError",
+    "PatternPolicy",
     "Policy",
     "Scenario",
     "Solution",
+    "__version__",
     "load_policy",
     "load_scenario",
     "load_surrogate",
     "simulate",
 ]
 
-
-def load_surrogate(path, scenario=None):
-    """Load a surrogate written by ``mpcq train-surrogate --out PATH`` (see :mod:`mpcq.surrogate`);
-    :func:`load_policy` loads any policy folder (a surrogate or a DQN)."""
-    return load_policy(path, scenario, kinds=("surrogate",))
-
-
-# imported on first attribute access, so `import mpcq` stays light; a name whose module does not
-# exist (yet) is an AttributeError like any other missing attribute
-_LAZY_SUBMODULES = frozenset(
-    {
-        "bench",
-        "dataset",
-        "evaluate",
-        "export",
-        "features",
-        "io",
-        "paths",
-        "pipeline",
-        "plots",
-        "policy",
-        "reproduce",
-        "rl",
-        "statespace",
-        "surrogate",
-        "transfer",
-    }
-)
+#: attribute -> module imported on first access, so `import mpcq` stays light
+_LAZY_MODULES = {
+    **{
+        layer: f"mpcq.{layer}"
+        for layer in ("common", "core", "solvers", "loop", "data", "learn", "evaluate", "deploy", "apps")
+    },
+    "cli": "mpcq.cli",
+    "transfer": "mpcq.learn.transfer",
+}
+#: attribute -> (the module that registers every policy format, the module that defines it)
+_LAZY_NAMES = {
+    "load_policy": ("mpcq.deploy", "mpcq.learn.checkpoint"),
+    "load_surrogate": ("mpcq.deploy", "mpcq.learn.surrogate"),
+}
 
 
 def __getattr__(name):
-    if name in _LAZY_SUBMODULES:
-        try:
-            return importlib.import_module(f"mpcq.{name}")
-        except ModuleNotFoundError as e:
-            # only the submodule itself missing; a missing dependency inside it propagates
-            if e.name != f"mpcq.{name}":
-                raise
+    if name in _LAZY_MODULES:
+        return importlib.import_module(_LAZY_MODULES[name])
+    if name in _LAZY_NAMES:
+        registering, defining = _LAZY_NAMES[name]
+        importlib.import_module(registering)  # the learners' and the ONNX runtime's formats
+        return getattr(importlib.import_module(defining), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__():
-    present = {name for name in _LAZY_SUBMODULES if importlib.util.find_spec(f"mpcq.{name}") is not None}
-    return sorted(set(globals()) | present)
+    return sorted(set(globals()) | set(_LAZY_MODULES) | set(_LAZY_NAMES))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.scenario import Scenario
+from mpcq.core.scenario import Scenario
 
 
 @pytest.fixture(scope="session")

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mpcq.alphabet import Alphabet, all_patterns
-from mpcq.errors import AlphabetTooLargeError, MpcqInputError
+from mpcq.common.errors import AlphabetTooLargeError, MpcqInputError
+from mpcq.core.alphabet import Alphabet, all_patterns
 
 
 def test_paper_alphabet_is_the_5x5_grid(paper):

@@ -9,9 +9,9 @@ import pytest
 
 import mpcq
 from mpcq import bench
-from mpcq import dataset as ds
-from mpcq.evaluate import ClosedLoopReport
-from mpcq.surrogate import TrainConfig, train_surrogate
+import mpcq.data as ds
+from mpcq.evaluate.closed_loop import ClosedLoopReport
+from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
 
 def test_instance_set_kinds_and_labels(paper):
@@ -54,7 +54,7 @@ def test_bench_with_a_surrogate(tmp_path, paper):
 def test_bench_past_the_alphabet_with_guided_and_tails(tmp_path):
     """m = 20 (no labels): per-channel surrogate, guided beside exact, tails and proofs, the
     unit-sphere closed loop; every guided solve proven and equal to exact's cost."""
-    from mpcq.scenario import overcomplete
+    from mpcq.core.scenarios.overcomplete import overcomplete
 
     sc = overcomplete(20)
     data = tmp_path / "m20.parquet"

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mpcq.evaluate import ClosedLoopReport
+from mpcq.evaluate.closed_loop import ClosedLoopReport
 
 
 def run(*args, cwd=None):
@@ -91,8 +91,8 @@ def test_simulate_above_two_dimensions_and_with_a_policy(tmp_path):
     starts = frame[frame["step"] == 0][[f"x_qs_{i}" for i in range(4)]].to_numpy()
     assert starts.shape == (2, 4) and np.allclose(np.linalg.norm(starts, axis=1), 1.0)
     assert (tmp_path / "sphere" / "emulation.png").read_bytes()[:4] == b"\x89PNG"
-    from mpcq import dataset as ds
-    from mpcq.surrogate import TrainConfig, train_surrogate
+    import mpcq.data as ds
+    from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
     ds.generate(ds.GenerationConfig(n=400, steps=20, horizon=1), tmp_path / "d.parquet", workers=1)
     policy, _ = train_surrogate(tmp_path / "d.parquet", TrainConfig(hidden=(16,), epochs=3, threads=1))

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.codegen import (
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.scenario import Scenario
+from mpcq.deploy.codegen import (
     BUDGET,
     INFEASIBLE,
     OPTIMAL,
@@ -21,8 +23,6 @@ from mpcq.codegen import (
     compile_shared,
     generate_c,
 )
-from mpcq.errors import MpcqInputError
-from mpcq.scenario import Scenario
 
 from .conftest import random_scenario
 from .test_general import general_scenario, random_problem
@@ -147,7 +147,7 @@ def test_the_general_entry_equals_exact_on_random_general_scenarios(build, switc
 @needs_cc
 def test_npc_drive_in_closed_loop_equals_exact(build):
     """The drive's loop run on the generated N = 5 solver, every step checked against ``exact``."""
-    from mpcq.converter import initial_state
+    from mpcq.core.scenarios.npc_drive import initial_state
 
     sc, N = mpcq.load_scenario("npc-drive"), 5
     cs, mpc = build(sc, N), mpcq.MPC(sc, N)
@@ -205,7 +205,7 @@ def test_a_node_budget_returns_a_feasible_sequence_never_a_false_optimum(build, 
         def rollout(i, u):
             return model.cost(X[i], Xr[i], u)
     else:
-        from mpcq.horizon import general_cost, instance
+        from mpcq.core.horizon import general_cost, instance
 
         X = rng.normal(scale=0.5, size=(count, sc.n))
         refs = np.zeros((count, N + 1, sc.p))

@@ -1,4 +1,4 @@
-"""mpcq.converter: the npc-drive closed loop and the field's figures."""
+"""mpcq.evaluate.drives: the npc-drive closed loop and the field's figures."""
 
 import json
 import subprocess
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.converter import DRIVE, initial_state, is_drive, simulate_drive, thd_percent
+from mpcq.core.scenarios.npc_drive import DRIVE, initial_state, is_drive
+from mpcq.evaluate.drives import simulate_drive, thd_percent
 
 
 def test_thd_of_known_signals():

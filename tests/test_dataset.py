@@ -13,8 +13,8 @@ import pyarrow.parquet as pq
 import pytest
 
 import mpcq
-from mpcq import dataset as ds
-from mpcq.errors import MpcqInputError
+import mpcq.data as ds
+from mpcq.common.errors import MpcqInputError
 
 SMALL = dict(n=1000, steps=5, perturb=0.0)  # 200 trajectories in 4 chunks
 

@@ -104,11 +104,11 @@ def test_cli_reference_lists_every_command_and_option(site):
 
 def test_api_reference_documents_the_public_surface(site):
     html = (site / "api" / "mpc" / "index.html").read_text()
-    for anchor in ["mpcq.mpc.MPC", "mpcq.mpc.MPC.solve", "mpcq.mpc.MPC.solve_batch"]:
+    for anchor in ["mpcq.loop.mpc.MPC", "mpcq.loop.mpc.MPC.solve", "mpcq.loop.mpc.MPC.solve_batch"]:
         assert f'id="{anchor}"' in html, anchor
     # Sphinx roles in docstrings became links, not literal ":meth:" text
     assert ":meth:" not in html and ":class:" not in html
-    assert 'href="../errors/#mpcq.errors.MpcqInputError"' in html
+    assert 'href="../errors/#mpcq.common.errors.MpcqInputError"' in html
 
 
 def test_recorded_results_are_published_unchanged(site):

@@ -1,15 +1,15 @@
-"""mpcq.evaluate: typed reports that round-trip through JSON, one protocol constant, schema checks."""
+"""mpcq.evaluate.reports: typed reports that round-trip through JSON, one protocol constant, schema checks."""
 
 import json
 
 import pytest
 
 import mpcq
-from mpcq import dataset as ds
-from mpcq.errors import MpcqInputError
-from mpcq.evaluate import ClosedLoopReport, closed_loop_report
-from mpcq.io import read_report
-from mpcq.simulate import PAPER_TEST_PROTOCOL, ClosedLoopProtocol
+import mpcq.data as ds
+from mpcq.common.errors import MpcqInputError
+from mpcq.common.io import read_report
+from mpcq.evaluate.closed_loop import ClosedLoopReport, closed_loop_report
+from mpcq.loop.protocol import PAPER_TEST_PROTOCOL, ClosedLoopProtocol
 
 
 def test_the_paper_protocol_is_the_test_split():
@@ -52,9 +52,9 @@ def test_evaluate_cli_past_the_alphabet(tmp_path):
     import subprocess
     import sys
 
-    from mpcq.scenario import overcomplete
-    from mpcq.simulate import SPHERE_TEST_PROTOCOL
-    from mpcq.surrogate import TrainConfig, train_surrogate
+    from mpcq.core.scenarios.overcomplete import overcomplete
+    from mpcq.learn.surrogate import TrainConfig, train_surrogate
+    from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL
 
     sc = overcomplete(20)
     common = dict(steps=20, horizon=2, scenario=sc.name, scenario_data=sc.to_dict())

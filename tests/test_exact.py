@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mpcq
-from mpcq.scenario import ternary16
+from mpcq.core.scenarios.overcomplete import ternary16
 
 from .conftest import random_scenario
 
@@ -170,7 +170,7 @@ def test_first_move_costs_by_enumeration(paper, horizon):
 
 def test_compiled_bound_equals_the_reference_bound():
     """The kernel's affine LQ bound (prepare) is HorizonModel.tail_bound, for A != 0 too."""
-    from mpcq.horizon import HorizonModel
+    from mpcq.core.horizon import HorizonModel
     from mpcq.solvers import _kernels
 
     from .conftest import random_scenario as scenario

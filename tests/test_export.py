@@ -1,4 +1,4 @@
-"""ONNX export (mpcq.export, `mpcq export`) and the compiled forward pass behind MLPPolicy.act."""
+"""ONNX export (mpcq.deploy.onnx, `mpcq export`) and the compiled forward pass behind MLPPolicy.act."""
 
 import itertools
 import sys
@@ -11,16 +11,19 @@ import torch
 from typer.testing import CliRunner
 
 import mpcq
-from mpcq import dataset as ds
-from mpcq._mlp_kernel import compiled_forward
+import mpcq.data as ds
 from mpcq.cli import app, main
-from mpcq.errors import MpcqInputError
-from mpcq.export import OnnxPolicy, check_export, export_onnx, label_supports
-from mpcq.features import default_features
-from mpcq.policy import MLPPolicy, Policy, build_network, checkpoint_header, network_layers
-from mpcq.rl.dqn import q_policy
-from mpcq.surrogate import TrainConfig, train_surrogate
-from mpcq.transfer import map_policy, transfer_target
+from mpcq.common.errors import MpcqInputError
+from mpcq.deploy.onnx import OnnxPolicy, check_export, export_onnx, label_supports
+from mpcq.learn.features import default_features
+from mpcq.learn.forward import compiled_forward
+from mpcq.learn.mlp import MLPPolicy
+from mpcq.learn.network import build_network, network_layers
+from mpcq.learn.checkpoint import checkpoint_header
+from mpcq.core.policy import Policy
+from mpcq.learn.rl.dqn import q_policy
+from mpcq.learn.surrogate import TrainConfig, train_surrogate
+from mpcq.learn.transfer import map_policy, transfer_target
 
 from .conftest import random_scenario
 

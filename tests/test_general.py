@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.scenario import Scenario
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.scenario import Scenario
 
 LEVELS = ([-1, 0, 1], [0, 1], [-2, -1, 0, 1, 2])
 

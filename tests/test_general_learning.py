@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 import mpcq
-import mpcq.dataset as ds
-from mpcq.converter import initial_state, operating_points, simulate_drive
-from mpcq.errors import MpcqInputError
-from mpcq.features import default_features
-from mpcq.horizon import breaks_step_limits
-from mpcq.surrogate import TrainConfig, mirror_labels, train_surrogate
+import mpcq.data as ds
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.labels import breaks_step_limits
+from mpcq.core.scenarios.npc_drive import initial_state, operating_points
+from mpcq.evaluate.drives import simulate_drive
+from mpcq.learn.features import default_features
+from mpcq.learn.surrogate import TrainConfig, mirror_labels, train_surrogate
 
 from .test_general import general_scenario, random_problem
 
@@ -117,7 +118,7 @@ def test_a_drive_surrogate_uses_u_prev_and_never_breaks_a_step_limit(drive_data)
     single = [policy.act_pattern(X[i], u_prev=ups[i]) for i in range(300)]
     assert np.array_equal(np.array(single), patterns)
     # decisions scored with the general first-move costs
-    from mpcq.pipeline import score_test_split
+    from mpcq.apps.pipeline import score_test_split
 
     scores = score_test_split(policy, test)
     assert scores["rows"] == 200 and 0.0 < scores["optimal_aware_accuracy"] <= 1.0

@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.scenario import Scenario
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.scenario import Scenario
 
 from .test_general import agree, general_scenario, random_problem, solve
 

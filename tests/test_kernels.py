@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.horizon import HorizonModel
-from mpcq.mpc import Solution, _solution
+from mpcq.core.horizon import HorizonModel
+from mpcq.loop.mpc import Solution, _solution
 from mpcq.solvers import bnb
 from mpcq.solvers.base import Deadline
 
@@ -117,9 +117,9 @@ def test_the_compiled_act_names_a_non_finite_state(paper):
     """The surrogate's fixed-signature call takes contiguous float64 states as they are: a NaN or
     inf in one still raises the one-line error, and a strided state gets the same label."""
     torch = pytest.importorskip("torch")
-    from mpcq._mlp_kernel import compiled_forward
-    from mpcq.policy import build_network
-    from mpcq.rl.dqn import q_policy
+    from mpcq.learn.forward import compiled_forward
+    from mpcq.learn.network import build_network
+    from mpcq.learn.rl.dqn import q_policy
 
     torch.manual_seed(0)
     policy = q_policy(build_network(4, [16], len(paper.alphabet())), paper, 16)

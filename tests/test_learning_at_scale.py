@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 
 import mpcq
-import mpcq.dataset as ds
-from mpcq.errors import MpcqInputError
-from mpcq.heads import ChannelPolicy, run_pattern_policy
-from mpcq.policy import OutOfSupportWarning, latency, load_policy
-from mpcq.scenario import overcomplete
-from mpcq.surrogate import TrainConfig, train_surrogate
+import mpcq.data as ds
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.scenarios.overcomplete import overcomplete
+from mpcq.learn.heads import ChannelPolicy
+from mpcq.common.errors import OutOfSupportWarning
+from mpcq.apps.bench.timing import policy_latency
+from mpcq.learn.checkpoint import load_policy
+from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
 M = 20
 SC = overcomplete(M)
@@ -70,27 +72,27 @@ def test_channel_head_checkpoint_and_act_pattern(pipeline):
         policy.act_batch(X, Xr)
     with warnings.catch_warnings():  # latency() draws states from a box wider than the support
         warnings.simplefilter("ignore", OutOfSupportWarning)
-        assert latency(policy, count=200)["single_median_us"] > 0
+        assert policy_latency(policy, count=200)["single_median_us"] > 0
 
 
 def test_closed_loop_of_channel_policy_runs(pipeline):
     _, policy = pipeline
     x0 = np.array([0.5, -0.3, 0.2, 0.4])
-    refs, states, patterns = run_pattern_policy(policy, x0, 20)
-    exact = run_pattern_policy(mpcq.MPC(SC, 3), x0, 20)
-    assert patterns.shape == (20, M) and np.isfinite(states).all()
-    cost = np.sum((refs - states)[1:] ** 2)
-    exact_cost = np.sum((exact[0] - exact[1])[1:] ** 2)
+    run = mpcq.simulate(SC, policy, x0, 20)
+    exact = mpcq.simulate(SC, mpcq.MPC(SC, 3), x0, 20)
+    assert run.patterns.shape == (20, M) and np.isfinite(run.x_qs).all()
+    assert set(run.status) == {"policy"} and np.all(run.labels == -1)  # no labels past the alphabet
 
-    class Idle:  # every channel off: the plant drifts on its own
-        scenario = SC
+    class Idle:  # every channel off: the plant drifts on its own (a PatternPolicy of the protocol)
+        scenario, kind, horizon, has_labels, description = SC, "surrogate", 3, False, "idle"
 
-        def act_pattern(self, x_qs, x_ref=None, available=None):
+        def act_pattern(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None):
             return np.zeros(M, np.int8)
 
-    idle = run_pattern_policy(Idle(), x0, 20)
+    assert isinstance(Idle(), mpcq.PatternPolicy)
+    idle = mpcq.simulate(SC, Idle(), x0, 20)
     # the searched decode can beat the MPC on Σ‖e‖² (the MPC also pays for its inputs): no lower bound
-    assert cost < min(1.5 * exact_cost, 0.5 * np.sum((idle[0] - idle[1])[1:] ** 2))
+    assert run.tracking_cost < min(1.5 * exact.tracking_cost, 0.5 * idle.tracking_cost)
 
 
 def test_search_decode_is_a_local_minimum_of_the_mpc_cost(pipeline):
@@ -130,7 +132,7 @@ def test_search_decode_is_a_local_minimum_of_the_mpc_cost(pipeline):
 
 
 def test_decode_setting_is_checked_and_kept_in_the_checkpoint(pipeline, tmp_path):
-    from mpcq.heads import checkpoint_decode
+    from mpcq.learn.heads import checkpoint_decode
 
     data, policy = pipeline
     with pytest.raises(MpcqInputError, match="unknown decode"):
@@ -181,10 +183,12 @@ def test_guided_solves_equal_exact_and_count_proposals(pipeline):
 class _WorstGuide:
     """A deliberately bad proposer: every channel fully on, whatever the state."""
 
+    kind, horizon, has_labels, description = "surrogate", 3, False, "worst guide"
+
     def __init__(self, sc):
         self.scenario = sc
 
-    def act_pattern(self, x_qs, x_ref=None, available=None):
+    def act_pattern(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None):
         u = np.ones(self.scenario.m, np.int8)
         return u if available is None else np.where(available, u, 0).astype(np.int8)
 

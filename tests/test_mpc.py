@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.mpc import _group_rows
-from mpcq.solvers.base import ERROR, OPTIMAL, TIME_LIMIT, RawSolution, reported_status, reported_statuses
+from mpcq.common.errors import MpcqInputError
+from mpcq.loop.mpc import _group_rows
+from mpcq.solvers.status import ERROR, OPTIMAL, TIME_LIMIT, reported_status, reported_statuses
+from mpcq.solvers.base import RawSolution
 
 from .conftest import random_scenario
 
@@ -113,7 +114,7 @@ def test_state_limit_bounds_the_free_cost():
         rng = np.random.default_rng(seed)
         for _ in range(20):
             x, r = s * rng.uniform(-1, 1, (2, model.n))
-            assert model.cost(x, r, np.zeros((model.N, model.m))) <= mpcq.horizon.COST_LIMIT
+            assert model.cost(x, r, np.zeros((model.N, model.m))) <= mpcq.core.horizon.COST_LIMIT
 
 
 def test_reported_status_never_calls_a_non_finite_cost_optimal():

@@ -25,11 +25,11 @@ def test_plain_import_stays_light():
 def test_submodules_reachable_after_plain_import():
     code = (
         "import sys, mpcq\n"
-        "assert 'mpcq.transfer' not in sys.modules and 'mpcq.rl' not in sys.modules\n"
-        "assert callable(mpcq.transfer.map_policy)\n"
-        "assert mpcq.rl.__name__ == 'mpcq.rl'\n"
-        "assert isinstance(mpcq.dataset.GenerationConfig, type)\n"
-        "assert mpcq.transfer is sys.modules['mpcq.transfer']\n"
+        "assert 'mpcq.learn.transfer' not in sys.modules and 'mpcq.learn.rl' not in sys.modules\n"
+        "assert callable(mpcq.learn.transfer.map_policy)\n"
+        "assert mpcq.learn.rl.__name__ == 'mpcq.learn.rl'\n"
+        "assert isinstance(mpcq.data.config.GenerationConfig, type)\n"
+        "assert mpcq.learn.transfer is sys.modules['mpcq.learn.transfer']\n"
         "print('ok')"
     )
     assert run_fresh(code) == "ok"

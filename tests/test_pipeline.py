@@ -1,12 +1,12 @@
-"""mpcq.pipeline and mpcq.paths: one set of defaults, the same metadata whoever trains a model."""
+"""mpcq.apps.pipeline and mpcq.apps.paths: one set of defaults, the same metadata whoever trains a model."""
 
 import pytest
 
-from mpcq import dataset as ds
-from mpcq.errors import MpcqInputError
-from mpcq.paths import bench_dir, dataset_path, surrogate_path
-from mpcq.pipeline import ensure_test_split, fit_surrogate
-from mpcq.surrogate import TrainConfig
+import mpcq.data as ds
+from mpcq.apps.paths import bench_dir, dataset_path, surrogate_path
+from mpcq.apps.pipeline import ensure_test_split, fit_surrogate
+from mpcq.common.errors import MpcqInputError
+from mpcq.learn.surrogate import TrainConfig
 
 
 def test_generation_defaults_live_in_one_place():

@@ -1,4 +1,4 @@
-"""mpcq.policy: one protocol for every controller, an explicit kind, one checkpoint format."""
+"""mpcq.learn.policy: one protocol for every controller, an explicit kind, one checkpoint format."""
 
 import json
 
@@ -7,10 +7,13 @@ import pytest
 import torch
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.policy import MLPPolicy, Policy, build_network, describe, load_policy
-from mpcq.rl.dqn import q_policy
-from mpcq.transfer import map_policy
+from mpcq.common.errors import MpcqInputError
+from mpcq.learn.mlp import MLPPolicy
+from mpcq.learn.network import build_network
+from mpcq.learn.checkpoint import load_policy
+from mpcq.core.policy import Policy
+from mpcq.learn.rl.dqn import q_policy
+from mpcq.learn.transfer import map_policy
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ import pytest
 import torch
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.rl.dqn import DQNConfig, cdqn_loss, train_dqn
+from mpcq.common.errors import MpcqInputError
+from mpcq.learn.rl.dqn import DQNConfig, cdqn_loss, train_dqn
 
 
 def test_cdqn_loss_is_the_elementwise_max_on_a_hand_computed_batch():

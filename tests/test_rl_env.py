@@ -6,9 +6,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mpcq
-import mpcq.rl  # noqa: F401  (registers mpcq/Emulation-v0)
-from mpcq.errors import MpcqInputError
-from mpcq.rl import EmulationEnv
+import mpcq.learn.rl  # noqa: F401  (registers mpcq/Emulation-v0)
+from mpcq.common.errors import MpcqInputError
+from mpcq.learn.rl import EmulationEnv
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space maximum value is infinity")
@@ -23,10 +23,13 @@ def test_check_env_passes(dropout):
 class Replay:
     """A policy that plays back fixed labels (to drive simulate with the env's actions)."""
 
-    def __init__(self, labels):
-        self.labels = list(labels)
+    kind, horizon, has_labels, description = "dqn", 0, True, "replay"
 
-    def act(self, x_qs, x_ref, available=None):
+    def __init__(self, labels, scenario):
+        self.labels = list(labels)
+        self.scenario = scenario
+
+    def act(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None):
         return self.labels.pop(0)
 
 
@@ -39,7 +42,7 @@ def test_dynamics_equal_the_simulator(paper):
     for label in labels:
         obs, reward, terminated, truncated, _ = env.step(label)
         rewards.append(reward)
-    traj = mpcq.simulate(paper, Replay(labels), x0=[0.6, -0.8], steps=60)
+    traj = mpcq.simulate(paper, Replay(labels, paper), x0=[0.6, -0.8], steps=60)
     np.testing.assert_allclose(env.x_qs, traj.x_qs[-1], atol=1e-12)
     np.testing.assert_allclose(env.x_ref, traj.x_ref[-1], atol=1e-12)
     np.testing.assert_allclose(obs, np.concatenate([traj.errors[-1], traj.x_ref[-1]]), atol=1e-12)
@@ -84,8 +87,9 @@ def test_termination_and_seeding(paper):
 def test_the_environment_on_the_general_class_masks_what_the_step_limits_forbid():
     from gymnasium.utils.env_checker import check_env
 
-    from mpcq.rl import EmulationEnv
-    from mpcq.scenario import Scenario, load_scenario
+    from mpcq.core.scenario import Scenario
+    from mpcq.core.loading import load_scenario
+    from mpcq.learn.rl import EmulationEnv
 
     data = load_scenario("paper").to_dict()
     data.update(S1=[0.1] * 4, max_step=1, levels=[[-1, 0, 1], [0, 1], [-1, 0, 1], [-2, -1, 0, 1, 2]])

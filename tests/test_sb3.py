@@ -12,10 +12,11 @@ import pytest
 
 import mpcq
 from mpcq import MpcqInputError
-from mpcq.evaluate import closed_loop_report, total_cost
-from mpcq.pipeline import evaluate_model
-from mpcq.rl.env import ENV_ID, EmulationEnv
-from mpcq.simulate import ClosedLoopProtocol
+from mpcq.apps.pipeline import evaluate_model
+from mpcq.evaluate.closed_loop import closed_loop_report
+from mpcq.loop.rollout import total_cost
+from mpcq.learn.rl.env import ENV_ID, EmulationEnv
+from mpcq.loop.protocol import ClosedLoopProtocol
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("sb3_contrib")
@@ -24,7 +25,7 @@ from sb3_contrib import MaskablePPO  # noqa: E402
 from stable_baselines3 import DQN  # noqa: E402
 from stable_baselines3.common.env_checker import check_env  # noqa: E402
 
-from mpcq.rl.sb3 import dqn_like, load_sb3_policy, save_model, sb3_policy, train_sb3  # noqa: E402
+from mpcq.learn.rl.sb3 import dqn_like, load_sb3_policy, save_model, sb3_policy, train_sb3  # noqa: E402
 
 #: a short closed loop for the learning check (the full protocol runs in the evaluation tests)
 SHORT = ClosedLoopProtocol(starts=4, steps=40)
@@ -33,13 +34,13 @@ SHORT = ClosedLoopProtocol(starts=4, steps=40)
 class RandomPolicy:
     """Uniform over the available directions, seeded: the floor a trained agent must beat."""
 
-    kind, horizon = "dqn", 0
+    kind, horizon, has_labels, description = "dqn", 0, True, "random"
 
     def __init__(self, scenario, seed: int = 0) -> None:
         self.scenario = scenario
         self.rng = np.random.default_rng(seed)
 
-    def act(self, x_qs, x_ref, available=None):
+    def act(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None):
         return int(self.rng.choice(self.scenario.alphabet(available).labels))
 
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.horizon import HorizonModel
-from mpcq.solvers import _sphere
+from mpcq.core.horizon import HorizonModel
+import mpcq.solvers.kernels.sphere as sphere_kernel
 from mpcq.solvers.base import Deadline
 from mpcq.solvers.bnb import AlphabetBranchAndBound, lattice_basis
-from mpcq.solvers.sphere import BoxBranchAndBound
+from mpcq.solvers.box import BoxBranchAndBound
 
 from .conftest import random_scenario
 
@@ -103,7 +103,7 @@ def test_box_relaxation_and_its_dual_bound_are_admissible():
         hi = np.maximum(lo, rng.integers(-1, 2, 6)).astype(float)
         inside = np.all((points >= lo) & (points <= hi), axis=1)
         nu = b + solver._At.T @ rng.uniform(lo, hi) + rng.normal(scale=0.1, size=b.shape)
-        bound = _sphere._dual_bound(solver._At, b, solver._d, lo, hi, nu)
+        bound = sphere_kernel._dual_bound(solver._At, b, solver._d, lo, hi, nu)
         assert bound <= values[inside].min() + 1e-12
 
 

@@ -3,8 +3,9 @@ import pytest
 import scipy.linalg
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.scenario import Scenario, load_scenario
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.scenario import Scenario
+from mpcq.core.loading import load_scenario
 
 from .conftest import random_scenario
 

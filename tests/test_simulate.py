@@ -2,17 +2,21 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.simulate import ChannelDropout, trajectory_frame, unit_circle_points
+from mpcq.common.errors import MpcqInputError
+from mpcq.loop.dropout import ChannelDropout
+from mpcq.evaluate.simulation import trajectory_frame
+from mpcq.loop.protocol import unit_circle_points
 
 
 class GreedyPolicy:
     """A hand-written policy: the available direction closest to the reference's next move."""
 
-    def __init__(self, sc):
-        self.sc = sc
+    kind, horizon, has_labels, description = "surrogate", 1, True, "greedy"
 
-    def act(self, x_qs, x_ref, available=None):
+    def __init__(self, sc):
+        self.sc = self.scenario = sc
+
+    def act(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None):
         al = self.sc.alphabet(available)
         target = self.sc.Phi @ x_ref - self.sc.Ad @ x_qs
         return int(al.nearest(target))

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mpcq
-from mpcq.errors import AlphabetTooLargeError, MpcqInputError
-from mpcq.horizon import HorizonModel
+from mpcq.common.errors import AlphabetTooLargeError, MpcqInputError
+from mpcq.core.horizon import HorizonModel
 
 from .conftest import random_scenario
 
@@ -202,7 +202,8 @@ def test_enumeration_refuses_clearly(paper):
 
 def test_reward_matched_scenario_with_singular_r(paper):
     """Q = P = I, R = 0 (the DQN's objective): the solvers that do not factor R agree."""
-    from mpcq.scenario import Scenario, reward_matched
+    from mpcq.core.scenario import Scenario
+    from mpcq.core.scenarios.paper import reward_matched
 
     sc = reward_matched(paper)
     assert sc.allow_singular_R and np.all(sc.R == 0)

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq import dataset as ds
-from mpcq.errors import MpcqInputError
-from mpcq.evaluate import EvaluationReport
-from mpcq.features import FeatureMap
-from mpcq.simulate import ClosedLoopProtocol
-from mpcq.surrogate import TrainConfig, load_surrogate, mirror_labels, train_surrogate
+import mpcq.data as ds
+from mpcq.common.errors import MpcqInputError
+from mpcq.evaluate.evaluation import EvaluationReport
+from mpcq.learn.features import FeatureMap
+from mpcq.learn.surrogate import TrainConfig, load_surrogate, mirror_labels, train_surrogate
+from mpcq.loop.protocol import ClosedLoopProtocol
 
 #: a small, fast network (the default architecture's schedule with other widths and rates)
 TINY = TrainConfig(hidden=(64, 64), epochs=40, lr=5e-3, batch=128, seed=0)
@@ -118,7 +118,7 @@ def test_bad_checkpoints_are_refused(trained, tmp_path):
 
 
 def test_evaluate_report(trained):
-    from mpcq.evaluate import evaluate_policy
+    from mpcq.evaluate.evaluation import evaluate_policy
 
     root, policy, _, test = trained
     report = evaluate_policy(policy, test, root / "report", protocol=ClosedLoopProtocol(starts=4, steps=30))

@@ -7,20 +7,13 @@ import pytest
 import torch
 
 import mpcq
-from mpcq.errors import MpcqInputError
-from mpcq.mpc import MPC
-from mpcq.policy import MLPPolicy, build_network
-from mpcq.rl.dqn import q_policy
-from mpcq.simulate import simulate
-from mpcq.transfer import (
-    NearestDirection,
-    absorb,
-    check_transfer,
-    hebb_oja_nearest,
-    map_policy,
-    output_permutation,
-    transfer_target,
-)
+from mpcq.common.errors import MpcqInputError
+from mpcq.learn.mlp import MLPPolicy
+from mpcq.learn.network import build_network
+from mpcq.learn.rl.dqn import q_policy
+from mpcq.learn.transfer import NearestDirection, absorb, check_transfer, hebb_oja_nearest, map_policy, output_permutation, transfer_target
+from mpcq.loop.mpc import MPC
+from mpcq.loop.rollout import simulate
 
 ROTATE = np.array([[0.0, 1.0], [-1.0, 0.0]])
 SKEW = np.array([[1.0, 0.5], [-0.5, 1.0]])

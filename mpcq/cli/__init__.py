@@ -10,7 +10,7 @@ import sys
 import typer
 
 from mpcq.cli import bench, codegen, control, data, export, learn, scenario, transfer
-from mpcq.errors import MpcqInputError
+from mpcq.common.errors import MpcqInputError
 
 __all__ = ["app", "main"]
 

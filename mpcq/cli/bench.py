@@ -7,8 +7,16 @@ from typing import Annotated
 
 import typer
 
-from mpcq.bench import BenchConfig
+from mpcq import bench as bench_mod
+from mpcq.apps.bench.runner import BenchConfig
+from mpcq.apps.paths import bench_dir
+from mpcq.apps.pipeline import bench_policies
+from mpcq.apps.pipeline import quickstart as run
+from mpcq.apps.reproduce import STEPS
+from mpcq.apps.reproduce import reproduce as run_all
 from mpcq.cli.common import ScenarioOpt, console, note, parse_ints, print_markdown, progress
+from mpcq.common.io import command_line
+from mpcq.core.loading import load_scenario
 
 BENCH = BenchConfig()
 
@@ -39,12 +47,6 @@ def bench(
     ] = None,
 ) -> None:
     """The surrogate against the exact solvers on one seeded instance set: latency, accuracy, regret."""
-    from mpcq import bench as bench_mod
-    from mpcq.io import command_line
-    from mpcq.paths import bench_dir
-    from mpcq.pipeline import bench_policies
-    from mpcq.scenario import load_scenario
-
     config = BenchConfig(
         horizons=tuple(parse_ints(horizon, "--horizon")),
         solvers=tuple(name.strip() for name in solvers.split(",") if name.strip()),
@@ -67,8 +69,6 @@ def quickstart(
     out: Annotated[Path, typer.Option(help="Report folder.")] = Path("benchmarks/results/quickstart"),
 ) -> None:
     """The whole pipeline on paper: generate 10 000 samples and the test split, train, bench at N = 3."""
-    from mpcq.pipeline import quickstart as run
-
     with console.status("quickstart") as status:
         result = run(out, log=lambda text: status.update(text))
     print_markdown(result["bench"].to_markdown())
@@ -87,9 +87,6 @@ def reproduce(
     ] = False,
 ) -> None:
     """Regenerate every figure of the paper from scratch and a report beside the paper's numbers."""
-    from mpcq.reproduce import STEPS
-    from mpcq.reproduce import reproduce as run_all
-
     with progress() as bar:
         task = bar.add_task("reproducing", total=STEPS, info="")
         state = {"done": 0}

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from mpcq.cli.common import HorizonOpt, ScenarioOpt, console
+from mpcq.deploy.codegen import generate_c
 
 __all__ = ["codegen", "register"]
 
@@ -29,7 +30,5 @@ def codegen(
     ] = None,
 ) -> None:
     """Generate C99 of the exact MPC for one scenario and horizon (libm only, no allocation)."""
-    from mpcq.codegen import generate_c
-
     for path in generate_c(scenario, horizon, out, node_budget=node_budget):
         console.print(f"written: {path}")

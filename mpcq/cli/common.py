@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Annotated
 
 import numpy as np
 import typer
 from rich.console import Console
 
-from mpcq.errors import MpcqInputError
-from mpcq.paths import DEFAULT_TIME_LIMIT_S
+from mpcq.apps.paths import DEFAULT_TIME_LIMIT_S
+from mpcq.common.errors import MpcqInputError
 
 console = Console()
 
@@ -113,8 +114,6 @@ def progress():
 
 def warnings_to_console() -> None:
     """Python warnings (e.g. a non-similar transfer) as one yellow line each."""
-    import warnings
-
     def show(message, category, filename, lineno, file=None, line=None):
         console.print(f"[yellow]warning:[/yellow] {message}")
 

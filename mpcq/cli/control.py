@@ -18,10 +18,19 @@ from mpcq.cli.common import (
     TimeLimitOpt,
     console,
     count_progress,
+    parse_matrix,
     parse_vector,
+    print_markdown,
     time_limit_or_none,
     warn,
 )
+from mpcq.core.loading import load_scenario
+from mpcq.core.scenarios.npc_drive import is_drive
+from mpcq.evaluate.drives import simulate_drive
+from mpcq.evaluate.simulation import check_format, simulate_unit_circle
+from mpcq.learn.checkpoint import load_policy
+from mpcq.loop.dropout import ChannelDropout
+from mpcq.loop.mpc import MPC
 
 
 def register(app: typer.Typer) -> None:
@@ -53,9 +62,6 @@ def solve(
     as_json: Annotated[bool, typer.Option("--json", help="Print the solution as JSON.")] = False,
 ) -> None:
     """Solve one MPC problem and print the optimal pattern sequence."""
-    from mpcq.cli.common import parse_matrix
-    from mpcq.mpc import MPC
-
     limit = time_limit_or_none(time_limit)
     mpc = MPC(scenario, horizon=horizon, solver=solver, time_limit=limit)
     mask = None if available is None else parse_vector(available, "--available")
@@ -129,12 +135,6 @@ def simulate(
     On npc-drive: the inverter's closed loop over whole fundamental periods, with the field's
     figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure.
     """
-    from mpcq.cli.common import print_markdown
-    from mpcq.converter import is_drive
-    from mpcq.mpc import MPC
-    from mpcq.scenario import load_scenario
-    from mpcq.simulate import ChannelDropout, check_format, simulate_unit_circle
-
     sc = load_scenario(scenario)
     limit = time_limit_or_none(time_limit)
     if is_drive(sc):
@@ -142,8 +142,6 @@ def simulate(
         return
     check_format(fmt)  # before any solve
     if model is not None:
-        from mpcq.policy import load_policy
-
         controller = load_policy(model, sc)
     else:
         controller = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
@@ -169,10 +167,6 @@ def simulate(
 def _simulate_drive(
     horizon: int, solver: str, periods: int, time_limit: float | None, out: Path, model: Path | None
 ) -> None:
-    from mpcq.cli.common import print_markdown
-    from mpcq.converter import simulate_drive
-    from mpcq.policy import load_policy
-
     policy = None if model is None else load_policy(model, "npc-drive")
 
     with count_progress() as bar:

@@ -10,6 +10,8 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+import mpcq.data as ds
+from mpcq.apps.paths import dataset_path
 from mpcq.cli.common import (
     DEFAULT_TIME_LIMIT,
     HorizonOpt,
@@ -19,7 +21,8 @@ from mpcq.cli.common import (
     console,
     time_limit_or_none,
 )
-from mpcq.errors import MpcqInputError
+from mpcq.common.errors import MpcqInputError
+from mpcq.common.io import command_line
 
 app = typer.Typer(help="Inspect datasets.", no_args_is_help=True)
 
@@ -66,10 +69,6 @@ def generate(
 ) -> None:
     """Generate a labelled dataset of optimal MPC moves from closed-loop emulations."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from mpcq import dataset as ds
-    from mpcq.io import command_line
-    from mpcq.paths import dataset_path
 
     # the split's defaults (n, steps, perturb) are GenerationConfig's: None takes them
     config = ds.GenerationConfig(
@@ -137,8 +136,6 @@ def generate(
 @app.command("info")
 def dataset_info(path: Annotated[Path, typer.Argument(help="A dataset written by mpcq generate.")]) -> None:
     """Print a dataset's provenance, row counts and label histogram."""
-    from mpcq import dataset as ds
-
     summary = ds.info(path)
     meta = summary["meta"]
     table = Table(title=f"{path}", show_header=False)

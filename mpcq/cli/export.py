@@ -1,4 +1,4 @@
-"""``mpcq export``: a trained policy as one self-contained ONNX graph (:mod:`mpcq.export`)."""
+"""``mpcq export``: a trained policy as one self-contained ONNX graph (:mod:`mpcq.deploy.onnx`)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,14 @@ from typing import Annotated
 import typer
 
 from mpcq.cli.common import console, parse_matrix, warn, warnings_to_console
-from mpcq.errors import MpcqInputError
-from mpcq.export import DEFAULT_OPSET  # light: onnx loads only when a file is written
+from mpcq.common.errors import MpcqInputError
+from mpcq.deploy.onnx import (
+    DEFAULT_OPSET,  # light: onnx loads only when a file is written
+    check_export,
+    export_onnx,
+)
+from mpcq.learn.checkpoint import load_policy
+from mpcq.learn.transfer import map_policy
 
 __all__ = ["FORMATS", "export", "register"]
 
@@ -57,9 +63,6 @@ def export(
     ] = True,
 ) -> None:
     """Write a surrogate or DQN (or its mapped policy) as one ONNX graph: raw states in, label out."""
-    from mpcq.export import check_export, export_onnx
-    from mpcq.policy import load_policy
-
     if format not in FORMATS:
         raise MpcqInputError(f"unknown --format '{format}'; choose {', '.join(FORMATS)}")
     if not model.is_dir():
@@ -69,8 +72,6 @@ def export(
     warnings_to_console()
     policy = load_policy(model)
     if target is not None:
-        from mpcq.transfer import map_policy
-
         policy = map_policy(policy, parse_matrix(transform, "--O"), target)
     default_name = "model.onnx" if target is None else f"model-{policy.scenario.name}.onnx"
     path = export_onnx(

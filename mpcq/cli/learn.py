@@ -7,9 +7,13 @@ from typing import Annotated
 
 import typer
 
-from mpcq.cli.common import HorizonOpt, ScenarioOpt, console, print_markdown, progress
-from mpcq.rl.dqn import DQNConfig
-from mpcq.surrogate import ARCHITECTURES, TrainConfig
+from mpcq.apps.paths import dataset_path, dqn_path, surrogate_path
+from mpcq.apps.pipeline import evaluate_model, fit_dqn, fit_surrogate
+from mpcq.cli.common import HorizonOpt, ScenarioOpt, console, parse_ints, print_markdown, progress
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.loading import load_scenario
+from mpcq.learn.rl.dqn import DQNConfig
+from mpcq.learn.surrogate import ARCHITECTURES, TrainConfig
 
 DQN = DQNConfig()
 SURROGATE = TrainConfig()
@@ -62,12 +66,6 @@ def train_surrogate(
 ) -> None:
     """Train a surrogate of the MPC's optimal first move on a generated dataset (a classifier over
     directions, or per-channel level heads past the alphabet)."""
-    from mpcq.cli.common import parse_ints
-    from mpcq.errors import MpcqInputError
-    from mpcq.paths import dataset_path, surrogate_path
-    from mpcq.pipeline import fit_surrogate
-    from mpcq.scenario import load_scenario
-
     name = load_scenario(scenario).name
     config = TrainConfig(
         arch=arch,
@@ -137,11 +135,9 @@ def evaluate(
     A surrogate is also scored decision by decision (accuracy, regret, confusion) on a labelled
     dataset and compared in closed loop with the exact MPC it learned; a DQN is compared with the
     reward-matched exact MPC at N = 3 and the paper-weights one. The model names its scenario. A
-    Stable-Baselines3 agent (a zip from `mpcq.rl.sb3.save_model` or `model.save`) is judged like a
+    Stable-Baselines3 agent (a zip from `mpcq.learn.rl.sb3.save_model` or `model.save`) is judged like a
     DQN.
     """
-    from mpcq.pipeline import evaluate_model
-
     with console.status("evaluating (exact first-move costs, closed loop)"):
         report, folder = evaluate_model(model, data, out, seed, algo=algo, scenario=scenario)
     print_markdown(report.to_markdown())
@@ -174,10 +170,6 @@ def train_dqn(
     ] = None,
 ) -> None:
     """Train the paper's DQN (Algorithm 1) and compare its closed loop with the exact MPC."""
-    from mpcq.paths import dqn_path
-    from mpcq.pipeline import fit_dqn
-    from mpcq.scenario import load_scenario
-
     config = DQNConfig(
         scenario=scenario, episodes=episodes, dropout=dropout, loss=loss, gamma=gamma, seed=seed
     )

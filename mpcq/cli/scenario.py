@@ -10,6 +10,8 @@ import typer
 from rich.table import Table
 
 from mpcq.cli.common import ScenarioOpt, console
+from mpcq.core.alphabet import MAX_PATTERNS
+from mpcq.core.loading import load_scenario
 
 app = typer.Typer(help="Inspect scenarios.", no_args_is_help=True)
 
@@ -28,9 +30,6 @@ def scenario_show(
     toml: Annotated[bool, typer.Option("--toml", help="Print as a TOML scenario file.")] = False,
 ) -> None:
     """Show a scenario: matrices, discretisation and direction alphabet."""
-    from mpcq.alphabet import MAX_PATTERNS
-    from mpcq.scenario import load_scenario
-
     sc = load_scenario(name or scenario)
     if toml:
         sys.stdout.write(sc.to_toml())

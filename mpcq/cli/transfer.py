@@ -7,8 +7,12 @@ from typing import Annotated
 
 import typer
 
+from mpcq.apps.paths import results_dir
+from mpcq.apps.pipeline import zero_shot
 from mpcq.cli.common import console, parse_matrix, print_markdown, progress, warnings_to_console
-from mpcq.errors import MpcqInputError
+from mpcq.common.errors import MpcqInputError
+from mpcq.evaluate.transfer import finetune_comparison
+from mpcq.learn.checkpoint import load_policy
 
 app = typer.Typer(help="Transfer a learned policy to a related system (Section IV).", no_args_is_help=True)
 
@@ -36,9 +40,6 @@ def transfer_map(
     ] = None,
 ) -> None:
     """Zero-shot transfer (Lemma 1): the policy on the target through O, against the source (Fig. 4, 5)."""
-    from mpcq.paths import results_dir
-    from mpcq.pipeline import zero_shot
-
     warnings_to_console()
     with console.status("closed loops on the source and the target"):
         report = zero_shot(
@@ -63,10 +64,6 @@ def transfer_finetune(
     ] = None,
 ) -> None:
     """Transfer as initialisation (Theorem 1): fine-tune from transferred vs random weights (Fig. 6)."""
-    from mpcq.paths import results_dir
-    from mpcq.policy import load_policy
-    from mpcq.transfer import finetune_comparison
-
     warnings_to_console()
     if episodes < 1 or seeds < 1:
         raise MpcqInputError("--episodes and --seeds must be >= 1")

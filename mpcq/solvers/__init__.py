@@ -1,32 +1,25 @@
-"""The MPC solvers, by name. Imported lazily so ``import mpcq`` stays light."""
+"""Layer ``solvers``: the MPC solvers behind one contract (docs/design.md).
 
-from __future__ import annotations
+:class:`~mpcq.solvers.base.Solver` declares every entry point and capability,
+:mod:`~mpcq.solvers.status` the status words, :mod:`~mpcq.solvers.registry` the names; each solver
+is one module (``exact``, ``bnb``, ``general``, ``sphere``, ``box``, ``enumerate``, ``cvx``,
+``osqp_bnb``, ``peers``, ``guided``) and the compiled inner loops are :mod:`mpcq.solvers.kernels`.
+"""
 
-import importlib
+from mpcq.solvers.base import Deadline, RawSolution, Solver
+from mpcq.solvers.registry import SOLVERS, solver_factory
+from mpcq.solvers.status import ERROR, INFEASIBLE, OPTIMAL, POLICY, TIME_LIMIT, reported_status
 
-from mpcq.errors import MpcqInputError
-
-#: name -> (module, class or factory). ``exact`` is the default.
-SOLVERS: dict[str, tuple[str, str]] = {
-    "exact": ("mpcq.solvers.bnb", "exact_solver"),
-    "alphabet-bnb": ("mpcq.solvers.bnb", "AlphabetBranchAndBound"),
-    "sphere": ("mpcq.solvers.sphere", "SphereDecoding"),
-    "box-bnb": ("mpcq.solvers.sphere", "BoxBranchAndBound"),
-    "enumerate": ("mpcq.solvers.enumerate", "Enumerate"),
-    "scip": ("mpcq.solvers.cvx", "ScipMIQP"),
-    "highs": ("mpcq.solvers.cvx", "HighsMILP"),
-    "osqp-bnb": ("mpcq.solvers.osqp_bnb", "OsqpBranchAndBound"),
-    # certified learned mode: MPC(..., solver="guided", guide=policy) (mpcq.solvers.guided)
-    "guided": ("mpcq.solvers.guided", "GuidedSolver"),
-    # optional peers (pip install -e '.[bench]')
-    "gurobi": ("mpcq.solvers.peers", "GurobiMIQP"),
-    "daqp": ("mpcq.solvers.peers", "DaqpBranchAndBound"),
-}
-
-
-def solver_factory(name: str):
-    """The class (or factory function) that builds the solver registered under ``name``."""
-    if name not in SOLVERS:
-        raise MpcqInputError(f"unknown solver '{name}'; choose one of: {', '.join(SOLVERS)}")
-    module, cls = SOLVERS[name]
-    return getattr(importlib.import_module(module), cls)
+__all__ = [
+    "ERROR",
+    "INFEASIBLE",
+    "OPTIMAL",
+    "POLICY",
+    "SOLVERS",
+    "TIME_LIMIT",
+    "Deadline",
+    "RawSolution",
+    "Solver",
+    "reported_status",
+    "solver_factory",
+]

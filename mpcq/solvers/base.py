@@ -1,43 +1,27 @@
-"""What every MPC solver implements, and the helpers they share."""
+"""The contract every MPC solver implements (:class:`Solver`), what a solve hands back
+(:class:`RawSolution`), its time budget (:class:`Deadline`), and the helpers solvers share.
+
+Solvers are found by name in :mod:`mpcq.solvers.registry`; statuses are :mod:`mpcq.solvers.status`.
+"""
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from mpcq.horizon import HorizonModel
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import HorizonModel, Instance
 
-#: Status words. Only ``OPTIMAL`` means the optimum was proven, and only for a finite cost.
-OPTIMAL = "optimal"
-TIME_LIMIT = "time_limit"
-ERROR = "error"
-
-
-def reported_status(status: str, cost: float) -> str:
-    """The status to report for a solve that ended with ``status`` and cost ``J = cost``.
-
-    A non-finite ``J`` (an overflowed or NaN cost) proves nothing, so a solve that claims
-    ``OPTIMAL`` for one is reported as ``ERROR``; every other status is kept.
-    """
-    return ERROR if status == OPTIMAL and not math.isfinite(cost) else status
-
-
-def reported_statuses(status: np.ndarray, cost: np.ndarray) -> np.ndarray:
-    """:func:`reported_status` for a batch: ``OPTIMAL`` rows with a non-finite cost become ``ERROR``."""
-    status = np.asarray(status, dtype=object).copy()
-    status[(status == OPTIMAL) & ~np.isfinite(cost)] = ERROR
-    return status
-
+__all__ = ["Deadline", "RawSolution", "Solver", "channel_bounds", "refuse_general", "step_alphabets"]
 
 @dataclass
 class RawSolution:
     """What a solver hands back to :class:`mpcq.MPC`, which adds the cost, label and timing.
 
-    ``MPC`` reports ``status`` through :func:`reported_status`: ``OPTIMAL`` with a non-finite cost
-    becomes ``ERROR``, whatever the solver said.
+    ``MPC`` reports ``status`` through :func:`~mpcq.solvers.status.reported_status`: ``OPTIMAL``
+    with a non-finite cost becomes ``ERROR``, whatever the solver said.
     """
 
     u: np.ndarray
@@ -64,33 +48,41 @@ class Deadline:
 
 
 class Solver:
-    """Base class. Subclasses are built once per (scenario, horizon) and re-solved many times.
+    """The solver contract. A solver is built once per (scenario, horizon), from a
+    :class:`~mpcq.core.horizon.HorizonModel`, and re-solved many times.
 
-    ``masks`` given to :meth:`solve` is ``None`` (all channels) or a bool array (N, m): channel
-    ``i`` may be nonzero at step ``j`` only where ``masks[j, i]``. :class:`mpcq.MPC` calls
-    :meth:`solve` for the paper's problem shape only; every solve of the general class (any
-    non-standard scenario, or a given reference, ``u_prev`` or disturbance) goes to
-    ``solve_general(instance, masks, deadline, warm_start)``, which ``general`` solvers provide.
+    Entry points (every solver has all three; the capability flags say which are its own):
+
+    * :meth:`solve` ``(x_qs, x_ref, masks, deadline, warm_start)``: the paper's problem shape
+      (:attr:`Scenario.standard <mpcq.core.scenario.Scenario.standard>`, the default reference);
+    * :meth:`solve_general` ``(instance, masks, deadline, warm_start)``: any member of the general
+      class (DESIGN.md §5) on a validated :class:`~mpcq.core.horizon.Instance`; refused in one
+      line by a solver without :attr:`general`;
+    * :meth:`solve_many` ``(X, Xr, masks)``: a batch of the paper's shape sharing one mask, with no
+      time limit, ``(U (B, N, m), cost (B,), nodes (B,))``; one compiled call where
+      :attr:`batched`, else a loop over :meth:`solve`.
+
+    ``masks`` is ``None`` (all channels) or a bool array (N, m): channel ``i`` may be nonzero at
+    step ``j`` only where ``masks[j, i]``. :class:`mpcq.MPC` routes every solve of the general
+    class (a non-standard scenario, or a given reference, ``u_prev`` or disturbance) to
+    :meth:`solve_general`.
     """
 
     name = "base"
-    #: True when the solver enumerates directions, so it needs 3^m patterns to be enumerable.
+    #: the solver enumerates directions, so it needs the patterns to be enumerable
     needs_alphabet = False
-
-    #: True when the solver factors the Hessian, so it needs ``R`` positive definite.
+    #: the solver factors the Hessian, so it needs ``R`` positive definite
     needs_definite_R = False
-    #: True when the solver solves the whole general class (DESIGN.md §5) through ``solve_general``;
-    #: the others are refused, in one line, a scenario outside the paper's problem shape.
+    #: :meth:`solve_general` solves the whole general class (DESIGN.md §5); the others are refused,
+    #: in one line, a scenario outside the paper's problem shape
     general = False
+    #: :meth:`solve_many` is one compiled call (the fast path of ``MPC.solve_batch``)
+    batched = False
 
     def __init__(self, model: HorizonModel) -> None:
         if not (self.general or model.scenario.standard):
-            from mpcq.solvers.general import refuse_general
-
             refuse_general(self)
         if self.needs_definite_R and model.scenario.allow_singular_R:
-            from mpcq.errors import MpcqInputError
-
             raise MpcqInputError(
                 f"solver '{self.name}' needs R positive definite; scenario "
                 f"'{model.scenario.name}' has a singular R: use exact, enumerate, scip or highs"
@@ -105,7 +97,40 @@ class Solver:
         deadline: Deadline,
         warm_start: np.ndarray | None = None,
     ) -> RawSolution:
-        raise NotImplementedError
+        """One solve of the paper's problem shape from checked states."""
+        raise NotImplementedError(f"solver '{self.name}' does not solve the paper's problem shape")
+
+    def solve_general(
+        self,
+        inst: Instance,
+        masks: np.ndarray | None,
+        deadline: Deadline,
+        warm_start: np.ndarray | None = None,
+    ) -> RawSolution:
+        """One solve of the general class; this base refuses it in one line."""
+        refuse_general(self)
+
+    def solve_many(
+        self, X: np.ndarray, Xr: np.ndarray, masks: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A batch sharing ``masks`` (N, m) or None, with no time limit: ``(U, cost, nodes)``."""
+        B, N, m = len(X), self.model.N, self.model.m
+        U, cost, nodes = np.zeros((B, N, m), np.int8), np.zeros(B), np.zeros(B, np.int64)
+        for b in range(B):
+            raw = self.solve(X[b], Xr[b], masks, Deadline(None))
+            U[b] = raw.u
+            cost[b] = self.model.cost(X[b], Xr[b], raw.u) if raw.cost is None else raw.cost
+            nodes[b] = raw.nodes
+        return U, cost, nodes
+
+
+def refuse_general(solver: Solver) -> None:
+    """One clear line for a solver that solves only the paper's problem shape."""
+    raise MpcqInputError(
+        f"solver '{getattr(solver, 'name', solver)}' solves only the paper's problem shape (ternary "
+        "channels, C = I, no w, no switching terms or step limits, the default reference); use exact, "
+        "enumerate, scip or gurobi"
+    )
 
 
 def channel_bounds(model: HorizonModel, masks: np.ndarray | None) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 When ``Ad = I`` and the directions lie on a lattice (``paper`` and its variants) the reachable
 errors of a horizon are finitely many lattice points and :func:`lattice_basis` lets the solver
-replace the search by an exact dynamic program over them (``_kernels.lattice_dp``): its work is
+replace the search by an exact dynamic program over them (``kernels.lattice_dp``): its work is
 fixed by ``N`` (about 0.2 ms at N = 10 and a few ms at N = 20 for ``paper``), with no tail, and it
 returns the same canonical sequence. The search below is used otherwise.
 
@@ -22,11 +22,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpcq._mlp_kernel import state_vector, unit_vector
-from mpcq.horizon import HorizonModel
-from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
+import mpcq.solvers.kernels.alphabet as kernels
+from mpcq.common.checks import state_vector, unit_vector
+from mpcq.core.horizon import HorizonModel, lq_cost_to_go
+from mpcq.solvers.base import Deadline, RawSolution, Solver, step_alphabets
+from mpcq.solvers.general import GeneralBranchAndBound
+from mpcq.solvers.status import OPTIMAL, TIME_LIMIT
 
-__all__ = ["AlphabetBranchAndBound", "exact_solver", "lattice_basis"]
+__all__ = ["AlphabetBranchAndBound", "lattice_basis"]
 
 #: Sequences within the tie tolerance that are kept before falling back to the ordered search.
 CANDIDATES = 64
@@ -40,7 +43,7 @@ _INT8, _NAN = np.dtype(np.int8), float("nan")
 
 class _Packed:
     """Per-step alphabets as padded arrays for the kernels (``DC``, ``PI`` and ``pat``: as
-    :func:`mpcq.solvers._kernels.step_tables` packs them for the compiled entry points)."""
+    :func:`mpcq.solvers.kernels.step_tables` packs them for the compiled entry points)."""
 
     def __init__(self, alphabets: list, full, kmax: int, n: int, S: np.ndarray, kernels) -> None:
         N = len(alphabets)
@@ -92,7 +95,7 @@ def lattice_basis(Ad: np.ndarray, Bd: np.ndarray, tol: float = 1e-9) -> tuple | 
 
     Then every direction ``Bd u`` is the lattice vector ``Bas @ (Zcols @ u)`` and the errors reachable
     in ``j`` steps form a finite set of lattice points: the dynamic program of
-    :func:`mpcq.solvers._kernels.lattice_dp` solves the horizon exactly.
+    :func:`mpcq.solvers.kernels.lattice_dp` solves the horizon exactly.
 
     >>> Bas, Z = lattice_basis(np.eye(2), 0.05 * np.array([[1.0, 0, -1, 0], [0, 1, 0, 1]]))
     >>> Z.tolist()
@@ -122,36 +125,6 @@ def lattice_basis(Ad: np.ndarray, Bd: np.ndarray, tol: float = 1e-9) -> tuple | 
 #: paper: N = 3 median 18.3 µs either way; N = 5 p95 69 µs against the search's 107 µs, max 4 ms
 #: against 50 ms; N = 10 p95 0.27 ms against 38 ms).
 LATTICE_MIN_HORIZON = 5
-#: ``exact`` switches to sphere decoding beyond this many directions per step.
-MAX_ALPHABET = 81
-#: ... and from sphere decoding to ``box-bnb`` beyond this many channels.
-BOX_CHANNELS = 16
-
-
-def exact_solver(model: HorizonModel, *, lattice: bool = True) -> Solver:
-    """The default exact solver: the alphabet search when the alphabet is small, else sphere decoding
-    up to ``BOX_CHANNELS`` channels and the box/L1-relaxation branch and bound beyond.
-
-    The alphabet search returns the canonical (lexicographically smallest) optimal sequence (by the
-    lattice dynamic program when ``Ad = I`` and the alphabet is a lattice, as for ``paper``); sphere
-    decoding and ``box-bnb`` return an optimal sequence. Sphere decoding's unconstrained bound
-    collapses when ``m ≫ n`` (measured: ``overcomplete-m32``, N = 3, p95 2.3 s against 1.9 ms for
-    ``box-bnb``) but it is the faster of the two on ``ternary16`` (0.12 ms against 0.19 ms median).
-    ``lattice=False`` keeps the alphabet search from using the lattice dynamic program (a baseline,
-    or to exercise the search).
-    """
-    from mpcq.alphabet import MAX_ENUMERATED_CHANNELS
-
-    sc = model.scenario
-    if not sc.standard:
-        from mpcq.solvers.general import GeneralBranchAndBound
-
-        return GeneralBranchAndBound(model)
-    if sc.m <= MAX_ENUMERATED_CHANNELS and (len(sc.alphabet()) <= MAX_ALPHABET or sc.allow_singular_R):
-        return AlphabetBranchAndBound(model, lattice=lattice)
-    from mpcq.solvers.sphere import BoxBranchAndBound, SphereDecoding
-
-    return SphereDecoding(model) if sc.m <= BOX_CHANNELS else BoxBranchAndBound(model)
 
 
 class AlphabetBranchAndBound(Solver):
@@ -160,33 +133,27 @@ class AlphabetBranchAndBound(Solver):
 
     name = "alphabet-bnb"
     needs_alphabet = True
+    batched = True
 
     def __init__(self, model: HorizonModel, *, lattice: bool = True) -> None:
-        from mpcq.solvers import _kernels
-
         super().__init__(model)
-        self._k = _kernels
+        self._k = kernels
         sc = model.scenario
         N, n = model.N, model.n
         kmax = len(sc.alphabet())  # fails clearly when 3^m is too large
-        S, T, Kc = model.riccati
-        Lm = np.array(
-            [
-                sc.Bd @ np.linalg.pinv(sc.R + sc.Bd.T @ S[j + 1] @ sc.Bd, hermitian=True) @ sc.Bd.T
-                for j in range(N)
-            ]
-        )
+        S, T, Kc, Lm = lq_cost_to_go(sc.Ad, sc.Bd, sc.Q, sc.P, sc.R, N)
         self._consts = (model.drift_map.copy(), T, Kc, Lm, sc.Ad.copy())
         self._S, self._Q, self._P = S, sc.Q.copy(), sc.P.copy()
-        self._M = _kernels.model_constants(*self._consts[:4], S, sc.Ad, sc.Q, sc.P)
+        self._M = kernels.model_constants(*self._consts[:4], S, sc.Ad, sc.Q, sc.P)
         self._packs: dict[bytes | None, _Packed] = {}
-        self._work = _kernels.workspace(N, n, kmax, CANDIDATES)
+        self._general: GeneralBranchAndBound | None = None  # a general-class solve's, on first use
+        self._work = kernels.workspace(N, n, kmax, CANDIDATES)
         E, F, _, IW, _, _ = self._work
         # the parts the lattice program uses, views of the workspace
-        self._err0, self._w, self._s, *_, self._c = _kernels.split_workspace(E, F, IW, N)[:7]
+        self._err0, self._w, self._s, *_, self._c = kernels.split_workspace(E, F, IW, N)[:7]
         self._kmax = kmax
         self._no_warm = np.full(N, -1, dtype=np.int64)
-        self._solve_one = _kernels.solve_one()  # compiled (or loaded from the cache) now
+        self._solve_one = kernels.solve_one()  # compiled (or loaded from the cache) now
         self._vector, self._u_shape = (n,), (N, model.m)
         # the dynamic program's work grows with N but has no tail; below LATTICE_MIN_HORIZON the
         # search is as fast at the median and cheaper to call
@@ -210,9 +177,7 @@ class AlphabetBranchAndBound(Solver):
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         """A solve of the general class on this scenario (a given reference, ``u_prev`` or
         disturbance): the general branch and bound, built on first use."""
-        if getattr(self, "_general", None) is None:
-            from mpcq.solvers.general import GeneralBranchAndBound
-
+        if self._general is None:
             self._general = GeneralBranchAndBound(self.model)
         return self._general.solve_general(inst, masks, deadline, warm_start)
 

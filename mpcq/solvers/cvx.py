@@ -22,9 +22,11 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
-from mpcq.horizon import HorizonModel
-from mpcq.io import native_output_silenced
-from mpcq.solvers.base import ERROR, OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
+from mpcq.common.io import native_output_silenced
+from mpcq.core.horizon import HorizonModel, difference_matrix, general_condensed
+from mpcq.solvers.base import Deadline, RawSolution, Solver, channel_bounds
+from mpcq.solvers.encoding import one_hot
+from mpcq.solvers.status import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT
 
 #: Time limit handed to the solver when the caller gives none (seconds).
 NO_LIMIT = 1e7
@@ -118,8 +120,6 @@ class ScipMIQP(Solver):
         1-norm switching term through ``t ≥ ±Δu``, the step limits as linear constraints."""
         import cvxpy as cp
 
-        from mpcq.solvers.general import one_hot
-
         model = self.model
         sc = model.scenario
         N, n, m, p = model.N, model.n, model.m, sc.p
@@ -161,8 +161,6 @@ class ScipMIQP(Solver):
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         import cvxpy as cp
-
-        from mpcq.solvers.general import INFEASIBLE
 
         model = self.model
         N, m = model.N, model.m
@@ -247,9 +245,6 @@ class HighsMILP(Solver):
         parameters."""
         import cvxpy as cp
 
-        from mpcq.horizon import difference_matrix
-        from mpcq.solvers.general import one_hot
-
         model = self.model
         sc = model.scenario
         N, m = model.N, model.m
@@ -298,9 +293,6 @@ class HighsMILP(Solver):
         return problem.status
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        from mpcq.horizon import general_condensed
-        from mpcq.solvers.general import INFEASIBLE
-
         model = self.model
         N, m = model.N, model.m
         if self._general is None:

@@ -1,12 +1,9 @@
-"""Exact solvers of the general problem class (DESIGN.md §5) on an :class:`~mpcq.horizon.Instance`.
+"""``exact`` for the general problem class (DESIGN.md §5): :class:`GeneralBranchAndBound`, the
+compiled state-space branch and bound of :mod:`mpcq.solvers.kernels.general` over each step's label
+set (directions, or patterns when switching terms make the decision depend on ``u_prev``), on an
+:class:`~mpcq.core.horizon.Instance`.
 
-* :class:`GeneralBranchAndBound`: ``exact`` for the general class, the compiled state-space branch
-  and bound of :mod:`mpcq.solvers._general` over each step's label set (directions, or patterns
-  when switching terms make the decision depend on ``u_prev``).
-* :func:`enumerate_general`: every label sequence, vectorised (``enumerate``'s general case).
-* :func:`one_hot`: the level sets as binaries, shared by the MIQP solvers (``scip``, ``gurobi``).
-
-Both searches return the lexicographically smallest optimal label sequence, so they agree label
+It and :func:`~mpcq.solvers.enumerate.enumerate_general` return the lexicographically smallest optimal label sequence, so they agree label
 for label. A problem whose step limits admit no sequence (e.g. a dropped channel that ``u_prev``
 cannot reach in one step) ends with status ``infeasible``.
 """
@@ -15,18 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpcq.errors import AlphabetTooLargeError, MpcqInputError
-from mpcq.horizon import (
-    HorizonModel,
-    Instance,
-    breaks_step_limits,
-    general_cost,
-    switching_effort,
-    tie_tolerance,
-)
-from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, step_alphabets
+import mpcq.solvers.kernels.general as kernel
+from mpcq.common.errors import AlphabetTooLargeError
+from mpcq.core.horizon import HorizonModel, Instance, general_cost, switching_effort
+from mpcq.core.labels import breaks_step_limits
+from mpcq.solvers.base import Deadline, RawSolution, Solver, step_alphabets
+from mpcq.solvers.status import INFEASIBLE, OPTIMAL, TIME_LIMIT
 
-INFEASIBLE = "infeasible"
 #: The general branch and bound keeps a transition-cost table over the label set up to this size.
 MAX_LABELS = 729
 #: Nodes per slice when a time limit is set.
@@ -74,10 +66,8 @@ class GeneralBranchAndBound(Solver):
     needs_alphabet = True
 
     def __init__(self, model: HorizonModel) -> None:
-        from mpcq.solvers import _general
-
         super().__init__(model)
-        self._k = _general
+        self._k = kernel
         sc = model.scenario
         full = sc.alphabet()  # fails clearly when the patterns cannot be enumerated
         if sc.switching and len(full) > MAX_LABELS:
@@ -177,61 +167,3 @@ class GeneralBranchAndBound(Solver):
         )
 
 
-def enumerate_general(
-    model: HorizonModel, inst: Instance, masks: np.ndarray | None, deadline: Deadline, max_sequences: int
-) -> RawSolution:
-    """Every label sequence, vectorised; the lexicographically smallest optimal one."""
-    sc = model.scenario
-    alphabets = step_alphabets(model, masks)
-    count = int(np.prod([float(len(a)) for a in alphabets]))
-    if count > max_sequences:
-        raise AlphabetTooLargeError(
-            f"enumerate would evaluate {count:,} label sequences (limit {max_sequences:,}); use a "
-            "shorter horizon or the 'exact' solver"
-        )
-    C = sc.Cmat
-    x = inst.x[None, :]
-    cost = np.zeros(1)
-    prev = inst.u_prev[None, :]
-    for j, al in enumerate(alphabets):
-        err = x @ C.T - inst.reference[j]
-        stage = np.einsum("bi,ij,bj->b", err, sc.Q, err)
-        base = x @ sc.Ad.T + inst.affine[j]
-        x = (base[:, None, :] + al.directions[None, :, :]).reshape(-1, model.n)
-        step = (cost + stage)[:, None] + al.costs[None, :]
-        if sc.switching:
-            step = step + transition_costs(model, prev, al.patterns)
-            prev = np.broadcast_to(al.patterns[None], (len(prev), *al.patterns.shape)).reshape(-1, model.m)
-        cost = step.ravel()
-    err = x @ C.T - inst.reference[model.N]
-    cost = cost + np.einsum("bi,ij,bj->b", err, sc.P, err)
-    best = cost.min()
-    status = TIME_LIMIT if deadline.expired() else OPTIMAL
-    if not np.isfinite(best):
-        return RawSolution(u=np.zeros((model.N, model.m), dtype=np.int8), status=INFEASIBLE, nodes=count)
-    winner = int(np.flatnonzero(cost <= best + tie_tolerance(best))[0])
-    positions = np.unravel_index(winner, [len(a) for a in alphabets])
-    u = np.array([al.patterns[p] for al, p in zip(alphabets, positions, strict=True)])
-    return RawSolution(u=u, status=status, nodes=count, bound=float(best))
-
-
-def one_hot(levels: tuple[tuple[int, ...], ...]) -> tuple[np.ndarray, np.ndarray]:
-    """``(values, exists)`` (m, Lmax): channel ``i``'s nonzero levels padded with 0, and where a
-    level exists; ``u_i = Σ_l values[i, l] b_{i,l}`` with binaries ``Σ_l b_{i,l} ≤ 1``."""
-    nonzero = [[v for v in lv if v != 0] for lv in levels]
-    width = max(len(v) for v in nonzero)
-    values = np.zeros((len(levels), width))
-    exists = np.zeros((len(levels), width), bool)
-    for i, vals in enumerate(nonzero):
-        values[i, : len(vals)] = vals
-        exists[i, : len(vals)] = True
-    return values, exists
-
-
-def refuse_general(solver: Solver) -> None:
-    """One clear line for a solver that solves only the paper's problem shape."""
-    raise MpcqInputError(
-        f"solver '{getattr(solver, 'name', solver)}' solves only the paper's problem shape (ternary "
-        "channels, C = I, no w, no switching terms or step limits, the default reference); use exact, "
-        "enumerate, scip or gurobi"
-    )

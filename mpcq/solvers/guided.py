@@ -1,11 +1,11 @@
 """``guided``: the certified learned mode — a policy proposes, the exact search proves or corrects.
 
 ``MPC(scenario, N, solver="guided", guide=policy)`` (``guide``: any policy with ``act_pattern``, e.g.
-a :class:`~mpcq.heads.ChannelPolicy` or a surrogate loaded with :func:`mpcq.policy.load_policy`).
+a :class:`~mpcq.learn.heads.ChannelPolicy` or a surrogate loaded with :func:`mpcq.learn.checkpoint.load_policy`).
 Each solve
 
 1. asks the guide for a whole sequence: in one call where it offers ``act_sequence`` for this
-   horizon (a :class:`~mpcq.heads.ChannelPolicy`: its level search on ``J`` from the heads'
+   horizon (a :class:`~mpcq.learn.heads.ChannelPolicy`: its level search on ``J`` from the heads'
    pattern), else its first pattern at ``(x_qs, x_ref)``, then its pattern at each predicted state
    of the quantised and emulated systems (a rollout of the policy, ``N`` calls);
 2. hands that sequence to the exact solver (``exact``'s choice for the scenario, e.g. ``box-bnb``)
@@ -13,11 +13,11 @@ Each solve
 3. returns the exact search's answer and status unchanged: ``"optimal"`` only when the search proved
    it, ``"time_limit"`` when the deadline stopped it (with the best of the proposal and what it found).
 
-Outside the support of the guide's training inputs (:meth:`mpcq.policy.MLPPolicy.in_support`)
+Outside the support of the guide's training inputs (:meth:`mpcq.learn.mlp.MLPPolicy.in_support`)
 the proposal is not used: the exact search runs as it would unguided. A guide that counts its
 decisions outside (``out_of_support``: mpcq's policies, checked inside their compiled call) is
-judged by its first decision's count, so the check costs nothing extra (it warns once, as for any
-decision there); another guide's ``in_support`` is asked first.
+judged by its first decision's count (:class:`~mpcq.core.policy.SupportAware`), so the check costs
+nothing extra (it warns once, as for any decision there).
 :attr:`GuidedSolver.stats` counts solves, proposals, deferrals and how often the proposal was
 already optimal (its cost within the tie tolerance ``1e-9 (1 + |J*|)`` of the proven optimum), and
 whether its first move was.
@@ -35,39 +35,44 @@ Examples
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from mpcq.errors import MpcqInputError
-from mpcq.horizon import HorizonModel
-from mpcq.solvers.base import OPTIMAL, Deadline, RawSolution, Solver
-from mpcq.solvers.sphere import least_squares_form
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import HorizonModel
+from mpcq.core.optimality import tie_tolerance
+from mpcq.core.policy import PatternPolicy, SequencePolicy, SupportAware
+from mpcq.solvers.base import Deadline, RawSolution, Solver
+from mpcq.solvers.kernels.local_search import least_squares_value
+from mpcq.solvers.least_squares import least_squares_form
+from mpcq.solvers.registry import solver_factory
+from mpcq.solvers.status import OPTIMAL
 
 __all__ = ["GuidedSolver", "propose_sequence"]
 
 
-def _proposes_sequences(policy: Any, model: HorizonModel) -> bool:
-    return (
-        hasattr(policy, "act_sequence")
-        and getattr(policy, "horizon", None) == model.N
-        and model.scenario.standard
-    )
+def _proposes_sequences(policy: PatternPolicy, model: HorizonModel) -> bool:
+    return isinstance(policy, SequencePolicy) and policy.horizon == model.N and model.scenario.standard
 
 
 def propose_sequence(
-    policy: Any, model: HorizonModel, x_qs: np.ndarray, x_ref: np.ndarray, masks, in_support_only=False
+    policy: PatternPolicy,
+    model: HorizonModel,
+    x_qs: np.ndarray,
+    x_ref: np.ndarray,
+    masks: np.ndarray | None,
+    in_support_only: bool = False,
 ) -> np.ndarray | None:
     """The policy's proposal over the horizon (N, m) int8: its ``act_sequence`` where it has one for
     ``model.N`` (under the first step's mask; later steps' masks zero their channels), else its
     pattern at each predicted state pair, under each step's mask. With ``in_support_only``, None
     when the policy's first decision was outside its training support (its ``out_of_support``
-    count grew: the policies of :mod:`mpcq.policy` check it inside their compiled call)."""
+    count grew: the policies of :mod:`mpcq.learn` check it inside their compiled call)."""
     sc = model.scenario
-    outside = getattr(policy, "out_of_support", 0)
+    counts = in_support_only and isinstance(policy, SupportAware)
+    outside = policy.out_of_support if counts else 0
     if _proposes_sequences(policy, model):
         U = policy.act_sequence(x_qs, x_ref, None if masks is None else masks[0])
-        if in_support_only and getattr(policy, "out_of_support", 0) > outside:
+        if counts and policy.out_of_support > outside:
             return None
         return U if masks is None else np.where(masks, U, 0).astype(np.int8)
     U = np.zeros((model.N, model.m), np.int8)
@@ -75,7 +80,7 @@ def propose_sequence(
     for j in range(model.N):
         mask = None if masks is None else masks[j]
         U[j] = policy.act_pattern(xi, rho, mask)
-        if j == 0 and in_support_only and getattr(policy, "out_of_support", 0) > outside:
+        if j == 0 and counts and policy.out_of_support > outside:
             return None
         xi = sc.Ad @ xi + sc.Bd @ U[j]
         rho = sc.Phi @ rho
@@ -97,11 +102,9 @@ class GuidedSolver(Solver):
 
     name = "guided"
 
-    def __init__(self, model: HorizonModel, guide: Any = None, exact: str = "exact") -> None:
-        from mpcq.solvers import solver_factory
-
+    def __init__(self, model: HorizonModel, guide: PatternPolicy | None = None, exact: str = "exact") -> None:
         super().__init__(model)
-        if guide is None or not hasattr(guide, "act_pattern"):
+        if not isinstance(guide, PatternPolicy):
             raise MpcqInputError(
                 "solver 'guided' needs a policy to propose moves: MPC(..., solver='guided', guide=policy)"
             )
@@ -122,7 +125,6 @@ class GuidedSolver(Solver):
     def _cost(self, x_qs, x_ref, U: np.ndarray) -> float:
         if self._form is None:
             return float(self.model.cost(x_qs, x_ref, U))
-        from mpcq._heads_kernel import least_squares_value
 
         At, _, d, _, offset = self._form
         xq, xr = np.asarray(x_qs, float), np.asarray(x_ref, float)
@@ -145,10 +147,7 @@ class GuidedSolver(Solver):
         # outside the guide's training inputs its proposal is a guess: defer to the exact search. A
         # guide that counts its decisions outside (mpcq's policies, inside their compiled call) says
         # so through its count; another is asked first
-        counts = hasattr(self.guide, "out_of_support")
-        in_support = getattr(self.guide, "in_support", None)
-        if not counts and in_support is not None and not bool(in_support(x_qs, x_ref)[0]):
-            return self._defer(x_qs, x_ref, masks, deadline, warm_start)
+        counts = isinstance(self.guide, SupportAware)
         proposal = propose_sequence(self.guide, model, x_qs, x_ref, masks, in_support_only=counts)
         if proposal is None:
             return self._defer(x_qs, x_ref, masks, deadline, warm_start)
@@ -162,7 +161,6 @@ class GuidedSolver(Solver):
             if raw.cost is None:
                 raw.cost = self._cost(x_qs, x_ref, raw.u)  # MPC takes it as computed
             best = raw.cost
-            tol = 1e-9 * (1 + abs(best))
-            self.stats["proposal_optimal"] += int(proposal_cost <= best + tol)
+            self.stats["proposal_optimal"] += int(proposal_cost <= best + tie_tolerance(best))
             self.stats["first_optimal"] += int(np.array_equal(proposal[0], raw.u[0]))
         return raw

@@ -37,8 +37,10 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from mpcq.horizon import HorizonModel
-from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
+from mpcq.core.horizon import HorizonModel, difference_matrix, general_condensed
+from mpcq.solvers.base import Deadline, RawSolution, Solver, channel_bounds
+from mpcq.solvers.sphere import level_domains
+from mpcq.solvers.status import INFEASIBLE, OPTIMAL, TIME_LIMIT
 
 __all__ = ["OsqpBranchAndBound"]
 
@@ -179,10 +181,6 @@ class OsqpBranchAndBound(Solver):
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         """Depth-first branch and bound on the general class; see the module docstring."""
-        from mpcq.horizon import general_condensed
-        from mpcq.solvers.general import INFEASIBLE
-        from mpcq.solvers.sphere import level_domains
-
         model = self.model
         N, m = model.N, model.m
         if self._general is None:
@@ -262,14 +260,12 @@ class _GeneralRelaxation:
     def __init__(self, model: HorizonModel, settings: dict) -> None:
         import osqp
 
-        from mpcq.horizon import difference_matrix
-
         sc = model.scenario
         N, m = model.N, model.m
         size = N * m
         self.model = model
         self.size = size
-        allowed, low = model.level_table
+        allowed, low = model.scenario.level_table
         self.grid = low + np.arange(allowed.shape[1])
         self.G = model.general_hessian
         self.s1 = None if sc.S1 is None else np.tile(np.asarray(sc.S1, float), N)

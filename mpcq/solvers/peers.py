@@ -15,16 +15,18 @@ the model built once and only the data changed per solve.
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 
-from mpcq.errors import MpcqInputError
-from mpcq.horizon import HorizonModel
-from mpcq.solvers.base import ERROR, OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import HorizonModel, difference_matrix, general_condensed
+from mpcq.solvers.base import Deadline, RawSolution, Solver, channel_bounds
+from mpcq.solvers.encoding import one_hot
+from mpcq.solvers.status import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT
 
 
 def _require(module: str):
-    import importlib
-
     try:
         return importlib.import_module(module)
     except ImportError:
@@ -63,9 +65,6 @@ class GurobiMIQP(Solver):
         carry ``u_prev``; only the data change per solve."""
         import scipy.sparse as sp
 
-        from mpcq.horizon import difference_matrix
-        from mpcq.solvers.general import one_hot
-
         model = self.model
         sc = model.scenario
         N, m = model.N, model.m
@@ -102,9 +101,6 @@ class GurobiMIQP(Solver):
         self._bounds = (low, high)
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        from mpcq.horizon import general_condensed
-        from mpcq.solvers.general import INFEASIBLE
-
         model = self.model
         sc = model.scenario
         N, m = model.N, model.m
@@ -188,9 +184,6 @@ class DaqpBranchAndBound(Solver):
         """``min ½bᵀHb + f_bᵀb`` over one binary per nonzero level with ``u = V b``: ``bᵀ(VᵀGV)b``
         plus the 1-norm switching term as pairwise terms, rows ``Σ b ≤ 1`` per channel and step and
         the step limits on ``Δu = DVb − u_prev``."""
-        from mpcq.horizon import difference_matrix
-        from mpcq.solvers.general import one_hot
-
         model = self.model
         sc = model.scenario
         N, m = model.N, model.m
@@ -239,9 +232,6 @@ class DaqpBranchAndBound(Solver):
         }
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        from mpcq.horizon import general_condensed
-        from mpcq.solvers.general import INFEASIBLE
-
         model = self.model
         sc = model.scenario
         N, m = model.N, model.m

@@ -1,10 +1,10 @@
 """``sphere``: exact sphere decoding in u-space, for channel counts too large for an alphabet.
 
-See :mod:`mpcq.solvers._sphere` for the method. ``exact`` uses it automatically when the alphabet
+See :mod:`mpcq.solvers.kernels.sphere` for the method. ``exact`` uses it automatically when the alphabet
 cannot be enumerated (or is very large).
 
 The general class (DESIGN.md §5, :meth:`SphereDecoding.solve_general`) keeps the squared switching
-term in the quadratic form (``S`` is in :attr:`~mpcq.horizon.HorizonModel.general_hessian`), adds
+term in the quadratic form (``S`` is in :attr:`~mpcq.core.horizon.HorizonModel.general_hessian`), adds
 ``s1ᵀ|Δu|`` per level as each variable is fixed (known then, and nonnegative, so the bound stays
 admissible) and applies the step limits as per-level constraints from the level chosen one step
 earlier, over domains that :func:`level_domains` reduced to the completable levels. It needs that
@@ -13,16 +13,16 @@ Hessian positive definite (true whenever ``R`` is) and says so in one line other
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import scipy.linalg
 
-from mpcq.errors import MpcqInputError
-from mpcq.horizon import HorizonModel
-from mpcq.solvers.base import OPTIMAL, TIME_LIMIT, Deadline, RawSolution, Solver, channel_bounds
+import mpcq.solvers.kernels.sphere as kernel
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import HorizonModel, general_condensed, general_cost
+from mpcq.solvers.base import Deadline, RawSolution, Solver, channel_bounds
+from mpcq.solvers.status import INFEASIBLE, OPTIMAL, TIME_LIMIT
 
-__all__ = ["BoxBranchAndBound", "LeastSquaresForm", "SphereDecoding", "least_squares_form", "level_domains"]
+__all__ = ["SphereDecoding", "level_domains"]
 
 #: Nodes per slice when a time limit is set.
 SLICE = 5000
@@ -38,12 +38,10 @@ class SphereDecoding(Solver):
     general = True
 
     def __init__(self, model: HorizonModel) -> None:
-        from mpcq.solvers import _sphere
-
         # the general class asks for a definite Hessian, not a definite R (S or C may supply it)
         self.needs_definite_R = model.scenario.standard
         super().__init__(model)
-        self._k = _sphere
+        self._k = kernel
         self._general: tuple | None = None
         if not model.scenario.standard:
             self._general_factor()
@@ -130,9 +128,6 @@ class SphereDecoding(Solver):
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         """Sphere decoding of the general class; see the module docstring."""
-        from mpcq.horizon import general_condensed, general_cost
-        from mpcq.solvers.general import INFEASIBLE
-
         model = self.model
         sc = model.scenario
         N, m = model.N, model.m
@@ -140,7 +135,7 @@ class SphereDecoding(Solver):
         G, chol, R = self._general_factor()
         _, f, c = general_condensed(model, inst)
         ubar = -scipy.linalg.cho_solve(chol, f)
-        allowed, low = model.level_table
+        allowed, low = model.scenario.level_table
         grid = (low + np.arange(allowed.shape[1])).astype(float)
         domain = level_domains(model, inst.u_prev, masks).reshape(L, -1)
         zero = np.zeros((N, m), dtype=np.int8)
@@ -183,139 +178,6 @@ class SphereDecoding(Solver):
         return RawSolution(u=u, status=OPTIMAL, nodes=nodes)
 
 
-class LeastSquaresForm(NamedTuple):
-    """``J(U) = e_0ᵀQe_0 + ‖b + AU‖² + Σ_i d_i U_i²`` for the flattened ``U`` (N·m,) at any levels,
-    with ``b = offset @ [x_qs, x_ref]`` (see :func:`least_squares_form`)."""
-
-    At: np.ndarray  #: ``Aᵀ`` (N·m, p), contiguous
-    norms: np.ndarray  #: the squared column norms of ``A`` (N·m,)
-    d: np.ndarray  #: the diagonal weights (N·m,)
-    Cw: np.ndarray  #: the square root of ``diag(Q, …, Q, P)`` on ``e_1..e_N``
-    offset: np.ndarray  #: ``[x_qs, x_ref]`` to ``b`` (p, 2n)
-
-
-def least_squares_form(model: HorizonModel) -> LeastSquaresForm:
-    """The MPC cost as a least-squares term plus a diagonal one (the form :class:`BoxBranchAndBound`
-    relaxes and :mod:`mpcq.heads` searches).
-
-    ``R = diag(d) + R'`` with ``d`` the diagonal of a diagonal ``R``, else ``λ_min(R)``; ``R'``'s
-    square root goes into extra rows of ``A``. ``A, b`` are the weighted prediction of the errors
-    ``e_1..e_N``.
-
-    >>> import mpcq
-    >>> model = HorizonModel(mpcq.load_scenario("overcomplete-m32"), 2)
-    >>> form = least_squares_form(model)
-    >>> x, r, U = np.full(4, 0.3), np.full(4, 0.2), np.ones(64)
-    >>> b = form.offset @ np.concatenate([x, r])
-    >>> e0 = x - r
-    >>> J = e0 @ model.scenario.Q @ e0 + np.sum((b + form.At.T @ U) ** 2) + form.d @ U**2
-    >>> bool(np.isclose(J, model.cost(x, r, U.reshape(2, 32))))
-    True
-    """
-    sc = model.scenario
-    N, n, m = model.N, model.n, model.m
-
-    def root(M: np.ndarray) -> np.ndarray:
-        # C with CᵀC = M for a semidefinite M (Q may be singular)
-        lam, vec = np.linalg.eigh((M + M.T) / 2)
-        return np.sqrt(np.clip(lam, 0, None))[:, None] * vec.T
-
-    blocks = [root(sc.Q)] * (N - 1) + [root(sc.P)]
-    Cw = scipy.linalg.block_diag(*blocks)
-    A = Cw @ model.gamma[n:]
-    if np.count_nonzero(sc.R - np.diag(np.diag(sc.R))) == 0:
-        d = np.diag(sc.R).copy()
-    else:
-        lam = float(np.linalg.eigvalsh(sc.R)[0])
-        d = np.full(m, max(lam, 0.0))
-        A = np.vstack([A, np.kron(np.eye(N), root(sc.R - np.diag(d)))])
-    At = np.ascontiguousarray(A.T)
-    # free_error's e_1..e_N are Ad^j x_qs - Phi^j x_ref: linear in [x_qs, x_ref]
-    offset = np.zeros((A.shape[0], 2 * n))
-    offset[: Cw.shape[0], :n] = Cw @ model.ad_powers[1:].reshape(N * n, n)
-    offset[: Cw.shape[0], n:] = -Cw @ model.phi_powers[1:].reshape(N * n, n)
-    return LeastSquaresForm(At, np.einsum("ia,ia->i", At, At), np.tile(d, N), Cw, offset)
-
-
-class BoxBranchAndBound(Solver):
-    """Exact branch and bound in u-space with the box/L1 relaxation as its bound (``box-bnb``).
-
-    For ternary ``u`` each ``d_i u_i²`` equals ``d_i |u_i|``, so with ``R = diag(d) + R'`` (``d``
-    the diagonal of a diagonal ``R``, else ``λ_min(R)``; ``R' ⪰ 0``)
-
-        J(U) = c₀ + ‖b + AU‖² + Σ_i d_i |U_i|,
-
-    with ``A, b`` the weighted prediction of the errors ``e_1..e_N`` (and ``R'``'s square root),
-    ``c₀ = e_0ᵀQe_0``. Over the box ``[-1, 1]^{Nm}`` this is a convex (LASSO-like) relaxation, far
-    tighter than the unconstrained quadratic of sphere decoding when ``m ≫ n``: its dual lives in the
-    ``N n`` dimensions of the errors and *any* dual point gives a lower bound (see
-    :func:`mpcq.solvers._sphere.box_search`), so the proof never depends on how well a relaxation
-    was solved. Branching is dynamic (most fractional variable), incumbents come from rounding every
-    relaxed point (polished by one-variable moves at the root) and from ``warm_start``. Returns an
-    optimal sequence (within ``1e-11 (1 + J)`` of ``J*``, inside the tie tolerance); no tie rule.
-    """
-
-    name = "box-bnb"
-    #: Coordinate-descent sweeps at the root and at every other node.
-    ROOT_SWEEPS = 200
-    SWEEPS = 24
-    SLICE = 64
-
-    def __init__(self, model: HorizonModel) -> None:
-        from mpcq.solvers import _sphere
-
-        super().__init__(model)
-        self._k = _sphere
-        form = least_squares_form(model)
-        self._Cw = form.Cw
-        self._p_err = form.Cw.shape[0]
-        self._At, self._norms, self._d = form.At, form.norms, form.d
-        self._L, self._p = form.At.shape
-
-    def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        model = self.model
-        N, m, n = model.N, model.m, model.n
-        L, p = self._L, self._p
-        z = model.free_error(x_qs, x_ref)
-        b = np.zeros(p)
-        b[: self._p_err] = self._Cw @ z[n:]
-        upper = channel_bounds(model, masks).ravel()
-        lo, hi = -upper.copy(), upper.copy()
-        ival = np.zeros(4, dtype=np.int64)
-        fval = np.array([np.inf])
-        best = np.zeros(L)
-        if warm_start is not None:
-            cand = np.asarray(warm_start, dtype=float).ravel() * upper
-            r2 = np.zeros(p)
-            self._k._residual(self._At, b, cand, r2)
-            fval[0] = self._k._value(r2, self._d, cand)
-            best[:] = cand
-        x = np.zeros(L)
-        work = (x, np.zeros(p), best, np.zeros(L), np.zeros(p))
-        depth = 2 * L + 2
-        stack = (np.zeros(3 * depth, np.int64), np.zeros(3 * depth), np.zeros(3 * depth),
-                 np.zeros(3 * depth, np.int64))  # fmt: skip
-        trail = (np.zeros(depth, np.int64), np.zeros(depth), np.zeros(depth))
-        budget = 1 << 62 if deadline.remaining() is None else self.SLICE
-        args = (self._At, self._norms, b, self._d, lo, hi, budget, self.SWEEPS, self.ROOT_SWEEPS, ival, fval,
-                *work, *stack, *trail)  # fmt: skip
-        timed_out = False
-        while not self._k.box_search(*args):
-            if deadline.expired():
-                timed_out = True
-                break
-        nodes = int(ival[self._k.BOX_NODES])
-        if not np.isfinite(fval[0]):  # out of time before the root's rounding: do nothing
-            return RawSolution(u=np.zeros((N, m), np.int8), status=TIME_LIMIT, nodes=nodes)
-        u = np.rint(best).reshape(N, m).astype(np.int8)
-        # J of the answer from a fresh residual (ternary: d u² = d |u|), so MPC need not roll it out
-        r2 = np.zeros(p)
-        self._k._residual(self._At, b, best, r2)
-        e0 = np.asarray(x_qs, float) - np.asarray(x_ref, float)
-        cost = float(e0 @ model.scenario.Q @ e0 + self._k._value(r2, self._d, best))
-        return RawSolution(u=u, status=TIME_LIMIT if timed_out else OPTIMAL, nodes=nodes, cost=cost)
-
-
 def level_domains(
     model: HorizonModel,
     u_prev: np.ndarray,
@@ -326,13 +188,13 @@ def level_domains(
     """The levels each ``u_{j,i}`` can take in some sequence that meets every constraint (N, m, G).
 
     ``out[j, i, k]`` is True when level ``low + k`` (``low, G`` from
-    :attr:`~mpcq.horizon.HorizonModel.level_table`) is in channel ``i``'s set, is 0 if the channel
+    :attr:`~mpcq.core.scenario.Scenario.level_table`) is in channel ``i``'s set, is 0 if the channel
     is masked at step ``j``, lies in ``[lo, hi]`` (flattened (N·m,) bounds, optional) and extends to
     a whole sequence from ``u_prev`` that keeps every step limit. The step limits couple each
     channel's steps in a chain only, so one forward and one backward pass make the domains exact:
     any level left can be completed, and a channel-step with no level left means no sequence exists.
 
-    >>> from mpcq.scenario import Scenario
+    >>> from mpcq.core.scenario import Scenario
     >>> sc = Scenario.from_matrices(Ad=[[1.0]], Bd=[[0.1]], h=0.1, P=[[1.0]], Q=[[1.0]], R=[[0.01]],
     ...                             levels=[-2, -1, 0, 1, 2], max_step=1)
     >>> out = level_domains(HorizonModel(sc, 3), np.array([2]), np.array([[True], [True], [False]]))
@@ -341,7 +203,7 @@ def level_domains(
     """
     sc = model.scenario
     N, m = model.N, model.m
-    allowed, low = model.level_table
+    allowed, low = model.scenario.level_table
     grid = low + np.arange(allowed.shape[1])
     out = np.broadcast_to(allowed, (N, m, len(grid))).copy()
     if masks is not None:

@@ -114,8 +114,8 @@ def general_solvers(out: dict) -> None:
 
 def random_policy(sc, hidden: int = 16, seed: int = 0):
     """A classifier surrogate of ``sc`` with seeded random weights (a label policy, no training)."""
-    from mpcq.features import compute_features, default_features
-    from mpcq.policy import MLPPolicy
+    from mpcq.learn.features import compute_features, default_features
+    from mpcq.learn.mlp import MLPPolicy
 
     rng = np.random.default_rng(seed)
     features = default_features(sc)
@@ -161,7 +161,7 @@ def closed_loops(out: dict) -> None:
 
 
 def datasets(out: dict) -> None:
-    import mpcq.dataset as ds
+    import mpcq.data as ds
 
     cases = {
         "paper": ds.GenerationConfig(n=200, steps=20, dropout=1, seed=4),
@@ -182,7 +182,7 @@ def datasets(out: dict) -> None:
 
 
 def drive(out: dict) -> None:
-    from mpcq.converter import simulate_drive
+    from mpcq.evaluate.drives import simulate_drive
 
     result = simulate_drive(2, periods=1, settle_periods=0)
     out["drive/N2/X"] = result.X
@@ -191,8 +191,8 @@ def drive(out: dict) -> None:
 
 
 def environment(out: dict) -> None:
-    import mpcq.rl  # noqa: F401  (registers the environment)
-    from mpcq.rl.env import EmulationEnv
+    import mpcq.learn.rl  # noqa: F401  (registers the environment)
+    from mpcq.learn.rl.env import EmulationEnv
 
     for name, dropout in (("paper", 1), ("binary-neuromimetic", 0)):
         env = EmulationEnv(name, max_steps=40, dropout=dropout)
@@ -213,13 +213,11 @@ def environment(out: dict) -> None:
 
 
 def pattern_loop(out: dict) -> None:
-    from mpcq.heads import run_pattern_policy
-
     sc = mpcq.load_scenario("overcomplete-m32")
     x0 = np.array([0.5, -0.5, 0.5, 0.0])
-    refs, states, patterns = run_pattern_policy(mpcq.MPC(sc, 1), x0, 12)
-    out["pattern_loop/overcomplete-m32/x_qs"] = states
-    out["pattern_loop/overcomplete-m32/patterns"] = patterns
+    traj = mpcq.simulate(sc, mpcq.MPC(sc, 1), x0, 12)
+    out["pattern_loop/overcomplete-m32/x_qs"] = traj.x_qs
+    out["pattern_loop/overcomplete-m32/patterns"] = traj.patterns
 
 
 SECTIONS = (exact_solvers, general_solvers, closed_loops, datasets, drive, environment, pattern_loop)

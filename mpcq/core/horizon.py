@@ -1,0 +1,414 @@
+"""The receding-horizon problem of eq. 6 in the forms the solvers need.
+
+For a scenario and a horizon ``N`` the MPC cost of a pattern sequence ``U = (u_0 … u_{N-1})`` is
+
+    J(U) = Σ_{j<N} e_jᵀ Q e_j + u_jᵀ R u_j + e_Nᵀ P e_N,      e_j = ξ_j − ρ_j,
+
+with ``ξ_{j+1} = Ad ξ_j + Bd u_j`` and ``ρ_{j+1} = Φ ρ_j``. Writing the error recursion directly,
+
+    e_{j+1} = Ad e_j + w_j + Bd u_j,      w_j = (Ad − Φ) Φ^j ρ      (the drift; zero when Ad = Φ),
+
+gives the *condensed* quadratic ``J = UᵀGU + 2fᵀU + c`` used by the MIQP/MILP/QP solvers, and the
+stage-wise form used by the alphabet searches. ``j = 0``'s state term is a constant, kept in ``c``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.labels import breaks_step_limits, previous_patterns
+from mpcq.core.scenario import Scenario
+
+__all__ = [
+    "COST_LIMIT",
+    "HorizonModel",
+    "Instance",
+    "difference_matrix",
+    "general_condensed",
+    "general_cost",
+    "instance",
+    "lq_cost_to_go",
+    "switching_effort",
+]
+
+#: The largest MPC cost ``J`` the solvers are handed: far below the float maximum (~1.8e308), so the
+#: sums, bounds and tie tolerances they form on the way stay finite. See ``HorizonModel.state_limit``.
+COST_LIMIT = 1e300
+
+
+def lq_cost_to_go(
+    Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, P: np.ndarray, R: np.ndarray, N: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(S, T, K, L)`` of the unconstrained LQ cost-to-go with state weights ``Q`` (stages) and
+    ``P`` (terminal): ``S_N = P``, ``M = R + BdᵀS_{j+1}Bd``, ``L_j = Bd M⁺ Bdᵀ`` (a pseudo-inverse:
+    ``R`` may be singular), ``T_j = S_{j+1} − S_{j+1} L_j S_{j+1}``, ``K_j = I − S_{j+1} L_j``,
+    ``S_j = Q + AdᵀT_jAd``. With ``u ∈ R^m`` instead of the level sets the optimal tail cost from
+    error ``e`` at step ``j`` is ``eᵀS_j e`` plus terms affine in ``e`` (``K`` carries them), so it
+    is an admissible lower bound of the true tail: the one recursion every branch and bound uses.
+    """
+    n = Ad.shape[0]
+    S = np.zeros((N + 1, n, n))
+    T = np.zeros((N, n, n))
+    K = np.zeros((N, n, n))
+    L = np.zeros((N, n, n))
+    S[N] = P
+    for j in range(N - 1, -1, -1):
+        s_next = S[j + 1]
+        M = R + Bd.T @ s_next @ Bd
+        L[j] = Bd @ np.linalg.pinv(M, hermitian=True) @ Bd.T
+        T[j] = s_next - s_next @ L[j] @ s_next
+        T[j] = (T[j] + T[j].T) / 2
+        K[j] = np.eye(n) - s_next @ L[j]
+        S[j] = Q + Ad.T @ T[j] @ Ad
+        S[j] = (S[j] + S[j].T) / 2
+    return S, T, K, L
+
+
+@dataclass(frozen=True, eq=False)
+class HorizonModel:
+    """Prediction matrices of one scenario over a horizon of ``N`` steps."""
+
+    scenario: Scenario
+    N: int
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.N, (int, np.integer)) or isinstance(self.N, bool) or self.N < 1:
+            raise MpcqInputError(f"the horizon must be an integer >= 1, got {self.N!r}")
+
+    @cached_property
+    def n(self) -> int:
+        return self.scenario.n
+
+    @cached_property
+    def m(self) -> int:
+        return self.scenario.m
+
+    @cached_property
+    def constant_affine(self) -> np.ndarray:
+        """The affine terms ``g_j = w`` (N, n) of a solve without a disturbance preview, shared by
+        those solves' instances (kept writeable so compiled kernels see one array type; never
+        written)."""
+        return np.tile(self.scenario.wvec, (self.N, 1))
+
+    @cached_property
+    def _checked_prev(self) -> dict:
+        """``u_prev`` patterns already validated by :func:`instance` (few distinct ones occur)."""
+        return {}
+
+    # ------------------------------------------------------------------ stage-wise form
+    @cached_property
+    def phi_powers(self) -> np.ndarray:
+        """``Φ^j`` for ``j = 0..N`` as an array (N+1, n, n)."""
+        out = [np.eye(self.n)]
+        for _ in range(self.N):
+            out.append(self.scenario.Phi @ out[-1])
+        return np.array(out)
+
+    @cached_property
+    def ad_powers(self) -> np.ndarray:
+        """``Ad^j`` for ``j = 0..N`` as an array (N+1, n, n)."""
+        out = [np.eye(self.n)]
+        for _ in range(self.N):
+            out.append(self.scenario.Ad @ out[-1])
+        return np.array(out)
+
+    @cached_property
+    def drift_map(self) -> np.ndarray:
+        """``(Ad − Φ) Φ^j`` for ``j < N``: ``w_j = drift_map[j] @ ρ``. Shape (N, n, n)."""
+        diff = self.scenario.Ad - self.scenario.Phi
+        return np.einsum("ab,jbc->jac", diff, self.phi_powers[: self.N])
+
+    def drift(self, x_ref: np.ndarray) -> np.ndarray:
+        """The drifts ``w_j`` (N, n) for a reference state ``x_ref``."""
+        return self.drift_map @ x_ref
+
+    @cached_property
+    def weights(self) -> np.ndarray:
+        """Error weights ``Q, …, Q, P`` for ``j = 0..N`` as (N+1, p, p)."""
+        sc = self.scenario
+        return np.array([sc.Q] * self.N + [sc.P])
+
+    @cached_property
+    def state_limit(self) -> float:
+        """The largest ``|x|_∞`` of ``x_qs`` and ``x_ref`` that is safe: ``J`` stays below ``COST_LIMIT``.
+
+        With ``|x_qs|_∞, |x_ref|_∞ ≤ s`` the input-free error ``z_j = Ad^j ξ − Φ^j ρ`` has
+        ``‖z_j‖₂ ≤ √n s (‖Ad^j‖₂ + ‖Φ^j‖₂)``, so ``J(0) = Σ_j z_jᵀ W_j z_j ≤ κ s²`` with
+        ``κ = n Σ_j ‖W_j‖₂ (‖Ad^j‖₂ + ‖Φ^j‖₂)²``. The optimum is at most ``J(0)``, and the sums and
+        bounds the solvers form on the way are of the same order, so below the limit
+        ``sqrt(COST_LIMIT / κ)`` (about 1e149 for the paper's scenario) they keep a factor of 1e8
+        from overflowing; :class:`mpcq.MPC` refuses states beyond it.
+        """
+        with np.errstate(over="ignore", invalid="ignore"):
+            # a tracking scenario has no Φ: its references are bounded like the states
+            refs = np.eye(self.n)[None] if self.scenario.tracking else self.phi_powers
+            stacks = (self.weights, self.ad_powers, refs)
+            weight, ad, phi = (np.linalg.norm(stack, 2, axis=(1, 2)) for stack in stacks)
+            weight = weight * np.linalg.norm(self.scenario.Cmat, 2) ** 2
+            kappa = self.n * float(np.sum(weight * (ad + phi) ** 2))
+            if not kappa > 0:  # zero weights: J is 0 for every state
+                return float("inf") if kappa == 0 else 0.0
+            return float(np.sqrt(COST_LIMIT / kappa))
+
+    @cached_property
+    def output_riccati(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`lq_cost_to_go` of the general class in state space: output weights ``CᵀQC`` and
+        ``CᵀPC`` (switching terms left out, so it stays a lower bound)."""
+        sc = self.scenario
+        C = sc.Cmat
+        return lq_cost_to_go(sc.Ad, sc.Bd, C.T @ sc.Q @ C, C.T @ sc.P @ C, sc.R, self.N)
+
+    # ------------------------------------------------------------------ exact cost
+    def cost(self, x_qs: np.ndarray, x_ref: np.ndarray, U: np.ndarray) -> np.ndarray | float:
+        """``J`` of pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling the systems out."""
+        sc = self.scenario
+        U = np.asarray(U, dtype=float)
+        single = U.ndim == 2
+        U = U.reshape(-1, self.N, self.m)
+        xi = np.broadcast_to(np.asarray(x_qs, float), (len(U), self.n)).copy()
+        rho = np.asarray(x_ref, float).copy()
+        total = np.zeros(len(U))
+        for j in range(self.N):
+            err = xi - rho
+            total += np.einsum("bi,ij,bj->b", err, sc.Q, err)
+            total += np.einsum("bi,ij,bj->b", U[:, j], sc.R, U[:, j])
+            xi = xi @ sc.Ad.T + U[:, j] @ sc.Bd.T
+            rho = sc.Phi @ rho
+        err = xi - rho
+        total += np.einsum("bi,ij,bj->b", err, sc.P, err)
+        return float(total[0]) if single else total
+
+    # ------------------------------------------------------------------ condensed form
+    @cached_property
+    def gamma(self) -> np.ndarray:
+        """``Γ`` with ``e = z + Γ U`` stacked over ``j = 0..N``: shape ((N+1)n, Nm)."""
+        n, m, N = self.n, self.m, self.N
+        out = np.zeros(((N + 1) * n, N * m))
+        for j in range(1, N + 1):
+            for i in range(j):
+                out[j * n : (j + 1) * n, i * m : (i + 1) * m] = self.ad_powers[j - 1 - i] @ self.scenario.Bd
+        return out
+
+    @cached_property
+    def stacked_weight(self) -> np.ndarray:
+        """Block-diagonal ``W = diag(Q, …, Q, P)`` (p × p blocks, on the outputs)."""
+        p, N = self.scenario.p, self.N
+        out = np.zeros(((N + 1) * p, (N + 1) * p))
+        for j in range(N + 1):
+            out[j * p : (j + 1) * p, j * p : (j + 1) * p] = self.weights[j]
+        return out
+
+    @cached_property
+    def output_gamma(self) -> np.ndarray:
+        """``(I ⊗ C) Γ``: the output errors are ``z + (I ⊗ C) Γ U`` (general class, DESIGN.md §5)."""
+        return np.kron(np.eye(self.N + 1), self.scenario.Cmat) @ self.gamma
+
+    @cached_property
+    def general_hessian(self) -> np.ndarray:
+        """``G = ΓᵀCᵀWCΓ + I ⊗ R + Dᵀ(I ⊗ S)D`` (semidefinite; definite when R is)."""
+        sc = self.scenario
+        Gy = self.output_gamma
+        g = Gy.T @ self.stacked_weight @ Gy + np.kron(np.eye(self.N), sc.R)
+        if sc.S is not None:
+            D = difference_matrix(self.N, self.m)
+            g += D.T @ np.kron(np.eye(self.N), sc.S) @ D
+        return (g + g.T) / 2
+
+    @cached_property
+    def hessian(self) -> np.ndarray:
+        """``G = ΓᵀWΓ + I_N ⊗ R`` (symmetric positive definite since R is)."""
+        g = self.gamma.T @ self.stacked_weight @ self.gamma
+        g += np.kron(np.eye(self.N), self.scenario.R)
+        return (g + g.T) / 2
+
+    def free_error(self, x_qs: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """``z_j = Ad^j ξ − Φ^j ρ`` stacked for ``j = 0..N`` (the error with no input)."""
+        return (self.ad_powers @ x_qs - self.phi_powers @ x_ref).ravel()
+
+    def linear_term(self, x_qs: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarray, float]:
+        """``(f, c)`` with ``J(U) = UᵀGU + 2fᵀU + c`` for the flattened ``U`` (length N·m)."""
+        z = self.free_error(x_qs, x_ref)
+        wz = self.stacked_weight @ z
+        return self.gamma.T @ wz, float(z @ wz)
+
+    # ------------------------------------------------------------------ admissible tail bound
+    @cached_property
+    def riccati(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(S, T, K)`` of :func:`lq_cost_to_go` on the emulation error (weights ``Q``, ``P``), for
+        ``j = 0..N`` (S) and ``j < N`` (T, K): the tail bound of the alphabet searches, which work
+        on ``e = ξ − ρ`` in the paper's problem shape."""
+        sc = self.scenario
+        return lq_cost_to_go(sc.Ad, sc.Bd, sc.Q, sc.P, sc.R, self.N)[:3]
+
+    def tail_bound(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(S, s, c)`` of the lower bound ``V_j(e)`` for the drifts ``w`` (N, n) of one solve."""
+        S, T, K = self.riccati
+        sc = self.scenario
+        N, n = self.N, self.n
+        s = np.zeros((N + 1, n))
+        c = np.zeros(N + 1)
+        Bd = sc.Bd
+        for j in range(N - 1, -1, -1):
+            s_next = s[j + 1]
+            M = sc.R + Bd.T @ S[j + 1] @ Bd
+            t = K[j] @ s_next
+            c_prime = c[j + 1] - s_next @ Bd @ np.linalg.pinv(M, hermitian=True) @ (Bd.T @ s_next)
+            s[j] = sc.Ad.T @ (T[j] @ w[j] + t)
+            c[j] = w[j] @ T[j] @ w[j] + 2 * w[j] @ t + c_prime
+        return S, s, c
+
+
+# ---------------------------------------------------------------------- the general class (DESIGN.md §5)
+@dataclass(frozen=True)
+class Instance:
+    """One solve of the general problem: the state, the output reference over the horizon, the
+    previous pattern and the affine terms ``g_j = w + d_j`` of the dynamics.
+
+    Build it with :func:`instance`, which validates and fills the defaults.
+    """
+
+    x: np.ndarray  #: (n,) the state x_qs
+    reference: np.ndarray  #: (N+1, p) r_0 .. r_N
+    u_prev: np.ndarray  #: (m,) int, u_{-1}
+    affine: np.ndarray  #: (N, n) g_j = w + d_j
+
+
+def _general_matrix(value, shape: tuple[int, ...], name: str, fix: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise MpcqInputError(f"{name} must be numbers of shape {shape}") from None
+    if arr.shape != shape:
+        raise MpcqInputError(f"{name} must have shape {shape}, got {arr.shape}; {fix}")
+    if not np.all(np.isfinite(arr)):
+        raise MpcqInputError(f"{name} contains NaN or infinite entries")
+    return arr
+
+
+def instance(
+    model: HorizonModel,
+    x_qs: np.ndarray,
+    x_ref: np.ndarray | None = None,
+    *,
+    reference=None,
+    u_prev=None,
+    disturbance=None,
+) -> Instance:
+    """The validated :class:`Instance` of one solve (DESIGN.md §5 defaults: ``r_j = C Φ^j x_ref``,
+    ``u_prev = 0``, no disturbance)."""
+    sc = model.scenario
+    N, n, p = model.N, model.n, sc.p
+    if reference is None:
+        if sc.tracking:
+            raise MpcqInputError(
+                f"scenario '{sc.name}' has no system to emulate (no H): give a reference, a "
+                f"({N + 1}, {p}) array r_0..r_N (--reference on the command line)"
+            )
+        if x_ref is None:
+            raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
+        ref = (model.phi_powers @ x_ref) @ sc.Cmat.T
+    else:
+        ref = np.asarray(reference, dtype=float) if isinstance(reference, np.ndarray) else None
+        if ref is None or ref.shape != (N + 1, p):
+            ref = _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
+        limit = model.state_limit
+        largest = np.abs(ref).max()
+        if not largest <= limit:  # also NaN
+            if not np.all(np.isfinite(ref)):
+                raise MpcqInputError("reference contains NaN or infinite entries")
+            raise MpcqInputError(
+                f"reference is too large (entries up to {largest:.3g}): the cost would "
+                f"overflow; scale it so that every |entry| <= {limit:.2g}"
+            )
+    prev = _previous_pattern(model, u_prev)
+    affine = model.constant_affine
+    if disturbance is not None:
+        affine = affine + _general_matrix(
+            disturbance, (N, n), "disturbance", "one n-vector per step d_0..d_{N-1}"
+        )
+    return Instance(np.asarray(x_qs, float), np.ascontiguousarray(ref, float), prev, affine)
+
+
+def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
+    """``u_prev`` (default 0) as validated int64 levels (:func:`~mpcq.core.labels.previous_patterns`),
+    remembered per distinct pattern (few occur)."""
+    if u_prev is None:
+        u_prev = np.zeros(model.m, dtype=np.int64)
+    raw = np.asarray(u_prev)
+    key = (raw.dtype.str, raw.shape, raw.tobytes())
+    known = model._checked_prev.get(key)
+    if known is None:
+        known = previous_patterns(model.scenario, raw)
+        if len(model._checked_prev) < 4096:
+            model._checked_prev[key] = known
+    return known
+
+
+def general_cost(model: HorizonModel, inst: Instance, U: np.ndarray) -> np.ndarray | float:
+    """``J`` of DESIGN.md §5 for pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling out;
+    ``inf`` where a transition breaks a step limit."""
+    sc = model.scenario
+    U = np.asarray(U, dtype=float)
+    single = U.ndim == 2
+    U = U.reshape(-1, model.N, model.m)
+    C = sc.Cmat
+    x = np.broadcast_to(inst.x, (len(U), model.n)).copy()
+    prev = np.broadcast_to(inst.u_prev.astype(float), (len(U), model.m))
+    total = np.zeros(len(U))
+    feasible = np.ones(len(U), bool)
+    for j in range(model.N):
+        err = x @ C.T - inst.reference[j]
+        total += np.einsum("bi,ij,bj->b", err, sc.Q, err)
+        u = U[:, j]
+        total += np.einsum("bi,ij,bj->b", u, sc.R, u)
+        delta = u - prev
+        total += switching_effort(sc, delta)
+        feasible &= ~breaks_step_limits(sc, delta)
+        x = x @ sc.Ad.T + u @ sc.Bd.T + inst.affine[j]
+        prev = u
+    err = x @ C.T - inst.reference[model.N]
+    total += np.einsum("bi,ij,bj->b", err, sc.P, err)
+    total = np.where(feasible, total, np.inf)
+    return float(total[0]) if single else total
+
+
+def switching_effort(sc: Scenario, delta: np.ndarray) -> np.ndarray:
+    """``ΔuᵀSΔu + s1ᵀ|Δu|`` over the last axis of ``delta`` (..., m)."""
+    cost = np.zeros(delta.shape[:-1])
+    if sc.S is not None:
+        cost = cost + np.einsum("...i,ij,...j->...", delta, sc.S, delta)
+    if sc.S1 is not None:
+        cost = cost + np.abs(delta) @ sc.S1
+    return cost
+
+
+def general_condensed(model: HorizonModel, inst: Instance) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(G, f, c)`` with ``J(U) = UᵀGU + 2fᵀU + c + Σ_j s1ᵀ|Δu_j|`` for the flattened ``U`` (the
+    squared switching term inside ``G`` and ``f``; the 1-norm term and the step limits are left to
+    the solver). ``G`` is :attr:`HorizonModel.general_hessian`."""
+    sc = model.scenario
+    N, n, m = model.N, model.n, model.m
+    # free response with the affine terms: x_j = Ad^j x + sum_{i<j} Ad^{j-1-i} g_i
+    free = np.zeros((N + 1, n))
+    free[0] = inst.x
+    for j in range(N):
+        free[j + 1] = sc.Ad @ free[j] + inst.affine[j]
+    z = (free @ sc.Cmat.T - inst.reference).ravel()
+    wz = model.stacked_weight @ z
+    f = model.output_gamma.T @ wz
+    c = float(z @ wz)
+    if sc.S is not None:
+        # Δu_0 = u_0 - u_prev: the u_prev part of Σ Δuᵀ S Δu is -2 u_prevᵀ S u_0 + u_prevᵀ S u_prev
+        prev = inst.u_prev.astype(float)
+        f[:m] -= sc.S @ prev
+        c += float(prev @ sc.S @ prev)
+    return model.general_hessian, f, c
+
+
+def difference_matrix(N: int, m: int) -> np.ndarray:
+    """``D`` with ``(D U)_j = u_j − u_{j−1}`` for ``j ≥ 1`` and ``u_0`` for ``j = 0`` (u_prev apart)."""
+    return np.eye(N * m) - np.eye(N * m, k=-m)

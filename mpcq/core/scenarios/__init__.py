@@ -1,0 +1,49 @@
+"""The built-in scenario catalogue: every name :func:`~mpcq.core.loading.load_scenario` knows.
+
+=====================  ==========================================================================
+name                   what it is
+=====================  ==========================================================================
+``paper``              Section V of the paper (:mod:`~mpcq.core.scenarios.paper`)
+``paper-rotated``      its transfer target ``H_o = O H O⁻¹`` with a rotation ``O``
+``paper-skewed``       the paper's Figs. 5/6 target (not a similarity)
+``ternary16``          n = 3, m = 16 seeded ternary channels (:mod:`~mpcq.core.scenarios.overcomplete`)
+``overcomplete-m32``   n = 4, m = 32 Gaussian channels (also ``-m64``, ``-m128``)
+``binary-neuromimetic``  the paper's system on 8 on/off channels (:mod:`~mpcq.core.scenarios.neuromimetic`)
+``npc-drive``          a three-level NPC inverter and induction machine (:mod:`~mpcq.core.scenarios.npc_drive`)
+=====================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from mpcq.core.scenario import Scenario
+from mpcq.core.scenarios.neuromimetic import binary_neuromimetic
+from mpcq.core.scenarios.npc_drive import npc_drive
+from mpcq.core.scenarios.overcomplete import overcomplete, ternary16
+from mpcq.core.scenarios.paper import paper, paper_rotated, paper_skewed, reward_matched
+
+__all__ = [
+    "BUILTIN_SCENARIOS",
+    "binary_neuromimetic",
+    "npc_drive",
+    "overcomplete",
+    "paper",
+    "paper_rotated",
+    "paper_skewed",
+    "reward_matched",
+    "ternary16",
+]
+
+#: name -> factory of every built-in scenario
+BUILTIN_SCENARIOS: dict[str, Callable[[], Scenario]] = {
+    "paper": paper,
+    "paper-rotated": paper_rotated,
+    "paper-skewed": paper_skewed,
+    "ternary16": ternary16,
+    "overcomplete-m32": lambda: overcomplete(32),
+    "overcomplete-m64": lambda: overcomplete(64),
+    "overcomplete-m128": lambda: overcomplete(128),
+    "binary-neuromimetic": binary_neuromimetic,
+    "npc-drive": npc_drive,
+}

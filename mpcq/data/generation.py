@@ -1,0 +1,255 @@
+"""The rows of a chunk of trajectories: the exact MPC's closed loops, run in lockstep by the closed-loop
+engine (:class:`~mpcq.loop.rollout.LoopState`), with seeded starts, dropout and off-path states."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from mpcq.common.version import __version__
+from mpcq.core.scenario import Scenario
+from mpcq.core.scenarios.npc_drive import is_drive, operating_points
+from mpcq.data.config import (
+    CHUNK_TRAJECTORIES,
+    FEATURES,
+    LABEL_DEFINITION,
+    NO_LABEL_DEFINITION,
+    GenerationConfig,
+    tracking_reference,
+)
+from mpcq.data.store import SCHEMA_VERSION, _fixed, arrow_schema
+from mpcq.loop.mpc import MPC
+from mpcq.loop.plant import Plant
+from mpcq.loop.rollout import LoopState
+
+# ---------------------------------------------------------------------- generation
+_MPC_CACHE: dict[str, Any] = {}
+
+def _mpc_for(config: GenerationConfig) -> MPC:
+    key = config.fingerprint()
+    if key not in _MPC_CACHE:
+        _MPC_CACHE.clear()
+        _MPC_CACHE[key] = MPC(
+            config.scenario_object(), config.horizon, config.solver, time_limit=config.time_limit
+        )
+    return _MPC_CACHE[key]
+
+def _trajectory_rng(config: GenerationConfig, trajectory: int, stream: int) -> np.random.Generator:
+    """Trajectory ``trajectory``'s own generator: stream 0 draws its initial point, stream 1 the
+    dropout masks and perturbations of its steps."""
+    return np.random.default_rng([config.seed, 0 if config.split == "train" else 1, trajectory, stream])
+
+def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.ndarray:
+    """Initial points of the given trajectories (see ``GenerationConfig.split``); for
+    ``npc-drive``, its steady state at electrical angles spread like the unit-circle starts."""
+    n = len(config.scenario_data.get("A") or config.scenario_data["Ad"])
+    if config.split == "test" and (n == 2 or is_drive(config.scenario_object())):
+        phase = np.random.default_rng([config.seed, 1]).uniform(0, 2 * np.pi)
+        angles = phase + 2 * np.pi * np.asarray(trajectories) / config.trajectories
+        if n != 2:
+            return operating_points(angles)
+        return np.column_stack([np.cos(angles), np.sin(angles)])
+    if is_drive(config.scenario_object()):
+        angles = [_trajectory_rng(config, int(t), 0).uniform(0, 2 * np.pi) for t in trajectories]
+        return operating_points(np.array(angles))
+    out = np.empty((len(trajectories), n))
+    for i, t in enumerate(trajectories):
+        rng = _trajectory_rng(config, int(t), 0)
+        d = rng.normal(size=n)
+        d /= np.linalg.norm(d)  # uniform on the sphere: the test split in n > 2
+        out[i] = d if config.split == "test" else d * rng.random() ** (1.0 / n)  # uniform in the ball
+    return out
+
+#: Off-path rows use noise scales spread uniformly over [σ, PERTURB_SPREAD·σ]: small pushes teach the
+#: boundaries near the path, large ones what to do after a policy has drifted several grid steps.
+PERTURB_SPREAD = 4.0
+
+def _offset(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A standard normal vector scaled by a factor drawn uniformly from [1, PERTURB_SPREAD]."""
+    return rng.normal(size=n) * rng.uniform(1.0, PERTURB_SPREAD)
+
+def generate_chunk(config: GenerationConfig, chunk: int):
+    """The rows of one chunk of trajectories as a pyarrow Table, plus the count of dropped rows."""
+    import pyarrow as pa
+
+    mpc = _mpc_for(config)
+    sc = mpc.scenario
+    n, m = sc.n, sc.m
+    first = chunk * CHUNK_TRAJECTORIES
+    ids = np.arange(first, min(first + CHUNK_TRAJECTORIES, config.trajectories))
+    B, T = len(ids), config.steps
+    rngs = [_trajectory_rng(config, int(t), 1) for t in ids]
+    starts = initial_points(config, ids)
+    # B closed loops in lockstep; a tracking scenario has no system to emulate: its rows hold the
+    # (constant) reference instead
+    loop = LoopState(Plant(sc), starts.copy(), None if sc.tracking else starts)
+    reference = tracking_reference(sc, config.horizon) if sc.tracking else None
+    # past the alphabet (m > 13) rows have no labels: the pattern column is the target
+    zero = sc.alphabet().zero_label if sc.enumerable else -1
+    prev = np.full(B, zero, dtype=np.int32)
+    variants = 2 if config.perturb > 0 else 1
+    shape = (T, variants, B)
+    cols = {
+        "x_qs": np.zeros((*shape, n)),
+        "x_ref": np.zeros((*shape, n)),
+        "u_prev": np.zeros((*shape, m), np.int8),
+        "prev_label": np.zeros(shape, np.int32),
+        "label": np.zeros(shape, np.int32),
+        "pattern": np.zeros((*shape, m), np.int8),
+        "cost": np.zeros(shape),
+        "status": np.empty(shape, dtype=object),
+        "solve_time": np.zeros(shape),
+        "nodes": np.zeros(shape, np.int64),
+        "mask": np.ones((*shape, m), bool),
+    }
+    for k in range(T):
+        masks = None
+        if config.dropout:
+            masks = np.ones((B, m), bool)
+            for b, rng in enumerate(rngs):
+                masks[b, rng.choice(m, size=config.dropout, replace=False)] = False
+        states = [loop.x_qs]
+        if variants == 2:
+            states.append(loop.x_qs + config.perturb * np.array([_offset(rng, n) for rng in rngs]))
+        # u_{-1} = 0 (DESIGN.md §5's default) before the first move
+        u_prev = loop.u_prev if sc.switching else None
+        for v, xq in enumerate(states):
+            sol = mpc.solve_batch(xq, loop.x_ref, available=masks, u_prev=u_prev, reference=reference)
+            cols["x_qs"][k, v] = xq
+            if loop.x_ref is not None:
+                cols["x_ref"][k, v] = loop.x_ref
+            cols["u_prev"][k, v] = loop.u_prev
+            cols["prev_label"][k, v] = prev
+            cols["label"][k, v] = sol.first
+            cols["pattern"][k, v] = sol.u[:, 0]
+            cols["cost"][k, v] = sol.cost
+            cols["status"][k, v] = sol.status
+            cols["solve_time"][k, v] = sol.solve_time / B  # the batch's wall time, shared out
+            cols["nodes"][k, v] = sol.nodes
+            if masks is not None:
+                cols["mask"][k, v] = masks
+            if v == 0:
+                applied = sol.u[:, 0]
+                prev = sol.first.astype(np.int32)
+        loop.advance(applied)
+    # order rows by trajectory, then step, then on-path before perturbed
+    flat = {
+        key: np.moveaxis(val, 2, 0).reshape(B * T * variants, *val.shape[3:]) for key, val in cols.items()
+    }
+    traj = np.repeat(ids, T * variants)
+    step = np.tile(np.repeat(np.arange(T, dtype=np.int32), variants), B)
+    # rows past n (the last trajectory may be cut short) are not part of the dataset
+    start = first * config.rows_per_trajectory
+    keep_rows = max(0, min(len(traj), config.n - start))
+    optimal = flat["status"] == "optimal"
+    dropped = int((~optimal[:keep_rows]).sum())
+    keep = np.zeros(len(traj), bool)
+    keep[:keep_rows] = True
+    if not config.keep_unsolved:
+        keep &= optimal
+    flat["label"] = np.where(optimal, flat["label"], -1)
+    schema = arrow_schema(
+        n,
+        m,
+        dropout=bool(config.dropout),
+        perturb=variants == 2,
+        tracking=0 if reference is None else reference.size,
+        switching=sc.switching,
+    )
+    arrays = {
+        "trajectory": pa.array(traj[keep]),
+        "step": pa.array(step[keep]),
+        "x_qs": _fixed(flat["x_qs"][keep], schema.field("x_qs").type),
+    }
+    if reference is None:
+        e = flat["x_ref"] - flat["x_qs"]
+        v_dir = flat["x_ref"] @ ((sc.Phi - np.eye(n)) / sc.h).T
+        arrays["x_ref"] = _fixed(flat["x_ref"][keep], schema.field("x_ref").type)
+        arrays["e"] = _fixed(e[keep], schema.field("e").type)
+        arrays["v"] = _fixed(v_dir[keep], schema.field("v").type)
+    else:
+        refs = np.broadcast_to(reference.ravel(), (int(keep.sum()), reference.size))
+        arrays["reference"] = _fixed(refs, schema.field("reference").type)
+    if sc.switching:
+        arrays["u_prev"] = _fixed(flat["u_prev"][keep], schema.field("u_prev").type)
+    arrays |= {
+        "prev_label": pa.array(flat["prev_label"][keep]),
+        "label": pa.array(flat["label"][keep]),
+        "pattern": _fixed(flat["pattern"][keep], schema.field("pattern").type),
+        "cost": pa.array(flat["cost"][keep]),
+        "status": pa.array(flat["status"][keep].astype(str)),
+        "solve_time": pa.array(flat["solve_time"][keep]),
+        "nodes": pa.array(flat["nodes"][keep]),
+    }
+    if config.dropout:
+        arrays["mask"] = _fixed(flat["mask"][keep], schema.field("mask").type)
+    if variants == 2:
+        arrays["perturbed"] = pa.array(np.tile(np.arange(variants) == 1, B * T)[keep])
+    table = pa.Table.from_arrays([arrays[f.name] for f in schema], schema=schema)
+    return table, dropped
+
+
+def metadata(
+    config: GenerationConfig,
+    *,
+    rows: int | None = None,
+    dropped: int | None = None,
+    command: str | None = None,
+) -> dict:
+    """The provenance record stored under the ``mpcq`` schema-metadata key."""
+    sc = config.scenario_object()
+    mpc = _mpc_for(config)
+    return {
+        "schema": f"mpcq-dataset/{SCHEMA_VERSION}",
+        "schema_version": SCHEMA_VERSION,
+        "kind": "mpcq-dataset",
+        "package_version": __version__,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": command,
+        "scenario": sc.to_dict(),
+        "scenario_fingerprint": sc.fingerprint,
+        "horizon": config.horizon,
+        "weights": {"P": sc.P.tolist(), "Q": sc.Q.tolist(), "R": sc.R.tolist()},
+        "alphabet": alphabet_record(sc),
+        "solver": {"name": config.solver, "method": mpc.method, "time_limit": config.time_limit},
+        "seed": config.seed,
+        "split": config.split,
+        "steps": config.steps,
+        "perturb": config.perturb,
+        "dropout": config.dropout,
+        "initial_points": _initial_points_text(config, sc),
+        "reference": (
+            "zero over the horizon (the output origin; see the reference column)" if sc.tracking else None
+        ),
+        "features": FEATURES,
+        "label": LABEL_DEFINITION if sc.enumerable else NO_LABEL_DEFINITION,
+        "rows": rows,
+        "dropped_not_optimal": dropped,
+        "keep_unsolved": config.keep_unsolved,
+        "config_fingerprint": config.fingerprint(),
+    }
+
+def alphabet_record(sc: Scenario) -> dict:
+    """The alphabet as a dataset records it; past the alphabet (m > 13 ternary channels)
+    ``{"enumerable": False, "size": None, "pattern_count": "3^m as a decimal string"}``."""
+    if not sc.enumerable:
+        return {"enumerable": False, "size": None, "pattern_count": str(sc.pattern_count)}
+    al = sc.alphabet()
+    return {
+        "enumerable": True,
+        "size": len(al),
+        "directions": al.directions.tolist(),
+        "patterns": al.patterns.tolist(),
+        "costs": al.costs.tolist(),
+        "zero_label": al.zero_label,
+    }
+
+def _initial_points_text(config: GenerationConfig, sc: Scenario) -> str:
+    if is_drive(sc):
+        spread = "uniform" if config.split == "train" else "evenly spaced with a seeded phase"
+        return f"the drive's steady state at electrical angles {spread}"
+    if config.split == "train":
+        return "uniform in the unit disk"
+    return "evenly spaced on the unit circle, seeded phase"

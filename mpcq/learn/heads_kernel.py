@@ -1,0 +1,112 @@
+"""Compiled decisions of :class:`~mpcq.learn.heads.ChannelPolicy`: network, per-channel argmax and the
+level search of its ``decode="search"`` setting, in one numba call.
+
+The network is the one compiled forward pass of :func:`mpcq.learn.forward.network`; the search is
+the one level search of :func:`mpcq.solvers.kernels.local_search.descend`, minimising the MPC's own
+cost over the whole sequence in the least-squares form of
+:func:`mpcq.solvers.least_squares.least_squares_form`,
+
+    J(U) = const + ‖b + AU‖² + Σ_i d_i U_i²,    b = offset @ [x_qs, x_ref],
+
+by single-variable level changes (the best level of each variable in turn, until a pass changes
+nothing), started from the heads' first pattern with the tail at 0. Each change is priced in
+``O(p)`` with the residual ``r = b + AU`` kept up to date (``p = N·n`` rows, 12 for ``n = 4``,
+``N = 3``), so a pass over the ``N·m`` variables costs about what one layer of the network does.
+It ends in a local minimum of ``J`` (no single level change lowers it), or after
+:data:`MAX_PASSES` passes, a bound that keeps the decision's time bounded. The kernels are compiled
+on a policy's first decision and cached on disk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from mpcq.learn.forward import network, screen_state
+from mpcq.solvers.kernels.local_search import descend, residual
+
+__all__ = ["MAX_PASSES", "OUTSIDE_FLAG", "channel_kernels"]
+
+#: the bit the single-decision kernel sets when the state leaves the support box
+OUTSIDE_FLAG = 2
+#: passes of the level search at most (it stops at a local minimum, in a few passes in practice)
+MAX_PASSES = 32
+
+
+@njit(cache=True)
+def _argmax_levels(scores, grid, allowed, mask, U):
+    """``U[:m]`` = each channel's best allowed level (0 where ``mask`` drops it); the rest 0."""
+    m, G = allowed.shape
+    for i in range(U.shape[0]):
+        U[i] = 0.0
+    for c in range(m):
+        if not mask[c]:
+            continue
+        best, arg = -np.inf, -1
+        for g in range(G):
+            # strict: the first maximum, as np.argmax
+            if allowed[c, g] and (arg < 0 or scores[c * G + g] > best):
+                best, arg = scores[c * G + g], g
+        U[c] = grid[arg]
+
+
+@njit(cache=True)
+def _search(xq, xr, At, offset, norms, d, grid, allowed, mask, U, r, lo, hi):  # pragma: no cover
+    """The level search on ``J`` from ``U`` (in place; :func:`~mpcq.solvers.kernels.local_search.descend`):
+    each variable over its channel's levels, the first step's channels that ``mask`` drops held at
+    0. Returns the passes made."""
+    m = allowed.shape[0]
+    for i in range(U.shape[0]):
+        held = i < m and not mask[i]
+        lo[i] = 0.0 if held else -np.inf
+        hi[i] = 0.0 if held else np.inf
+    residual(At, offset, xq, xr, U, r)
+    return descend(At, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
+
+
+def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, offset, diag, U, r,
+            lo, hi):  # fmt: skip
+    """One decision into ``U`` (N·m,): the heads' first pattern, then the level search when
+    ``search``; returns -1 for a non-finite input, else :data:`OUTSIDE_FLAG` when the state leaves
+    the support box (``box``: the linear features' matrix (2n rows), their low and high rows).
+    ``first``, ``plain`` (no quantised features: 2n zero rows), ``layers`` and ``dims`` are the
+    network of :func:`mpcq.learn.forward.network`."""
+    screen = screen_state(xq, xr, box)
+    if screen < 0:
+        return -1
+    flag = OUTSIDE_FLAG if screen else 0
+    scores = network(xq, xr, first, plain, layers, dims)
+    _argmax_levels(scores, grid, allowed, mask, U)
+    if search:
+        _search(xq, xr, At, offset, diag[0], diag[1], grid, allowed, mask, U, r, lo, hi)
+    return flag
+
+
+@njit(cache=True)
+def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, offset, diag, out):
+    """:func:`_decide`'s decoding for precomputed scores (B, m·G): sequences into ``out`` (B, N·m)."""
+    r = np.zeros(At.shape[1])
+    lo, hi = np.zeros(At.shape[0]), np.zeros(At.shape[0])
+    for b in range(scores.shape[0]):
+        _argmax_levels(scores[b], grid, allowed, masks[b], out[b])
+        if search:
+            _search(Xq[b], Xr[b], At, offset, diag[0], diag[1], grid, allowed, masks[b], out[b], r, lo, hi)
+
+
+_SIG_DECIDE = (
+    "int64(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, :, ::1], int64[::1], "
+    "float64[:, ::1], float64[::1], boolean[:, ::1], boolean[::1], boolean, float64[:, ::1], "
+    "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1])"
+)
+_KERNELS: list = []
+
+
+def channel_kernels() -> tuple:
+    """``(decide, decode_batch)``, compiled on first use. ``decide`` has one fixed signature and is
+    called through its entry point, which skips numba's type dispatch (microseconds of a decision
+    of about twenty), so its arguments must be exactly of that type."""
+    if not _KERNELS:
+        decide = njit(_SIG_DECIDE, cache=True)(_decide)
+        overload = decide.overloads.get(decide.signatures[0])
+        _KERNELS.extend([getattr(overload, "entry_point", decide), _decode_batch])
+    return tuple(_KERNELS)
