@@ -1,6 +1,6 @@
 # Two commands on a fresh machine (each sets up .venv first when it is missing or stale):
 #   make quickstart   the main job on the built-in `paper` scenario at horizon N = 3
-#   make test         lint and the tests (what CI runs, through .ci/run)
+#   make test         lint, the layer contract and the tests (what CI runs, through .ci/run)
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -14,7 +14,7 @@ STAMP := $(VENV)/.installed
 
 help:
 	@echo "make quickstart  set up $(VENV) if needed, then generate, train and bench on 'paper' (N = 3)"
-	@echo "make test        set up $(VENV) if needed, then ruff check . and python -m pytest -q"
+	@echo "make test        set up $(VENV) if needed, then ruff check ., lint-imports (the layers) and python -m pytest -q"
 	@echo "make venv        only set up $(VENV) (python3 -m venv, pip install -e '.[all]')"
 
 venv: $(STAMP)
@@ -35,4 +35,5 @@ quickstart: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q

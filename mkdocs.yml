@@ -78,6 +78,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Concepts: concepts.md
+  - Design: design.md
   - Tasks:
       - Datasets: datasets.md
       - Surrogates: surrogates.md
@@ -104,29 +105,12 @@ nav:
   - API reference:
       - api/index.md
       - mpcq: api/mpcq.md
-      - mpcq.core.scenario: api/scenario.md
-      - mpcq.core.statespace: api/statespace.md
-      - mpcq.core.alphabet: api/alphabet.md
-      - mpcq.core.horizon: api/horizon.md
-      - mpcq.loop.mpc: api/mpc.md
+      - mpcq.common: api/common.md
+      - mpcq.core: api/core.md
       - mpcq.solvers: api/solvers.md
-      - mpcq.simulate: api/simulate.md
-      - mpcq.evaluate.drives: api/converter.md
-      - mpcq.data.dataset: api/dataset.md
-      - mpcq.learn.features: api/features.md
-      - mpcq.learn.policy: api/policy.md
-      - mpcq.learn.surrogate: api/surrogate.md
-      - mpcq.learn.heads: api/heads.md
-      - mpcq.learn.rl: api/rl.md
-      - mpcq.learn.transfer: api/transfer.md
-      - mpcq.evaluate.reports: api/evaluate.md
-      - mpcq.apps.bench: api/bench.md
-      - mpcq.apps.pipeline: api/pipeline.md
-      - mpcq.apps.reproduce: api/reproduce.md
-      - mpcq.deploy.onnx: api/export.md
-      - mpcq.deploy.codegen: api/codegen.md
-      - mpcq.common.plots: api/plots.md
-      - mpcq.common.io: api/io.md
-      - mpcq.common.checks: api/checks.md
-      - mpcq.apps.paths: api/paths.md
-      - mpcq.common.errors: api/errors.md
+      - mpcq.loop: api/loop.md
+      - mpcq.data: api/data.md
+      - mpcq.learn: api/learn.md
+      - mpcq.evaluate: api/evaluate.md
+      - mpcq.deploy: api/deploy.md
+      - mpcq.apps: api/apps.md

@@ -6,8 +6,8 @@ at random per step, against the reward-matched exact MPC (Q = P = I, R = 0, N = 
 objective) and the paper-weights MPC (N = 3). Writes dqn_targets.{json,md} and dqn_learning_curves.png.
 
 Peers (issue 16): Stable-Baselines3's DQN with its defaults and with our DQNConfig's hyperparameters
-(`mpcq.learn.rl.sb3.dqn_like`), and sb3-contrib's MaskablePPO with its defaults and with our γ, each trained on
-mpcq/Emulation-v0 (our DQN's training environment) for our DQN's budget of episodes × steps
+(`mpcq.learn.rl.sb3.dqn_like`), and sb3-contrib's MaskablePPO with its defaults and with our γ, each
+trained on mpcq/Emulation-v0 (our DQN's training environment) for our DQN's budget of episodes × steps
 environment steps, per seed, and judged through `mpcq.learn.rl.sb3.sb3_policy` by the same closed loop.
 
     python benchmarks/dqn_targets.py [--seeds 5] [--episodes 300] [--peers sb3-dqn,maskable-ppo]
@@ -304,7 +304,8 @@ def render_peers(report: dict) -> list[str]:
         f"DQN does (starts in the unit disk, episodes end at ‖e‖ > {cfg['error_bound']}, no dropout while "
         f"training; {peers.get('threads', cfg['threads'])} torch thread(s), ours {cfg['threads']}), then "
         "runs the same closed loop through "
-        "`mpcq.learn.rl.sb3.sb3_policy`. The peers see the environment's raw observation `[e, x_ref]` and reward "
+        "`mpcq.learn.rl.sb3.sb3_policy`. The peers see the environment's raw observation `[e, x_ref]` "
+        "and reward "
         "`−‖e‖²`; our DQN scales them (`e / h`, `r / h²`) and charges an episode that leaves the bound "
         "as if its error stayed forever.",
         "",

@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 from mpcq.apps.bench.runner import machine, measure_solver  # noqa: E402
-from mpcq.core.scenario import Scenario
+from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import ternary16  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"

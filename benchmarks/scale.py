@@ -45,8 +45,8 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 from mpcq.apps.bench.runner import machine  # noqa: E402
-from mpcq.learn.heads_kernel import channel_kernels  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
+from mpcq.learn.heads_kernel import channel_kernels  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-scale/1"

@@ -1,11 +1,12 @@
 """Griffe extension (mkdocs.yml, ``extensions:``): Sphinx roles in docstrings become cross-references.
 
-mpcq's numpydoc docstrings name other objects with Sphinx roles (``:class:`~mpcq.common.errors.MpcqInputError```,
-``:meth:`solve```), which Markdown would print literally. Each role is rewritten into an mkdocs-autorefs
-reference: a link where the target is documented in the site, its name in code where it is not (an
-optional reference: a private helper named in a docstring does not fail ``mkdocs build --strict``).
-Relative targets are resolved the way Sphinx does: in the object's own scope, then its parents', then
-through the names its module imports.
+mpcq's numpydoc docstrings name other objects with Sphinx roles
+(``:class:`~mpcq.common.errors.MpcqInputError```, ``:meth:`solve```), which Markdown would print
+literally. Each role is rewritten into an mkdocs-autorefs reference: a link where the target is
+documented in the site, its name in code where it is not (an optional reference: a private helper
+named in a docstring does not fail ``mkdocs build --strict``). Relative targets are resolved the way
+Sphinx does: in the object's own scope, then its parents', then through the names its module
+imports.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Deploy a learned controller as one ONNX graph and run it without mpcq (DESIGN.md §7).
+"""Deploy a learned controller as one ONNX graph and run it without mpcq (docs/design.md §6).
 
 Trains a tiny surrogate of the paper's MPC (N = 3) on a small generated dataset, or loads the
 policy folder given as the argument, exports it with :func:`mpcq.deploy.onnx.export_onnx` and runs the

@@ -4,8 +4,8 @@ MaskablePPO reads the environment's ``action_masks()``, so with a channel droppe
 it never picks a direction the remaining channels cannot make. After a short training run (a few
 thousand steps: far from converged; ``benchmarks/dqn_targets.py`` trains every peer for our DQN's
 30 000 steps) the model is wrapped by :func:`mpcq.learn.rl.sb3.sb3_policy` and judged by the same closed
-loop as our DQN (:func:`mpcq.evaluate.closed_loop.closed_loop_report`: 12 unit-circle starts × 70 steps against
-the reward-matched exact MPC), beside a policy that picks an available direction at random. The
+loop as our DQN (:func:`mpcq.evaluate.closed_loop.closed_loop_report`: 12 unit-circle starts × 70
+steps against the reward-matched exact MPC), beside a policy that picks an available direction at random. The
 model is saved as SB3's zip with its scenario, which ``mpcq evaluate sb3_emulation.zip`` reads.
 
 Needs ``pip install 'mpcq[rl]'``. Run it with ``python examples/sb3_emulation.py [--steps 3072]``.
@@ -21,9 +21,9 @@ import numpy as np
 
 import mpcq
 from mpcq.evaluate.closed_loop import closed_loop_report
-from mpcq.loop.rollout import total_cost
 from mpcq.learn.rl.sb3 import save_model, train_sb3
 from mpcq.loop.protocol import PAPER_TEST_PROTOCOL
+from mpcq.loop.rollout import total_cost
 
 
 class RandomPolicy:

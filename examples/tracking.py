@@ -1,4 +1,4 @@
-"""Output tracking with the general problem class (DESIGN.md §5): no ``H``, a sinusoidal reference.
+"""Output tracking with the general problem class (docs/design.md §2): no ``H``, a sinusoidal reference.
 
 A discrete double-integrator-like plant is driven by an on/off channel and a five-level channel.
 Its output ``y = x_1`` tracks ``r(k) = sin(0.05 k)`` (one period is about 126 steps, slow enough

@@ -5,7 +5,7 @@ it: ``common``, ``core``, ``solvers``, ``loop``, ``data``, ``learn``, ``evaluate
 ``apps``, ``cli``. ``import mpcq`` loads the light floors only (numpy and scipy: scenarios, the
 solvers' contract, the MPC and the closed loop); the other layers, and the names that live there
 (:func:`load_policy`, :func:`load_surrogate`), are imported on first access (PEP 562), as is
-``mpcq.transfer`` (DESIGN.md's name for :mod:`mpcq.learn.transfer`).
+``mpcq.transfer`` (the public name of :mod:`mpcq.learn.transfer`, docs/design.md §3).
 """
 
 import importlib

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq import bench
 import mpcq.data as ds
+from mpcq import bench
 from mpcq.evaluate.closed_loop import ClosedLoopReport
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
 

@@ -114,7 +114,7 @@ def test_resume_after_interruption_gives_the_same_dataset(tmp_path):
         ds.generate(ds.GenerationConfig(**SMALL), cut, workers=1, progress=interrupt_after_two_chunks)
     assert not cut.exists()
     assert len(list(ds.parts_dir(cut).glob("part-*.parquet"))) == 2
-    with pytest.raises(MpcqInputError, match="--resume"):
+    with pytest.raises(MpcqInputError, match="resume=True"):
         ds.generate(ds.GenerationConfig(**SMALL), cut, workers=1)
     with pytest.raises(MpcqInputError, match="different configuration"):
         ds.generate(ds.GenerationConfig(**SMALL, seed=5), cut, workers=1, resume=True)

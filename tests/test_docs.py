@@ -84,7 +84,7 @@ def test_every_public_module_has_an_api_page():
 def test_strict_build_writes_every_page(site):
     for page in ["index.html", "getting-started/index.html", "concepts/index.html", "cli/index.html"]:
         assert (site / page).is_file(), page
-    assert (site / "api" / "mpc" / "index.html").is_file()
+    assert (site / "api" / "loop" / "index.html").is_file()
 
 
 def test_cli_reference_lists_every_command_and_option(site):
@@ -103,12 +103,12 @@ def test_cli_reference_lists_every_command_and_option(site):
 
 
 def test_api_reference_documents_the_public_surface(site):
-    html = (site / "api" / "mpc" / "index.html").read_text()
+    html = (site / "api" / "loop" / "index.html").read_text()
     for anchor in ["mpcq.loop.mpc.MPC", "mpcq.loop.mpc.MPC.solve", "mpcq.loop.mpc.MPC.solve_batch"]:
         assert f'id="{anchor}"' in html, anchor
     # Sphinx roles in docstrings became links, not literal ":meth:" text
     assert ":meth:" not in html and ":class:" not in html
-    assert 'href="../errors/#mpcq.common.errors.MpcqInputError"' in html
+    assert 'href="../common/#mpcq.common.errors.MpcqInputError"' in html
 
 
 def test_recorded_results_are_published_unchanged(site):

@@ -14,13 +14,13 @@ import mpcq
 import mpcq.data as ds
 from mpcq.cli import app, main
 from mpcq.common.errors import MpcqInputError
+from mpcq.core.policy import Policy
 from mpcq.deploy.onnx import OnnxPolicy, check_export, export_onnx, label_supports
+from mpcq.learn.checkpoint import checkpoint_header
 from mpcq.learn.features import default_features
 from mpcq.learn.forward import compiled_forward
 from mpcq.learn.mlp import MLPPolicy
 from mpcq.learn.network import build_network, network_layers
-from mpcq.learn.checkpoint import checkpoint_header
-from mpcq.core.policy import Policy
 from mpcq.learn.rl.dqn import q_policy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
 from mpcq.learn.transfer import map_policy, transfer_target

@@ -1,4 +1,4 @@
-"""The general problem class (DESIGN.md §5): every exact solver equals brute force on it, the
+"""The general problem class (docs/design.md §2): every exact solver equals brute force on it, the
 paper's case is unchanged, and every new scenario key is validated in one line."""
 
 import subprocess

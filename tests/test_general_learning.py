@@ -1,4 +1,4 @@
-"""The learned pipeline on the general class (DESIGN.md §5): first-move costs with u_prev and a
+"""The learned pipeline on the general class (docs/design.md §2): first-move costs with u_prev and a
 reference, datasets with u_prev and reference columns, a surrogate with u_prev among its features
 that never breaks a step limit, and the npc-drive closed loop driven by it."""
 

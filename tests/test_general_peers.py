@@ -1,4 +1,4 @@
-"""The peer solvers on the general problem class (DESIGN.md §5): ``highs``, ``osqp-bnb``, ``daqp``
+"""The peer solvers on the general problem class (docs/design.md §2): ``highs``, ``osqp-bnb``, ``daqp``
 and ``sphere`` each equal brute force (``enumerate``) in cost and status, say ``infeasible`` when no
 sequence exists, and never call a solve cut short by a time limit optimal with a worse cost."""
 

@@ -10,12 +10,11 @@ import pytest
 
 import mpcq
 import mpcq.data as ds
-from mpcq.common.errors import MpcqInputError
-from mpcq.core.scenarios.overcomplete import overcomplete
-from mpcq.learn.heads import ChannelPolicy
-from mpcq.common.errors import OutOfSupportWarning
 from mpcq.apps.bench.timing import policy_latency
+from mpcq.common.errors import MpcqInputError, OutOfSupportWarning
+from mpcq.core.scenarios.overcomplete import overcomplete
 from mpcq.learn.checkpoint import load_policy
+from mpcq.learn.heads import ChannelPolicy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
 M = 20

@@ -10,8 +10,8 @@ import pytest
 import mpcq
 from mpcq.common.errors import MpcqInputError
 from mpcq.loop.mpc import _group_rows
-from mpcq.solvers.status import ERROR, OPTIMAL, TIME_LIMIT, reported_status, reported_statuses
 from mpcq.solvers.base import RawSolution
+from mpcq.solvers.status import ERROR, OPTIMAL, TIME_LIMIT, reported_status, reported_statuses
 
 from .conftest import random_scenario
 

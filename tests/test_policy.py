@@ -8,10 +8,10 @@ import torch
 
 import mpcq
 from mpcq.common.errors import MpcqInputError
+from mpcq.core.policy import Policy
+from mpcq.learn.checkpoint import load_policy
 from mpcq.learn.mlp import MLPPolicy
 from mpcq.learn.network import build_network
-from mpcq.learn.checkpoint import load_policy
-from mpcq.core.policy import Policy
 from mpcq.learn.rl.dqn import q_policy
 from mpcq.learn.transfer import map_policy
 
@@ -34,9 +34,9 @@ def test_every_controller_satisfies_the_protocol_with_its_kind(paper, dqn, surro
     for policy, kind in ((mpc, "mpc"), (surrogate, "surrogate"), (dqn, "dqn"), (mapped, "surrogate")):
         assert isinstance(policy, Policy) and policy.kind == kind
     assert (
-        describe(mpc) == "exact MPC (N=3)"
-        and describe(dqn) == "DQN"
-        and describe(surrogate) == "surrogate (N=3)"
+        mpc.description == "exact MPC (N=3)"
+        and dqn.description == "DQN"
+        and surrogate.description == "surrogate (N=3)"
     )
 
 

@@ -87,8 +87,8 @@ def test_termination_and_seeding(paper):
 def test_the_environment_on_the_general_class_masks_what_the_step_limits_forbid():
     from gymnasium.utils.env_checker import check_env
 
-    from mpcq.core.scenario import Scenario
     from mpcq.core.loading import load_scenario
+    from mpcq.core.scenario import Scenario
     from mpcq.learn.rl import EmulationEnv
 
     data = load_scenario("paper").to_dict()

@@ -14,9 +14,9 @@ import mpcq
 from mpcq import MpcqInputError
 from mpcq.apps.pipeline import evaluate_model
 from mpcq.evaluate.closed_loop import closed_loop_report
-from mpcq.loop.rollout import total_cost
 from mpcq.learn.rl.env import ENV_ID, EmulationEnv
 from mpcq.loop.protocol import ClosedLoopProtocol
+from mpcq.loop.rollout import total_cost
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("sb3_contrib")

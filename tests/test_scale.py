@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.core.horizon import HorizonModel
 import mpcq.solvers.kernels.sphere as sphere_kernel
+from mpcq.core.horizon import HorizonModel
 from mpcq.solvers.base import Deadline
 from mpcq.solvers.bnb import AlphabetBranchAndBound, lattice_basis
 from mpcq.solvers.box import BoxBranchAndBound

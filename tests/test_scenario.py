@@ -4,8 +4,8 @@ import scipy.linalg
 
 import mpcq
 from mpcq.common.errors import MpcqInputError
-from mpcq.core.scenario import Scenario
 from mpcq.core.loading import load_scenario
+from mpcq.core.scenario import Scenario
 
 from .conftest import random_scenario
 

@@ -3,8 +3,8 @@ import pytest
 
 import mpcq
 from mpcq.common.errors import MpcqInputError
-from mpcq.loop.dropout import ChannelDropout
 from mpcq.evaluate.simulation import trajectory_frame
+from mpcq.loop.dropout import ChannelDropout
 from mpcq.loop.protocol import unit_circle_points
 
 

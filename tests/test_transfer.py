@@ -11,7 +11,15 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.learn.mlp import MLPPolicy
 from mpcq.learn.network import build_network
 from mpcq.learn.rl.dqn import q_policy
-from mpcq.learn.transfer import NearestDirection, absorb, check_transfer, hebb_oja_nearest, map_policy, output_permutation, transfer_target
+from mpcq.learn.transfer import (
+    NearestDirection,
+    absorb,
+    check_transfer,
+    hebb_oja_nearest,
+    map_policy,
+    output_permutation,
+    transfer_target,
+)
 from mpcq.loop.mpc import MPC
 from mpcq.loop.rollout import simulate
 

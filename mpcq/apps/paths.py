@@ -41,7 +41,8 @@ def dataset_path(
     scenario: str, horizon: int, split: str, perturb: float | None = None, dropout: int = 0
 ) -> Path:
     """``datasets/<scenario>-N<h>-<split>[-perturb<σ>][-dropout<k>].parquet``; σ only when it is not
-    the split's default (:func:`mpcq.data.config.train_split_config`, :func:`~mpcq.data.config.test_split_config`)."""
+    the split's default (:func:`mpcq.data.config.train_split_config`,
+    :func:`~mpcq.data.config.test_split_config`)."""
     name = f"{scenario}-N{horizon}-{split}"
     default_perturb = DEFAULT_TRAIN_PERTURB if split == "train" else 0.0
     if perturb is not None and perturb != default_perturb:

@@ -139,7 +139,7 @@ def fit_surrogate(
     """
     data = Path(data)
     if not data.exists():
-        raise MpcqInputError(f"no dataset at {data}: make it with `mpcq generate --n 10000` or pass --data")
+        raise MpcqInputError(f"no dataset at {data}: make it with `mpcq generate --n 10000` or pass `data`")
     load_dataset(data, scenario=scenario, horizon=horizon)  # refuse a mismatched dataset before training
     policy, history = train_surrogate(data, config or TrainConfig(), progress=progress)
     if test is not None:  # past the alphabet the split's optimal patterns are the labels
@@ -205,14 +205,14 @@ def evaluate_model(
     if model.suffix == ".zip":
         policy = load_sb3_policy(model, scenario, algo)
     elif algo is not None:
-        raise MpcqInputError(f"--algo is for Stable-Baselines3 zips; {model} is not a .zip")
+        raise MpcqInputError(f"`algo` is for Stable-Baselines3 zips; {model} is not a .zip")
     else:
         policy = load_policy(model, scenario)
     if data is None and policy.kind == "surrogate":
         data = dataset_path(policy.scenario.name, policy.horizon, "test")
         if not Path(data).exists():
             raise MpcqInputError(
-                f"no dataset at {data}: make it with `mpcq generate --split test` or pass --data"
+                f"no dataset at {data}: make it with `mpcq generate --split test` or pass `data`"
             )
     out = Path(out) if out is not None else results_dir(model.stem if model.suffix == ".zip" else model.name)
     protocol = replace(default_protocol(policy.scenario), seed=seed)

@@ -37,6 +37,17 @@ from mpcq.loop.mpc import MPC
 from mpcq.loop.protocol import PAPER_TEST_PROTOCOL
 from mpcq.loop.rollout import total_cost
 
+__all__ = [
+    "CAPTIONS",
+    "PAPER",
+    "ROTATE",
+    "SIZES",
+    "SKEW",
+    "STEPS",
+    "ReproductionReport",
+    "reproduce",
+]
+
 ROTATE = [[0.0, 1.0], [-1.0, 0.0]]
 SKEW = [[1.0, 0.5], [-0.5, 1.0]]
 #: the numbers the paper reports (Section V); the rest of its results are figures

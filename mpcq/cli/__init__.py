@@ -10,6 +10,7 @@ import sys
 import typer
 
 from mpcq.cli import bench, codegen, control, data, export, learn, scenario, transfer
+from mpcq.cli.common import cli_message
 from mpcq.common.errors import MpcqInputError
 
 __all__ = ["app", "main"]
@@ -30,13 +31,24 @@ export.register(app)
 codegen.register(app)
 
 
+def option_names() -> set[str]:
+    """Every ``--option`` of every command (what :func:`~mpcq.cli.common.cli_message` translates to)."""
+    names: set[str] = set()
+    stack = [typer.main.get_command(app)]
+    while stack:
+        command = stack.pop()
+        names |= {opt for param in command.params for opt in param.opts if opt.startswith("--")}
+        stack += list(getattr(command, "commands", {}).values())
+    return names
+
+
 def main() -> None:
     """Console entry point: input errors become one line on stderr and exit code 2."""
     # usage errors (unknown option, bad type) are click's: it prints them and exits with 2 itself
     try:
         app()
     except MpcqInputError as err:
-        print(f"mpcq: error: {err}", file=sys.stderr)
+        print(f"mpcq: error: {cli_message(err, option_names())}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:
         print("mpcq: interrupted", file=sys.stderr)

@@ -18,6 +18,14 @@ from mpcq.cli.common import ScenarioOpt, console, note, parse_ints, print_markdo
 from mpcq.common.io import command_line
 from mpcq.core.loading import load_scenario
 
+__all__ = [
+    "BENCH",
+    "bench",
+    "quickstart",
+    "register",
+    "reproduce",
+]
+
 BENCH = BenchConfig()
 
 

@@ -1,4 +1,4 @@
-"""``mpcq codegen``: dependency-free C99 of the exact branch and bound (DESIGN.md §7)."""
+"""``mpcq codegen``: dependency-free C99 of the exact branch and bound (docs/design.md §6)."""
 
 from __future__ import annotations
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 import warnings
 from typing import Annotated
@@ -12,6 +13,21 @@ from rich.console import Console
 
 from mpcq.apps.paths import DEFAULT_TIME_LIMIT_S
 from mpcq.common.errors import MpcqInputError
+
+__all__ = [
+    "DEFAULT_TIME_LIMIT",
+    "cli_message",
+    "count_progress",
+    "note",
+    "parse_ints",
+    "parse_matrix",
+    "parse_vector",
+    "print_markdown",
+    "progress",
+    "time_limit_or_none",
+    "warn",
+    "warnings_to_console",
+]
 
 console = Console()
 
@@ -35,10 +51,36 @@ TimeLimitOpt = Annotated[
 DEFAULT_TIME_LIMIT = DEFAULT_TIME_LIMIT_S
 
 
+#: an argument a library message names, in backticks: `name` or `name=value`
+_ARGUMENT = re.compile(r"`(\w+)(?:=([^`]*))?`")
+
+
+def cli_message(err: Exception, flags: set[str]) -> str:
+    """The library's one-line message in the command line's words: each argument it names in
+    backticks that is one of ``flags`` (``--name`` spellings) becomes that flag (```steps``` ->
+    ``--steps``, ```resume=True``` -> ``--resume``, ```head='channels'``` -> ``--head channels``);
+    other arguments keep their backticks.
+
+    >>> cli_message(ValueError("`n` must be >= 1; pass `resume=True` or `x_ref`"), {"--n", "--resume"})
+    '--n must be >= 1; pass --resume or `x_ref`'
+    """
+
+    def flag(match: re.Match) -> str:
+        name, value = match.group(1), match.group(2)
+        option = "--" + name.replace("_", "-")
+        if option not in flags:
+            return match.group(0)
+        if value is None or value == "True":
+            return option
+        return f"{option} {value.strip(chr(39) + chr(34))}"
+
+    return _ARGUMENT.sub(flag, str(err))
+
+
 def time_limit_or_none(seconds: float) -> float | None:
     """``--time-limit``: 0 means none."""
     if seconds < 0 or not np.isfinite(seconds):
-        raise MpcqInputError(f"--time-limit must be a number of seconds >= 0 (0: none), got {seconds}")
+        raise MpcqInputError(f"`time_limit` must be a number of seconds >= 0 (0: none), got {seconds}")
     return None if seconds == 0 else seconds
 
 
@@ -114,6 +156,7 @@ def progress():
 
 def warnings_to_console() -> None:
     """Python warnings (e.g. a non-similar transfer) as one yellow line each."""
+
     def show(message, category, filename, lineno, file=None, line=None):
         console.print(f"[yellow]warning:[/yellow] {message}")
 

@@ -32,6 +32,12 @@ from mpcq.learn.checkpoint import load_policy
 from mpcq.loop.dropout import ChannelDropout
 from mpcq.loop.mpc import MPC
 
+__all__ = [
+    "register",
+    "simulate",
+    "solve",
+]
+
 
 def register(app: typer.Typer) -> None:
     app.command()(solve)

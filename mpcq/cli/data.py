@@ -24,6 +24,13 @@ from mpcq.cli.common import (
 from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import command_line
 
+__all__ = [
+    "app",
+    "dataset_info",
+    "generate",
+    "register",
+]
+
 app = typer.Typer(help="Inspect datasets.", no_args_is_help=True)
 
 

@@ -15,6 +15,16 @@ from mpcq.core.loading import load_scenario
 from mpcq.learn.rl.dqn import DQNConfig
 from mpcq.learn.surrogate import ARCHITECTURES, TrainConfig
 
+__all__ = [
+    "DQN",
+    "SURROGATE",
+    "evaluate",
+    "evaluate_surrogate",
+    "register",
+    "train_dqn",
+    "train_surrogate",
+]
+
 DQN = DQNConfig()
 SURROGATE = TrainConfig()
 

@@ -13,6 +13,11 @@ from mpcq.cli.common import ScenarioOpt, console
 from mpcq.core.alphabet import MAX_PATTERNS
 from mpcq.core.loading import load_scenario
 
+__all__ = [
+    "app",
+    "scenario_show",
+]
+
 app = typer.Typer(help="Inspect scenarios.", no_args_is_help=True)
 
 

@@ -14,6 +14,13 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.evaluate.transfer import finetune_comparison
 from mpcq.learn.checkpoint import load_policy
 
+__all__ = [
+    "app",
+    "register",
+    "transfer_finetune",
+    "transfer_map",
+]
+
 app = typer.Typer(help="Transfer a learned policy to a related system (Section IV).", no_args_is_help=True)
 
 OOpt = Annotated[str, typer.Option("--O", help="The change of coordinates z = O x, rows split by ';'.")]

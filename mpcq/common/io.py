@@ -13,6 +13,15 @@ from typing import Any
 
 from mpcq.common.errors import MpcqInputError
 
+__all__ = [
+    "atomic_path",
+    "check_schema",
+    "command_line",
+    "native_output_silenced",
+    "read_report",
+    "write_json",
+]
+
 
 def command_line() -> str:
     """The command that is running, for provenance."""

@@ -10,6 +10,18 @@ import numpy as np
 
 from mpcq.common.io import atomic_path
 
+__all__ = [
+    "plot_directions",
+    "plot_emulation",
+    "plot_first_layer",
+    "plot_learning_curves",
+    "plot_partition",
+    "plot_two_step_pairs",
+    "pyplot",
+    "save_figure",
+    "two_step_example",
+]
+
 if TYPE_CHECKING:
     from mpcq.loop.rollout import Trajectory
 

@@ -1,6 +1,6 @@
 """The direction alphabet: the distinct one-step moves ``Bd u`` over all activation patterns.
 
-DESIGN.md §1: directions are deduplicated with a 1e-9 tolerance, each paired with its cheapest
+docs/design.md §1: directions are deduplicated with a 1e-9 tolerance, each paired with its cheapest
 pattern (least ``uᵀRu``; ties go to the lexicographically smallest pattern, ``-1 < 0 < 1``), and put
 in lexicographic ascending order of their components. Labels are indices in that order, so they are
 the same on every machine. Under a channel mask the alphabet is the subset reachable with the
@@ -27,6 +27,18 @@ from typing import Any
 import numpy as np
 
 from mpcq.common.errors import AlphabetTooLargeError, MpcqInputError
+
+__all__ = [
+    "COST_TIE_RTOL",
+    "DIRECTION_TOL",
+    "MAX_ENUMERATED_CHANNELS",
+    "MAX_PATTERNS",
+    "TERNARY",
+    "Alphabet",
+    "all_patterns",
+    "pattern_codes",
+    "pattern_count",
+]
 
 #: Two directions closer than this (in every component) are the same direction.
 DIRECTION_TOL = 1e-9
@@ -164,7 +176,7 @@ class Alphabet:
         """The full alphabet of ``Bd`` with pattern costs ``uᵀRu`` over the level sets ``levels``
         (ternary by default). ``by_pattern``: every pattern is its own label, in lexicographic
         order over the levels (the label set when switching terms make patterns with the same
-        direction differ in cost, DESIGN.md §5)."""
+        direction differ in cost, docs/design.md §2)."""
         m = Bd.shape[1]
         levels = levels or (TERNARY,) * m
         pats = all_patterns(m, levels)

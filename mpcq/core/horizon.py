@@ -204,7 +204,7 @@ class HorizonModel:
 
     @cached_property
     def output_gamma(self) -> np.ndarray:
-        """``(I ⊗ C) Γ``: the output errors are ``z + (I ⊗ C) Γ U`` (general class, DESIGN.md §5)."""
+        """``(I ⊗ C) Γ``: the output errors are ``z + (I ⊗ C) Γ U`` (general class, docs/design.md §2)."""
         return np.kron(np.eye(self.N + 1), self.scenario.Cmat) @ self.gamma
 
     @cached_property
@@ -262,7 +262,7 @@ class HorizonModel:
         return S, s, c
 
 
-# ---------------------------------------------------------------------- the general class (DESIGN.md §5)
+# ---------------------------------------------------------------------- the general class (docs/design.md §2)
 @dataclass(frozen=True)
 class Instance:
     """One solve of the general problem: the state, the output reference over the horizon, the
@@ -298,7 +298,7 @@ def instance(
     u_prev=None,
     disturbance=None,
 ) -> Instance:
-    """The validated :class:`Instance` of one solve (DESIGN.md §5 defaults: ``r_j = C Φ^j x_ref``,
+    """The validated :class:`Instance` of one solve (docs/design.md §2 defaults: ``r_j = C Φ^j x_ref``,
     ``u_prev = 0``, no disturbance)."""
     sc = model.scenario
     N, n, p = model.N, model.n, sc.p
@@ -306,7 +306,7 @@ def instance(
         if sc.tracking:
             raise MpcqInputError(
                 f"scenario '{sc.name}' has no system to emulate (no H): give a reference, a "
-                f"({N + 1}, {p}) array r_0..r_N (--reference on the command line)"
+                f"({N + 1}, {p}) array r_0..r_N as `reference`"
             )
         if x_ref is None:
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
@@ -349,7 +349,7 @@ def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
 
 
 def general_cost(model: HorizonModel, inst: Instance, U: np.ndarray) -> np.ndarray | float:
-    """``J`` of DESIGN.md §5 for pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling out;
+    """``J`` of docs/design.md §2 for pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling out;
     ``inf`` where a transition breaks a step limit."""
     sc = model.scenario
     U = np.asarray(U, dtype=float)

@@ -1,4 +1,4 @@
-"""What *optimal* means (DESIGN.md §1): one tie tolerance for every solver, report and benchmark.
+"""What *optimal* means (docs/design.md §1): one tie tolerance for every solver, report and benchmark.
 
 Several sequences can tie. A cost is as good as the optimum ``J*`` when it lies within
 ``TIE_RTOL · (1 + |J*|)`` of it; a first move is *optimal* when the best cost with that first move
@@ -16,7 +16,7 @@ import numpy as np
 
 __all__ = ["TIE_RTOL", "agrees", "tie_tolerance"]
 
-#: The relative tie tolerance of DESIGN.md §1 (the compiled kernels use the same number).
+#: The relative tie tolerance of docs/design.md §1 (the compiled kernels use the same number).
 TIE_RTOL = 1e-9
 
 

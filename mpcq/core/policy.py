@@ -14,7 +14,7 @@ enumerated it is also a :class:`Policy`, with ``act`` and ``act_batch`` returnin
   optimal labels, its closed loop is compared with that MPC);
 * ``"dqn"``: a Q network rewarded with ``−‖e‖²`` (no MPC law; ``horizon`` is 0).
 
-The keywords of the general class (DESIGN.md §5) are the same for every policy: ``u_prev`` (the
+The keywords of the general class (docs/design.md §2) are the same for every policy: ``u_prev`` (the
 pattern applied before, which switching terms and step limits measure from) and ``reference`` (a
 tracking scenario's output reference). The closed loop (:mod:`mpcq.loop.rollout`) passes them to
 every policy alike.

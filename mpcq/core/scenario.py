@@ -133,7 +133,7 @@ def _as_vector(name: str, value: Any, size: int, scenario: str) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """A validated scenario: the paper's emulation problem (DESIGN.md §1) or any member of the
+    """A validated scenario: the paper's emulation problem (docs/design.md §1) or any member of the
     general finite-control-set class (§5).
 
     Parameters
@@ -368,7 +368,7 @@ class Scenario:
             **weights,
         )
 
-    #: TOML keys of the general class (DESIGN.md §5), beside ``name, A, B, h, H, K, P, Q, R``
+    #: TOML keys of the general class (docs/design.md §2), beside ``name, A, B, h, H, K, P, Q, R``
     GENERAL_KEYS = ("levels", "C", "S", "S1", "max_step", "w", "Ad", "Bd")
 
     @classmethod
@@ -475,7 +475,7 @@ class Scenario:
     @cached_property
     def switching(self) -> bool:
         """Switching terms or step limits: the decision depends on ``u_prev`` and the label set is
-        the patterns themselves (DESIGN.md §5)."""
+        the patterns themselves (docs/design.md §2)."""
         return self.S is not None or self.S1 is not None or self.max_step is not None
 
     @cached_property

@@ -1,4 +1,5 @@
-"""Layer ``data``: datasets of optimal moves: closed-loop MPC emulations written as typed Parquet with provenance.
+"""Layer ``data``: datasets of optimal moves, closed-loop MPC emulations written as typed Parquet
+with provenance.
 
 A dataset row is one step of one closed-loop emulation: the state pair ``(x_qs, x_ref)``, the
 features, and the MPC's optimal first move (``label``, its alphabet index, and ``pattern``). Rows
@@ -19,7 +20,6 @@ Examples
 >>> table.num_rows, meta["horizon"], meta["alphabet"]["size"]
 (60, 3, 25)
 """
-
 
 from mpcq.data.config import (
     DEFAULT_TRAIN_PERTURB,

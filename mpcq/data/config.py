@@ -16,6 +16,22 @@ from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
 from mpcq.loop.protocol import PAPER_TEST_PROTOCOL
 
+__all__ = [
+    "CHUNK_TRAJECTORIES",
+    "DEFAULT_TRAIN_PERTURB",
+    "FEATURES",
+    "LABEL_DEFINITION",
+    "NO_LABEL_DEFINITION",
+    "TEST_N",
+    "TEST_STEPS",
+    "TRAIN_N",
+    "TRAIN_STEPS",
+    "GenerationConfig",
+    "test_split_config",
+    "tracking_reference",
+    "train_split_config",
+]
+
 #: Trajectories per chunk (a chunk is one task and one part file).
 CHUNK_TRAJECTORIES = 64
 
@@ -49,6 +65,7 @@ NO_LABEL_DEFINITION = (
     "-1 throughout: the scenario's patterns cannot be enumerated (m > 13), so the target is the "
     "pattern column, the optimal first move u_0 itself (status optimal; no tie rule)"
 )
+
 
 @dataclass(frozen=True)
 class GenerationConfig:
@@ -101,7 +118,7 @@ class GenerationConfig:
 
     def __post_init__(self) -> None:
         if self.split not in ("train", "test"):
-            raise MpcqInputError(f"--split must be train or test, got '{self.split}'")
+            raise MpcqInputError(f"`split` must be train or test, got '{self.split}'")
         test = self.split == "test"
         for key, train_default, test_default in (
             ("n", TRAIN_N, TEST_N),
@@ -111,13 +128,13 @@ class GenerationConfig:
             if getattr(self, key) is None:
                 object.__setattr__(self, key, test_default if test else train_default)
         if not isinstance(self.n, int) or self.n < 1:
-            raise MpcqInputError(f"--n must be a positive integer, got {self.n!r}")
+            raise MpcqInputError(f"`n` must be a positive integer, got {self.n!r}")
         if not isinstance(self.steps, int) or self.steps < 1:
-            raise MpcqInputError(f"--steps must be a positive integer, got {self.steps!r}")
+            raise MpcqInputError(f"`steps` must be a positive integer, got {self.steps!r}")
         if not (math.isfinite(self.perturb) and self.perturb >= 0):
-            raise MpcqInputError(f"--perturb must be a standard deviation >= 0, got {self.perturb}")
+            raise MpcqInputError(f"`perturb` must be a standard deviation >= 0, got {self.perturb}")
         if self.dropout < 0:
-            raise MpcqInputError(f"--dropout must be >= 0, got {self.dropout}")
+            raise MpcqInputError(f"`dropout` must be >= 0, got {self.dropout}")
         if not self.scenario_data:
             sc = load_scenario(self.scenario)
             object.__setattr__(self, "scenario_data", sc.to_dict())
@@ -145,14 +162,17 @@ class GenerationConfig:
         payload = {k: v for k, v in asdict(self).items() if k != "scenario"}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
+
 def train_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) -> GenerationConfig:
     """``mpcq generate``'s training split: :data:`TRAIN_N` rows, :data:`TRAIN_STEPS` steps per
     trajectory from starts in the unit disk, every step also off the path (:data:`DEFAULT_TRAIN_PERTURB`)."""
     return GenerationConfig(scenario=scenario, horizon=horizon, split="train", **fields)
 
+
 def test_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) -> GenerationConfig:
     """The paper's test protocol: :data:`TEST_N` rows from unit-circle starts, :data:`TEST_STEPS` each."""
     return GenerationConfig(scenario=scenario, horizon=horizon, split="test", **fields)
+
 
 def tracking_reference(sc: Scenario, horizon: int) -> np.ndarray:
     """The reference ``r_0..r_N`` (N+1, p) of a tracking scenario's dataset rows: zero, the output

@@ -24,8 +24,17 @@ from mpcq.loop.mpc import MPC
 from mpcq.loop.plant import Plant
 from mpcq.loop.rollout import LoopState
 
+__all__ = [
+    "PERTURB_SPREAD",
+    "alphabet_record",
+    "generate_chunk",
+    "initial_points",
+    "metadata",
+]
+
 # ---------------------------------------------------------------------- generation
 _MPC_CACHE: dict[str, Any] = {}
+
 
 def _mpc_for(config: GenerationConfig) -> MPC:
     key = config.fingerprint()
@@ -36,10 +45,12 @@ def _mpc_for(config: GenerationConfig) -> MPC:
         )
     return _MPC_CACHE[key]
 
+
 def _trajectory_rng(config: GenerationConfig, trajectory: int, stream: int) -> np.random.Generator:
     """Trajectory ``trajectory``'s own generator: stream 0 draws its initial point, stream 1 the
     dropout masks and perturbations of its steps."""
     return np.random.default_rng([config.seed, 0 if config.split == "train" else 1, trajectory, stream])
+
 
 def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.ndarray:
     """Initial points of the given trajectories (see ``GenerationConfig.split``); for
@@ -62,13 +73,16 @@ def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.nda
         out[i] = d if config.split == "test" else d * rng.random() ** (1.0 / n)  # uniform in the ball
     return out
 
+
 #: Off-path rows use noise scales spread uniformly over [σ, PERTURB_SPREAD·σ]: small pushes teach the
 #: boundaries near the path, large ones what to do after a policy has drifted several grid steps.
 PERTURB_SPREAD = 4.0
 
+
 def _offset(rng: np.random.Generator, n: int) -> np.ndarray:
     """A standard normal vector scaled by a factor drawn uniformly from [1, PERTURB_SPREAD]."""
     return rng.normal(size=n) * rng.uniform(1.0, PERTURB_SPREAD)
+
 
 def generate_chunk(config: GenerationConfig, chunk: int):
     """The rows of one chunk of trajectories as a pyarrow Table, plus the count of dropped rows."""
@@ -113,7 +127,7 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         states = [loop.x_qs]
         if variants == 2:
             states.append(loop.x_qs + config.perturb * np.array([_offset(rng, n) for rng in rngs]))
-        # u_{-1} = 0 (DESIGN.md §5's default) before the first move
+        # u_{-1} = 0 (docs/design.md §2's default) before the first move
         u_prev = loop.u_prev if sc.switching else None
         for v, xq in enumerate(states):
             sol = mpc.solve_batch(xq, loop.x_ref, available=masks, u_prev=u_prev, reference=reference)
@@ -231,6 +245,7 @@ def metadata(
         "config_fingerprint": config.fingerprint(),
     }
 
+
 def alphabet_record(sc: Scenario) -> dict:
     """The alphabet as a dataset records it; past the alphabet (m > 13 ternary channels)
     ``{"enumerable": False, "size": None, "pattern_count": "3^m as a decimal string"}``."""
@@ -245,6 +260,7 @@ def alphabet_record(sc: Scenario) -> dict:
         "costs": al.costs.tolist(),
         "zero_label": al.zero_label,
     }
+
 
 def _initial_points_text(config: GenerationConfig, sc: Scenario) -> str:
     if is_drive(sc):

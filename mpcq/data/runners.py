@@ -26,12 +26,20 @@ from mpcq.data.store import (
     parts_dir,
 )
 
+__all__ = [
+    "IN_PROCESS_ROWS",
+    "GenerationReport",
+    "auto_workers",
+    "generate",
+]
+
 
 def _chunk_task(config: GenerationConfig, chunk: int, parts: str) -> tuple[int, int, int]:
     """Make one chunk and write it as its own part file (runs in a worker process or on Dask)."""
     table, dropped = generate_chunk(config, chunk)
     _write_table(_with_meta(table, metadata(config)), Path(parts) / _part_name(chunk))
     return chunk, table.num_rows, dropped
+
 
 @dataclass
 class GenerationReport:
@@ -42,6 +50,7 @@ class GenerationReport:
     dropped: int
     seconds: float
     chunks_reused: int
+
 
 def generate(
     config: GenerationConfig,
@@ -77,7 +86,7 @@ def generate(
     if parts.exists():
         if not resume:
             raise MpcqInputError(
-                f"an unfinished run left {parts}: pass --resume to continue it, or delete that "
+                f"an unfinished run left {parts}: pass `resume=True` to continue it, or delete that "
                 "folder to start over"
             )
         try:
@@ -86,7 +95,7 @@ def generate(
             previous = None
         if previous != fingerprint:
             raise MpcqInputError(
-                f"{parts} holds parts of a different configuration; --resume needs the same "
+                f"{parts} holds parts of a different configuration; `resume=True` needs the same "
                 "options and seed as the interrupted run (or delete the folder)"
             )
     else:
@@ -139,15 +148,18 @@ def generate(
         path=out, rows=rows, dropped=dropped, seconds=time.perf_counter() - start, chunks_reused=reused
     )
 
+
 #: With the compiled batch solver, jobs up to this many rows finish in-process before worker
 #: processes would have started (each imports numpy, numba and mpcq: about a second).
 IN_PROCESS_ROWS = 50_000
+
 
 def auto_workers(config: GenerationConfig) -> int:
     """Default worker count: in-process for small jobs on the compiled solver, else one per core."""
     if config.solver == "exact" and config.time_limit is None and config.n <= IN_PROCESS_ROWS:
         return 1
     return os.cpu_count() or 1
+
 
 def _run_local(config, todo, parts, workers, done, advance) -> int:
     dropped = 0
@@ -173,6 +185,7 @@ def _run_local(config, todo, parts, workers, done, advance) -> int:
                 fut.cancel()
             raise
     return dropped
+
 
 def _run_dask(config, todo, parts, scheduler, done, advance) -> int:
     from distributed import Client, LocalCluster, as_completed

@@ -15,6 +15,19 @@ from mpcq.common.io import atomic_path
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
 
+__all__ = [
+    "META_KEY",
+    "SCHEMA_VERSION",
+    "SINGLE_FILE_ROWS",
+    "arrow_schema",
+    "info",
+    "load_dataset",
+    "parts_dir",
+    "read_metadata",
+    "row_context",
+    "vectors",
+]
+
 #: Version of the column layout and metadata; bumped on any incompatible change.
 SCHEMA_VERSION = 1
 
@@ -23,6 +36,7 @@ META_KEY = b"mpcq"
 
 #: Above this many rows the output is a directory of part files instead of one file.
 SINGLE_FILE_ROWS = 2_000_000
+
 
 # ---------------------------------------------------------------------- schema
 def arrow_schema(n: int, m: int, *, dropout: bool, perturb: bool, tracking: int = 0, switching: bool = False):
@@ -56,6 +70,7 @@ def arrow_schema(n: int, m: int, *, dropout: bool, perturb: bool, tracking: int 
         fields.append(pa.field("perturbed", pa.bool_()))
     return pa.schema(fields)
 
+
 def _fixed(values: np.ndarray, typ):
     import pyarrow as pa
 
@@ -68,18 +83,22 @@ def _with_meta(table, meta: dict):
     schema_meta[META_KEY] = json.dumps(meta).encode()
     return table.replace_schema_metadata(schema_meta)
 
+
 def _write_table(table, path: Path) -> None:
     import pyarrow.parquet as pq
 
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 
+
 def _part_name(chunk: int) -> str:
     return f"part-{chunk:06d}.parquet"
+
 
 def parts_dir(out: Path) -> Path:
     """Where an unfinished run keeps its part files (beside the output)."""
     return out.parent / f".{out.name}.parts"
+
 
 def _finalise(config, parts: Path, out: Path, meta: dict, rows: int) -> None:
     import pyarrow as pa
@@ -99,6 +118,7 @@ def _finalise(config, parts: Path, out: Path, meta: dict, rows: int) -> None:
         shutil.rmtree(out) if out.is_dir() else out.unlink()
     os.replace(parts, out)
 
+
 # ---------------------------------------------------------------------- reading
 def _read_meta(path: Path) -> dict:
     import pyarrow.parquet as pq
@@ -115,10 +135,12 @@ def _read_meta(path: Path) -> dict:
     except ValueError:
         raise MpcqInputError(f"{path}: its 'mpcq' metadata is not valid JSON") from None
 
+
 def _num_rows(path: Path) -> int:
     import pyarrow.parquet as pq
 
     return pq.ParquetFile(path).metadata.num_rows
+
 
 def read_metadata(path: str | Path) -> dict:
     """The provenance record of a dataset file or partitioned dataset folder."""
@@ -140,6 +162,7 @@ def read_metadata(path: str | Path) -> dict:
             f"version {SCHEMA_VERSION}; regenerate it with `mpcq generate`"
         )
     return meta
+
 
 def load_dataset(path: str | Path, *, scenario: Scenario | str | None = None, horizon: int | None = None):
     """Read a dataset: ``(pyarrow.Table, metadata)``, refusing one made for another problem.
@@ -180,6 +203,7 @@ def load_dataset(path: str | Path, *, scenario: Scenario | str | None = None, ho
         raise MpcqInputError(f"{path} lacks the columns {sorted(missing)}; regenerate it")
     return table, meta
 
+
 def row_context(table, horizon: int) -> dict[str, np.ndarray]:
     """The general-class keywords of every row: ``u_prev`` (B, m) int8 where the dataset has the
     column, ``reference`` (B, N+1, p) for a tracking scenario's dataset; empty for the paper's shape."""
@@ -191,10 +215,12 @@ def row_context(table, horizon: int) -> dict[str, np.ndarray]:
         out["reference"] = flat.reshape(len(flat), horizon + 1, -1)
     return out
 
+
 def vectors(table, column: str) -> np.ndarray:
     """A fixed-size-list column as a 2-D numpy array."""
     col = table.column(column).combine_chunks()
     return col.values.to_numpy(zero_copy_only=False).reshape(len(col), col.type.list_size)
+
 
 def info(path: str | Path) -> dict:
     """Summary of a dataset for ``mpcq dataset info``: metadata, row counts, label histogram."""

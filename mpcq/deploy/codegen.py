@@ -1,6 +1,6 @@
 """``mpcq codegen``: dependency-free C99 of the exact branch and bound for one scenario and horizon.
 
-:func:`generate_c` writes ``mpcq_solver.h``, ``mpcq_solver.c`` and a ``README.md`` (DESIGN.md §7):
+:func:`generate_c` writes ``mpcq_solver.h``, ``mpcq_solver.c`` and a ``README.md`` (docs/design.md §6):
 the matrices, the pattern table, the label sets and the LQ bound terms of :class:`~mpcq.core.horizon.HorizonModel`
 baked in as exact (hexadecimal) doubles, the search iterative with fixed-size arrays (libm only, no
 allocation, no recursion). One engine serves both entry points: the state-space, two-pass branch and
@@ -839,7 +839,7 @@ def _readme(sc: Scenario, bk: _Baked, N: int, budget: int) -> str:
         "",
         "## What it solves",
         "",
-        "The finite-control-set MPC of DESIGN.md §1/§5, exactly:",
+        "The finite-control-set MPC of docs/design.md §1/§5, exactly:",
         "",
         "    J = Σ_{j<N} [ (y_j−r_j)ᵀQ(y_j−r_j) + u_jᵀRu_j + Δu_jᵀSΔu_j + s1ᵀ|Δu_j| ] + (y_N−r_N)ᵀP(y_N−r_N)",
         "    x_0 = x_qs, x_{j+1} = Ad x_j + Bd u_j + w, y_j = C x_j, Δu_j = u_j − u_{j−1}, u_{−1} = u_prev",

@@ -517,7 +517,7 @@ class OnnxPolicy:
             feeds["x_ref"] = as_states(Xref, n, "Xref").astype(np.float32)
         masks = batch_masks(available, len(X), m)
         if masks is not None and "available" not in self._inputs:
-            raise MpcqInputError(f"{self.path} was exported without the channel mask (--no-mask)")
+            raise MpcqInputError(f"{self.path} was exported without the channel mask (`mask=False`)")
         if "available" in self._inputs:
             feeds["available"] = np.ones((1, m), np.float32) if masks is None else masks.astype(np.float32)
         if "u_prev" in self._inputs:

@@ -17,10 +17,19 @@ from mpcq.loop.mpc import MPC
 from mpcq.loop.protocol import ClosedLoopProtocol, default_protocol
 from mpcq.loop.rollout import Trajectory, total_cost
 
+__all__ = [
+    "ClosedLoopReport",
+    "ClosedLoopRow",
+    "closed_loop_report",
+    "feasible_fraction",
+    "yardsticks",
+]
+
 
 def feasible_fraction(runs: list[Trajectory]) -> float:
     """The fraction of runs whose every move used available channels only."""
     return float(np.mean([t.masks is None or bool(np.all(t.patterns[~t.masks] == 0)) for t in runs]))
+
 
 def yardsticks(policy: Policy, sc: Scenario | None = None) -> dict[str, Any]:
     """The exact MPCs a policy's closed loop is compared with, the first being its own objective.
@@ -37,6 +46,7 @@ def yardsticks(policy: Policy, sc: Scenario | None = None) -> dict[str, Any]:
         "reward-matched MPC N=3": MPC(reward_matched(sc), 3),
         "paper-weights MPC N=3": MPC(sc, 3),
     }
+
 
 @dataclass(frozen=True)
 class ClosedLoopRow:
@@ -64,6 +74,7 @@ class ClosedLoopRow:
             "out_of_support": self.out_of_support,
         }
 
+
 @dataclass(frozen=True)
 class ClosedLoopReport:
     """A policy's closed loop against its :func:`yardsticks`, with and without dropout.
@@ -71,7 +82,9 @@ class ClosedLoopReport:
     ``trajectories[k]`` are the policy's runs with ``k`` channels dropped (not serialised).
     """
 
-    policy: str  #: how the policy is named in tables (see :attr:`~mpcq.core.policy.PatternPolicy.description`)
+    policy: (
+        str  #: how the policy is named in tables (see :attr:`~mpcq.core.policy.PatternPolicy.description`)
+    )
     scenario: str
     protocol: ClosedLoopProtocol
     rows: tuple[ClosedLoopRow, ...]
@@ -160,6 +173,7 @@ class ClosedLoopReport:
                 + " (extrapolation).",
             ]
         return "\n".join(lines)
+
 
 def closed_loop_report(
     policy: Policy,

@@ -1,7 +1,7 @@
 """Decision quality: how often a policy's first move is optimal, and what the others cost.
 
 * *Exact-label accuracy*: the policy's label equals the dataset's (canonical) label.
-* *Optimal-aware accuracy* (DESIGN.md §1): the best cost with the policy's first move is within the
+* *Optimal-aware accuracy* (docs/design.md §1): the best cost with the policy's first move is within the
   tie tolerance (:func:`~mpcq.core.optimality.tie_tolerance`) of ``J*``.
 * *Regret* of a decision: (best cost with its first move − J*) / J*, computed by the exact solver.
 """
@@ -20,12 +20,23 @@ from mpcq.core.scenario import Scenario
 from mpcq.data.store import load_dataset, row_context, vectors
 from mpcq.loop.mpc import MPC
 
+__all__ = [
+    "DecisionQuality",
+    "LabelledStates",
+    "dataset_quality",
+    "decision_quality",
+    "labelled_states",
+    "score",
+    "states_quality",
+]
+
 
 def score(chosen: np.ndarray, best: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Whether each chosen first move is optimal (within the tie tolerance of ``J*``) and its
     relative regret ``(J(chosen) − J*) / J*`` (clipped at 0 against rounding)."""
     tol = np.array([tie_tolerance(b) for b in best])
     return chosen <= best + tol, np.maximum(chosen - best, 0.0) / np.maximum(np.abs(best), 1e-12)
+
 
 # ---------------------------------------------------------------------- decisions
 @dataclass(frozen=True)
@@ -84,6 +95,7 @@ class DecisionQuality:
             *(f"| {k} | {v['rows']} | {v['optimal_aware']:.2%} |" for k, v in self.per_class.items()),
         ]
 
+
 def decision_quality(
     policy: Policy,
     sc: Scenario,
@@ -125,6 +137,7 @@ def decision_quality(
         confusion=confusion.tolist(),
     )
 
+
 def _pattern_quality(policy, sc, horizon, x_qs, x_ref, patterns, masks) -> DecisionQuality:
     """:func:`decision_quality` of a pattern policy: exact-label accuracy is the share of first
     patterns equal to the dataset's optimal one (no per-class table or confusion: no labels)."""
@@ -141,6 +154,7 @@ def _pattern_quality(policy, sc, horizon, x_qs, x_ref, patterns, masks) -> Decis
         mean_regret=float(np.mean(regret[np.isfinite(regret)])) if np.isfinite(regret).any() else np.inf,
         max_regret=float(np.max(regret)),
     )
+
 
 class LabelledStates(NamedTuple):
     """The labelled rows of a dataset (:func:`labelled_states`)."""
@@ -164,6 +178,7 @@ class LabelledStates(NamedTuple):
         masks = None if self.masks is None else self.masks[which]
         general = {key: value[which] for key, value in self.general.items()}
         return self.x_qs[which], x_ref, self.labels[which], masks, general
+
 
 def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> LabelledStates:
     """The labelled rows of a dataset checked against ``sc`` and ``horizon``."""
@@ -192,6 +207,7 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> LabelledSta
         patterns[keep] if by_pattern else None,
     )
 
+
 def states_quality(policy: Policy, states: LabelledStates, which: Any = slice(None)) -> DecisionQuality:
     """:func:`decision_quality` of ``policy`` on the selected rows of labelled ``states`` (their
     optimal patterns too, past the alphabet)."""
@@ -200,6 +216,7 @@ def states_quality(policy: Policy, states: LabelledStates, which: Any = slice(No
     return decision_quality(
         policy, policy.scenario, policy.horizon, x_qs, x_ref, labels, masks, patterns=patterns, **general
     )
+
 
 def dataset_quality(policy: Policy, data: str | Path) -> tuple[dict[str, DecisionQuality], dict]:
     """A surrogate's decisions on a labelled dataset, split into on-path and off-path rows, and the

@@ -18,6 +18,12 @@ from mpcq.evaluate.closed_loop import ClosedLoopReport, closed_loop_report
 from mpcq.evaluate.decisions import DecisionQuality, dataset_quality
 from mpcq.loop.protocol import ClosedLoopProtocol
 
+__all__ = [
+    "EvaluationReport",
+    "evaluate_policy",
+    "plot_confusion",
+]
+
 
 # ---------------------------------------------------------------------- mpcq evaluate
 @dataclass(frozen=True)
@@ -78,7 +84,9 @@ class EvaluationReport:
             lines += ["", self.closed_loop.to_markdown()]
         return "\n".join(lines) + "\n"
 
+
 _ACTIVATIONS = {"relu": "ReLU", "tanh": "tanh"}
+
 
 def _model_text(model: Any) -> str:
     """``128×128 ReLU MLP (default), 8 inputs, 25 outputs`` from a checkpoint's architecture record."""
@@ -90,6 +98,7 @@ def _model_text(model: Any) -> str:
         f"{model.get('type', 'mlp').upper()} "
         f"({model.get('name', '')}), {model.get('inputs')} inputs, {model.get('outputs')} outputs"
     )
+
 
 def plot_confusion(confusion: np.ndarray, path: str | Path, title: str = "") -> Path:
     """Confusion matrix (row-normalised, log colour scale) of labels vs predictions."""
@@ -109,6 +118,7 @@ def plot_confusion(confusion: np.ndarray, path: str | Path, title: str = "") -> 
     fig.colorbar(im, ax=ax, label="fraction of the row")
     ax.set_title(title, fontsize=10)
     return save_figure(fig, path)
+
 
 def evaluate_policy(
     policy: Policy,

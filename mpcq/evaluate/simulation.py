@@ -45,10 +45,12 @@ def trajectory_frame(trajectories: list[Trajectory]):
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)
 
+
 def check_format(fmt: str) -> None:
     """Trajectories are written as ``parquet`` or ``csv``."""
     if fmt not in ("parquet", "csv"):
         raise MpcqInputError(f"`fmt` must be parquet or csv, got '{fmt}'")
+
 
 @dataclass(frozen=True)
 class SimulationReport:
@@ -102,6 +104,7 @@ class SimulationReport:
             else:
                 frame.to_csv(tmp, index=False)
         return [data_path, plot_emulation(self.trajectories, out / "emulation.png", title=self.title)]
+
 
 def simulate_unit_circle(
     scenario: Scenario | str,

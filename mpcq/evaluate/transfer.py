@@ -21,6 +21,14 @@ from mpcq.learn.transfer import absorb, map_policy
 from mpcq.loop.protocol import PAPER_TEST_PROTOCOL, ClosedLoopProtocol
 from mpcq.loop.rollout import total_cost
 
+__all__ = [
+    "FinetuneReport",
+    "ZeroShotReport",
+    "finetune_comparison",
+    "finetune_config",
+    "zero_shot_report",
+]
+
 
 # ---------------------------------------------------------------------- reports (mpcq transfer, reproduce)
 @dataclass(frozen=True)
@@ -132,6 +140,7 @@ class ZeroShotReport:
         files.append(out / "zero_shot.md")
         return files
 
+
 def zero_shot_report(
     policy: Any,
     O: Any,
@@ -169,6 +178,7 @@ def zero_shot_report(
         mapped=mapped,
     )
 
+
 def finetune_config(episodes: int = 20, seed: int = 0) -> Any:
     """The DQN configuration of both arms of :func:`finetune_comparison`.
 
@@ -178,6 +188,7 @@ def finetune_config(episodes: int = 20, seed: int = 0) -> Any:
     return DQNConfig(
         episodes=episodes, seed=seed, eps_start=0.1, learning_starts=200, target_every=100, eval_every=2
     )
+
 
 @dataclass(frozen=True)
 class FinetuneReport:
@@ -304,6 +315,7 @@ class FinetuneReport:
         with atomic_path(out / "finetune.md") as tmp:
             tmp.write_text(self.to_markdown())
         return [*files, out / "finetune.md"]
+
 
 def finetune_comparison(
     policy: Any,

@@ -50,7 +50,8 @@ def default_features(sc: Scenario) -> list[str]:
     quantised direction ``qdir`` and its residual ``qres`` are functions of those; they tell the
     network where the state lies relative to the direction grid (measured on ``paper``: test
     accuracy 99.2–99.5 % with them, 98.1–98.6 % with ``[e, v]`` alone). Without an enumerable
-    alphabet (:attr:`Scenario.enumerable <mpcq.core.scenario.Scenario.enumerable>`) there is no direction grid: ``[e, v, x_qs]``.
+    alphabet (:attr:`Scenario.enumerable <mpcq.core.scenario.Scenario.enumerable>`) there is no
+    direction grid: ``[e, v, x_qs]``.
     """
     previous = ["u_prev"] if sc.switching else []
     if sc.tracking:

@@ -1,4 +1,4 @@
-"""Learned policies past the alphabet: per-channel level heads (DESIGN.md §6).
+"""Learned policies past the alphabet: per-channel level heads (docs/design.md §5).
 
 A classifier over directions needs the alphabet, and ``3^m`` classes cannot be enumerated for
 ``m > 13``. :class:`ChannelPolicy` predicts what scales with ``m`` instead: the MPC's optimal first
@@ -285,8 +285,8 @@ class ChannelPolicy(MLPPolicy):
             U, r, lo, hi = self._search_work
         # the work arrays are the policy's: copy the result out
         flag = channel_kernels()[0](
-            np.ascontiguousarray(xq[0]), zero if xr is None else np.ascontiguousarray(xr[0]), first, quantised,
-            layers, dims, box, grid, allowed,
+            np.ascontiguousarray(xq[0]), zero if xr is None else np.ascontiguousarray(xr[0]), first,
+            quantised, layers, dims, box, grid, allowed,
             free if mask is None else np.ascontiguousarray(mask), search, At, offset, diag, U, r, lo, hi,
         )  # fmt: skip
         if flag & OUTSIDE_FLAG:

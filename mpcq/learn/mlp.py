@@ -106,7 +106,6 @@ class MLPPolicy:
         low, high = self._box
         return np.all((F - low >= 0) & (high - F >= 0), axis=1)
 
-
     @contextlib.contextmanager
     def uncounted(self) -> Iterator[None]:
         """Decisions inside this context are not counted in :attr:`out_of_support` nor warned about
@@ -196,7 +195,7 @@ class MLPPolicy:
                 )
         if not self.scenario.switching:
             return None
-        # DESIGN.md §5's default, as MPC.solve's: the first move is measured from u_{-1} = 0
+        # docs/design.md §2's default, as MPC.solve's: the first move is measured from u_{-1} = 0
         if u_prev is None:
             u_prev = np.zeros(self.scenario.m, np.int8)
         if count == 1:  # single decisions: each distinct pattern checked once

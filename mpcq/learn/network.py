@@ -20,6 +20,7 @@ def build_network(inputs: int, hidden: list[int], outputs: int):
     layers.append(torch.nn.Linear(width, outputs))
     return torch.nn.Sequential(*layers)
 
+
 def network_layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
     """The (weight, bias) pairs of a ``torch.nn.Sequential`` MLP as float64 arrays."""
     import torch

@@ -13,6 +13,7 @@ __all__ = ["SUPPORT_MARGIN", "support_box"]
 #: on each side: states on the training distribution's edge are in, twice as far out is not.
 SUPPORT_MARGIN = 0.05
 
+
 def support_box(features: np.ndarray, names: list[str]) -> dict:
     """The ``support`` record of a checkpoint: per-feature ``[low, high]`` of the training inputs
     ``features`` (rows, F), widened by :data:`SUPPORT_MARGIN` of each range.

@@ -94,7 +94,7 @@ class TrainConfig:
         if self.decode is not None and self.decode not in DECODES:
             raise MpcqInputError(f"unknown decode '{self.decode}'; choose {' or '.join(DECODES)}")
         if self.decode is not None and self.head == "classes":
-            raise MpcqInputError("decode applies to --head channels only; leave it out for a classifier")
+            raise MpcqInputError("`decode` applies to `head='channels'` only; leave it out for a classifier")
         if self.arch not in ARCHITECTURES:
             raise MpcqInputError(f"unknown architecture '{self.arch}'; choose {', '.join(ARCHITECTURES)}")
         if self.hidden is not None:
@@ -206,22 +206,22 @@ def train_surrogate(
     if not (channels or sc.enumerable):
         raise MpcqInputError(
             f"scenario '{sc.name}' has too many patterns for a classifier over directions: "
-            "use --head channels"
+            "use `head='channels'`"
         )
     if channels and sc.max_step is not None:
         raise MpcqInputError(
             f"scenario '{sc.name}' has step limits (max_step): per-channel heads do not support them, "
-            "use --head classes"
+            "use `head='classes'`"
         )
     if channels:
         cfg["decode"] = cfg["decode"] or ("search" if sc.standard else "argmax")
         if cfg["decode"] == "search" and not sc.standard:
             raise MpcqInputError(
                 f"scenario '{sc.name}' has switching terms: the level search decodes the standard class "
-                "only, use --decode argmax"
+                "only, use `decode='argmax'`"
             )
     elif cfg["decode"] is not None:
-        raise MpcqInputError("decode applies to --head channels only; leave it out for a classifier")
+        raise MpcqInputError("`decode` applies to `head='channels'` only; leave it out for a classifier")
     if channels:
         # the target is the optimal first pattern itself, channel by channel (as level indices)
         grid, allowed = channel_grid(sc)
@@ -237,7 +237,9 @@ def train_surrogate(
     if not channels:
         labels = labels[keep]
     if "mask" in table.column_names:
-        raise MpcqInputError("train on a dataset without --dropout: masks are applied at decision time")
+        raise MpcqInputError(
+            "train on a dataset generated without dropout: masks are applied at decision time"
+        )
     traj = table.column("trajectory").to_numpy()[keep]
     val = split_by_trajectory(traj, cfg["val_fraction"], cfg["seed"])
     X = compute_features(features, sc, x_qs, x_ref, u_prev)

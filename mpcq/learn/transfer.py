@@ -49,6 +49,21 @@ from mpcq.learn.checkpoint import checkpoint_header
 from mpcq.learn.mlp import MLPPolicy
 from mpcq.learn.rl.dqn import state_scale
 
+__all__ = [
+    "MAPPERS",
+    "SIMILARITY_TOL",
+    "MappedPolicy",
+    "NearestDirection",
+    "TransferCheck",
+    "absorb",
+    "as_transform",
+    "check_transfer",
+    "hebb_oja_nearest",
+    "map_policy",
+    "output_permutation",
+    "transfer_target",
+]
+
 if TYPE_CHECKING:
     pass
 
@@ -307,7 +322,9 @@ class MappedPolicy:
         """The general-class keywords the source gets: the previous pattern carries over where the
         channels do (``B_o = O B``); a reference has no meaning in the source's coordinates."""
         if reference is not None:
-            raise MpcqInputError("a mapped policy follows its source's system to emulate; it takes no reference")
+            raise MpcqInputError(
+                "a mapped policy follows its source's system to emulate; it takes no reference"
+            )
         if u_prev is None or not self.source.scenario.switching:
             return {}
         if self.check.channels != "mapped":
@@ -318,7 +335,13 @@ class MappedPolicy:
         return {"u_prev": u_prev}
 
     def act(
-        self, x_qs: Any, x_ref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
+        self,
+        x_qs: Any,
+        x_ref: Any = None,
+        available: Any = None,
+        *,
+        u_prev: Any = None,
+        reference: Any = None,
     ) -> int:
         """The label of the target direction this policy picks for one state pair."""
         n, m = self.scenario.n, self.scenario.m
@@ -331,7 +354,13 @@ class MappedPolicy:
         return int(self.nearest(self.O @ self._source_dirs[label], mask)[0])
 
     def act_pattern(
-        self, x_qs: Any, x_ref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
+        self,
+        x_qs: Any,
+        x_ref: Any = None,
+        available: Any = None,
+        *,
+        u_prev: Any = None,
+        reference: Any = None,
     ) -> np.ndarray:
         """The cheapest available target pattern (m,) int8 of the direction :meth:`act` picks."""
         label = self.act(x_qs, x_ref, available, u_prev=u_prev, reference=reference)
@@ -449,5 +478,3 @@ def absorb(policy: Any, O: Any, target_scenario: Scenario | str, *, allow_nonsim
         },
     }
     return MLPPolicy(target, layers, np.zeros(2 * target.n), tgt_scale, ["e", "x_ref"], meta)
-
-

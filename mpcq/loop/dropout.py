@@ -49,6 +49,7 @@ class ChannelDropout:
             mask &= rng.random(m) >= self.p
         return mask
 
+
 def as_dropout(dropout: Any) -> ChannelDropout:
     """``dropout`` as a :class:`ChannelDropout`: None (none), an int (that many channels per step),
     a float (each channel's probability) or a :class:`ChannelDropout`."""

@@ -30,6 +30,12 @@ from mpcq.solvers.base import Deadline
 from mpcq.solvers.registry import solver_factory
 from mpcq.solvers.status import OPTIMAL, reported_status, reported_statuses
 
+__all__ = [
+    "MPC",
+    "BatchSolution",
+    "Solution",
+]
+
 
 @dataclass(frozen=True)
 class Solution:
@@ -40,7 +46,7 @@ class Solution:
     u : ndarray (N, m) int8
         The pattern sequence; apply ``u[0]``.
     cost : float
-        ``J(u)`` of DESIGN.md §1, recomputed from ``u`` (the ``j = 0`` state term included), so
+        ``J(u)`` of docs/design.md §1, recomputed from ``u`` (the ``j = 0`` state term included), so
         costs from different solvers compare directly.
     first : int
         Full-alphabet label of ``u[0]``'s direction (-1 when the alphabet cannot be enumerated).
@@ -196,7 +202,7 @@ class MPC:
             A feasible pattern sequence to start from (e.g. the shifted previous solution).
         reference : array (N+1, p), optional
             The output reference ``r_0..r_N`` (default ``C Φ^j x_ref``); required by a tracking
-            scenario (DESIGN.md §5).
+            scenario (docs/design.md §2).
         u_prev : int array (m,), optional
             The pattern applied before this step (default 0): what switching terms and step limits
             measure the first move from.
@@ -262,7 +268,7 @@ class MPC:
         available : bool array (m,) shared by all, or (B, m) one mask per instance, optional
             Each mask holds over the whole horizon, as in :meth:`solve`.
         u_prev : int array (m,) shared or (B, m), optional
-            The previous patterns (general class, DESIGN.md §5).
+            The previous patterns (general class, docs/design.md §2).
         reference : array (N+1, p) shared or (B, N+1, p), optional
             Output references (general class).
 
@@ -367,7 +373,7 @@ class MPC:
 
         The tail after the first move is the horizon-(N−1) problem from the next states, solved
         exactly by this controller's solver; ``available`` ((m,) or (B, m)) holds over the horizon.
-        In the general class (DESIGN.md §5) the labels are those of the scenario's label set
+        In the general class (docs/design.md §2) the labels are those of the scenario's label set
         (patterns, where switching terms apply), ``u_prev`` ((m,) or (B, m)) and ``reference``
         ((N+1, p) or (B, N+1, p)) are :meth:`solve`'s, and a move that breaks a step limit is ``inf``.
         """

@@ -1,6 +1,6 @@
 """The plant step: the one place where the quantised system and the system to emulate advance.
 
-``x⁺ = Ad x + Bd u + w`` (DESIGN.md §1, §5) and, for an emulation scenario, ``ρ⁺ = Φ ρ``. Every
+``x⁺ = Ad x + Bd u + w`` (docs/design.md §1, §5) and, for an emulation scenario, ``ρ⁺ = Φ ρ``. Every
 closed loop of mpcq — :func:`~mpcq.loop.rollout.simulate`, dataset generation, the drives, the
 gymnasium environment — advances through :class:`Plant`, for one state (n,) or a batch (B, n).
 
@@ -48,10 +48,7 @@ class Plant:
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``Ad x + Bd u + w`` for one state ``x`` (n,) and pattern ``u`` (m,), or a batch (B, n),
         (B, m)."""
-        if x.ndim == 1:
-            nxt = self.Ad @ x + self.Bd @ u
-        else:
-            nxt = x @ self.Ad.T + u @ self.Bd.T
+        nxt = self.Ad @ x + self.Bd @ u if x.ndim == 1 else x @ self.Ad.T + u @ self.Bd.T
         return nxt if self.w is None else nxt + self.w
 
     def reference_step(self, x_ref: np.ndarray) -> np.ndarray:

@@ -60,15 +60,18 @@ class ClosedLoopProtocol:
             for i, x0 in enumerate(start_points(self.starts, sc.n, self.seed))
         ]
 
+
 #: The paper's closed-loop test: 12 unit-circle starts × 70 steps, seed 0.
 PAPER_TEST_PROTOCOL = ClosedLoopProtocol()
 
 #: The closed-loop test of scenarios with ``n > 2`` states (issue 14's): 8 unit-sphere starts × 40 steps.
 SPHERE_TEST_PROTOCOL = ClosedLoopProtocol(starts=8, steps=40)
 
+
 def default_protocol(sc: Scenario) -> ClosedLoopProtocol:
     """The closed-loop test for ``sc``: the paper's on the plane, :data:`SPHERE_TEST_PROTOCOL` above it."""
     return PAPER_TEST_PROTOCOL if sc.n == 2 else SPHERE_TEST_PROTOCOL
+
 
 def start_points(count: int, n: int = 2, seed: int = 0) -> np.ndarray:
     """``count`` closed-loop starts on the unit sphere of R^n: evenly spaced on the circle for
@@ -85,6 +88,7 @@ def start_points(count: int, n: int = 2, seed: int = 0) -> np.ndarray:
         return np.array([[1.0 if i % 2 == 0 else -1.0] for i in range(count)])
     d = np.random.default_rng(seed).normal(size=(count, n))
     return d / np.linalg.norm(d, axis=1, keepdims=True)
+
 
 def unit_circle_points(count: int, phase: float = 0.0) -> np.ndarray:
     """``count`` points evenly spaced on the unit circle (the paper's test initial points)."""

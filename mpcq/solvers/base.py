@@ -16,6 +16,7 @@ from mpcq.core.horizon import HorizonModel, Instance
 
 __all__ = ["Deadline", "RawSolution", "Solver", "channel_bounds", "refuse_general", "step_alphabets"]
 
+
 @dataclass
 class RawSolution:
     """What a solver hands back to :class:`mpcq.MPC`, which adds the cost, label and timing.
@@ -56,7 +57,7 @@ class Solver:
     * :meth:`solve` ``(x_qs, x_ref, masks, deadline, warm_start)``: the paper's problem shape
       (:attr:`Scenario.standard <mpcq.core.scenario.Scenario.standard>`, the default reference);
     * :meth:`solve_general` ``(instance, masks, deadline, warm_start)``: any member of the general
-      class (DESIGN.md §5) on a validated :class:`~mpcq.core.horizon.Instance`; refused in one
+      class (docs/design.md §2) on a validated :class:`~mpcq.core.horizon.Instance`; refused in one
       line by a solver without :attr:`general`;
     * :meth:`solve_many` ``(X, Xr, masks)``: a batch of the paper's shape sharing one mask, with no
       time limit, ``(U (B, N, m), cost (B,), nodes (B,))``; one compiled call where
@@ -73,7 +74,7 @@ class Solver:
     needs_alphabet = False
     #: the solver factors the Hessian, so it needs ``R`` positive definite
     needs_definite_R = False
-    #: :meth:`solve_general` solves the whole general class (DESIGN.md §5); the others are refused,
+    #: :meth:`solve_general` solves the whole general class (docs/design.md §2); the others are refused,
     #: in one line, a scenario outside the paper's problem shape
     general = False
     #: :meth:`solve_many` is one compiled call (the fast path of ``MPC.solve_batch``)

@@ -5,7 +5,7 @@
   but not MIQPs): ``u = p − q`` with binaries ``p, q`` and ``p + q ≤ 1``, and every product of two
   binaries in ``UᵀGU`` replaced by a variable ``z`` tied to it by the one-sided McCormick
   inequalities its objective sign needs (``z ≥ x + y − 1`` when its coefficient is positive,
-  ``z ≤ x, z ≤ y`` when negative), which are exact for binaries. The general class (DESIGN.md §5)
+  ``z ≤ x, z ≤ y`` when negative), which are exact for binaries. The general class (docs/design.md §2)
   the same way over one binary per nonzero level (at most one on per channel and step), with
   ``s1ᵀ|Δu|`` through ``t ≥ ±Δu`` (exact at the optimum since ``s1 ≥ 0``) and the step limits as
   rows on ``Δu``.
@@ -27,6 +27,12 @@ from mpcq.core.horizon import HorizonModel, difference_matrix, general_condensed
 from mpcq.solvers.base import Deadline, RawSolution, Solver, channel_bounds
 from mpcq.solvers.encoding import one_hot
 from mpcq.solvers.status import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT
+
+__all__ = [
+    "NO_LIMIT",
+    "HighsMILP",
+    "ScipMIQP",
+]
 
 #: Time limit handed to the solver when the caller gives none (seconds).
 NO_LIMIT = 1e7
@@ -82,7 +88,7 @@ def _binary_quadratic(quadratic: np.ndarray, group: np.ndarray, b) -> tuple:
 
 
 class ScipMIQP(Solver):
-    """The MIQP of eq. 6 in cvxpy on SCIP (and of the general class, DESIGN.md §5)."""
+    """The MIQP of eq. 6 in cvxpy on SCIP (and of the general class, docs/design.md §2)."""
 
     name = "scip"
     general = True
@@ -211,7 +217,7 @@ class ScipMIQP(Solver):
 
 
 class HighsMILP(Solver):
-    """The same problem as an exact MILP in cvxpy on HiGHS (and the general class, DESIGN.md §5)."""
+    """The same problem as an exact MILP in cvxpy on HiGHS (and the general class, docs/design.md §2)."""
 
     name = "highs"
     general = True

@@ -16,6 +16,12 @@ from mpcq.solvers.base import Deadline, RawSolution, Solver, step_alphabets
 from mpcq.solvers.general import transition_costs
 from mpcq.solvers.status import INFEASIBLE, OPTIMAL, TIME_LIMIT
 
+__all__ = [
+    "MAX_SEQUENCES",
+    "Enumerate",
+    "enumerate_general",
+]
+
 #: Refuse beyond this many direction sequences (memory grows as count × n floats).
 MAX_SEQUENCES = 4_000_000
 
@@ -37,7 +43,7 @@ class Enumerate(Solver):
         model.scenario.alphabet()  # fail now, clearly, when 3^m is too large
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
-        """Every label sequence of the general class (DESIGN.md §5)."""
+        """Every label sequence of the general class (docs/design.md §2)."""
         return enumerate_general(self.model, inst, masks, deadline, self.max_sequences)
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:

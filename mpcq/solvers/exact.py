@@ -24,6 +24,7 @@ MAX_ALPHABET = 81
 #: ... and from sphere decoding to ``box-bnb`` beyond this many channels.
 BOX_CHANNELS = 16
 
+
 def exact_solver(model: HorizonModel, *, lattice: bool = True) -> Solver:
     """The default exact solver: the alphabet search when the alphabet is small, else sphere decoding
     up to ``BOX_CHANNELS`` channels and the box/L1-relaxation branch and bound beyond.

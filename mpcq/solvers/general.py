@@ -1,11 +1,12 @@
-"""``exact`` for the general problem class (DESIGN.md §5): :class:`GeneralBranchAndBound`, the
+"""``exact`` for the general problem class (docs/design.md §2): :class:`GeneralBranchAndBound`, the
 compiled state-space branch and bound of :mod:`mpcq.solvers.kernels.general` over each step's label
 set (directions, or patterns when switching terms make the decision depend on ``u_prev``), on an
 :class:`~mpcq.core.horizon.Instance`.
 
-It and :func:`~mpcq.solvers.enumerate.enumerate_general` return the lexicographically smallest optimal label sequence, so they agree label
-for label. A problem whose step limits admit no sequence (e.g. a dropped channel that ``u_prev``
-cannot reach in one step) ends with status ``infeasible``.
+It and :func:`~mpcq.solvers.enumerate.enumerate_general` return the lexicographically smallest
+optimal label sequence, so they agree label for label. A problem whose step limits admit no
+sequence (e.g. a dropped channel that ``u_prev`` cannot reach in one step) ends with status
+``infeasible``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,13 @@ from mpcq.core.horizon import HorizonModel, Instance, general_cost, switching_ef
 from mpcq.core.labels import breaks_step_limits
 from mpcq.solvers.base import Deadline, RawSolution, Solver, step_alphabets
 from mpcq.solvers.status import INFEASIBLE, OPTIMAL, TIME_LIMIT
+
+__all__ = [
+    "MAX_LABELS",
+    "SLICE",
+    "GeneralBranchAndBound",
+    "transition_costs",
+]
 
 #: The general branch and bound keeps a transition-cost table over the label set up to this size.
 MAX_LABELS = 729
@@ -165,5 +173,3 @@ class GeneralBranchAndBound(Solver):
             cost=float(vals[N - 1, best[N - 1]]),
             first=int(pk.lab[0, best[0]]),
         )
-
-

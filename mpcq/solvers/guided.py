@@ -1,7 +1,8 @@
 """``guided``: the certified learned mode — a policy proposes, the exact search proves or corrects.
 
 ``MPC(scenario, N, solver="guided", guide=policy)`` (``guide``: any policy with ``act_pattern``, e.g.
-a :class:`~mpcq.learn.heads.ChannelPolicy` or a surrogate loaded with :func:`mpcq.learn.checkpoint.load_policy`).
+a :class:`~mpcq.learn.heads.ChannelPolicy` or a surrogate loaded with
+:func:`mpcq.learn.checkpoint.load_policy`).
 Each solve
 
 1. asks the guide for a whole sequence: in one call where it offers ``act_sequence`` for this

@@ -23,6 +23,7 @@ class LeastSquaresForm(NamedTuple):
     Cw: np.ndarray  #: the square root of ``diag(Q, …, Q, P)`` on ``e_1..e_N``
     offset: np.ndarray  #: ``[x_qs, x_ref]`` to ``b`` (p, 2n)
 
+
 def least_squares_form(model: HorizonModel) -> LeastSquaresForm:
     """The MPC cost as a least-squares term plus a diagonal one (the form :class:`BoxBranchAndBound`
     relaxes and :mod:`mpcq.learn.heads` searches).

@@ -15,7 +15,7 @@ which is a lower bound on the node's relaxation (hence on every integer point in
 cost is within that margin (plus floating-point rounding) of the true optimum. The incumbent is
 always an integer point whose cost is evaluated exactly.
 
-The general class (DESIGN.md §5, :meth:`OsqpBranchAndBound.solve_general`) relaxes each channel's
+The general class (docs/design.md §2, :meth:`OsqpBranchAndBound.solve_general`) relaxes each channel's
 level set to its interval, keeps ``s1ᵀ|Δu|`` exact with ``t ≥ ±Δu`` and the step limits as rows,
 and branches on the levels themselves (sets with gaps such as ``{-2, 0, 2}`` included). Its
 Hessian may be singular (``R``, ``S`` semidefinite, ``C ≠ I``), so the bound above is not

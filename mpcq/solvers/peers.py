@@ -6,7 +6,7 @@ the model built once and only the data changed per solve.
 * ``daqp``: DAQP's branch and bound with ternary ``U = p − q`` as two binaries and ``p + q ≤ 1``. It
   cannot be interrupted, so a solve that ran past the time limit is reported ``time_limit``. Its
   QP solver needs a positive definite Hessian, so ``λ(x² − x)`` (zero on binaries) is added to the
-  objective, which leaves every integer point's cost unchanged. The general class (DESIGN.md §5):
+  objective, which leaves every integer point's cost unchanged. The general class (docs/design.md §2):
   one binary per nonzero level (at most one on per channel and step), ``s1ᵀ|Δu|`` written exactly
   as a quadratic in those binaries (on one-hot binaries ``|u_j − u_{j−1}|`` is the sum of its
   values over the pairs of levels that are on), the step limits as rows on ``Δu``, and ``λ`` large
@@ -24,6 +24,11 @@ from mpcq.core.horizon import HorizonModel, difference_matrix, general_condensed
 from mpcq.solvers.base import Deadline, RawSolution, Solver, channel_bounds
 from mpcq.solvers.encoding import one_hot
 from mpcq.solvers.status import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT
+
+__all__ = [
+    "DaqpBranchAndBound",
+    "GurobiMIQP",
+]
 
 
 def _require(module: str):

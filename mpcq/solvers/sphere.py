@@ -3,7 +3,7 @@
 See :mod:`mpcq.solvers.kernels.sphere` for the method. ``exact`` uses it automatically when the alphabet
 cannot be enumerated (or is very large).
 
-The general class (DESIGN.md §5, :meth:`SphereDecoding.solve_general`) keeps the squared switching
+The general class (docs/design.md §2, :meth:`SphereDecoding.solve_general`) keeps the squared switching
 term in the quadratic form (``S`` is in :attr:`~mpcq.core.horizon.HorizonModel.general_hessian`), adds
 ``s1ᵀ|Δu|`` per level as each variable is fixed (known then, and nonnegative, so the bound stays
 admissible) and applies the step limits as per-level constraints from the level chosen one step

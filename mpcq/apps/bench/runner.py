@@ -289,12 +289,11 @@ def bench_horizon(
     exact_times = np.array(exact["times"])
     no_labels = bool(np.all(inst["labels"] < 0))  # past the alphabet: patterns, no labels to compare
     for name in ["exact", *[s for s in config.solvers if s != "exact"]]:
-        if name in OPTIONAL:
-            if importlib.util.find_spec(OPTIONAL[name]) is None:
-                entry["solvers"][name] = {"error": "not installed (pip install -e '.[bench]')"}
-                continue
+        if name in OPTIONAL and importlib.util.find_spec(OPTIONAL[name]) is None:
+            entry["solvers"][name] = {"error": "not installed (pip install -e '.[bench]')"}
+            continue
         if name == "guided" and not hasattr(policy, "act_pattern"):
-            entry["solvers"][name] = {"error": "needs a surrogate to propose (--train or --surrogate)"}
+            entry["solvers"][name] = {"error": "needs a surrogate to propose (`train=True` or `surrogate`)"}
             continue
         log(f"N={horizon}: {name}")
         res = (

@@ -1,16 +1,14 @@
 """The built-in scenario catalogue: every name :func:`~mpcq.core.loading.load_scenario` knows.
 
-=====================  ==========================================================================
-name                   what it is
-=====================  ==========================================================================
-``paper``              Section V of the paper (:mod:`~mpcq.core.scenarios.paper`)
-``paper-rotated``      its transfer target ``H_o = O H O⁻¹`` with a rotation ``O``
-``paper-skewed``       the paper's Figs. 5/6 target (not a similarity)
-``ternary16``          n = 3, m = 16 seeded ternary channels (:mod:`~mpcq.core.scenarios.overcomplete`)
-``overcomplete-m32``   n = 4, m = 32 Gaussian channels (also ``-m64``, ``-m128``)
-``binary-neuromimetic``  the paper's system on 8 on/off channels (:mod:`~mpcq.core.scenarios.neuromimetic`)
-``npc-drive``          a three-level NPC inverter and induction machine (:mod:`~mpcq.core.scenarios.npc_drive`)
-=====================  ==========================================================================
+* ``paper``: Section V of the paper (:mod:`~mpcq.core.scenarios.paper`); ``paper-rotated``, its
+  transfer target ``H_o = O H O⁻¹`` with a rotation ``O``; ``paper-skewed``, the paper's Figs. 5/6
+  target (not a similarity);
+* ``ternary16`` (n = 3, m = 16 seeded ternary channels) and ``overcomplete-m32``, ``-m64``,
+  ``-m128`` (n = 4, Gaussian channels) (:mod:`~mpcq.core.scenarios.overcomplete`);
+* ``binary-neuromimetic``: the paper's system on 8 on/off channels
+  (:mod:`~mpcq.core.scenarios.neuromimetic`);
+* ``npc-drive``: a three-level NPC inverter and induction machine
+  (:mod:`~mpcq.core.scenarios.npc_drive`).
 """
 
 from __future__ import annotations

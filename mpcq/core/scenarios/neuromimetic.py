@@ -1,4 +1,4 @@
-"""On/off channels: the paper's system driven by agonist/antagonist pairs (DESIGN.md §5)."""
+"""On/off channels: the paper's system driven by agonist/antagonist pairs (docs/design.md §2)."""
 
 from __future__ import annotations
 

@@ -18,7 +18,15 @@ import numpy as np
 
 from mpcq.core.scenario import Scenario
 
-__all__ = ["DRIVE", "INV_PARK", "DriveParameters", "initial_state", "is_drive", "npc_drive", "operating_points"]
+__all__ = [
+    "DRIVE",
+    "INV_PARK",
+    "DriveParameters",
+    "initial_state",
+    "is_drive",
+    "npc_drive",
+    "operating_points",
+]
 
 
 @dataclass(frozen=True)
@@ -85,7 +93,7 @@ def npc_drive(params: DriveParameters = DRIVE) -> Scenario:
     Outputs ``y = i_s − i*`` (the current error, tracked to 0: ``Q = P = I``). Per-unit time: the
     sample time ``h = ωb·Ts`` with ``Ts = 25 µs`` and ``ωb = 2π·50``; ``R = 0``.
 
-    The example penalises a switching frequency filtered from ``|Δu|``; DESIGN.md §5 cannot express
+    The example penalises a switching frequency filtered from ``|Δu|``; docs/design.md §2 cannot express
     that filter, so the switching effort is the direct ``S1 = λ·[1, 1, 1]`` on ``|Δu|``, with ``λ``
     tuned so the closed loop switches each device at about the example's 300 Hz
     (:mod:`mpcq.evaluate.drives`). ``params`` gives other machine data or another ``λ`` (tuning).

@@ -1,4 +1,4 @@
-"""Many channels: ``ternary16`` and the ``overcomplete-m32/64/128`` family (DESIGN.md §6), whose
+"""Many channels: ``ternary16`` and the ``overcomplete-m32/64/128`` family (docs/design.md §5), whose
 patterns are too many for an alphabet."""
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def ternary16(seed: int = 0) -> Scenario:
 
 
 def overcomplete(m: int, seed: int = 0) -> Scenario:
-    """n = 4 states, ``m`` channels (DESIGN.md §6): the large-channel family ``overcomplete-m32/64/128``.
+    """n = 4 states, ``m`` channels (docs/design.md §5): the large-channel family ``overcomplete-m32/64/128``.
 
     ``B`` is a seeded standard Gaussian (4, m) matrix scaled by ``1/sqrt(m/4)``, so the reach of all
     channels together (``‖B u‖`` for ``u ∈ {-1,1}^m``, about 2 per axis) is the same for every ``m``

@@ -38,6 +38,17 @@ from mpcq.learn.rl.env import EmulationEnv
 from mpcq.loop.protocol import PAPER_TEST_PROTOCOL, ClosedLoopProtocol
 from mpcq.loop.rollout import total_cost
 
+__all__ = [
+    "DQNConfig",
+    "DQNHistory",
+    "cdqn_loss",
+    "greedy_tracking_cost",
+    "load_weights",
+    "q_policy",
+    "state_scale",
+    "train_dqn",
+]
+
 if TYPE_CHECKING:
     from mpcq.learn.mlp import MLPPolicy
 

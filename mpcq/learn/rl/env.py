@@ -5,7 +5,7 @@ action is a direction label (``Discrete(K)``); a step applies the direction's ch
 pattern, ``x_qs ← Ad x_qs + Bd u`` and ``x_ref ← Φ x_ref`` (:func:`mpcq.simulate`'s dynamics,
 through the same :class:`~mpcq.loop.rollout.LoopState`), and pays ``r = −‖e‖²`` of the new error
 (the paper's metric ``G``). On the general class
-(DESIGN.md §5, emulation scenarios): the affine ``w`` joins the dynamics, the error is ``C e``, the
+(docs/design.md §2, emulation scenarios): the affine ``w`` joins the dynamics, the error is ``C e``, the
 switching effort ``ΔuᵀSΔu + s1ᵀ|Δu|`` joins the penalty, the last pattern joins the state and
 the action masks leave out the patterns a step limit forbids from it (when a dropout leaves none,
 the dropped channels, forced to 0, are exempt from their limits). An episode is

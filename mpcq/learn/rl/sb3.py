@@ -2,8 +2,8 @@
 
 :func:`sb3_policy` wraps a trained model (SB3's ``DQN``, ``PPO``, ``A2C`` or sb3-contrib's
 ``MaskablePPO``) in the :class:`~mpcq.core.policy.Policy` interface, so it runs in
-:func:`mpcq.loop.rollout`, :func:`mpcq.evaluate.closed_loop.closed_loop_report` and ``mpcq evaluate`` beside our own
-DQN. Its decisions see exactly the environment's observation and action masks
+:func:`mpcq.simulate`, :func:`mpcq.evaluate.closed_loop.closed_loop_report` and ``mpcq evaluate``
+beside our own DQN. Its decisions see exactly the environment's observation and action masks
 (:func:`mpcq.learn.rl.env.observation`, :func:`mpcq.learn.rl.env.action_mask`):
 
 * ``MaskablePPO`` decides by ``model.predict(obs, deterministic=True, action_masks=masks)``;
@@ -188,7 +188,13 @@ class SB3Policy:
         return np.argmax(np.where(masks, scores, -np.inf), axis=1)
 
     def act(
-        self, x_qs: Any, x_ref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
+        self,
+        x_qs: Any,
+        x_ref: Any = None,
+        available: Any = None,
+        *,
+        u_prev: Any = None,
+        reference: Any = None,
     ) -> int:
         """The label of the model's direction for one state pair, among the available ones."""
         _no_reference(reference)
@@ -222,7 +228,13 @@ class SB3Policy:
         return self._decide(observation(sc, X, Xr, last), masks)
 
     def act_pattern(
-        self, x_qs: Any, x_ref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
+        self,
+        x_qs: Any,
+        x_ref: Any = None,
+        available: Any = None,
+        *,
+        u_prev: Any = None,
+        reference: Any = None,
     ) -> np.ndarray:
         """The cheapest available pattern (m,) int8 of the direction :meth:`act` picks."""
         label = self.act(x_qs, x_ref, available, u_prev=u_prev, reference=reference)
@@ -384,7 +396,7 @@ def detect_algorithm(data: dict) -> str:
         return "maskable-ppo"
     if module == "stable_baselines3.common.policies":  # PPO and A2C share the actor-critic policy
         return "ppo" if "clip_range" in data else "a2c"
-    raise MpcqInputError(f"cannot tell the algorithm of this model (policy from '{module}'): give --algo")
+    raise MpcqInputError(f"cannot tell the algorithm of this model (policy from '{module}'): give `algo`")
 
 
 def load_sb3_policy(
@@ -408,7 +420,7 @@ def load_sb3_policy(
         sc = given
     if sc is None:
         raise MpcqInputError(
-            f"{path} records no scenario (saved with model.save): pass --scenario, or save it with "
+            f"{path} records no scenario (saved with model.save): pass `scenario`, or save it with "
             "mpcq.learn.rl.sb3.save_model"
         )
     cls = _algorithm_class(name)

@@ -12,6 +12,35 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+__all__ = [
+    "DEPTH",
+    "IVAL",
+    "NCAND",
+    "NODES",
+    "OVERFLOW",
+    "SIGNATURE",
+    "conclude",
+    "finish",
+    "lattice_dp",
+    "lattice_many",
+    "lexicographic_search",
+    "model_constants",
+    "pick",
+    "prepare",
+    "resume",
+    "run_one",
+    "search",
+    "seed_incumbent",
+    "sequence_cost",
+    "solve_many",
+    "solve_one",
+    "split_model",
+    "split_tables",
+    "split_workspace",
+    "step_tables",
+    "workspace",
+]
+
 # integer workspace slots
 DEPTH, NODES, NCAND, OVERFLOW = 0, 1, 2, 3
 

@@ -1,4 +1,4 @@
-"""Compiled depth-first branch and bound for the general problem class (DESIGN.md §5).
+"""Compiled depth-first branch and bound for the general problem class (docs/design.md §2).
 
 State-space form: at depth ``j`` the node holds ``x_j`` and the exact cost of steps ``< j``; a child
 (a label of step ``j``'s label set) adds the state term ``(C x_j − r_j)ᵀQ(C x_j − r_j)``, its input
@@ -19,6 +19,20 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+__all__ = [
+    "BEST",
+    "DEPTH",
+    "DONE",
+    "FOUND",
+    "LIMIT",
+    "NODES",
+    "PASS",
+    "prepare",
+    "search",
+    "solve_once",
+    "start",
+]
 
 # integer workspace slots
 DEPTH, NODES, PASS, DONE, FOUND = 0, 1, 2, 3, 4

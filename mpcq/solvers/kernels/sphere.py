@@ -16,6 +16,19 @@ from numba import njit
 
 from mpcq.solvers.kernels.local_search import descend
 
+__all__ = [
+    "BOX_NODES",
+    "BOX_STARTED",
+    "BOX_TOP",
+    "BOX_TRAIL",
+    "DEPTH",
+    "FOUND",
+    "NODES",
+    "box_search",
+    "sphere_search",
+    "sphere_search_general",
+]
+
 DEPTH, NODES = 0, 1
 
 
@@ -96,7 +109,7 @@ def sphere_search_general(
     R, ubar, levels, nlevels, prev_of, u_prev, s1, max_step, budget, ival, fval, U, best_u, partial,
     rowacc, choices, values, nchoice, which,
 ):  # fmt: skip
-    """Sphere decoding of the general class (DESIGN.md §5); resumable like :func:`sphere_search`.
+    """Sphere decoding of the general class (docs/design.md §2); resumable like :func:`sphere_search`.
 
     Variable ``d`` (channel ``d mod m`` at step ``d // m``) takes one of ``levels[d, :nlevels[d]]``
     (its domain: masks and step limits already applied, every level of it completable). The search
