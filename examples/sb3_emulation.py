@@ -27,16 +27,21 @@ from mpcq.loop.rollout import total_cost
 
 
 class RandomPolicy:
-    """An available direction at random (seeded): the floor any learned policy should beat."""
+    """An available direction at random (seeded): the floor any learned policy should beat. Any
+    object with these attributes and methods is an mpcq policy (``mpcq.Policy``, a protocol)."""
 
-    kind, horizon = "dqn", 0
+    kind, horizon, has_labels, description = "dqn", 0, True, "random"
 
     def __init__(self, scenario: mpcq.Scenario, seed: int = 0) -> None:
         self.scenario = scenario
         self.rng = np.random.default_rng(seed)
 
-    def act(self, x_qs, x_ref, available=None) -> int:
+    def act(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None) -> int:
         return int(self.rng.choice(self.scenario.alphabet(available).labels))
+
+    def act_pattern(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None) -> np.ndarray:
+        al = self.scenario.alphabet(available)
+        return al.patterns[al.position(self.act(x_qs, x_ref, available))]
 
 
 def main() -> None:

@@ -9,7 +9,7 @@ import pytest
 
 import mpcq
 import mpcq.data as ds
-from mpcq import bench
+from mpcq.apps.bench import runner as bench
 from mpcq.evaluate.closed_loop import ClosedLoopReport
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
 

@@ -189,7 +189,7 @@ def test_dask_local_cluster_matches_local_run(tmp_path):
 
 
 def test_large_datasets_are_partitioned(tmp_path, monkeypatch):
-    monkeypatch.setattr(ds, "SINGLE_FILE_ROWS", 500)
+    monkeypatch.setattr(mpcq.data.store, "SINGLE_FILE_ROWS", 500)
     out = tmp_path / "parts.parquet"
     ds.generate(ds.GenerationConfig(**SMALL), out, workers=1)
     assert out.is_dir() and len(list(out.glob("part-*.parquet"))) == 4

@@ -1,4 +1,5 @@
-"""`import mpcq` reaches the submodules lazily (PEP 562) and stays light."""
+"""`import mpcq` loads the light floors only and reaches the others lazily (PEP 562); every public
+name stays importable from `mpcq`."""
 
 import subprocess
 import sys
@@ -7,7 +8,8 @@ import pytest
 
 import mpcq
 
-HEAVY = ("torch", "cvxpy", "matplotlib", "pandas")
+HEAVY = ("torch", "cvxpy", "matplotlib", "pandas", "numba", "gymnasium", "pyarrow")
+LAYERS = ("common", "core", "solvers", "loop", "data", "learn", "evaluate", "deploy", "apps", "cli")
 
 
 def run_fresh(code: str) -> str:
@@ -22,17 +24,27 @@ def test_plain_import_stays_light():
     assert run_fresh(code) == "[]"
 
 
-def test_submodules_reachable_after_plain_import():
+def test_layers_and_the_transfer_name_are_reached_lazily():
     code = (
         "import sys, mpcq\n"
-        "assert 'mpcq.learn.transfer' not in sys.modules and 'mpcq.learn.rl' not in sys.modules\n"
-        "assert callable(mpcq.learn.transfer.map_policy)\n"
+        "assert 'mpcq.learn' not in sys.modules and 'mpcq.data' not in sys.modules\n"
+        "assert callable(mpcq.transfer.map_policy)\n"
+        "assert mpcq.transfer is sys.modules['mpcq.learn.transfer']\n"
         "assert mpcq.learn.rl.__name__ == 'mpcq.learn.rl'\n"
-        "assert isinstance(mpcq.data.config.GenerationConfig, type)\n"
-        "assert mpcq.learn.transfer is sys.modules['mpcq.learn.transfer']\n"
+        "assert isinstance(mpcq.data.GenerationConfig, type)\n"
         "print('ok')"
     )
     assert run_fresh(code) == "ok"
+
+
+def test_load_policy_knows_every_format_from_the_top_level():
+    code = (
+        "import mpcq\n"
+        "from mpcq.learn.checkpoint import _FORMATS, _NETWORKS\n"
+        "assert mpcq.load_policy is mpcq.learn.checkpoint.load_policy\n"
+        "print(sorted(f.name for f in _FORMATS), sorted(_NETWORKS))"
+    )
+    assert run_fresh(code) == "['onnx', 'sb3-zip'] ['channels', 'classes']"
 
 
 def test_unknown_attribute_raises_attribute_error():
@@ -41,7 +53,9 @@ def test_unknown_attribute_raises_attribute_error():
     assert not hasattr(mpcq, "nonexistent")
 
 
-def test_dir_lists_lazy_submodules_and_public_api():
+def test_dir_lists_the_layers_and_the_public_api():
     names = dir(mpcq)
-    for name in ("transfer", "rl", "dataset", "surrogate", *mpcq.__all__):
+    for name in ("transfer", *LAYERS, *mpcq.__all__):
         assert name in names
+    for name in mpcq.__all__:
+        assert getattr(mpcq, name) is not None

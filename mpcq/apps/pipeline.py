@@ -20,6 +20,7 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import atomic_path, command_line
 from mpcq.common.plots import plot_learning_curves
 from mpcq.core.loading import load_scenario
+from mpcq.core.policy import PatternPolicy
 from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios import BUILTIN_SCENARIOS
 from mpcq.data.store import load_dataset
@@ -79,7 +80,7 @@ def ensure_test_split(
     return ensure_dataset(ds.test_split_config(spec, horizon), path, log)
 
 
-def score_test_split(policy: Any, path: str | Path) -> dict:
+def score_test_split(policy: PatternPolicy, path: str | Path) -> dict:
     """A surrogate's scalar test figures on a labelled split (what its checkpoint records)."""
     quality = states_quality(policy, labelled_states(path, policy.scenario, policy.horizon))
     return {"path": str(path), **quality.summary()}
@@ -89,7 +90,7 @@ def score_test_split(policy: Any, path: str | Path) -> dict:
 class SurrogateFit:
     """A trained, scored and saved surrogate (:func:`fit_surrogate`)."""
 
-    policy: Any
+    policy: PatternPolicy
     history: Any
     path: Path
     test: Path | None
@@ -223,7 +224,7 @@ def evaluate_model(
 class DQNFit:
     """A trained and saved DQN with its closed loop (:func:`fit_dqn`)."""
 
-    policy: Any
+    policy: PatternPolicy
     history: Any
     path: Path
     closed_loop: Any  #: ClosedLoopReport, or None for n != 2

@@ -31,13 +31,20 @@ export.register(app)
 codegen.register(app)
 
 
-def option_names() -> set[str]:
-    """Every ``--option`` of every command (what :func:`~mpcq.cli.common.cli_message` translates to)."""
-    names: set[str] = set()
+def option_names() -> dict[str, str]:
+    """Every command's parameters: their names (the library's argument names) -> their ``--option``
+    (what :func:`~mpcq.cli.common.cli_message` translates to); a flag spelled like a library
+    argument (``--x-qs`` for ``x_qs``) is found by its spelling too."""
+    names: dict[str, str] = {}
     stack = [typer.main.get_command(app)]
     while stack:
         command = stack.pop()
-        names |= {opt for param in command.params for opt in param.opts if opt.startswith("--")}
+        for param in command.params:
+            long = [opt for opt in param.opts if opt.startswith("--")]
+            for opt in long:
+                names.setdefault(opt[2:].replace("-", "_"), opt)
+            if long and param.name:
+                names.setdefault(param.name, long[0])
         stack += list(getattr(command, "commands", {}).values())
     return names
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from mpcq import bench as bench_mod
+from mpcq.apps.bench import runner as bench_mod
 from mpcq.apps.bench.runner import BenchConfig
 from mpcq.apps.paths import bench_dir
 from mpcq.apps.pipeline import bench_policies

@@ -55,20 +55,22 @@ DEFAULT_TIME_LIMIT = DEFAULT_TIME_LIMIT_S
 _ARGUMENT = re.compile(r"`(\w+)(?:=([^`]*))?`")
 
 
-def cli_message(err: Exception, flags: set[str]) -> str:
+def cli_message(err: Exception, flags: dict[str, str]) -> str:
     """The library's one-line message in the command line's words: each argument it names in
-    backticks that is one of ``flags`` (``--name`` spellings) becomes that flag (```steps``` ->
-    ``--steps``, ```resume=True``` -> ``--resume``, ```head='channels'``` -> ``--head channels``);
-    other arguments keep their backticks.
+    backticks that has a flag (``flags``: argument name -> ``--option``, the commands' parameters)
+    becomes that flag (```steps``` -> ``--steps``, ```fmt``` -> ``--format``, ```resume=True``` ->
+    ``--resume``, ```head='channels'``` -> ``--head channels``); other arguments keep their
+    backticks.
 
-    >>> cli_message(ValueError("`n` must be >= 1; pass `resume=True` or `x_ref`"), {"--n", "--resume"})
-    '--n must be >= 1; pass --resume or `x_ref`'
+    >>> flags = {"n": "--n", "resume": "--resume", "fmt": "--format"}
+    >>> cli_message(ValueError("`n` must be >= 1; pass `resume=True`, `fmt` or `x_ref`"), flags)
+    '--n must be >= 1; pass --resume, --format or `x_ref`'
     """
 
     def flag(match: re.Match) -> str:
         name, value = match.group(1), match.group(2)
-        option = "--" + name.replace("_", "-")
-        if option not in flags:
+        option = flags.get(name)
+        if option is None:
             return match.group(0)
         if value is None or value == "True":
             return option

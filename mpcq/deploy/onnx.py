@@ -69,6 +69,7 @@ from mpcq.common.io import atomic_path
 from mpcq.core.alphabet import all_patterns
 from mpcq.core.labels import label_pattern, previous_patterns
 from mpcq.core.loading import load_scenario
+from mpcq.core.policy import PatternPolicy, Policy
 from mpcq.core.scenario import Scenario
 from mpcq.learn.checkpoint import register_policy_format
 from mpcq.learn.forward import ForwardPlan, forward_plan
@@ -242,7 +243,11 @@ class _Graph:
 
 
 # ---------------------------------------------------------------------- export
-def _plan_of(policy: Any, what: str) -> ForwardPlan:
+#: what exports: a learned network, or one mapped to another system through O
+Exportable = MLPPolicy | MappedPolicy
+
+
+def _plan_of(policy: PatternPolicy, what: str) -> ForwardPlan:
     if not isinstance(policy, MLPPolicy):
         raise MpcqInputError(
             f"{what} is a {type(policy).__name__}, not a learned network: only surrogates, DQNs and "
@@ -254,7 +259,7 @@ def _plan_of(policy: Any, what: str) -> ForwardPlan:
     return plan
 
 
-def _mapped_parts(policy: Any) -> tuple[Any, np.ndarray, np.ndarray]:
+def _mapped_parts(policy: MappedPolicy) -> tuple[MLPPolicy, np.ndarray, np.ndarray]:
     """``(source, T, perm)`` of a mapped policy the graph reproduces exactly, else one clear error."""
     if not policy.check.exact_snap:
         raise MpcqInputError(
@@ -273,12 +278,12 @@ def _mapped_parts(policy: Any) -> tuple[Any, np.ndarray, np.ndarray]:
     return source, T, perm
 
 
-def _metadata(policy: Any, opset: int, precision: str, inputs: list[str], provenance: dict) -> dict:
+def _metadata(policy: Exportable, opset: int, precision: str, inputs: list[str], provenance: dict) -> dict:
     sc = policy.scenario
     al = sc.alphabet()
-    meta = getattr(policy, "meta", {})
-    source = getattr(policy, "source", None)
-    features = (source or policy).features
+    source = policy.source if isinstance(policy, MappedPolicy) else None
+    network = source or policy
+    meta, features = network.meta, network.features
     props = {
         "schema": SCHEMA,
         "kind": policy.kind,
@@ -295,8 +300,8 @@ def _metadata(policy: Any, opset: int, precision: str, inputs: list[str], proven
         "precision": precision,
         "mpcq_version": mpcq.__version__,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "source_weights_sha256": str((source.meta if source else meta).get("weights_sha256", "")),
-        "source_checkpoint_kind": str((source.meta if source else meta).get("kind", "")),
+        "source_weights_sha256": str(meta.get("weights_sha256", "")),
+        "source_checkpoint_kind": str(meta.get("kind", "")),
     }
     if source is not None:
         props["transfer"] = json.dumps(
@@ -313,7 +318,7 @@ def _metadata(policy: Any, opset: int, precision: str, inputs: list[str], proven
 
 
 def build_model(
-    policy: Any,
+    policy: Exportable,
     *,
     opset: int = DEFAULT_OPSET,
     precision: str = "float64",
@@ -342,7 +347,7 @@ def build_model(
     n, m = sc.n, sc.m
     g = _Graph(opset, precision)
     F32 = g.TP.FLOAT
-    uses_ref = getattr(fmap, "uses_x_ref", True)
+    uses_ref = fmap.uses_x_ref
     takes_u = plan.Wu is not None or sc.max_step is not None
     graph_inputs = [g.helper.make_tensor_value_info("x_qs", F32, ["batch", n])]
     if uses_ref:
@@ -406,7 +411,7 @@ def build_model(
 
 
 def export_onnx(
-    policy: Any,
+    policy: Exportable,
     path: str | Path,
     *,
     opset: int = DEFAULT_OPSET,
@@ -596,7 +601,13 @@ register_policy_format("onnx", lambda path: path.suffix == ".onnx", load_onnx_po
 
 # ---------------------------------------------------------------------- agreement
 def check_export(
-    policy: Any, onnx_path: str | Path, *, states: int = 2000, seed: int = 0, X: Any = None, Xr: Any = None
+    policy: Policy,
+    onnx_path: str | Path,
+    *,
+    states: int = 2000,
+    seed: int = 0,
+    X: Any = None,
+    Xr: Any = None,
 ) -> dict:
     """How often the ONNX file picks the Python policy's label: on ``X, Xr`` (default ``states``
     seeded random states around the unit disk), once with all channels and once with a random

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from mpcq.common.io import check_schema
-from mpcq.core.policy import Policy
+from mpcq.core.policy import Policy, SupportAware
 from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios.paper import reward_matched
 from mpcq.loop.mpc import MPC
@@ -192,7 +192,7 @@ def closed_loop_report(
     for dropout in dropouts:
         if dropout >= sc.m:
             continue
-        before = getattr(policy, "out_of_support", None)
+        before = policy.out_of_support if isinstance(policy, SupportAware) else None
         runs = protocol.run(policy, sc, dropout)
         outside = None if before is None else policy.out_of_support - before
         costs = {name: total_cost(protocol.run(mpc, sc, dropout)) for name, mpc in refs.items()}

@@ -112,7 +112,7 @@ def decision_quality(
     ``general`` holds per-row ``u_prev`` (B, m) and ``reference`` (B, N+1, p) of the general class.
     A policy past the alphabet (no labels: per-channel heads) is scored on its patterns
     (:meth:`~mpcq.MPC.first_pattern_cost`) against the optimal first ``patterns`` (B, m)."""
-    if not getattr(policy, "has_labels", True):
+    if not policy.has_labels:
         return _pattern_quality(policy, sc, horizon, x_qs, x_ref, patterns, masks)
     pred = np.asarray(policy.act_batch(x_qs, x_ref, available=masks, **general))
     costs = MPC(sc, horizon).first_move_costs(x_qs, x_ref, available=masks, **general)

@@ -16,6 +16,9 @@ from mpcq.common.plots import plot_emulation, pyplot, save_figure
 from mpcq.core.policy import Policy
 from mpcq.evaluate.closed_loop import ClosedLoopReport, closed_loop_report
 from mpcq.evaluate.decisions import DecisionQuality, dataset_quality
+from mpcq.learn.mlp import MLPPolicy
+from mpcq.learn.rl.sb3 import SB3Policy
+from mpcq.learn.transfer import MappedPolicy
 from mpcq.loop.protocol import ClosedLoopProtocol
 
 __all__ = [
@@ -120,6 +123,10 @@ def plot_confusion(confusion: np.ndarray, path: str | Path, title: str = "") -> 
     return save_figure(fig, path)
 
 
+#: the policies that record their network's architecture (in ``meta``)
+_WITH_ARCHITECTURE = (MLPPolicy, MappedPolicy, SB3Policy)
+
+
 def evaluate_policy(
     policy: Policy,
     data: str | Path | None,
@@ -174,7 +181,7 @@ def evaluate_policy(
         kind=policy.kind,
         scenario=sc.name,
         horizon=policy.horizon,
-        model=getattr(policy, "meta", {}).get("architecture"),
+        model=policy.meta.get("architecture") if isinstance(policy, _WITH_ARCHITECTURE) else None,
         data=None if data is None else str(data),
         data_split=split,
         decisions=decisions,

@@ -13,6 +13,7 @@ import numpy as np
 from mpcq.common.io import atomic_path, write_json
 from mpcq.common.plots import plot_directions, plot_emulation, plot_learning_curves
 from mpcq.core.loading import load_scenario
+from mpcq.core.policy import Policy
 from mpcq.core.scenario import Scenario
 from mpcq.evaluate.closed_loop import ClosedLoopReport, closed_loop_report, yardsticks
 from mpcq.evaluate.decisions import decision_quality, labelled_states
@@ -142,7 +143,7 @@ class ZeroShotReport:
 
 
 def zero_shot_report(
-    policy: Any,
+    policy: Policy,
     O: Any,
     target: Scenario | str,
     *,
@@ -179,7 +180,7 @@ def zero_shot_report(
     )
 
 
-def finetune_config(episodes: int = 20, seed: int = 0) -> Any:
+def finetune_config(episodes: int = 20, seed: int = 0) -> DQNConfig:
     """The DQN configuration of both arms of :func:`finetune_comparison`.
 
     Short runs: learning from 200 transitions on, exploration from ε = 0.1, target copies every
@@ -318,7 +319,7 @@ class FinetuneReport:
 
 
 def finetune_comparison(
-    policy: Any,
+    policy: Policy,
     O: Any,
     target: Scenario | str,
     *,

@@ -17,12 +17,15 @@ use and cached on disk (as the solvers' are).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
 
 from mpcq.common.checks import as_state, normalise_mask, state_vector, unit_vector
+
+if TYPE_CHECKING:  # the policy class is built on this module
+    from mpcq.learn.mlp import MLPPolicy
 
 __all__ = [
     "CompiledForward",
@@ -92,7 +95,7 @@ class ForwardPlan:
         return ForwardPlan(T @ self.Wz, T @ self.S, self.dirs, self.Dq, self.b1, self.rest, self.Wu)
 
 
-def forward_plan(policy: Any) -> ForwardPlan | None:
+def forward_plan(policy: MLPPolicy) -> ForwardPlan | None:
     """The :class:`ForwardPlan` of an :class:`~mpcq.learn.mlp.MLPPolicy`, or ``None`` when its feature
     map is not of the folded form (a feature this plan does not know).
 
@@ -328,7 +331,7 @@ class CompiledForward:
         return kernel(xq, xr, first, self._grid, self._layers, self._dims, blocked, self.box)
 
 
-def compiled_forward(policy: Any) -> CompiledForward | None:
+def compiled_forward(policy: MLPPolicy) -> CompiledForward | None:
     """The policy's :class:`CompiledForward`, built on first use and kept on the policy; ``None``
     for a policy the kernel does not take (a feature map not of the folded form, no hidden layer)."""
     fast = policy.__dict__.get("_compiled_forward", _UNSET)
@@ -345,7 +348,7 @@ _UNSET = object()
 
 
 def compiled_act(
-    policy: Any, x_qs: Any, x_ref: Any, available: Any = None, u_prev: np.ndarray | None = None
+    policy: MLPPolicy, x_qs: Any, x_ref: Any, available: Any = None, u_prev: np.ndarray | None = None
 ) -> int | None:
     """``MLPPolicy.act`` in one compiled call: features, network and masked argmax; ``None`` when the
     policy has no compiled form. ``u_prev`` (m,) is the checked previous pattern of a switching

@@ -386,7 +386,7 @@ class MappedPolicy:
 
 
 def map_policy(
-    policy: Any,
+    policy: Policy,
     O: Any,
     target_scenario: Scenario | str,
     mapper: str = "kdtree",
@@ -437,13 +437,15 @@ def output_permutation(source: Scenario, O: np.ndarray, target: Scenario) -> tup
     return perm.astype(np.int64), _maps_onto(np.asarray(O), source.alphabet().directions, tgt)
 
 
-def absorb(policy: Any, O: Any, target_scenario: Scenario | str, *, allow_nonsimilar: bool = False) -> Any:
+def absorb(
+    policy: MLPPolicy, O: Any, target_scenario: Scenario | str, *, allow_nonsimilar: bool = False
+) -> MLPPolicy:
     """Theorem 1: the target Q network built from a source DQN.
 
     The first linear layer absorbs ``diag(O⁻¹, O⁻¹)`` (in the network's scaled input coordinates)
     and the output units are permuted by :func:`output_permutation`; the other layers are copied.
     Without channel masks its greedy policy is the :func:`map_policy` of ``policy`` whenever the
-    snap is exact. Returns a DQN policy for the target (a :class:`~mpcq.learn.surrogate.SurrogatePolicy`).
+    snap is exact. Returns a DQN policy for the target (an :class:`~mpcq.learn.mlp.MLPPolicy`).
     """
     if policy.kind != "dqn":
         raise MpcqInputError(

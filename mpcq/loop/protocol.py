@@ -9,8 +9,9 @@ import numpy as np
 
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
+from mpcq.core.policy import PatternPolicy
 from mpcq.core.scenario import Scenario
-from mpcq.loop.rollout import Trajectory, simulate
+from mpcq.loop.rollout import Controller, Trajectory, simulate
 
 __all__ = [
     "PAPER_TEST_PROTOCOL",
@@ -52,7 +53,9 @@ class ClosedLoopProtocol:
         """States visited: ``starts × steps``."""
         return self.starts * self.steps
 
-    def run(self, controller: Any, scenario: Scenario | str, dropout: Any = 0) -> list[Trajectory]:
+    def run(
+        self, controller: PatternPolicy | Controller, scenario: Scenario | str, dropout: Any = 0
+    ) -> list[Trajectory]:
         """Closed-loop runs of ``controller`` (a policy or an MPC) from the protocol's starts."""
         sc = load_scenario(scenario)
         return [

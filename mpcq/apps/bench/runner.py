@@ -43,6 +43,7 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import atomic_path, check_schema, read_report, write_json
 from mpcq.common.plots import pyplot, save_figure
 from mpcq.core.optimality import tie_tolerance
+from mpcq.core.policy import PatternPolicy
 from mpcq.core.scenario import Scenario
 from mpcq.data.config import GenerationConfig
 from mpcq.data.generation import generate_chunk
@@ -50,6 +51,7 @@ from mpcq.data.store import row_context, vectors
 from mpcq.evaluate.closed_loop import closed_loop_report
 from mpcq.evaluate.decisions import score
 from mpcq.loop.mpc import MPC
+from mpcq.solvers.guided import GuidedSolver
 from mpcq.solvers.registry import SOLVERS
 
 __all__ = ["DEFAULT_SOLVERS", "SCHEMA", "BenchConfig", "BenchReport", "instance_set", "machine", "run"]
@@ -121,9 +123,10 @@ def _measure(
             firsts.append(sol.first)
             if time.perf_counter() - start > budget:
                 break
-        stats = dict(getattr(mpc._solver, "stats", {}))  # the guided mode's proposal counts
+        # the guided mode's proposal counts
+        stats = dict(mpc._solver.stats) if isinstance(mpc._solver, GuidedSolver) else {}
         batch_per_s = None
-        if hasattr(mpc._solver, "solve_many"):
+        if mpc._solver.batched:
             t0 = time.perf_counter()
             mpc_fast = MPC(Scenario.from_dict(scenario), horizon, solver=solver)
             mpc_fast.solve_batch(X, Xr, available=masks, **general)
@@ -270,7 +273,11 @@ def machine() -> dict:
 
 
 def bench_horizon(
-    sc: Scenario, horizon: int, config: BenchConfig, policy: Any = None, log: Callable[[str], None] = print
+    sc: Scenario,
+    horizon: int,
+    config: BenchConfig,
+    policy: PatternPolicy | None = None,
+    log: Callable[[str], None] = print,
 ) -> dict:
     """Everything ``mpcq bench`` reports for one horizon."""
     budget = config.budget
@@ -292,7 +299,7 @@ def bench_horizon(
         if name in OPTIONAL and importlib.util.find_spec(OPTIONAL[name]) is None:
             entry["solvers"][name] = {"error": "not installed (pip install -e '.[bench]')"}
             continue
-        if name == "guided" and not hasattr(policy, "act_pattern"):
+        if name == "guided" and not isinstance(policy, PatternPolicy):
             entry["solvers"][name] = {"error": "needs a surrogate to propose (`train=True` or `surrogate`)"}
             continue
         log(f"N={horizon}: {name}")
@@ -348,7 +355,7 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
     X, Xr, masks, kind = inst["X"], inst["Xr"], inst["masks"], inst["kind"]
     general = inst.get("general", {})
     # a policy past the alphabet decides patterns (per-channel heads), one with labels decides labels
-    labelled = getattr(policy, "has_labels", True)
+    labelled = policy.has_labels
     decide = policy.act if labelled else policy.act_pattern
     decide(X[0], _row(Xr, 0), **instance_keywords(inst, 0))
     times = []
