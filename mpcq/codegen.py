@@ -16,6 +16,13 @@ baked with its cost, and per step the C code gives each direction its cheapest *
 :func:`compile_shared` builds the generated code with a small batch and timing driver into a shared
 library, and :class:`CSolver` calls it through ``ctypes`` (tests and ``benchmarks/codegen.py``).
 
+The C text is kept in the ``templates`` folder next to this module (package data, ``TEMPLATES``):
+``mpcq_solver.h.in`` becomes the header; ``mpcq_solver.c.in`` (the source's comment, types and baked
+tables) followed by ``engine.c`` (the search) becomes the source; ``mpcq_batch.c`` is the driver.
+Generated values go in ``@NAME@`` placeholders, ``//@if NAME`` ... ``//@endif`` lines enclose parts
+that only some scenarios get, and ``//@ ...`` lines are notes on the template (each says at its top
+what is filled in); ``_fill`` does all of the substitution.
+
 Examples
 --------
 >>> import tempfile, mpcq
@@ -28,7 +35,9 @@ Examples
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
+import re
 import shutil
 import subprocess
 from dataclasses import dataclass
@@ -70,6 +79,9 @@ MAX_SWITCHING_LABELS = 243
 #: The flags the tests build the generated code with (it must stay clean under them).
 STRICT_FLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 FILES = ("mpcq_solver.h", "mpcq_solver.c", "README.md")
+#: The C templates (package data, see :func:`_fill`): ``mpcq_solver.h.in``, ``mpcq_solver.c.in``
+#: (comment, types and tables of the source), ``engine.c`` (the search) and ``mpcq_batch.c``.
+TEMPLATES = Path(__file__).parent / "templates"
 
 
 # ---------------------------------------------------------------------- numbers and arrays as C text
@@ -103,10 +115,6 @@ def _int(v: Any) -> str:
 
 def _ulong(v: Any) -> str:
     return f"{int(v)}ul"
-
-
-def _define(name: str, value: Any, doc: str) -> str:
-    return f"#define {name} {value} /* {doc} */"
 
 
 # ---------------------------------------------------------------------- what is baked
@@ -187,637 +195,133 @@ def _safe(text: str) -> str:
     return "".join(ch if 32 <= ord(ch) < 127 else "?" for ch in text).replace("*/", "* /")
 
 
-def _header(sc: Scenario, bk: _Baked, N: int, budget: int) -> str:
+# ---------------------------------------------------------------------- the C templates
+_PLACEHOLDER = re.compile(r"@([A-Z][A-Z0-9_]*)@")
+
+
+@functools.cache
+def _template(name: str) -> str:
+    """The text of template ``name`` in :data:`TEMPLATES` without its notes (``//@ ...`` lines)."""
+    text = (TEMPLATES / name).read_text(encoding="utf-8")
+    return "\n".join(line for line in text.split("\n") if not (line == "//@" or line.startswith("//@ ")))
+
+
+def _fill(name: str, values: dict[str, Any] | None = None, sections: dict[str, bool] | None = None) -> str:
+    """Template ``name`` of :data:`TEMPLATES` filled in: the one place where C text is substituted.
+
+    The scheme (each template says at its top what it takes):
+
+    * ``//@ ...`` lines are notes about the template and are dropped;
+    * the lines between ``//@if NAME`` and ``//@endif`` (not nested) are kept where
+      ``sections[NAME]`` is true and dropped otherwise; the two marker lines are always dropped;
+    * every ``@NAME@`` left is replaced by ``str(values[NAME])``, in one pass (a value's own text is
+      never substituted again).
+
+    The markers are ``//`` comments, so a template without ``@NAME@`` outside comments stays valid C.
+    A kept placeholder or a section without a value, a value or section that the template never
+    names, and an unclosed section raise :class:`RuntimeError` (a broken template, not bad input).
+    """
+    values, sections = values or {}, sections or {}
+    text = _template(name)
+    named = set(_PLACEHOLDER.findall(text))
+    lines, section, seen = [], None, set()
+    for line in text.split("\n"):
+        if line.startswith("//@if "):
+            if section is not None:
+                raise RuntimeError(f"template {name}: section {line[6:]!r} inside section {section!r}")
+            section = line[6:].strip()
+            if section not in sections:
+                raise RuntimeError(f"template {name}: no value for section {section!r}")
+            seen.add(section)
+        elif line == "//@endif":
+            if section is None:
+                raise RuntimeError(f"template {name}: //@endif without //@if")
+            section = None
+        elif section is None or sections[section]:
+            lines.append(line)
+    if section is not None:
+        raise RuntimeError(f"template {name}: section {section!r} is not closed")
+    unknown = sorted(set(values) - named) + sorted(set(sections) - seen)
+    if unknown:
+        raise RuntimeError(f"template {name} has no {', '.join(unknown)}")
+
+    def value(match: re.Match) -> str:
+        if match.group(1) not in values:
+            raise RuntimeError(f"template {name}: no value for @{match.group(1)}@")
+        return str(values[match.group(1)])
+
+    return _PLACEHOLDER.sub(value, "\n".join(lines))
+
+
+def _about(sc: Scenario, N: int) -> dict[str, Any]:
+    """The values of the file comments: version, scenario name and fingerprint, horizon."""
     from mpcq import __version__
 
-    n, m, p, K = sc.n, sc.m, sc.p, len(bk.directions)
-    has_xref = 0 if sc.tracking else 1
-    lines = [
-        "/* mpcq_solver.h: the exact finite-control-set MPC of one scenario and horizon, in C99.",
-        f" * Generated by mpcq {__version__} (mpcq codegen) for scenario '{_safe(sc.name)}',",
-        f" * fingerprint {sc.fingerprint}, horizon N = {N}. Do not edit: regenerate instead.",
-        " *",
-        " * Minimises (DESIGN.md sections 1 and 5)",
-        " *   J = sum_{j<N} [ (y_j-r_j)'Q(y_j-r_j) + u_j'R u_j + du_j'S du_j + s1'|du_j| ]",
-        " *       + (y_N-r_N)'P(y_N-r_N)",
-        " *   x_0 = x_qs, x_{j+1} = Ad x_j + Bd u_j + w, y_j = C x_j, du_j = u_j - u_{j-1}, u_{-1} = u_prev,",
-        " * over integer patterns u_j (each channel in its level set, |du_j,i| <= max_step_i, channels",
-        " * dropped by the mask at 0), exactly, by branch and bound with the LQ cost-to-go bound. The",
-        " * answer is the lexicographically smallest optimal label sequence within 1e-9 (1 + |J*|): the",
-        " * canonical answer of mpcq's 'exact' solver. The j = 0 state term is included in the cost.",
-        " *",
-        " * Arrays are row-major doubles / signed chars; no allocation, no recursion, libm only,",
-        " * reentrant (all state on the stack, see README.md for its size). Inputs must be finite.",
-        " */",
-        "#ifndef MPCQ_SOLVER_H",
-        "#define MPCQ_SOLVER_H",
-        "",
-        _define("MPCQ_N_STATES", n, "n: length of x_qs (and x_ref)"),
-        _define("MPCQ_N_INPUTS", m, "m: channels per step"),
-        _define("MPCQ_N_OUTPUTS", p, "p: outputs y = C x"),
-        _define("MPCQ_HORIZON", N, "N: steps in the horizon; u has N*m entries"),
-        _define("MPCQ_N_LABELS", K, "labels per step (directions, or patterns with switching terms)"),
-        _define("MPCQ_NODE_BUDGET", budget, "search nodes per solve before status 1; 0: no budget"),
-        _define("MPCQ_HAS_XREF", has_xref, "1: mpcq_solve exists (the scenario has a system to emulate)"),
-        _define("MPCQ_FINGERPRINT", f'"{sc.fingerprint}"', "Scenario.fingerprint of the baked scenario"),
-        "",
-        "/* Return codes. */",
-        _define("MPCQ_OPTIMAL", OPTIMAL, "proven optimal: u is the canonical optimum, cost is J*"),
-        _define(
-            "MPCQ_BUDGET",
-            BUDGET,
-            "the node budget stopped the search: u is the best sequence found (feasible), cost >= J*",
-        ),
-        _define(
-            "MPCQ_INFEASIBLE", INFEASIBLE, "step limits and the mask admit no sequence: u = 0, cost = +inf"
-        ),
-        _define(
-            "MPCQ_BAD_INPUT", BAD_INPUT, "u_prev has an entry outside its channel's level set: nothing solved"
-        ),
-        "",
-        "#ifdef __cplusplus",
-        'extern "C" {',
-        "#endif",
-        "",
-    ]
-    if has_xref:
-        lines += [
-            "/* The paper's call (DESIGN.md section 7): reference r_j = C Phi^j x_ref, u_prev = 0.",
-            " *   x_qs      [MPCQ_N_STATES]  the quantised state",
-            " *   x_ref     [MPCQ_N_STATES]  the state of the system to emulate",
-            " *   available [MPCQ_HORIZON * MPCQ_N_INPUTS] or NULL: per-step channel masks, row-major,",
-            " *             nonzero = available (a dropped channel is 0); NULL = every channel",
-            " *   u         [MPCQ_HORIZON * MPCQ_N_INPUTS] out: the pattern sequence, row-major;",
-            " *             apply u[0..m-1]",
-            " *   cost      out: J of u (+inf when infeasible)",
-            " * Returns MPCQ_OPTIMAL, MPCQ_BUDGET or MPCQ_INFEASIBLE (the last only with step limits). */",
-            "int mpcq_solve(const double *x_qs, const double *x_ref, const unsigned char *available,",
-            "               signed char *u, double *cost);",
-            "",
-        ]
-    lines += [
-        "/* The general class (DESIGN.md section 5): a given output reference and previous pattern.",
-        " *   x_qs      [MPCQ_N_STATES]  the state",
-        " *   reference [(MPCQ_HORIZON + 1) * MPCQ_N_OUTPUTS]  r_0 .. r_N, row-major",
-        " *   u_prev    [MPCQ_N_INPUTS] or NULL (= 0): the pattern applied before this step",
-        " *   available [MPCQ_HORIZON * MPCQ_N_INPUTS] or NULL: per-step channel masks, row-major,",
-        " *             nonzero = available (a dropped channel is 0); NULL = every channel",
-        " *   u         [MPCQ_HORIZON * MPCQ_N_INPUTS] out: the pattern sequence, row-major",
-        " *   cost      out: J of u (+inf when infeasible)",
-        " * The scenario's constant affine term w is baked in; a per-solve disturbance preview",
-        " * (MPC.solve's disturbance=) is not supported.",
-        " * Returns MPCQ_OPTIMAL, MPCQ_BUDGET, MPCQ_INFEASIBLE or MPCQ_BAD_INPUT. */",
-        "int mpcq_solve_general(const double *x_qs, const double *reference, const signed char *u_prev,",
-        "                       const unsigned char *available, signed char *u, double *cost);",
-        "",
-        "#ifdef __cplusplus",
-        "}",
-        "#endif",
-        "",
-        "#endif /* MPCQ_SOLVER_H */",
-        "",
-    ]
-    return "\n".join(lines)
+    return {"VERSION": __version__, "SCENARIO": _safe(sc.name), "FINGERPRINT": sc.fingerprint, "HORIZON": N}
 
 
-def _tables(sc: Scenario, bk: _Baked) -> str:
-    """The ``static const`` tables of the source."""
+def _header(sc: Scenario, bk: _Baked, N: int, budget: int) -> str:
+    """``mpcq_solver.h``: the template ``mpcq_solver.h.in``."""
+    values = {
+        **_about(sc, N),
+        "N_STATES": sc.n,
+        "N_INPUTS": sc.m,
+        "N_OUTPUTS": sc.p,
+        "N_LABELS": len(bk.directions),
+        "NODE_BUDGET": budget,
+        "HAS_XREF": 0 if sc.tracking else 1,
+        "OPTIMAL": OPTIMAL,
+        "BUDGET": BUDGET,
+        "INFEASIBLE": INFEASIBLE,
+        "BAD_INPUT": BAD_INPUT,
+    }
+    return _fill("mpcq_solver.h.in", values, {"XREF": not sc.tracking})
+
+
+def _tables(sc: Scenario, bk: _Baked) -> dict[str, str]:
+    """The values of the ``static const`` tables in ``mpcq_solver.c.in`` (C initializers)."""
     model = bk.model
     S, T, Kc, L = model.output_riccati
     K = len(bk.directions)
-    out = [
-        f"#define NPAT {len(bk.patterns)} /* activation patterns */",
-        f"#define SWITCHING {1 if sc.switching else 0}",
-        f"#define LEVEL_LOW ({bk.low})",
-        f"#define LEVEL_SPAN {bk.level_index.shape[1]}",
-        "",
-        "/* dynamics and weights */",
-        f"static const double AD[NX][NX] = {_array(sc.Ad)};",
-        f"static const double CM[NY][NX] = {_array(sc.Cmat)};",
-        f"static const double QW[NY][NY] = {_array(sc.Q)};",
-        f"static const double PW[NY][NY] = {_array(sc.P)};",
-        f"static const double WA[NX] = {_array(sc.wvec)};",
-        "/* unconstrained LQ cost-to-go (HorizonModel.output_riccati): S_j, T_j, K_j, L_j */",
-        f"static const double SR[NH + 1][NX][NX] = {_array(S)};",
-        f"static const double TR[NH][NX][NX] = {_array(T)};",
-        f"static const double KR[NH][NX][NX] = {_array(Kc)};",
-        f"static const double LR[NH][NX][NX] = {_array(L)};",
-        "/* the labels: direction Bd u and d'S_{j+1}d per step */",
-        f"static const double DIR[NL][NX] = {_array(bk.directions)};",
-        f"static const double DSD[NH][NL] = {_array(bk.dSd)};",
-        "/* every pattern (canonical order), its cost u'Ru and its support (bit i: u_i != 0) */",
-        f"static const signed char PAT[NPAT][NU] = {_array(bk.patterns, _int, per_line=16)};",
-        f"static const double PCOST[NPAT] = {_array(bk.pattern_cost)};",
-        f"static const unsigned long PSUP[NPAT] = {_array(bk.support, _ulong, per_line=12)};",
-        "/* the patterns of label k are LPAT[LSTART[k]] .. LPAT[LSTART[k+1]-1], ascending */",
-        f"static const int LSTART[NL + 1] = {_array(bk.label_start, _int, per_line=16)};",
-        f"static const int LPAT[NPAT] = {_array(bk.label_patterns, _int, per_line=16)};",
-        "/* pattern index of u_prev: sum_i LVL[i][u_i - LEVEL_LOW] * RADIX[i] (-1: not a level) */",
-        f"static const int LVL[NU][LEVEL_SPAN] = {_array(bk.level_index, _int, per_line=16)};",
-        f"static const int RADIX[NU] = {_array(bk.radix, _int, per_line=16)};",
-        "/* the unmasked alphabet */",
-        "static const mpcq_table FULL = {",
-        f"    NL,\n    {_array(np.arange(K), _int, per_line=16, indent=8)},",
-        f"    {_array(bk.full_patterns, _int, per_line=16, indent=8)},",
-        f"    {_array(bk.full_costs, indent=8)}",
-        "};",
-    ]
+    out = {
+        "NPAT": str(len(bk.patterns)),
+        "SWITCHING": "1" if sc.switching else "0",
+        "LEVEL_LOW": str(bk.low),
+        "LEVEL_SPAN": str(bk.level_index.shape[1]),
+        "AD": _array(sc.Ad),
+        "CM": _array(sc.Cmat),
+        "QW": _array(sc.Q),
+        "PW": _array(sc.P),
+        "WA": _array(sc.wvec),
+        "SR": _array(S),
+        "TR": _array(T),
+        "KR": _array(Kc),
+        "LR": _array(L),
+        "DIR": _array(bk.directions),
+        "DSD": _array(bk.dSd),
+        "PAT": _array(bk.patterns, _int, per_line=16),
+        "PCOST": _array(bk.pattern_cost),
+        "PSUP": _array(bk.support, _ulong, per_line=12),
+        "LSTART": _array(bk.label_start, _int, per_line=16),
+        "LPAT": _array(bk.label_patterns, _int, per_line=16),
+        "LVL": _array(bk.level_index, _int, per_line=16),
+        "RADIX": _array(bk.radix, _int, per_line=16),
+        "FULL_LABELS": _array(np.arange(K), _int, per_line=16, indent=8),
+        "FULL_PATTERNS": _array(bk.full_patterns, _int, per_line=16, indent=8),
+        "FULL_COSTS": _array(bk.full_costs, indent=8),
+    }
     if bk.trans is not None:
-        out += [
-            "/* switching effort du'S du + s1'|du| between labels (INFINITY: a step limit forbids it) */",
-            f"static const double TRANS[NL][NL] = {_array(bk.trans)};",
-        ]
+        out["TRANS"] = _array(bk.trans)
     if not sc.tracking:
-        out += [
-            "/* Phi^j, j = 0..N: r_j = C Phi^j x_ref */",
-            f"static const double PHIP[NH + 1][NX][NX] = {_array(model.phi_powers)};",
-        ]
-    return "\n".join(out)
-
-
-_ENGINE_TOP = r"""#include <math.h>
-#include <string.h>
-
-#include "mpcq_solver.h"
-
-#define NX MPCQ_N_STATES
-#define NU MPCQ_N_INPUTS
-#define NY MPCQ_N_OUTPUTS
-#define NH MPCQ_HORIZON
-#define NL MPCQ_N_LABELS
-
-/* The labels available at one step: full label, pattern index and its cost, in label order. */
-typedef struct {
-    int cnt;
-    int lab[NL];
-    int pat[NL];
-    double dcost[NL];
-} mpcq_table;
-"""
-
-_ENGINE = r"""
-/* The search state: one node per depth (depth-first, iterative). */
-typedef struct {
-    const mpcq_table *tab[NH];
-    double ref[NH + 1][NY];
-    double sv[NH + 1][NX]; /* V_j(x) = x'S_j x + 2 sv_j'x + sc_j, the admissible tail bound */
-    double sc[NH + 1];
-    double xs[NH + 1][NX];
-    double acc[NH + 1];
-    double base[NH];
-    double vals[NH][NL]; /* the kept children of each depth: bound and position (order) */
-    int order[NH][NL];
-    int kept[NH];
-    int nxt[NH];
-    int seq[NH];
-    int best[NH];
-    int prev;
-    int pass;
-    int found;
-    int depth;
-    long nodes;
-    double limit;    /* pass 0: the incumbent's cost; pass 1: J* + tolerance */
-    double best_cost;
-    double min_cut;  /* pass 0: least value of anything cut or displaced */
-} mpcq_work;
-
-/* The label set of one step under a channel mask, as Scenario.alphabet(mask) builds it: each
- * direction with an available pattern, with its cheapest available one (ties within 1e-12
- * relative: the smallest pattern index). */
-static void build_table(const unsigned char *row, mpcq_table *t)
-{
-    unsigned long avail = 0ul;
-    int i, k, r, cnt = 0;
-    for (i = 0; i < NU; i++) {
-        if (row[i]) {
-            avail |= 1ul << i;
-        }
-    }
-    for (k = 0; k < NL; k++) {
-        double lowest = 0.0;
-        int any = 0;
-        for (r = LSTART[k]; r < LSTART[k + 1]; r++) {
-            int q = LPAT[r];
-            if ((PSUP[q] & ~avail) == 0ul && (!any || PCOST[q] < lowest)) {
-                lowest = PCOST[q];
-                any = 1;
-            }
-        }
-        if (!any) {
-            continue;
-        }
-        for (r = LSTART[k]; r < LSTART[k + 1]; r++) {
-            int q = LPAT[r];
-            if ((PSUP[q] & ~avail) == 0ul && PCOST[q] <= lowest + 1e-12 * (1.0 + fabs(lowest))) {
-                t->lab[cnt] = k;
-                t->pat[cnt] = q;
-                t->dcost[cnt] = PCOST[q];
-                cnt++;
-                break;
-            }
-        }
-    }
-    t->cnt = cnt;
-}
-
-static int all_available(const unsigned char *row)
-{
-    int i;
-    for (i = 0; i < NU; i++) {
-        if (!row[i]) {
-            return 0;
-        }
-    }
-    return 1;
-}
-
-/* The affine part (sv, sc) of the tail bound for this solve's reference and w. */
-static void prepare(mpcq_work *w)
-{
-    double pr[NY], t[NX], inner[NX], qr[NY];
-    double acc, quad, row, cprime, gtg, gt, rqr, cn;
-    int a, b, j;
-    for (a = 0; a < NY; a++) {
-        pr[a] = 0.0;
-        for (b = 0; b < NY; b++) {
-            pr[a] += PW[a][b] * w->ref[NH][b];
-        }
-    }
-    for (a = 0; a < NX; a++) {
-        acc = 0.0;
-        for (b = 0; b < NY; b++) {
-            acc -= CM[b][a] * pr[b];
-        }
-        w->sv[NH][a] = acc;
-    }
-    cn = 0.0;
-    for (a = 0; a < NY; a++) {
-        cn += w->ref[NH][a] * pr[a];
-    }
-    w->sc[NH] = cn;
-    for (j = NH - 1; j >= 0; j--) {
-        for (a = 0; a < NX; a++) {
-            acc = 0.0;
-            for (b = 0; b < NX; b++) {
-                acc += KR[j][a][b] * w->sv[j + 1][b];
-            }
-            t[a] = acc;
-        }
-        quad = 0.0;
-        for (a = 0; a < NX; a++) {
-            row = 0.0;
-            for (b = 0; b < NX; b++) {
-                row += LR[j][a][b] * w->sv[j + 1][b];
-            }
-            quad += w->sv[j + 1][a] * row;
-        }
-        cprime = w->sc[j + 1] - quad;
-        gtg = 0.0;
-        gt = 0.0;
-        for (a = 0; a < NX; a++) {
-            acc = 0.0;
-            for (b = 0; b < NX; b++) {
-                acc += TR[j][a][b] * WA[b];
-            }
-            inner[a] = acc + t[a];
-            gtg += WA[a] * acc;
-            gt += WA[a] * t[a];
-        }
-        for (a = 0; a < NY; a++) {
-            acc = 0.0;
-            for (b = 0; b < NY; b++) {
-                acc += QW[a][b] * w->ref[j][b];
-            }
-            qr[a] = acc;
-        }
-        rqr = 0.0;
-        for (a = 0; a < NY; a++) {
-            rqr += w->ref[j][a] * qr[a];
-        }
-        for (a = 0; a < NX; a++) {
-            acc = 0.0;
-            for (b = 0; b < NX; b++) {
-                acc += AD[b][a] * inner[b];
-            }
-            for (b = 0; b < NY; b++) {
-                acc -= CM[b][a] * qr[b];
-            }
-            w->sv[j][a] = acc;
-        }
-        w->sc[j] = rqr + gtg + 2.0 * gt + cprime;
-    }
-}
-
-/* Bound the children of the node at depth d, in label order, dropping those that cannot beat the
- * incumbent (pass 0) or the limit (pass 1). Pass 0 visits them in bound order by selecting the
- * least remaining one at each visit (few are visited before a cut, so this beats sorting). */
-static void expand(mpcq_work *w, int d)
-{
-    const mpcq_table *t = w->tab[d];
-    double e[NY], y[NX], sy[NX];
-    double st = 0.0, base, vy, acc, row, lin, stage, bound, limit, min_cut;
-    double *vals;
-    int *order;
-    int a, b, k, pass, leaves, kept = 0;
-#if SWITCHING
-    int from = d == 0 ? w->prev : w->tab[d - 1]->lab[w->seq[d - 1]];
-#endif
-    for (a = 0; a < NY; a++) {
-        acc = -w->ref[d][a];
-        for (b = 0; b < NX; b++) {
-            acc += CM[a][b] * w->xs[d][b];
-        }
-        e[a] = acc;
-    }
-    for (a = 0; a < NY; a++) {
-        row = 0.0;
-        for (b = 0; b < NY; b++) {
-            row += QW[a][b] * e[b];
-        }
-        st += e[a] * row;
-    }
-    base = w->acc[d] + st;
-    for (a = 0; a < NX; a++) {
-        acc = WA[a];
-        for (b = 0; b < NX; b++) {
-            acc += AD[a][b] * w->xs[d][b];
-        }
-        y[a] = acc;
-    }
-    vy = w->sc[d + 1];
-    for (a = 0; a < NX; a++) {
-        row = 0.0;
-        for (b = 0; b < NX; b++) {
-            row += SR[d + 1][a][b] * y[b];
-        }
-        sy[a] = row + w->sv[d + 1][a];
-        vy += y[a] * (row + 2.0 * w->sv[d + 1][a]);
-    }
-    /* locals, so that the stores below (which could alias them) do not force reloads */
-    limit = w->limit;
-    min_cut = w->min_cut;
-    pass = w->pass;
-    leaves = pass == 0 && d == NH - 1;
-    vals = w->vals[d];
-    order = w->order[d];
-    for (k = 0; k < t->cnt; k++) {
-        int lab = t->lab[k];
-        stage = t->dcost[k];
-#if SWITCHING
-        stage += TRANS[from][lab];
-        if (!(stage < INFINITY)) {
-            continue;
-        }
-#endif
-        lin = 0.0;
-        for (a = 0; a < NX; a++) {
-            lin += DIR[lab][a] * sy[a];
-        }
-        bound = base + stage + vy + 2.0 * lin + DSD[d][lab];
-        if (pass == 0) {
-            if (bound >= limit) {
-                if (bound < min_cut) {
-                    min_cut = bound;
-                }
-                continue;
-            }
-        } else if (bound > limit) {
-            continue;
-        }
-        if (leaves) {
-            /* pass 0 at the last step: only the least leaf can become the incumbent, every other
-             * one would be cut right after it (so it is recorded as cut now) */
-            if (kept == 0 || bound < vals[0]) {
-                if (kept && vals[0] < min_cut) {
-                    min_cut = vals[0];
-                }
-                vals[0] = bound;
-                order[0] = k;
-                kept = 1;
-            } else if (bound < min_cut) {
-                min_cut = bound;
-            }
-            continue;
-        }
-        vals[kept] = bound;
-        order[kept] = k;
-        kept++;
-    }
-    w->min_cut = min_cut;
-    w->nxt[d] = 0;
-    w->kept[d] = kept;
-    w->base[d] = base;
-}
-
-/* Depth-first search, both passes; returns 1 when it ended, 0 when the node budget stopped it. */
-static int search(mpcq_work *w)
-{
-    int d, k, a, b, j;
-    double bound, stage, acc;
-    for (;;) {
-        d = w->depth;
-        if (d < 0) {
-            if (w->pass == 0 && w->found) {
-                double limit = w->best_cost + 1e-9 * (1.0 + fabs(w->best_cost));
-                if (!(w->min_cut <= limit)) {
-                    return 1; /* nothing else within the tolerance: pass 1 would return the same */
-                }
-                w->pass = 1;
-                w->limit = limit;
-                w->depth = 0;
-                expand(w, 0);
-                continue;
-            }
-            return 1;
-        }
-        if (w->nxt[d] >= w->kept[d]) {
-            w->depth = d - 1;
-            continue;
-        }
-        if (w->pass == 0) { /* the least remaining bound (ties: the smaller label) to slot nxt */
-            int r, slot = w->nxt[d], pick = slot, end = w->kept[d];
-            int *order = w->order[d];
-            double *vals = w->vals[d];
-            double vp = vals[slot];
-            int kp = order[slot];
-            for (r = slot + 1; r < end; r++) {
-                double v = vals[r];
-                if (v < vp || (v == vp && order[r] < kp)) {
-                    pick = r;
-                    vp = v;
-                    kp = order[r];
-                }
-            }
-            vals[pick] = vals[slot];
-            order[pick] = order[slot];
-            vals[slot] = vp;
-            order[slot] = kp;
-        }
-        k = w->order[d][w->nxt[d]];
-        bound = w->vals[d][w->nxt[d]];
-        w->nxt[d]++;
-        if (w->pass == 0) {
-            if (bound >= w->limit) { /* children are in bound order: the rest cannot do better */
-                if (bound < w->min_cut) {
-                    w->min_cut = bound;
-                }
-                w->depth = d - 1;
-                continue;
-            }
-        } else if (bound > w->limit) {
-            continue;
-        }
-#if MPCQ_NODE_BUDGET > 0
-        if (w->found && w->nodes >= MPCQ_NODE_BUDGET) {
-            return 0;
-        }
-#endif
-        w->nodes++;
-        w->seq[d] = k;
-        if (d >= NH - 1) { /* a leaf: its bound is its cost (>=: lets the compiler see d + 1 < NH below) */
-            for (j = 0; j < NH; j++) {
-                w->best[j] = w->seq[j];
-            }
-            if (w->pass == 1) {
-                w->best_cost = bound;
-                return 1;
-            }
-            if (w->found && w->best_cost < w->min_cut) {
-                w->min_cut = w->best_cost;
-            }
-            w->best_cost = bound;
-            w->limit = bound;
-            w->found = 1;
-            continue;
-        }
-        stage = w->tab[d]->dcost[k];
-#if SWITCHING
-        stage += TRANS[d == 0 ? w->prev : w->tab[d - 1]->lab[w->seq[d - 1]]][w->tab[d]->lab[k]];
-#endif
-        w->acc[d + 1] = w->base[d] + stage;
-        for (a = 0; a < NX; a++) {
-            acc = WA[a] + DIR[w->tab[d]->lab[k]][a];
-            for (b = 0; b < NX; b++) {
-                acc += AD[a][b] * w->xs[d][b];
-            }
-            w->xs[d + 1][a] = acc;
-        }
-        expand(w, d + 1);
-        w->depth = d + 1;
-    }
-}
-
-/* One solve from a filled w->ref and w->prev. */
-static int solve(mpcq_work *w, const double *x_qs, const unsigned char *available, signed char *u,
-                 double *cost)
-{
-    mpcq_table tabs[NH];
-    int a, i, j, done;
-    for (j = 0; j < NH; j++) {
-        const unsigned char *row = available ? available + j * NU : 0;
-        if (!row || all_available(row)) {
-            w->tab[j] = &FULL;
-        } else if (j > 0 && w->tab[j - 1] != &FULL && memcmp(row, row - NU, NU) == 0) {
-            w->tab[j] = w->tab[j - 1];
-        } else {
-            build_table(row, &tabs[j]);
-            w->tab[j] = &tabs[j];
-        }
-    }
-    prepare(w);
-    for (a = 0; a < NX; a++) {
-        w->xs[0][a] = x_qs[a];
-    }
-    w->acc[0] = 0.0;
-    w->depth = 0;
-    w->nodes = 0;
-    w->pass = 0;
-    w->found = 0;
-    w->limit = INFINITY;
-    w->best_cost = INFINITY;
-    w->min_cut = INFINITY;
-    expand(w, 0);
-    done = search(w);
-    if (!w->found) {
-        memset(u, 0, NH * NU);
-        *cost = INFINITY;
-        return MPCQ_INFEASIBLE;
-    }
-    for (j = 0; j < NH; j++) {
-        const signed char *pat = PAT[w->tab[j]->pat[w->best[j]]];
-        for (i = 0; i < NU; i++) {
-            u[j * NU + i] = pat[i];
-        }
-    }
-    *cost = w->best_cost;
-    return done ? MPCQ_OPTIMAL : MPCQ_BUDGET;
-}
-
-int mpcq_solve_general(const double *x_qs, const double *reference, const signed char *u_prev,
-                       const unsigned char *available, signed char *u, double *cost)
-{
-    mpcq_work w;
-    int i, j, code = 0;
-    for (i = 0; i < NU; i++) {
-        int v = u_prev ? u_prev[i] - LEVEL_LOW : -LEVEL_LOW;
-        if (v < 0 || v >= LEVEL_SPAN || LVL[i][v] < 0) {
-            return MPCQ_BAD_INPUT;
-        }
-        code += LVL[i][v] * RADIX[i];
-    }
-    w.prev = code;
-    for (j = 0; j <= NH; j++) {
-        for (i = 0; i < NY; i++) {
-            w.ref[j][i] = reference[j * NY + i];
-        }
-    }
-    return solve(&w, x_qs, available, u, cost);
-}
-"""
-
-_ENGINE_XREF = r"""
-int mpcq_solve(const double *x_qs, const double *x_ref, const unsigned char *available,
-               signed char *u, double *cost)
-{
-    mpcq_work w;
-    double rho[NX], acc;
-    int i, j, b, code = 0;
-    for (i = 0; i < NU; i++) {
-        code += LVL[i][-LEVEL_LOW] * RADIX[i]; /* u_prev = 0 */
-    }
-    w.prev = code;
-    for (j = 0; j <= NH; j++) {
-        for (i = 0; i < NX; i++) {
-            acc = 0.0;
-            for (b = 0; b < NX; b++) {
-                acc += PHIP[j][i][b] * x_ref[b];
-            }
-            rho[i] = acc;
-        }
-        for (i = 0; i < NY; i++) {
-            acc = 0.0;
-            for (b = 0; b < NX; b++) {
-                acc += rho[b] * CM[i][b];
-            }
-            w.ref[j][i] = acc;
-        }
-    }
-    return solve(&w, x_qs, available, u, cost);
-}
-"""
+        out["PHIP"] = _array(model.phi_powers)
+    return out
 
 
 def _source(sc: Scenario, bk: _Baked, N: int) -> str:
-    from mpcq import __version__
-
-    head = (
-        f"/* mpcq_solver.c: generated by mpcq {__version__} (mpcq codegen) for scenario "
-        f"'{_safe(sc.name)}', fingerprint {sc.fingerprint}, horizon N = {N}. See mpcq_solver.h. */\n"
-    )
-    parts = [head, _ENGINE_TOP, _tables(sc, bk), _ENGINE]
-    if not sc.tracking:
-        parts.append(_ENGINE_XREF)
-    return "\n".join(parts)
+    """``mpcq_solver.c``: the template ``mpcq_solver.c.in`` (comment, types, tables), then ``engine.c``."""
+    sections = {"SWITCHING": bk.trans is not None, "XREF": not sc.tracking}
+    top = _fill("mpcq_solver.c.in", {**_about(sc, N), **_tables(sc, bk)}, sections)
+    return top + "\n" + _fill("engine.c", sections={"XREF": not sc.tracking})
 
 
 def _stack_bytes(sc: Scenario, N: int, K: int) -> int:
@@ -975,75 +479,6 @@ def generate_c(
 
 
 # ---------------------------------------------------------------------- building and calling it
-_DRIVER = r"""/* mpcq_batch.c: batch and timing loops over the generated solver (mpcq.codegen helper). */
-#define _POSIX_C_SOURCE 199309L
-#include <stddef.h>
-#include <time.h>
-
-#include "mpcq_solver.h"
-
-void mpcq_dims(int *out);
-const char *mpcq_fingerprint(void);
-int mpcq_batch(int count, const double *x, const double *x_ref, const double *reference,
-               const signed char *u_prev, const unsigned char *available, signed char *u,
-               double *cost, int *status, long long *ns);
-
-void mpcq_dims(int *out)
-{
-    out[0] = MPCQ_N_STATES;
-    out[1] = MPCQ_N_INPUTS;
-    out[2] = MPCQ_N_OUTPUTS;
-    out[3] = MPCQ_HORIZON;
-    out[4] = MPCQ_HAS_XREF;
-    out[5] = MPCQ_NODE_BUDGET;
-}
-
-const char *mpcq_fingerprint(void)
-{
-    return MPCQ_FINGERPRINT;
-}
-
-static long long now_ns(void)
-{
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (long long)t.tv_sec * 1000000000LL + (long long)t.tv_nsec;
-}
-
-/* count solves: with x_ref (mpcq_solve) when reference is NULL, else mpcq_solve_general; ns[i]
- * (when not NULL) is the time of solve i. available: count * N * m bytes or NULL. */
-int mpcq_batch(int count, const double *x, const double *x_ref, const double *reference,
-               const signed char *u_prev, const unsigned char *available, signed char *u,
-               double *cost, int *status, long long *ns)
-{
-    const int nu = MPCQ_HORIZON * MPCQ_N_INPUTS;
-    int i;
-    for (i = 0; i < count; i++) {
-        const unsigned char *mask = available ? available + (size_t)i * nu : NULL;
-        long long t0 = ns ? now_ns() : 0;
-        if (reference) {
-            status[i] = mpcq_solve_general(x + (size_t)i * MPCQ_N_STATES,
-                                           reference + (size_t)i * (MPCQ_HORIZON + 1) * MPCQ_N_OUTPUTS,
-                                           u_prev ? u_prev + (size_t)i * MPCQ_N_INPUTS : NULL, mask,
-                                           u + (size_t)i * nu, cost + i);
-        } else {
-#if MPCQ_HAS_XREF
-            status[i] = mpcq_solve(x + (size_t)i * MPCQ_N_STATES, x_ref + (size_t)i * MPCQ_N_STATES, mask,
-                                   u + (size_t)i * nu, cost + i);
-#else
-            (void)x_ref;
-            return -1;
-#endif
-        }
-        if (ns) {
-            ns[i] = now_ns() - t0;
-        }
-    }
-    return 0;
-}
-"""
-
-
 def _compiler(cc: str | None) -> str:
     path = shutil.which(cc or "cc")
     if path is None:
@@ -1075,20 +510,21 @@ def compile_shared(
     source = out / "mpcq_solver.c"
     if not source.exists():
         raise MpcqInputError(f"no generated solver in {out} (run mpcq codegen first)")
+    driver_text = _template("mpcq_batch.c")
     digest = hashlib.sha256()
     for part in (
         source.read_bytes(),
         (out / "mpcq_solver.h").read_bytes(),
-        _DRIVER.encode(),
+        driver_text.encode(),
         " ".join(flags).encode(),
     ):
         digest.update(part)
     build = out / "build"
     build.mkdir(exist_ok=True)
     driver = build / "mpcq_batch.c"
-    if not driver.exists() or driver.read_text() != _DRIVER:
+    if not driver.exists() or driver.read_text(encoding="utf-8") != driver_text:
         with atomic_path(driver) as tmp:
-            tmp.write_text(_DRIVER)
+            tmp.write_text(driver_text, encoding="utf-8")
     lib = build / f"libmpcq_{digest.hexdigest()[:12]}.so"
     if not lib.exists():
         with atomic_path(lib) as tmp:

@@ -1,0 +1,70 @@
+//@ mpcq_batch.c: the batch and timing driver that compile_shared (mpcq codegen) writes next to a
+//@ generated solver (build/mpcq_batch.c) and links into the shared library that CSolver loads.
+//@ Plain C, nothing is filled in; only these //@ notes are dropped. It compiles against any
+//@ generated mpcq_solver.h in DIR: cc -std=c99 -pedantic -fsyntax-only -I DIR mpcq_batch.c
+/* mpcq_batch.c: batch and timing loops over the generated solver (mpcq.codegen helper). */
+#define _POSIX_C_SOURCE 199309L
+#include <stddef.h>
+#include <time.h>
+
+#include "mpcq_solver.h"
+
+void mpcq_dims(int *out);
+const char *mpcq_fingerprint(void);
+int mpcq_batch(int count, const double *x, const double *x_ref, const double *reference,
+               const signed char *u_prev, const unsigned char *available, signed char *u,
+               double *cost, int *status, long long *ns);
+
+void mpcq_dims(int *out)
+{
+    out[0] = MPCQ_N_STATES;
+    out[1] = MPCQ_N_INPUTS;
+    out[2] = MPCQ_N_OUTPUTS;
+    out[3] = MPCQ_HORIZON;
+    out[4] = MPCQ_HAS_XREF;
+    out[5] = MPCQ_NODE_BUDGET;
+}
+
+const char *mpcq_fingerprint(void)
+{
+    return MPCQ_FINGERPRINT;
+}
+
+static long long now_ns(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (long long)t.tv_sec * 1000000000LL + (long long)t.tv_nsec;
+}
+
+/* count solves: with x_ref (mpcq_solve) when reference is NULL, else mpcq_solve_general; ns[i]
+ * (when not NULL) is the time of solve i. available: count * N * m bytes or NULL. */
+int mpcq_batch(int count, const double *x, const double *x_ref, const double *reference,
+               const signed char *u_prev, const unsigned char *available, signed char *u,
+               double *cost, int *status, long long *ns)
+{
+    const int nu = MPCQ_HORIZON * MPCQ_N_INPUTS;
+    int i;
+    for (i = 0; i < count; i++) {
+        const unsigned char *mask = available ? available + (size_t)i * nu : NULL;
+        long long t0 = ns ? now_ns() : 0;
+        if (reference) {
+            status[i] = mpcq_solve_general(x + (size_t)i * MPCQ_N_STATES,
+                                           reference + (size_t)i * (MPCQ_HORIZON + 1) * MPCQ_N_OUTPUTS,
+                                           u_prev ? u_prev + (size_t)i * MPCQ_N_INPUTS : NULL, mask,
+                                           u + (size_t)i * nu, cost + i);
+        } else {
+#if MPCQ_HAS_XREF
+            status[i] = mpcq_solve(x + (size_t)i * MPCQ_N_STATES, x_ref + (size_t)i * MPCQ_N_STATES, mask,
+                                   u + (size_t)i * nu, cost + i);
+#else
+            (void)x_ref;
+            return -1;
+#endif
+        }
+        if (ns) {
+            ns[i] = now_ns() - t0;
+        }
+    }
+    return 0;
+}
