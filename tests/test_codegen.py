@@ -252,7 +252,7 @@ def test_the_files_are_deterministic_documented_and_refuse_bad_input(tmp_path):
         generate_c("ternary16", 3, tmp_path / "d")
     with pytest.raises(MpcqInputError, match="horizon"):
         generate_c(sc, 0, tmp_path / "d")
-    with pytest.raises(MpcqInputError, match="node-budget"):
+    with pytest.raises(MpcqInputError, match="node_budget"):
         generate_c(sc, 3, tmp_path / "d", node_budget=0)
 
 
