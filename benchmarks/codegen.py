@@ -29,7 +29,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -39,6 +38,8 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
+from mpcq.apps.bench.timing import Timing, time_each  # noqa: E402
+from mpcq.core.optimality import agrees  # noqa: E402
 from mpcq.deploy.codegen import STRICT_FLAGS, CSolver, compile_object, compile_shared, generate_c  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
@@ -47,14 +48,13 @@ SCHEMA = "mpcq-codegen/1"
 REPEATS = 3
 
 
-def stats_us(ns: np.ndarray) -> dict:
-    """Median, p99 and max of per-solve times given in nanoseconds, in microseconds."""
-    us = np.asarray(ns, dtype=float) / 1e3
+def stats_us(timing: Timing) -> dict:
+    """Median, p99 and max of the harness's per-call times, in microseconds."""
     return {
-        "samples": int(us.size),
-        "median_us": float(np.median(us)),
-        "p99_us": float(np.percentile(us, 99)),
-        "max_us": float(us.max()),
+        "samples": len(timing.seconds),
+        "median_us": timing.median_us,
+        "p99_us": timing.p99_us,
+        "max_us": timing.max_us,
     }
 
 
@@ -62,7 +62,8 @@ def c_loop(cs: CSolver, **batch) -> tuple[dict, object]:
     """The C loop: a warm-up batch, then REPEATS timed batches pooled."""
     cs.batch(**batch)
     runs = [cs.batch(**batch, timed=True) for _ in range(REPEATS)]
-    return stats_us(np.concatenate([r.ns for r in runs])), runs[0]
+    # the C driver times each solve itself (clock_gettime), without the call into it
+    return stats_us(Timing(np.concatenate([r.ns for r in runs]) / 1e9)), runs[0]
 
 
 def object_size(out: Path) -> dict:
@@ -85,9 +86,8 @@ def counts(status: np.ndarray) -> dict:
 
 
 def agreement(c_cost: np.ndarray, c_u: np.ndarray, costs: np.ndarray, U: np.ndarray) -> dict:
-    tol = 1e-9 * (1 + np.abs(costs))
     return {
-        "same_optimal_cost": float(np.mean(np.abs(c_cost - costs) <= tol)),
+        "same_optimal_cost": float(np.mean(agrees(c_cost, costs))),
         "same_sequence": float(np.mean(np.all(c_u == U, axis=(1, 2)))),
     }
 
@@ -108,29 +108,14 @@ def paper_section(work: Path, count: int, horizons: tuple[int, ...]) -> dict:
             continue
         print("paper N=3: C loop, ctypes, exact", flush=True)
         out["c_loop"] = loop
-        walls = []
-        for _ in range(REPEATS):
-            start = time.perf_counter()
-            cs.batch(X, Xr)
-            walls.append(time.perf_counter() - start)
-        out["c_loop_wall_per_solve_us"] = min(walls) / count * 1e6  # best of REPEATS: the least noise
-        cs.solve(X[0], Xr[0])
-        ctypes_ns = np.zeros(count, dtype=np.int64)
-        for i in range(count):
-            t0 = time.perf_counter_ns()
-            cs.solve(X[i], Xr[i])
-            ctypes_ns[i] = time.perf_counter_ns() - t0
-        out["ctypes"] = stats_us(ctypes_ns)
+        walls, _ = time_each(lambda _, cs=cs: cs.batch(X, Xr), REPEATS)
+        out["c_loop_wall_per_solve_us"] = walls.seconds.min() / count * 1e6  # best of REPEATS: least noise
+        ctypes_timing, _ = time_each(lambda i, cs=cs: cs.solve(X[i], Xr[i]), count, warmup=1)
+        out["ctypes"] = stats_us(ctypes_timing)
         mpc = mpcq.MPC(sc, N, solver="exact")
-        mpc.solve(X[0], Xr[0])
-        exact_ns = np.zeros(count, dtype=np.int64)
-        costs, U = np.zeros(count), np.zeros((count, N, sc.m), dtype=np.int8)
-        for i in range(count):
-            t0 = time.perf_counter_ns()
-            sol = mpc.solve(X[i], Xr[i])
-            exact_ns[i] = time.perf_counter_ns() - t0
-            costs[i], U[i] = sol.cost, sol.u
-        out["exact_mpc_solve"] = stats_us(exact_ns)
+        exact_timing, sols = time_each(lambda i, mpc=mpc: mpc.solve(X[i], Xr[i]), count, warmup=1)
+        costs, U = np.array([sol.cost for sol in sols]), np.array([sol.u for sol in sols])
+        out["exact_mpc_solve"] = stats_us(exact_timing)
         out["agreement_with_exact"] = agreement(first.cost, first.u, costs, U)
         out["status_counts"] = counts(first.status)
         out["ratio_exact_to_c_loop"] = out["exact_mpc_solve"]["median_us"] / loop["median_us"]
@@ -143,14 +128,8 @@ def paper_section(work: Path, count: int, horizons: tuple[int, ...]) -> dict:
 
 def timed(decide, X: np.ndarray, Xr: np.ndarray) -> tuple[dict, np.ndarray]:
     """Per-decision times of ``decide(x_qs, x_ref) -> label`` over the states, and the labels."""
-    decide(X[0], Xr[0])
-    ns = np.zeros(len(X), dtype=np.int64)
-    labels = np.zeros(len(X), dtype=np.int64)
-    for i in range(len(X)):
-        t0 = time.perf_counter_ns()
-        labels[i] = decide(X[i], Xr[i])
-        ns[i] = time.perf_counter_ns() - t0
-    return stats_us(ns), labels
+    timing, labels = time_each(lambda i: decide(X[i], Xr[i]), len(X), warmup=1)
+    return stats_us(timing), np.array(labels, dtype=np.int64)
 
 
 def surrogate_rows(work: Path, X: np.ndarray, Xr: np.ndarray) -> dict:
@@ -208,22 +187,18 @@ def drive_section(work: Path, periods: int) -> dict:
     print("npc-drive N=5: C loop, exact", flush=True)
     c_stats, first = c_loop(cs, X=X, references=refs, u_prev=prevs)
     mpc = mpcq.MPC(sc, N)
-    mpc.solve(X[0], None, reference=refs[0], u_prev=prevs[0])
-    exact_ns = np.zeros(len(X), dtype=np.int64)
-    costs, U = np.zeros(len(X)), np.zeros((len(X), N, sc.m), dtype=np.int8)
-    for i in range(len(X)):
-        t0 = time.perf_counter_ns()
-        sol = mpc.solve(X[i], None, reference=refs[i], u_prev=prevs[i])
-        exact_ns[i] = time.perf_counter_ns() - t0
-        costs[i], U[i] = sol.cost, sol.u
+    exact_timing, sols = time_each(
+        lambda i: mpc.solve(X[i], None, reference=refs[i], u_prev=prevs[i]), len(X), warmup=1
+    )
+    costs, U = np.array([sol.cost for sol in sols]), np.array([sol.u for sol in sols])
     return {
         "instances": len(X),
         "horizon": N,
         "c_loop": c_stats,
-        "exact_mpc_solve": stats_us(exact_ns),
+        "exact_mpc_solve": stats_us(exact_timing),
         "agreement_with_exact": agreement(first.cost, first.u, costs, U),
         "status_counts": counts(first.status),
-        "ratio_exact_to_c_loop": float(np.median(exact_ns)) / 1e3 / c_stats["median_us"],
+        "ratio_exact_to_c_loop": exact_timing.median_us / c_stats["median_us"],
         "object": object_size(folder),
     }
 

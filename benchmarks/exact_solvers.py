@@ -22,7 +22,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -33,8 +32,11 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 from mpcq.apps.bench.runner import machine, measure_solver  # noqa: E402
+from mpcq.apps.bench.timing import Timing  # noqa: E402
+from mpcq.core.optimality import agrees  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import ternary16  # noqa: E402
+from mpcq.loop.protocol import unit_circle_points  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-exact-solvers/1"
@@ -65,7 +67,7 @@ def _summary(result, reference_costs, reference_times):
     costs = np.array(result["costs"])
     ok = np.array([s == "optimal" for s in result["statuses"]])
     ref = np.asarray(reference_costs[:count])
-    agree = np.abs(costs - ref) <= 1e-8 * np.maximum(1.0, np.abs(ref))
+    agree = agrees(costs, ref)
     return dict(
         instances=count,
         median_us=float(np.median(times) * 1e6),
@@ -118,30 +120,14 @@ def compile_times() -> dict:
 
 
 def closed_loop(horizon: int, steps: int, starts: int) -> dict:
-    """``exact`` along closed-loop trajectories (simulate's warm start) from unit-circle points."""
+    """``exact`` along closed-loop trajectories from unit-circle points: the closed-loop engine's
+    decisions (the MPC with its shifted previous solution as the warm start), each timed."""
     sc = mpcq.load_scenario("paper")
     mpc = mpcq.MPC(sc, horizon)
     mpc.solve([0.9, 0.0], [1.0, 0.0])
-    from mpcq.loop.protocol import unit_circle_points
-
-    times = []
-    for x0 in unit_circle_points(starts):
-        # time each solve as simulate makes it: shifted previous solution as the warm start
-        x_ref, x_qs, warm = x0.copy(), x0.copy(), None
-        for _ in range(steps):
-            t0 = time.perf_counter()
-            sol = mpc.solve(x_qs, x_ref, warm_start=warm)
-            times.append(time.perf_counter() - t0)
-            warm = np.vstack([sol.u[1:], np.zeros((1, sc.m), dtype=np.int8)])
-            x_qs = sc.Ad @ x_qs + sc.Bd @ sol.u[0]
-            x_ref = sc.Phi @ x_ref
-    times = np.array(times)
-    return dict(
-        horizon=horizon,
-        solves=len(times),
-        median_us=float(np.median(times) * 1e6),
-        p95_us=float(np.percentile(times, 95) * 1e6),
-    )
+    runs = [mpcq.simulate(sc, mpc, x0, steps, timed=True) for x0 in unit_circle_points(starts)]
+    timing = Timing(np.concatenate([run.decision_times for run in runs]))
+    return dict(horizon=horizon, solves=len(timing.seconds), median_us=timing.median_us, p95_us=timing.p95_us)
 
 
 def batch_throughput(horizon: int, count: int) -> dict:

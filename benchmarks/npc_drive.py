@@ -34,10 +34,23 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import mpcq  # noqa: E402
+import mpcq.data as ds  # noqa: E402
+from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.apps.paths import dataset_path, surrogate_path  # noqa: E402
+from mpcq.apps.pipeline import score_test_split  # noqa: E402
+from mpcq.common.errors import MpcqInputError  # noqa: E402
+from mpcq.common.io import atomic_path, write_json  # noqa: E402
+from mpcq.core.optimality import agrees  # noqa: E402
+from mpcq.evaluate.drives import simulate_drive  # noqa: E402
+from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
+
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import numpy as np  # noqa: E402
+
+from mpcq.apps.bench.timing import time_each  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-npc-drive/1"
@@ -69,12 +82,6 @@ SURROGATE = {
 def surrogate_loop(quick: bool) -> dict:
     """Generate, train and score the N = 5 surrogate of the drive, and run its closed loop beside
     the exact MPC's over the same periods."""
-    import mpcq.data as ds
-    from mpcq.apps.paths import dataset_path, surrogate_path
-    from mpcq.apps.pipeline import score_test_split
-    from mpcq.evaluate.drives import simulate_drive
-    from mpcq.learn.surrogate import TrainConfig, train_surrogate
-
     N = SURROGATE["horizon"]
     train_opts = {"n": 4000, "steps": 400} if quick else SURROGATE["train"]
     test_opts = {"n": 400, "steps": 100} if quick else SURROGATE["test"]
@@ -116,36 +123,25 @@ def surrogate_loop(quick: bool) -> dict:
 
 def measure(solver: str, N: int, states: np.ndarray, prevs: np.ndarray, budget: float) -> dict:
     """Single solves of the instances in order until the budget is spent."""
-    import mpcq
-    from mpcq.common.errors import MpcqInputError
-
     try:
         mpc = mpcq.MPC("npc-drive", N, solver=solver, time_limit=budget)
     except MpcqInputError as err:
         return {"error": str(err)}
     reference = np.zeros((N + 1, 2))
-    mpc.solve(states[0], None, reference=reference, u_prev=prevs[0])  # warm-up: compile, build
-    times, costs, statuses = [], [], []
-    start = time.perf_counter()
-    for x, up in zip(states, prevs, strict=True):
-        t0 = time.perf_counter()
-        sol = mpc.solve(x, None, reference=reference, u_prev=up)
-        times.append(time.perf_counter() - t0)
-        costs.append(sol.cost)
-        statuses.append(sol.status)
-        if time.perf_counter() - start > budget:
-            break
-    times = np.array(times)
+    timing, sols = time_each(  # one untimed solve first: compile, build
+        lambda i: mpc.solve(states[i], None, reference=reference, u_prev=prevs[i]), len(states),
+        budget_s=budget, warmup=1,
+    )  # fmt: skip
     counts: dict[str, int] = {}
-    for s in statuses:
-        counts[s] = counts.get(s, 0) + 1
+    for sol in sols:
+        counts[sol.status] = counts.get(sol.status, 0) + 1
     return {
-        "measured": len(times),
-        "median_us": float(np.median(times) * 1e6),
-        "p99_us": float(np.percentile(times, 99) * 1e6),
-        "max_us": float(np.max(times) * 1e6),
+        "measured": len(timing.seconds),
+        "median_us": timing.median_us,
+        "p99_us": timing.p99_us,
+        "max_us": timing.max_us,
         "statuses": counts,
-        "costs": costs,
+        "costs": [sol.cost for sol in sols],
     }
 
 
@@ -155,10 +151,6 @@ def main() -> None:
     parser.add_argument("--budget", type=float, default=20.0, help="seconds per solver and horizon")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
-    from mpcq.apps.bench.runner import machine
-    from mpcq.common.io import atomic_path, write_json
-    from mpcq.core.optimality import tie_tolerance
-    from mpcq.evaluate.drives import simulate_drive
 
     loops = {}
     loop_horizons = (1, 3) if args.quick else (1, 3, 5)
@@ -187,8 +179,7 @@ def main() -> None:
                 continue
             costs = np.array(entry.pop("costs"))
             k = len(costs)
-            tol = np.array([tie_tolerance(c) for c in exact[:k]])
-            entry["same_optimal_cost"] = float(np.mean(np.abs(costs - exact[:k]) <= tol))
+            entry["same_optimal_cost"] = float(np.mean(agrees(costs, exact[:k])))
             entry["ratio_to_exact"] = entry["median_us"] / peers[N]["exact"]["median_us"]
     print("surrogate of the N = 5 MPC", flush=True)
     learned = surrogate_loop(args.quick)

@@ -45,8 +45,11 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.apps.bench.timing import time_each  # noqa: E402
+from mpcq.core.optimality import agrees, tie_tolerance  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.learn.heads_kernel import channel_kernels  # noqa: E402
+from mpcq.solvers.base import Deadline  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-scale/1"
@@ -65,19 +68,16 @@ def instances(sc: Scenario, count: int, seed: int) -> tuple[np.ndarray, np.ndarr
 
 
 def run(mpc, X, Xr, budget: float) -> dict:
-    """Solve in order until ``budget`` seconds are spent (at least one instance)."""
-    mpc.solve(X[0], Xr[0])  # compile / build the model
-    times, costs, statuses, nodes = [], [], [], []
-    start = time.perf_counter()
-    for i in range(len(X)):
-        sol = mpc.solve(X[i], Xr[i])
-        times.append(sol.solve_time)
-        costs.append(sol.cost)
-        statuses.append(sol.status)
-        nodes.append(sol.nodes)
-        if time.perf_counter() - start > budget:
-            break
-    return dict(times=times, costs=costs, statuses=statuses, nodes=nodes, method=mpc.method)
+    """Solve in order until ``budget`` seconds are spent (at least one instance), each timed by the
+    harness (after one untimed solve that compiles and builds the model)."""
+    timing, sols = time_each(lambda i: mpc.solve(X[i], Xr[i]), len(X), budget_s=budget, warmup=1)
+    return dict(
+        times=timing.seconds.tolist(),
+        costs=[sol.cost for sol in sols],
+        statuses=[sol.status for sol in sols],
+        nodes=[sol.nodes for sol in sols],
+        method=mpc.method,
+    )
 
 
 def summary(res: dict, ref: dict | None = None) -> dict:
@@ -97,11 +97,10 @@ def summary(res: dict, ref: dict | None = None) -> dict:
         k = len(t)
         a, b = np.array(res["costs"]), np.array(ref["costs"][:k])
         both = ok & np.array([s == "optimal" for s in ref["statuses"][:k]])
-        tol = 1e-8 * (1 + np.abs(b))
         out["compared"] = int(both.sum())
-        out["cost_disagreements"] = int((np.abs(a - b) > tol)[both].sum())
+        out["cost_disagreements"] = int((~agrees(a, b))[both].sum())
         # where the peer stopped early: is its sequence ever better than exact's proven one?
-        out["peer_better_than_exact"] = int((a < b - tol).sum())
+        out["peer_better_than_exact"] = int((a < b - tie_tolerance(b)).sum())
         out["exact_median_ms_same_instances"] = float(np.median(np.array(ref["times"][:k]) * 1e3))
     return out
 
@@ -266,25 +265,17 @@ def _proposal_ceiling(solver, X: np.ndarray, Xr: np.ndarray) -> dict:
     """What any proposal can save box-bnb on these states: its solve warm-started with the proven
     optimum itself (the best incumbent there is, from the start), and the time of its root alone
     (a zero time limit with one-node slices stops the search after the root)."""
-    from mpcq.solvers.base import Deadline
 
     optima = [solver.solve(x, xr, None, Deadline(None)).u for x, xr in zip(X, Xr, strict=True)]
     for _ in range(2):  # the second pass is recorded, as for the solvers
-        times, nodes, root = [], [], []
-        for x, xr, u in zip(X, Xr, optima, strict=True):
-            t = time.perf_counter()
-            nodes.append(solver.solve(x, xr, None, Deadline(None), u).nodes)
-            times.append(time.perf_counter() - t)
+        oracle, sols = time_each(lambda i: solver.solve(X[i], Xr[i], None, Deadline(None), optima[i]), len(X))
         solver.SLICE = 1
-        for x, xr in zip(X, Xr, strict=True):
-            t = time.perf_counter()
-            solver.solve(x, xr, None, Deadline(0.0))
-            root.append(time.perf_counter() - t)
+        root, _ = time_each(lambda i: solver.solve(X[i], Xr[i], None, Deadline(0.0)), len(X))
         del solver.SLICE  # back to the class's slices
     return {
-        "oracle_median_ms": float(np.median(times) * 1e3),
-        "oracle_mean_nodes": float(np.mean(nodes)),
-        "root_median_ms": float(np.median(root) * 1e3),
+        "oracle_median_ms": oracle.median_us / 1e3,
+        "oracle_mean_nodes": float(np.mean([sol.nodes for sol in sols])),
+        "root_median_ms": root.median_us / 1e3,
     }
 
 
@@ -336,12 +327,8 @@ def learned_block(args, log) -> dict:
     Xr = np.array([s[1] for s in unit_states])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", OutOfSupportWarning)
-        policy.act_pattern(X[0], Xr[0])
-        t_pol = []
-        for x, xr in zip(X, Xr, strict=True):
-            t = time.perf_counter()
-            policy.act_pattern(x, xr)
-            t_pol.append(time.perf_counter() - t)
+        decisions, _ = time_each(lambda i: policy.act_pattern(X[i], Xr[i]), len(X), warmup=1)
+        t_pol = decisions.seconds
         out["guided"], ref = _guided_block(policy, sc, N, X, Xr)
         if policy5 is not None:
             # the N = 5 policy guides the N = 5 search on the states of the N = 5 exact loop

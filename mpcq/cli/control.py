@@ -31,6 +31,7 @@ from mpcq.evaluate.simulation import check_format, simulate_unit_circle
 from mpcq.learn.checkpoint import load_policy
 from mpcq.loop.dropout import ChannelDropout
 from mpcq.loop.mpc import MPC
+from mpcq.solvers.status import TIME_LIMIT
 
 __all__ = [
     "register",
@@ -82,7 +83,7 @@ def solve(
         available=mask,
         **general,
     )
-    if sol.status == "time_limit":
+    if sol.status == TIME_LIMIT:
         warn(
             f"the {limit:g} s time limit was hit: this is the best sequence found, not proven optimal "
             "(raise --time-limit, or 0 for none)"

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from mpcq.common.io import atomic_path
 
 __all__ = [
+    "Run",
     "plot_directions",
     "plot_emulation",
     "plot_first_layer",
@@ -22,11 +23,16 @@ __all__ = [
     "two_step_example",
 ]
 
-if TYPE_CHECKING:
-    from mpcq.loop.rollout import Trajectory
+class Run(Protocol):
+    """What a figure of closed loops reads from each run (a :class:`mpcq.loop.rollout.Trajectory`)."""
+
+    x_ref: np.ndarray
+    x_qs: np.ndarray
+    errors: np.ndarray
 
 
 def pyplot():
+    """matplotlib's pyplot on the headless Agg backend (imported here, on the first figure)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -44,7 +50,7 @@ def save_figure(fig, path: str | Path) -> Path:
     return path
 
 
-def plot_emulation(trajectories: Sequence[Trajectory], path: str | Path, title: str = "") -> Path:
+def plot_emulation(trajectories: Sequence[Run], path: str | Path, title: str = "") -> Path:
     """The paper's Fig. 2(a): LTI trajectories (blue) and quantised trajectories (red). Above 2-D,
     the emulation error ‖x_qs − x_ref‖ of each run over time (log) beside the same picture in the
     first two coordinates."""

@@ -23,6 +23,7 @@ from mpcq.data.store import SCHEMA_VERSION, _fixed, arrow_schema
 from mpcq.loop.mpc import MPC
 from mpcq.loop.plant import Plant
 from mpcq.loop.rollout import LoopState
+from mpcq.solvers.status import OPTIMAL
 
 __all__ = [
     "PERTURB_SPREAD",
@@ -157,7 +158,7 @@ def generate_chunk(config: GenerationConfig, chunk: int):
     # rows past n (the last trajectory may be cut short) are not part of the dataset
     start = first * config.rows_per_trajectory
     keep_rows = max(0, min(len(traj), config.n - start))
-    optimal = flat["status"] == "optimal"
+    optimal = flat["status"] == OPTIMAL
     dropped = int((~optimal[:keep_rows]).sum())
     keep = np.zeros(len(traj), bool)
     keep[:keep_rows] = True

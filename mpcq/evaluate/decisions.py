@@ -19,6 +19,7 @@ from mpcq.core.policy import Policy
 from mpcq.core.scenario import Scenario
 from mpcq.data.store import load_dataset, row_context, vectors
 from mpcq.loop.mpc import MPC
+from mpcq.solvers.status import OPTIMAL
 
 __all__ = [
     "DecisionQuality",
@@ -187,7 +188,7 @@ def labelled_states(data: str | Path, sc: Scenario, horizon: int) -> LabelledSta
     patterns = vectors(table, "pattern") if "pattern" in table.column_names else None
     # past the alphabet every label is -1 and the optimal pattern is the label
     by_pattern = patterns is not None and not (labels >= 0).any()
-    keep = table.column("status").to_numpy() == "optimal" if by_pattern else labels >= 0
+    keep = table.column("status").to_numpy() == OPTIMAL if by_pattern else labels >= 0
     masks = vectors(table, "mask")[keep] if "mask" in table.column_names else None
     perturbed = (
         table.column("perturbed").to_numpy()[keep]

@@ -19,6 +19,7 @@ from mpcq.core.scenario import Scenario
 from mpcq.loop.dropout import as_dropout
 from mpcq.loop.protocol import start_points
 from mpcq.loop.rollout import Trajectory, simulate
+from mpcq.solvers.status import OPTIMAL, POLICY, TIME_LIMIT
 
 __all__ = ["SimulationReport", "check_format", "simulate_unit_circle", "trajectory_frame"]
 
@@ -69,8 +70,8 @@ class SimulationReport:
                 "tracking_cost": traj.tracking_cost,
                 "max_error": float(np.linalg.norm(traj.errors, axis=1).max()),
                 # a learned policy's steps ("policy") are not solves
-                "not_optimal": int(sum(s not in ("optimal", "policy") for s in traj.status)),
-                "time_limit": int(sum(s == "time_limit" for s in traj.status)),
+                "not_optimal": int(sum(s not in (OPTIMAL, POLICY) for s in traj.status)),
+                "time_limit": int(sum(s == TIME_LIMIT for s in traj.status)),
             }
             for traj in self.trajectories
         ]

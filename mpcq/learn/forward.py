@@ -76,8 +76,9 @@ class ForwardPlan:
         """Whether a nearest direction is searched."""
         return len(self.dirs) > 0
 
-    def logits(self, x_qs: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None) -> np.ndarray:
-        """Raw scores (B, K) for states (B, n) (and previous patterns (B, m) where used), numpy."""
+    def first_layer(self, x_qs: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None) -> np.ndarray:
+        """The first pre-activation (B, H1) for states (B, n) (and previous patterns (B, m) where
+        used), numpy: the part of the network the plan folds (the later layers are the policy's)."""
         z = np.concatenate([x_qs, x_ref], axis=1)
         h = z @ self.Wz + self.b1
         if self.Wu is not None:
@@ -86,8 +87,6 @@ class ForwardPlan:
             step = z @ self.S
             dist = ((step[:, None, :] - self.dirs[None, :, :]) ** 2).sum(axis=2)
             h = h + self.Dq[np.argmin(dist, axis=1)]
-        for Wt, b in self.rest:
-            h = np.maximum(h, 0.0) @ Wt + b
         return h
 
     def transformed(self, T: np.ndarray) -> ForwardPlan:
@@ -139,8 +138,8 @@ def forward_plan(policy: MLPPolicy) -> ForwardPlan | None:
     X = rng.uniform(-1, 1, (64, n))
     Xr = X + rng.normal(scale=0.1, size=(64, n))
     up = rng.integers(-1, 2, (64, m)).astype(float) if plan.Wu is not None else None
-    want = policy.logits(X, Xr, up) if up is not None else policy.logits(X, Xr)
-    got = plan.logits(X, Xr, up)
+    want = policy._features(X, Xr, up) @ W1t + b1
+    got = plan.first_layer(X, Xr, up)
     if not np.allclose(got, want, rtol=PLAN_RTOL, atol=PLAN_RTOL * (1 + np.abs(want).max())):
         return None
     return plan

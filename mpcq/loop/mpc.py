@@ -74,7 +74,7 @@ class Solution:
     @property
     def optimal(self) -> bool:
         """Whether optimality was proven."""
-        return self.status == "optimal"
+        return self.status == OPTIMAL
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,6 @@ import importlib.util
 import multiprocessing as mp
 import os
 import platform
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -39,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from mpcq.apps.bench.timing import time_each
 from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import atomic_path, check_schema, read_report, write_json
 from mpcq.common.plots import pyplot, save_figure
@@ -108,29 +108,23 @@ def _measure(
         inst = {"general": general}
         options = {"guide": guide} if solver == "guided" else {}
         mpc = MPC(Scenario.from_dict(scenario), horizon, solver=solver, time_limit=budget, **options)
-        # warm-up: compile, canonicalise
-        mpc.solve(X[0], _row(Xr, 0), None if masks is None else masks[0], **instance_keywords(inst, 0))
-        times, costs, nodes, statuses, firsts = [], [], [], [], []
-        start = time.perf_counter()
-        for i in range(len(X)):
-            keywords = instance_keywords(inst, i)
-            t0 = time.perf_counter()
-            sol = mpc.solve(X[i], _row(Xr, i), None if masks is None else masks[i], **keywords)
-            times.append(time.perf_counter() - t0)
-            costs.append(sol.cost)
-            nodes.append(sol.nodes)
-            statuses.append(sol.status)
-            firsts.append(sol.first)
-            if time.perf_counter() - start > budget:
-                break
+
+        def solve(i: int):
+            mask = None if masks is None else masks[i]
+            return mpc.solve(X[i], _row(Xr, i), mask, **instance_keywords(inst, i))
+
+        # one untimed solve first (compile, canonicalise), then in order until the budget is spent
+        timing, sols = time_each(solve, len(X), budget_s=budget, warmup=1)
+        times = timing.seconds.tolist()
+        costs, nodes = [sol.cost for sol in sols], [sol.nodes for sol in sols]
+        statuses, firsts = [sol.status for sol in sols], [sol.first for sol in sols]
         # the guided mode's proposal counts
         stats = dict(mpc._solver.stats) if isinstance(mpc._solver, GuidedSolver) else {}
         batch_per_s = None
         if mpc._solver.batched:
-            t0 = time.perf_counter()
             mpc_fast = MPC(Scenario.from_dict(scenario), horizon, solver=solver)
-            mpc_fast.solve_batch(X, Xr, available=masks, **general)
-            batch_per_s = len(X) / (time.perf_counter() - t0)
+            whole, _ = time_each(lambda _: mpc_fast.solve_batch(X, Xr, available=masks, **general), 1)
+            batch_per_s = len(X) / whole.total_s
         queue.put(
             dict(
                 times=times,
@@ -357,17 +351,13 @@ def surrogate_entry(policy, sc: Scenario, horizon: int, inst: dict, exact_median
     # a policy past the alphabet decides patterns (per-channel heads), one with labels decides labels
     labelled = policy.has_labels
     decide = policy.act if labelled else policy.act_pattern
-    decide(X[0], _row(Xr, 0), **instance_keywords(inst, 0))
-    times = []
-    for i in range(len(X)):
-        keywords = instance_keywords(inst, i)
-        t0 = time.perf_counter()
-        decide(X[i], _row(Xr, i), masks[i], **keywords)
-        times.append(time.perf_counter() - t0)
-    t0 = time.perf_counter()
+    timing, _ = time_each(
+        lambda i: decide(X[i], _row(Xr, i), masks[i], **instance_keywords(inst, i)), len(X), warmup=1
+    )
+    times = timing.seconds
     decide_batch = policy.act_batch if labelled else policy.act_pattern_batch
-    pred = decide_batch(X, Xr, available=masks, **general)
-    batch = len(X) / (time.perf_counter() - t0)
+    whole, (pred,) = time_each(lambda _: decide_batch(X, Xr, available=masks, **general), 1)
+    batch = len(X) / whole.total_s
     mpc = MPC(sc, horizon)
     exact = mpc.solve_batch(X, Xr, available=masks, **general)
     if labelled:
