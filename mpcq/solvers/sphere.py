@@ -32,7 +32,8 @@ DEFINITE = 1e-10
 
 
 class SphereDecoding(Solver):
-    """Depth-first sphere decoding over ``U ∈ {-1,0,1}^{Nm}`` with Schnorr–Euchner ordering."""
+    """Depth-first sphere decoding over each variable's levels (``{-1,0,1}`` for the paper's
+    problem), children cheapest first (Schnorr–Euchner)."""
 
     name = "sphere"
     general = True
@@ -53,15 +54,18 @@ class SphereDecoding(Solver):
         # G = RᵀR with R lower triangular: the Cholesky factor of G with its order reversed
         lower = np.linalg.cholesky(G[::-1, ::-1])
         self._R = np.ascontiguousarray(lower.T[::-1, ::-1])
-        self._ival = np.zeros(2, dtype=np.int64)
+        # the paper's problem as the kernel's special case: ternary levels, every variable measured
+        # from the zero slot U[size] with no switching weight, and the channel bound |U_d| <= 1 or 0
+        # (dropped) as the step limit from it. Row order 0, +1, -1: children of equal cost then come
+        # in the order of rounding the conditional centre half to even, +1 before -1 at a centre of 0.
+        self._ternary = (np.tile([0.0, 1.0, -1.0], (size, 1)), np.full(size, 3, dtype=np.int64))
+        self._unswitched = (np.full(size, size, dtype=np.int64), np.zeros(size))
+        self._ival = np.zeros(3, dtype=np.int64)
         self._fval = np.zeros(1)
-        self._U = np.zeros(size)
         self._best = np.zeros(size)
-        self._partial = np.zeros(size + 1)
-        self._rowacc = np.zeros((size + 1, size))
-        self._choices = np.zeros((size, 3), dtype=np.int64)
-        self._nchoice = np.zeros(size, dtype=np.int64)
-        self._which = np.zeros(size, dtype=np.int64)
+        self._work = (np.zeros(size + 1), self._best, np.zeros(size + 1), np.zeros((size + 1, size)),
+                      np.zeros((size, 3)), np.zeros((size, 3)), np.zeros(size, dtype=np.int64),
+                      np.zeros(size, dtype=np.int64))  # fmt: skip
 
     def _residual(self, U: np.ndarray, ubar: np.ndarray) -> float:
         diff = U - ubar
@@ -78,32 +82,26 @@ class SphereDecoding(Solver):
             cand = np.asarray(warm_start, dtype=float).ravel() * upper
             if (value := self._residual(cand, ubar)) < radius:
                 incumbent, radius = cand, value
+        ival, fval, work = self._ival, self._fval, self._work
         self._best[:] = incumbent
-        self._ival[:] = (-2, 0)
-        self._fval[0] = radius
+        ival[:] = (-2, 0, 1)  # the incumbent is always feasible here
+        fval[0] = radius
+        problem = (self._R, ubar, *self._ternary, *self._unswitched, upper)
+        timed_out = self._search(problem, deadline, ival, fval, work)
+        u = np.rint(self._best).reshape(model.N, model.m).astype(np.int8)
+        return RawSolution(u=u, status=TIME_LIMIT if timed_out else OPTIMAL, nodes=int(ival[self._k.NODES]))
+
+    def _search(
+        self, problem: tuple, deadline: Deadline, ival: np.ndarray, fval: np.ndarray, work: tuple
+    ) -> bool:
+        """Run :func:`~mpcq.solvers.kernels.sphere.sphere_search` to the end or the deadline, in
+        slices of :data:`SLICE` nodes when a time limit is set; True when the deadline cut it short."""
         budget = 1 << 62 if deadline.remaining() is None else SLICE
-        timed_out = False
-        args = (
-            self._R,
-            ubar,
-            upper.astype(np.int64),
-            budget,
-            self._ival,
-            self._fval,
-            self._U,
-            self._best,
-            self._partial,
-            self._rowacc,
-            self._choices,
-            self._nchoice,
-            self._which,
-        )
+        args = (*problem, budget, ival, fval, *work)
         while not self._k.sphere_search(*args):
             if deadline.expired():
-                timed_out = True
-                break
-        u = np.rint(self._best).reshape(model.N, model.m).astype(np.int8)
-        return RawSolution(u=u, status=TIME_LIMIT if timed_out else OPTIMAL, nodes=int(self._ival[1]))
+                return True
+        return False
 
     def _general_factor(self) -> tuple:
         """The general Hessian's Cholesky factors (built once): the one for ``Ū`` and the reversed
@@ -145,10 +143,12 @@ class SphereDecoding(Solver):
         levels = np.zeros(domain.shape)
         for d in range(L):  # each domain's levels, packed to the left
             levels[d, : nlevels[d]] = grid[domain[d]]
-        steps = np.arange(L)
-        prev_of = np.where(steps >= m, steps - m, -1).astype(np.int64)
-        u_prev = np.zeros(L)
-        u_prev[:m] = inst.u_prev
+        # each variable is measured from its channel one step earlier; the first step from u_prev,
+        # which the kernel reads from the tail of its point U
+        prev_of = np.arange(-m, L - m, dtype=np.int64)
+        prev_of[:m] += L + m
+        U = np.zeros(L + m)
+        U[L:] = inst.u_prev
         s1 = np.zeros(L) if sc.S1 is None else np.tile(np.asarray(sc.S1, float), N)
         max_step = np.full(L, np.inf) if sc.max_step is None else np.tile(sc.max_step, N).astype(float)
         ival = np.array([-2, 0, 0], dtype=np.int64)
@@ -160,15 +160,11 @@ class SphereDecoding(Solver):
             fval[0] = float(general_cost(model, inst, warm_start)) - (c + f @ ubar)
             ival[self._k.FOUND] = 1
         width = domain.shape[1]
-        work = (np.zeros(L), best, np.zeros(L + 1), np.zeros((L + 1, L)), np.zeros((L, width)),
+        work = (U, best, np.zeros(L + 1), np.zeros((L + 1, L)), np.zeros((L, width)),
                 np.zeros((L, width)), np.zeros(L, dtype=np.int64), np.zeros(L, dtype=np.int64))  # fmt: skip
-        budget = 1 << 62 if deadline.remaining() is None else SLICE
-        args = (R, ubar, levels, nlevels, prev_of, u_prev, s1, max_step, budget, ival, fval, *work)
-        timed_out = False
-        while not self._k.sphere_search_general(*args):
-            if deadline.expired():
-                timed_out = True
-                break
+        timed_out = self._search(
+            (R, ubar, levels, nlevels, prev_of, s1, max_step), deadline, ival, fval, work
+        )
         u = np.rint(best).reshape(N, m).astype(np.int8)
         nodes = int(ival[self._k.NODES])
         if timed_out:

@@ -1,12 +1,13 @@
-"""Sphere decoding of the condensed problem (Geyer & Quevedo), compiled with numba.
+"""Sphere decoding (Geyer & Quevedo) and the box-relaxation branch and bound, compiled with numba.
 
-``J(U) = UᵀGU + 2fᵀU + c = ‖R(U − Ū)‖² + c₀`` with ``Ū = −G⁻¹f`` and ``R`` *lower* triangular
-(``G = RᵀR``). Row ``i`` of ``R(U − Ū)`` involves ``U_0 … U_i`` only, so once ``U_0 … U_{d-1}`` are
-fixed the rows ``i < d`` are exact and the others can be made zero by real-valued free variables:
-their sum is an admissible bound, and the search over ``U_i ∈ {-1, 0, 1}`` (one variable per level,
-children closest to the conditional centre first, Schnorr–Euchner) needs no alphabet, so it works for
-any number of channels. Variables are in time order (``u_0`` first), the order the receding horizon
-cares about.
+Sphere decoding writes the condensed cost as ``‖R(U − Ū)‖² + c₀`` with ``Ū = −G⁻¹f`` and ``R``
+*lower* triangular (``G = RᵀR``), plus the general class's switching term ``Σ s1_d |ΔU_d|``. Row ``i``
+of ``R(U − Ū)`` involves ``U_0 … U_i`` only, so once ``U_0 … U_{d-1}`` are fixed the rows ``i < d``
+are exact and the others can be made zero by real-valued free variables: their sum (with the
+switching terms of the fixed variables, which are nonnegative) is an admissible bound. The search
+fixes one variable per level over its finite domain, children cheapest first (Schnorr–Euchner), so
+it needs no alphabet and works for any number of channels. Variables are in time order (``u_0``
+first), the order the receding horizon cares about.
 """
 
 from __future__ import annotations
@@ -26,98 +27,67 @@ __all__ = [
     "NODES",
     "box_search",
     "sphere_search",
-    "sphere_search_general",
 ]
 
-DEPTH, NODES = 0, 1
+#: sphere_search integer slots: the current depth (-2 before the start, -1 when done), the nodes
+#: visited, and 1 once ``best_u`` holds a feasible sequence
+DEPTH, NODES, FOUND = 0, 1, 2
 
 
 @njit(cache=True)
-def sphere_search(R, ubar, upper, budget, ival, fval, U, best_u, partial, rowacc, choices, nchoice, which):
-    """Run (or resume, ``ival[DEPTH] = -2`` to start) for at most ``budget`` nodes; True when done.
-
-    ``fval[0]`` holds the best ``‖R(U − Ū)‖²`` found (the incumbent on entry), ``best_u`` its point;
-    ``upper[i]`` is 0 for a variable fixed at zero by the channel mask, else 1.
-    """
-    L = ubar.shape[0]
-    stop = ival[NODES] + budget
-    if ival[DEPTH] == -2:
-        partial[0] = 0.0
-        for i in range(L):
-            rowacc[0, i] = 0.0
-        ival[DEPTH] = 0
-        _children(0, R, ubar, upper, rowacc, partial, choices, nchoice, which)
-    while ival[DEPTH] >= 0:
-        if ival[NODES] >= stop:
-            return False
-        d = ival[DEPTH]
-        if which[d] >= nchoice[d]:
-            ival[DEPTH] = d - 1
-            continue
-        v = choices[d, which[d]]
-        which[d] += 1
-        diag = R[d, d]
-        resid = diag * (v - ubar[d]) + rowacc[d, d]
-        value = partial[d] + resid * resid
-        if value - 1e-12 * (1.0 + value) > fval[0]:
-            ival[DEPTH] = d - 1  # the other choices lie farther from the centre: no better
-            continue
-        ival[NODES] += 1
-        U[d] = v
-        if d == L - 1:
-            if value < fval[0]:
-                fval[0] = value
-                best_u[:] = U
-            continue
-        partial[d + 1] = value
-        delta = v - ubar[d]
-        for i in range(d + 1, L):
-            rowacc[d + 1, i] = rowacc[d, i] + R[i, d] * delta
-        ival[DEPTH] = d + 1
-        _children(d + 1, R, ubar, upper, rowacc, partial, choices, nchoice, which)
-    return True
-
-
-@njit(cache=True)
-def _children(d, R, ubar, upper, rowacc, partial, choices, nchoice, which):
-    """The values allowed for variable ``d``, nearest to its conditional centre first."""
-    which[d] = 0
-    if upper[d] == 0:
-        choices[d, 0] = 0
-        nchoice[d] = 1
-        return
-    centre = ubar[d] - rowacc[d, d] / R[d, d]
-    near = min(1, max(-1, int(np.rint(centre))))
-    choices[d, 0] = near
-    if near == 0:
-        if centre >= 0:
-            choices[d, 1], choices[d, 2] = 1, -1
-        else:
-            choices[d, 1], choices[d, 2] = -1, 1
-    elif near == 1:
-        choices[d, 1], choices[d, 2] = 0, -1
-    else:
-        choices[d, 1], choices[d, 2] = 0, 1
-    nchoice[d] = 3
-
-
-FOUND = 2
-
-
-@njit(cache=True)
-def sphere_search_general(
-    R, ubar, levels, nlevels, prev_of, u_prev, s1, max_step, budget, ival, fval, U, best_u, partial,
-    rowacc, choices, values, nchoice, which,
+def sphere_search(
+    R, ubar, levels, nlevels, prev_of, s1, max_step, budget, ival, fval, U, best_u, partial, rowacc,
+    choices, values, nchoice, which,
 ):  # fmt: skip
-    """Sphere decoding of the general class (docs/design.md §2); resumable like :func:`sphere_search`.
+    """Depth-first sphere decoding over finite level sets, resumable in slices of ``budget`` nodes.
 
-    Variable ``d`` (channel ``d mod m`` at step ``d // m``) takes one of ``levels[d, :nlevels[d]]``
-    (its domain: masks and step limits already applied, every level of it completable). The search
-    minimises ``‖R(U − Ū)‖² + Σ s1_d |U_d − U_{prev_of[d]}|`` (``u_prev[d]`` where ``prev_of[d] < 0``)
-    under ``|U_d − U_{prev_of[d]}| ≤ max_step[d]``. The 1-norm term of ``U_d`` is known once ``U_d``
-    is fixed and is nonnegative, so adding it to the partial cost keeps the bound admissible;
-    children are ordered by their whole partial cost. ``ival[FOUND]`` is 1 once ``best_u`` holds a
-    feasible sequence (``fval[0]`` its value; ``inf`` on entry for none).
+    Minimises ``‖R(U − Ū)‖² + Σ_d s1_d |U_d − U[prev_of[d]]|`` over ``U_d ∈ levels[d, :nlevels[d]]``
+    subject to ``|U_d − U[prev_of[d]]| ≤ max_step[d]``. ``prev_of[d]`` is the same channel one step
+    earlier, or a slot of ``U`` past ``L`` holding a level fixed before the horizon (``u_prev``).
+    Variable ``d`` is fixed at depth ``d``. Its children are the levels within its step limit in
+    order of their partial cost (the exact rows ``0 … d`` of the residual plus the switching terms
+    so far, a lower bound on every completion), so the first child above the incumbent ends the
+    depth. The paper's problem is the special case of ternary levels, ``prev_of`` pointing at a
+    zero slot, ``s1 = 0`` and the channel bounds (1, or 0 for a dropped channel) as ``max_step``;
+    its children then come in order of distance from the conditional centre.
+
+    Parameters
+    ----------
+    R : float array (L, L)
+        The lower-triangular factor of the Hessian, ``G = RᵀR``.
+    ubar : float array (L,)
+        The unconstrained minimiser ``Ū = −G⁻¹f``.
+    levels, nlevels : float array (L, W), int array (L,)
+        Variable ``d``'s domain is ``levels[d, :nlevels[d]]``, in any order: children of equal
+        partial cost keep it. Levels the step limits cannot complete cost only dead ends, which is
+        why callers reduce the domains first.
+    prev_of : int array (L,)
+        The slot of ``U`` that variable ``d``'s switching term and step limit measure from.
+    s1, max_step : float arrays (L,)
+        The switching weights and the step limits (``inf`` for none).
+    budget : int
+        Nodes this call may visit.
+    ival : int array (3,)
+        ``DEPTH``, ``NODES``, ``FOUND``. To start a search set ``(-2, 0, 0)``, or ``(-2, 0, 1)``
+        with an incumbent in ``fval`` and ``best_u``.
+    fval : float array (1,)
+        The incumbent's value (``inf`` for none); on return, the best value found.
+    U : float array (L + k,)
+        The current point in ``U[:L]``; ``U[L:]`` holds the levels fixed before the horizon, set by
+        the caller.
+    best_u : float array (L,)
+        The incumbent (the best point found, on return, once ``ival[FOUND]`` is 1).
+    partial, rowacc : float arrays (L + 1,), (L + 1, L)
+        Work space kept between slices: the partial cost at each depth and the accumulated rows
+        ``rowacc[d, i] = Σ_{j<d} R[i, j] (U_j − Ū_j)``.
+    choices, values, nchoice, which : float arrays (L, W), int arrays (L,)
+        Work space kept between slices: each depth's children in order with their partial costs,
+        their count and the next one to visit.
+
+    Returns
+    -------
+    bool
+        True when the search is complete, False when it stopped after ``budget`` nodes.
     """
     L = ubar.shape[0]
     stop = ival[NODES] + budget
@@ -126,8 +96,8 @@ def sphere_search_general(
         for i in range(L):
             rowacc[0, i] = 0.0
         ival[DEPTH] = 0
-        _general_children(0, R, ubar, levels, nlevels, prev_of, u_prev, s1, max_step, U, rowacc, partial,
-                          choices, values, nchoice, which)  # fmt: skip
+        _children(0, R, ubar, levels, nlevels, prev_of, s1, max_step, U, rowacc, partial, choices, values,
+                  nchoice, which)  # fmt: skip
     while ival[DEPTH] >= 0:
         if ival[NODES] >= stop:
             return False
@@ -147,7 +117,7 @@ def sphere_search_general(
         if d == L - 1:
             if value < fval[0] or ival[FOUND] == 0:
                 fval[0] = value
-                best_u[:] = U
+                best_u[:] = U[:L]
                 ival[FOUND] = 1
             continue
         partial[d + 1] = value
@@ -155,19 +125,20 @@ def sphere_search_general(
         for i in range(d + 1, L):
             rowacc[d + 1, i] = rowacc[d, i] + R[i, d] * delta
         ival[DEPTH] = d + 1
-        _general_children(d + 1, R, ubar, levels, nlevels, prev_of, u_prev, s1, max_step, U, rowacc,
-                          partial, choices, values, nchoice, which)  # fmt: skip
+        _children(d + 1, R, ubar, levels, nlevels, prev_of, s1, max_step, U, rowacc, partial, choices,
+                  values, nchoice, which)  # fmt: skip
     return True
 
 
 @njit(cache=True)
-def _general_children(
-    d, R, ubar, levels, nlevels, prev_of, u_prev, s1, max_step, U, rowacc, partial, choices, values, nchoice,
-    which,
+def _children(
+    d, R, ubar, levels, nlevels, prev_of, s1, max_step, U, rowacc, partial, choices, values, nchoice, which,
 ):  # fmt: skip
     """The levels allowed for variable ``d`` after ``U_0 … U_{d-1}``, cheapest partial cost first."""
     which[d] = 0
-    prev = u_prev[d] if prev_of[d] < 0 else U[prev_of[d]]
+    # one unconditional load (u_prev lives in U's tail): choosing between two arrays here made the
+    # compiled search two to three times slower
+    prev = U[prev_of[d]]
     count = 0
     for k in range(nlevels[d]):
         v = levels[d, k]
