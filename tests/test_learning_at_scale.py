@@ -138,7 +138,7 @@ def test_decode_setting_is_checked_and_kept_in_the_checkpoint(pipeline, tmp_path
         policy.decode = "beam"
     with pytest.raises(MpcqInputError, match="unknown decode"):
         TrainConfig(decode="beam")
-    with pytest.raises(MpcqInputError, match="channels only"):
+    with pytest.raises(MpcqInputError, match="head='channels'` only"):
         TrainConfig(head="classes", decode="search")
     # checkpoints written before the setting carried a description: they decode by argmax
     assert checkpoint_decode({"decode": "argmax per channel, dropped channels 0"}) == "argmax"

@@ -23,6 +23,7 @@ __all__ = [
     "two_step_example",
 ]
 
+
 class Run(Protocol):
     """What a figure of closed loops reads from each run (a :class:`mpcq.loop.rollout.Trajectory`)."""
 

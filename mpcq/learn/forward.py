@@ -76,7 +76,9 @@ class ForwardPlan:
         """Whether a nearest direction is searched."""
         return len(self.dirs) > 0
 
-    def first_layer(self, x_qs: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None) -> np.ndarray:
+    def first_layer(
+        self, x_qs: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None
+    ) -> np.ndarray:
         """The first pre-activation (B, H1) for states (B, n) (and previous patterns (B, m) where
         used), numpy: the part of the network the plan folds (the later layers are the policy's)."""
         z = np.concatenate([x_qs, x_ref], axis=1)

@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from mpcq.learn.forward import network, screen_state
-from mpcq.solvers.kernels.local_search import descend, residual
+from mpcq.solvers.kernels.local_search import descend, offset_term, residual
 
 __all__ = ["MAX_PASSES", "OUTSIDE_FLAG", "channel_kernels"]
 
@@ -60,7 +60,8 @@ def _search(xq, xr, At, offset, norms, d, grid, allowed, mask, U, r, lo, hi):  #
         held = i < m and not mask[i]
         lo[i] = 0.0 if held else -np.inf
         hi[i] = 0.0 if held else np.inf
-    residual(At, offset, xq, xr, U, r)
+    offset_term(offset, xq, xr, r)
+    residual(At, r, U, r)
     return descend(At, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
 
 

@@ -12,6 +12,7 @@ import numpy as np
 import mpcq.solvers.kernels.sphere as kernel
 from mpcq.core.horizon import HorizonModel
 from mpcq.solvers.base import Deadline, RawSolution, Solver, channel_bounds
+from mpcq.solvers.kernels.local_search import residual
 from mpcq.solvers.least_squares import least_squares_form
 from mpcq.solvers.status import OPTIMAL, TIME_LIMIT
 
@@ -66,7 +67,7 @@ class BoxBranchAndBound(Solver):
         if warm_start is not None:
             cand = np.asarray(warm_start, dtype=float).ravel() * upper
             r2 = np.zeros(p)
-            self._k._residual(self._At, b, cand, r2)
+            residual(self._At, b, cand, r2)
             fval[0] = self._k._value(r2, self._d, cand)
             best[:] = cand
         x = np.zeros(L)
@@ -89,7 +90,7 @@ class BoxBranchAndBound(Solver):
         u = np.rint(best).reshape(N, m).astype(np.int8)
         # J of the answer from a fresh residual (ternary: d u² = d |u|), so MPC need not roll it out
         r2 = np.zeros(p)
-        self._k._residual(self._At, b, best, r2)
+        residual(self._At, b, best, r2)
         e0 = np.asarray(x_qs, float) - np.asarray(x_ref, float)
         cost = float(e0 @ model.scenario.Q @ e0 + self._k._value(r2, self._d, best))
         return RawSolution(u=u, status=TIME_LIMIT if timed_out else OPTIMAL, nodes=nodes, cost=cost)

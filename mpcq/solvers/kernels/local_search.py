@@ -16,19 +16,26 @@ from __future__ import annotations
 
 from numba import njit
 
-__all__ = ["descend", "least_squares_value", "residual"]
+__all__ = ["descend", "least_squares_value", "offset_term", "residual"]
 
 
 @njit(cache=True)
-def residual(At, offset, xq, xr, U, r):  # pragma: no cover - compiled
-    """``r = offset @ [x_qs, x_ref] + Aᵀᵀ U`` (``At`` is ``Aᵀ``, (L, p))."""
-    L, p = At.shape
+def offset_term(offset, xq, xr, b):  # pragma: no cover - compiled
+    """``b = offset @ [x_qs, x_ref]``: the residual of the zero sequence."""
     n = xq.shape[0]
-    for a in range(p):
+    for a in range(b.shape[0]):
         s = 0.0
         for i in range(n):
             s += offset[a, i] * xq[i] + offset[a, n + i] * xr[i]
-        r[a] = s
+        b[a] = s
+
+
+@njit(cache=True)
+def residual(At, b, U, r):  # pragma: no cover - compiled
+    """``r = b + A U`` (``At`` is ``Aᵀ``, (L, p)); zero entries of ``U`` are skipped."""
+    L, p = At.shape
+    for a in range(p):
+        r[a] = b[a]
     for i in range(L):
         if U[i] != 0.0:
             for a in range(p):

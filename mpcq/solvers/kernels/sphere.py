@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mpcq.solvers.kernels.local_search import descend
+from mpcq.solvers.kernels.local_search import descend, residual
 
 __all__ = [
     "BOX_NODES",
@@ -188,17 +188,6 @@ def _dual_bound(At, b, d, lo, hi, r):
 
 
 @njit(cache=True)
-def _residual(At, b, x, r):
-    L, p = At.shape
-    for a in range(p):
-        r[a] = b[a]
-    for i in range(L):
-        if x[i] != 0.0:
-            for a in range(p):
-                r[a] += At[i, a] * x[i]
-
-
-@njit(cache=True)
 def _value(r, d, x):
     total = 0.0
     for a in range(r.shape[0]):
@@ -251,7 +240,7 @@ def _round_cost(At, b, d, lo, hi, x, u, r2):
         elif v > hi[i]:
             v = hi[i]
         u[i] = v
-    _residual(At, b, u, r2)
+    residual(At, b, u, r2)
     return _value(r2, d, u)
 
 
@@ -322,7 +311,7 @@ def box_search(At, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval,
                 x[i] = lo[i]
             elif x[i] > hi[i]:
                 x[i] = hi[i]
-        _residual(At, b, x, r)
+        residual(At, b, x, r)
         limit = fval[0] - 1e-11 * (1.0 + abs(fval[0]))
         cut = False
         bound = -np.inf
