@@ -6,7 +6,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mpcq
+import mpcq.solvers.kernels.alphabet as alphabet_kernel
+import mpcq.solvers.kernels.general as general_kernel
+from mpcq.core.horizon import HorizonModel, lq_cost_to_go
 from mpcq.core.scenarios.overcomplete import ternary16
+from mpcq.solvers.general import GeneralBranchAndBound
+from mpcq.solvers.kernels.lq import affine_cost_to_go
 
 from .conftest import random_scenario
 
@@ -168,22 +173,59 @@ def test_first_move_costs_by_enumeration(paper, horizon):
     )
 
 
-def test_compiled_bound_equals_the_reference_bound():
-    """The kernel's affine LQ bound (prepare) is HorizonModel.tail_bound, for A != 0 too."""
-    from mpcq.core.horizon import HorizonModel
-    from mpcq.solvers import _kernels
+def lq_affine_oracle(Ad, Bd, R, C, Q, P, S, g, ref):
+    """``(s, c)`` of ``V_j(x) = xᵀS_jx + 2s_jᵀx + c_j`` in numpy, by completing the square at each
+    step around ``h = S_{j+1} g_j + s_{j+1}`` (``M⁺`` recomputed; not the kernels' ``T``/``K``/``L``
+    form): ``V_j(x) = (Cx − r_j)ᵀQ(Cx − r_j) + min_u [uᵀRu + V_{j+1}(Ad x + g_j + Bd u)]``."""
+    N, n = g.shape
+    s, c = np.zeros((N + 1, n)), np.zeros(N + 1)
+    s[N], c[N] = -C.T @ P @ ref[N], ref[N] @ P @ ref[N]
+    for j in range(N - 1, -1, -1):
+        gain = Bd @ np.linalg.pinv(R + Bd.T @ S[j + 1] @ Bd, hermitian=True) @ Bd.T
+        h = S[j + 1] @ g[j] + s[j + 1]
+        s[j] = Ad.T @ (h - S[j + 1] @ gain @ h) - C.T @ Q @ ref[j]
+        c[j] = ref[j] @ Q @ ref[j] + g[j] @ S[j + 1] @ g[j] + 2 * s[j + 1] @ g[j] + c[j + 1] - h @ gain @ h
+    return s, c
 
-    from .conftest import random_scenario as scenario
 
-    sc = scenario(9, n=3, m=4)
-    model = HorizonModel(sc, 4)
-    solver = mpcq.MPC(sc, 4, solver="alphabet-bnb")._solver
+def test_compiled_bound_equals_a_numpy_oracle():
+    """Both kernels' affine LQ bound (kernels.lq.affine_cost_to_go) against the numpy oracle: the
+    alphabet search's error form (A != 0, drifts, r = 0) and the general kernel's state space
+    (an output matrix, a reference and affine terms)."""
+    sc = random_scenario(9, n=3, m=4)
+    N = 4
+    model = HorizonModel(sc, N)
+    solver = mpcq.MPC(sc, N, solver="alphabet-bnb")._solver
+    S = lq_cost_to_go(sc.Ad, sc.Bd, sc.Q, sc.P, sc.R, N)[0]
+    no_ref = np.zeros((N + 1, 3))
     rng = np.random.default_rng(0)
     for _ in range(5):
         x_qs, x_ref = rng.normal(size=3), rng.normal(size=3)
-        err0, w, s, c = np.zeros(3), np.zeros((4, 3)), np.zeros((5, 3)), np.zeros(5)
-        _kernels.prepare(x_qs, x_ref, *solver._consts, err0, w, s, c)
-        S_ref, s_ref, c_ref = model.tail_bound(model.drift(x_ref))
+        err0, w, s, c = np.zeros(3), np.zeros((N, 3)), np.zeros((N + 1, 3)), np.zeros(N + 1)
+        alphabet_kernel.prepare(x_qs, x_ref, *solver._consts, err0, w, s, c)
+        s_ref, c_ref = lq_affine_oracle(sc.Ad, sc.Bd, sc.R, np.eye(3), sc.Q, sc.P, S, w, no_ref)
         np.testing.assert_allclose(w, model.drift(x_ref), rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(s, s_ref, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(c, c_ref, rtol=1e-10, atol=1e-12)
+        # the error form is the general recursion with C = I, r = 0, g = w: the same bits
+        T, K, L = solver._consts[1:4]
+        s_gen, c_gen = np.zeros_like(s), np.zeros_like(c)
+        affine_cost_to_go(sc.Ad, T, K, L, w, s_gen, c_gen, np.eye(3), sc.Q, sc.P, no_ref)
+        np.testing.assert_array_equal(s_gen, s)
+        np.testing.assert_array_equal(c_gen, c)
+    drive = mpcq.load_scenario("npc-drive")  # C is 2 x 6, switching terms
+    N = 3
+    model = HorizonModel(drive, N)
+    solver = GeneralBranchAndBound(model)
+    S = model.output_riccati[0]
+    E, F, _, IW, _ = general_kernel.workspace(N, drive.n, drive.p, 4)
+    for _ in range(5):
+        ref = rng.normal(size=(N + 1, drive.p))
+        g = rng.normal(size=(N, drive.n))
+        general_kernel.prepare(ref, g, solver._M, solver._CQP, E, F, IW)
+        parts = general_kernel.split_workspace(E, F, IW, N)  # (xs, sv, y, Sy, sc, ...)
+        sv, c = parts[1], parts[4]
+        s_ref, c_ref = lq_affine_oracle(drive.Ad, drive.Bd, drive.R, drive.Cmat, drive.Q, drive.P, S, g, ref)
+        scale = 1 + np.abs(c_ref).max()
+        np.testing.assert_allclose(sv, s_ref, rtol=1e-9, atol=1e-9 * scale)
+        np.testing.assert_allclose(c, c_ref, rtol=1e-9, atol=1e-9 * scale)

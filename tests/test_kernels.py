@@ -1,5 +1,6 @@
-"""The alphabet search's compiled entry points (issue 15): one packed call per decision, the sliced
-path of a time limit and the lean ``Solution`` give exactly what the plain path gives."""
+"""The compiled entry points of the alphabet search (issue 15) and of the general class's branch and
+bound: one packed call per decision, the sliced path of a time limit and the lean ``Solution`` give
+exactly what the plain path gives."""
 
 import dataclasses
 
@@ -7,9 +8,9 @@ import numpy as np
 import pytest
 
 import mpcq
-from mpcq.core.horizon import HorizonModel
+from mpcq.core.horizon import HorizonModel, instance
 from mpcq.loop.mpc import Solution, _solution
-from mpcq.solvers import bnb
+from mpcq.solvers import bnb, general
 from mpcq.solvers.base import Deadline
 
 from .conftest import random_scenario
@@ -54,6 +55,37 @@ def test_sliced_search_equals_the_one_call(monkeypatch, scenario, N):
         assert a.u.dtype == np.int8 and a.u.flags.writeable and a.u.shape == (N, sc.m)
         if masks is not None:
             assert not np.any(a.u[~masks])
+
+
+@pytest.mark.parametrize("name, N", [("npc-drive", 3), ("binary-neuromimetic", 3)])
+def test_general_sliced_search_equals_the_one_call(monkeypatch, name, N):
+    """The general branch and bound in slices of one node (``search`` and ``conclude`` from Python
+    between slices) gives the one compiled call's sequence, cost, bound, label, status and node count,
+    with masks, ``u_prev`` and warm starts (some infeasible under the step limits)."""
+    sc = mpcq.load_scenario(name)
+    model = HorizonModel(sc, N)
+    whole, sliced = general.GeneralBranchAndBound(model), general.GeneralBranchAndBound(model)
+    rng = np.random.default_rng(7)
+    warm, seen = None, set()
+    for i in range(40):
+        x = rng.normal(scale=0.5, size=sc.n)
+        reference = rng.normal(scale=0.5, size=(N + 1, sc.p))
+        u_prev = rng.choice(sc.alphabet().patterns)
+        inst = instance(model, x, reference=reference, u_prev=u_prev)
+        masks = None if i % 3 else np.broadcast_to(rng.random(sc.m) < 0.8, (N, sc.m)).copy()
+        if masks is not None:
+            warm = None  # a warm start must respect the masks
+        a = whole.solve_general(inst, masks, Deadline(None), warm)
+        monkeypatch.setattr(general, "SLICE", 1)
+        b = sliced.solve_general(inst, masks, Deadline(60.0), warm)
+        monkeypatch.setattr(general, "SLICE", 512)
+        assert a.status == b.status and a.status in ("optimal", "infeasible")
+        np.testing.assert_array_equal(a.u, b.u)
+        assert (a.cost, a.bound, a.first, a.nodes) == (b.cost, b.bound, b.first, b.nodes)
+        assert a.u.dtype == np.int8 and a.u.shape == (N, sc.m)
+        seen.add((a.status, warm is not None))
+        warm = a.u if a.status == "optimal" and i % 2 else None  # the next instance's warm start
+    assert ("optimal", True) in seen
 
 
 def test_one_call_equals_the_batch_and_j_of_u(paper):

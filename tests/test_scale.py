@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import mpcq
+import mpcq.solvers.kernels.alphabet as alphabet_kernel
 import mpcq.solvers.kernels.sphere as sphere_kernel
 from mpcq.core.horizon import HorizonModel
 from mpcq.solvers.base import Deadline
@@ -108,15 +109,17 @@ def test_box_relaxation_and_its_dual_bound_are_admissible():
 
 
 def test_lq_tail_bound_is_admissible_by_brute_force():
-    """The alphabet search's bound V_j(e) never exceeds the true best tail (enumerated)."""
+    """The alphabet search's compiled bound V_j(e) never exceeds the true best tail (enumerated)."""
     sc = random_scenario(6, n=2, m=3)
     horizon = 3
     model = HorizonModel(sc, horizon)
     al = sc.alphabet()
     rng = np.random.default_rng(6)
     x_ref = rng.normal(size=2)
-    w = model.drift(x_ref)
-    S, s, c = model.tail_bound(w)
+    solver = AlphabetBranchAndBound(model, lattice=False)
+    e0, w, s, c = np.zeros(2), np.zeros((horizon, 2)), np.zeros((horizon + 1, 2)), np.zeros(horizon + 1)
+    alphabet_kernel.prepare(x_ref, x_ref, *solver._consts, e0, w, s, c)
+    S = solver._S
     for _ in range(5):
         e = rng.normal(size=2)
         for j in range(horizon):

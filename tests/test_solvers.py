@@ -8,8 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mpcq
+import mpcq.solvers.kernels.alphabet as alphabet_kernel
+import mpcq.solvers.kernels.general as general_kernel
 from mpcq.common.errors import AlphabetTooLargeError, MpcqInputError
-from mpcq.core.horizon import HorizonModel
+from mpcq.core.horizon import HorizonModel, general_condensed, general_cost, instance
+from mpcq.solvers.bnb import AlphabetBranchAndBound
+from mpcq.solvers.general import GeneralBranchAndBound
 
 from .conftest import random_scenario
 
@@ -110,21 +114,52 @@ def test_reported_cost_is_j_of_u_in_both_forms(paper):
 
 
 def test_tail_bound_is_admissible():
-    """The LQ cost-to-go never exceeds the best ternary tail (checked by enumeration)."""
+    """The compiled LQ cost-to-go of the alphabet search never exceeds the best ternary tail
+    (checked by enumeration) and is the real-valued relaxation's optimum (condensed form)."""
     sc = random_scenario(5, n=3, m=3)
     model = HorizonModel(sc, 3)
+    solver = AlphabetBranchAndBound(model, lattice=False)
     rng = np.random.default_rng(0)
     for _ in range(10):
         x_qs, x_ref = rng.normal(size=3), rng.normal(size=3)
-        S, s, c = model.tail_bound(model.drift(x_ref))
-        e0 = x_qs - x_ref
-        bound = e0 @ S[0] @ e0 + 2 * s[0] @ e0 + c[0]
+        e0, w, s, c = np.zeros(3), np.zeros((3, 3)), np.zeros((4, 3)), np.zeros(4)
+        alphabet_kernel.prepare(x_qs, x_ref, *solver._consts, e0, w, s, c)
+        bound = e0 @ solver._S[0] @ e0 + 2 * s[0] @ e0 + c[0]
         best = brute_force_over_patterns(sc, 3, x_qs, x_ref)
         assert bound <= best + 1e-12
         # and with real-valued inputs the bound is attained: it is the relaxation's optimum
         f, const = model.linear_term(x_qs, x_ref)
         relaxed = const - f @ np.linalg.solve(model.hessian, f)
         assert np.isclose(bound, relaxed, rtol=1e-9, atol=1e-12)
+
+
+def test_general_tail_bound_is_the_relaxation():
+    """The general kernel's compiled LQ cost-to-go (an output matrix, a reference and a disturbance)
+    is the real-valued relaxation's optimum of the condensed general form, so it bounds every
+    pattern sequence's cost."""
+    sc = mpcq.load_scenario("binary-neuromimetic")  # no switching terms: the relaxation is exact
+    N = 3
+    model = HorizonModel(sc, N)
+    solver = GeneralBranchAndBound(model)
+    E, F, _, IW, _ = general_kernel.workspace(N, sc.n, sc.p, 4)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        inst = instance(
+            model,
+            rng.normal(size=sc.n),
+            reference=rng.normal(size=(N + 1, sc.p)),
+            disturbance=rng.normal(scale=0.1, size=(N, sc.n)),
+        )
+        general_kernel.prepare(inst.reference, inst.affine, solver._M, solver._CQP, E, F, IW)
+        parts = general_kernel.split_workspace(E, F, IW, N)  # (xs, sv, y, Sy, sc, ...)
+        s, c = parts[1], parts[4]
+        x = inst.x
+        bound = x @ solver._S[0] @ x + 2 * s[0] @ x + c[0]
+        G, f, const = general_condensed(model, inst)
+        relaxed = const - f @ np.linalg.pinv(G, hermitian=True) @ f
+        assert np.isclose(bound, relaxed, rtol=1e-9, atol=1e-12)
+        patterns = rng.choice(sc.alphabet().patterns, size=(50, N))
+        assert np.all(bound <= general_cost(model, inst, patterns) + 1e-12)
 
 
 # a hard instance: the alphabet search needs ~2.4 million nodes (~0.8 s), sphere decoding far more

@@ -49,6 +49,9 @@ def lq_cost_to_go(
     ``S_j = Q + AdᵀT_jAd``. With ``u ∈ R^m`` instead of the level sets the optimal tail cost from
     error ``e`` at step ``j`` is ``eᵀS_j e`` plus terms affine in ``e`` (``K`` carries them), so it
     is an admissible lower bound of the true tail: the one recursion every branch and bound uses.
+    The affine part ``(s_j, c_j)`` depends on the solve (its drifts, reference and affine terms) and
+    is computed per solve by the compiled ``mpcq.solvers.kernels.lq.affine_cost_to_go`` from ``T``,
+    ``K`` and ``L``.
     """
     n = Ad.shape[0]
     S = np.zeros((N + 1, n, n))
@@ -234,32 +237,6 @@ class HorizonModel:
         z = self.free_error(x_qs, x_ref)
         wz = self.stacked_weight @ z
         return self.gamma.T @ wz, float(z @ wz)
-
-    # ------------------------------------------------------------------ admissible tail bound
-    @cached_property
-    def riccati(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(S, T, K)`` of :func:`lq_cost_to_go` on the emulation error (weights ``Q``, ``P``), for
-        ``j = 0..N`` (S) and ``j < N`` (T, K): the tail bound of the alphabet searches, which work
-        on ``e = ξ − ρ`` in the paper's problem shape."""
-        sc = self.scenario
-        return lq_cost_to_go(sc.Ad, sc.Bd, sc.Q, sc.P, sc.R, self.N)[:3]
-
-    def tail_bound(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(S, s, c)`` of the lower bound ``V_j(e)`` for the drifts ``w`` (N, n) of one solve."""
-        S, T, K = self.riccati
-        sc = self.scenario
-        N, n = self.N, self.n
-        s = np.zeros((N + 1, n))
-        c = np.zeros(N + 1)
-        Bd = sc.Bd
-        for j in range(N - 1, -1, -1):
-            s_next = s[j + 1]
-            M = sc.R + Bd.T @ S[j + 1] @ Bd
-            t = K[j] @ s_next
-            c_prime = c[j + 1] - s_next @ Bd @ np.linalg.pinv(M, hermitian=True) @ (Bd.T @ s_next)
-            s[j] = sc.Ad.T @ (T[j] @ w[j] + t)
-            c[j] = w[j] @ T[j] @ w[j] + 2 * w[j] @ t + c_prime
-        return S, s, c
 
 
 # ---------------------------------------------------------------------- the general class (docs/design.md §2)

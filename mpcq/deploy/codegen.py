@@ -1,13 +1,14 @@
 """``mpcq codegen``: dependency-free C99 of the exact branch and bound for one scenario and horizon.
 
-:func:`generate_c` writes ``mpcq_solver.h``, ``mpcq_solver.c`` and a ``README.md`` (docs/design.md §6):
-the matrices, the pattern table, the label sets and the LQ bound terms of :class:`~mpcq.core.horizon.HorizonModel`
-baked in as exact (hexadecimal) doubles, the search iterative with fixed-size arrays (libm only, no
-allocation, no recursion). One engine serves both entry points: the state-space, two-pass branch and
-bound of :mod:`mpcq.solvers._general` (pass 0 in bound order finds ``J*``; pass 1 in label order
-returns the lexicographically smallest label sequence within ``1e-9·(1+|J*|)``, the canonical answer
-of ``exact``). Pass 1 is skipped when pass 0 proves that nothing else came within the tolerance (every
-cut subtree and every other leaf was worth more), which leaves the answer unchanged.
+:func:`generate_c` writes ``mpcq_solver.h``, ``mpcq_solver.c`` and a ``README.md`` (docs/design.md
+§6): the matrices, the pattern table, the label sets and the LQ bound terms of
+:class:`~mpcq.core.horizon.HorizonModel` baked in as exact (hexadecimal) doubles, the search
+iterative with fixed-size arrays (libm only, no allocation, no recursion). One engine serves both
+entry points: the state-space, two-pass branch and bound of :mod:`mpcq.solvers.kernels.general`
+(pass 0 in bound order finds ``J*``; pass 1 in label order returns the lexicographically smallest
+label sequence within ``1e-9·(1+|J*|)``, the canonical answer of ``exact``). Pass 1 is skipped when
+pass 0 proves that nothing else came within the tolerance (every cut subtree and every other leaf
+was worth more), which leaves the answer unchanged.
 
 Channel masks are handled at run time exactly as :meth:`Scenario.alphabet` does: every pattern is
 baked with its cost, and per step the C code gives each direction its cheapest *available* pattern
@@ -970,7 +971,7 @@ def generate_c(
 
 
 # ---------------------------------------------------------------------- building and calling it
-_DRIVER = r"""/* mpcq_batch.c: batch and timing loops over the generated solver (mpcq.deploy.codegen helper). */
+_DRIVER = r"""/* mpcq_batch.c: batch and timing loops over the generated solver (for mpcq.deploy.codegen) */
 #define _POSIX_C_SOURCE 199309L
 #include <stddef.h>
 #include <time.h>

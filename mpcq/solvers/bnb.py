@@ -7,11 +7,12 @@ fixed by ``N`` (about 0.2 ms at N = 10 and a few ms at N = 20 for ``paper``), wi
 returns the same canonical sequence. The search below is used otherwise.
 
 Children of a node are the available directions at that step; each child is bounded below by the
-cost so far plus the unconstrained LQ cost-to-go of its error (``HorizonModel.riccati``), which is
-admissible because the ternary set lies inside R^m. Children are visited in order of that bound and
-a subtree is cut once its bound exceeds the best cost found plus the tie tolerance, so every
-sequence that ties with the optimum is seen and the lexicographically smallest label sequence is
-returned: the same canonical answer as ``enumerate``. (If more than ``CANDIDATES`` sequences tie,
+cost so far plus the unconstrained LQ cost-to-go of its error (``lq_cost_to_go``, and per solve its
+affine part ``kernels.lq.affine_cost_to_go``), which is admissible because the ternary set lies
+inside R^m. Children are visited in order of that bound and a subtree is cut once its bound exceeds
+the best cost found plus the tie tolerance, so every sequence that ties with the optimum is seen and
+the lexicographically smallest label sequence is returned: the same canonical answer as
+``enumerate``. (If more than ``CANDIDATES`` sequences tie,
 a second, label-ordered search finds the smallest one directly.)
 
 The search state lives in a workspace of arrays, so a solve with a time limit runs in slices of

@@ -31,6 +31,10 @@ __all__ = [
 MAX_LABELS = 729
 #: Nodes per slice when a time limit is set.
 SLICE = 512
+#: The node budget of a solve without a time limit: unbounded.
+UNLIMITED = 1 << 62
+
+_INT8, _FLOAT64, _INF = np.dtype(np.int8), np.dtype(np.float64), float("inf")
 
 
 def transition_costs(model: HorizonModel, from_patterns: np.ndarray, to_patterns: np.ndarray) -> np.ndarray:
@@ -44,26 +48,36 @@ def transition_costs(model: HorizonModel, from_patterns: np.ndarray, to_patterns
 
 
 class _Pack:
-    """Each step's label set as padded arrays for the kernel."""
+    """Each step's label set as padded arrays for the kernel (``DT``, ``PI``: as
+    :func:`mpcq.solvers.kernels.general.label_tables` packs them; ``patterns`` (N, kmax, m))."""
 
     def __init__(self, model: HorizonModel, masks: np.ndarray | None, S: np.ndarray) -> None:
         alphabets = step_alphabets(model, masks)
         N, n = model.N, model.n
         kmax = max(len(al) for al in alphabets)
         self.D = np.zeros((N, kmax, n))
-        self.dcost = np.zeros((N, kmax))
-        self.lab = np.zeros((N, kmax), dtype=np.int64)
-        self.cnt = np.zeros(N, dtype=np.int64)
+        dcost = np.zeros((N, kmax))
+        lab = np.zeros((N, kmax), dtype=np.int64)
+        cnt = np.zeros(N, dtype=np.int64)
         self.patterns = np.zeros((N, kmax, model.m), dtype=np.int8)
         for j, al in enumerate(alphabets):
             K = len(al)
             self.D[j, :K] = al.directions
-            self.dcost[j, :K] = al.costs
-            self.lab[j, :K] = al.labels
+            dcost[j, :K] = al.costs
+            lab[j, :K] = al.labels
             self.patterns[j, :K] = al.patterns
-            self.cnt[j] = K
-        self.dSd = np.einsum("jka,jab,jkb->jk", self.D, S[1:], self.D)
+            cnt[j] = K
+        dSd = np.einsum("jka,jab,jkb->jk", self.D, S[1:], self.D)
+        self.DT, self.PI = kernel.label_tables(dcost, dSd, lab, cnt, model.scenario.switching)
         self.kmax = kmax
+
+
+def _floats(a: np.ndarray) -> np.ndarray:
+    """``a`` as the C-contiguous float64 array the fixed-signature entry point takes (as is when it
+    already is one, as :func:`~mpcq.core.horizon.instance` makes them)."""
+    if type(a) is np.ndarray and a.dtype is _FLOAT64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 class GeneralBranchAndBound(Solver):
@@ -83,15 +97,18 @@ class GeneralBranchAndBound(Solver):
                 f"the general branch and bound takes up to {MAX_LABELS} patterns per step, scenario "
                 f"'{sc.name}' has {len(full)}; use scip or gurobi"
             )
-        self._S, self._T, self._K, self._L = model.output_riccati
-        self._trans = (
+        self._S, T, K, L = model.output_riccati
+        self._M, self._CQP = kernel.model_constants(self._S, T, K, L, sc.Ad, sc.Cmat, sc.Q, sc.P)
+        self._trans = np.ascontiguousarray(
             transition_costs(model, full.patterns, full.patterns) if sc.switching else np.zeros((1, 1))
         )
+        self._no_trans = np.zeros(1)
         self._full = full
         self._packs: dict[bytes | None, _Pack] = {}
         self._prev_costs: dict[bytes, np.ndarray] = {}
         self._work: dict[int, tuple] = {}
-        self._consts = (sc.Ad.copy(), sc.Cmat.copy(), sc.Q.copy())
+        self._u_shape = (model.N, model.m)
+        self._solve_one = kernel.solve_one()  # compiled (or loaded from the cache) now
 
     def _pack(self, masks: np.ndarray | None) -> _Pack:
         key = None if masks is None else masks.tobytes()
@@ -100,76 +117,46 @@ class GeneralBranchAndBound(Solver):
         return self._packs[key]
 
     def _workspace(self, kmax: int) -> tuple:
-        """The search's arrays, allocated once per label-set width (the kernel resets what it reads)."""
+        """The search's arrays (:func:`~mpcq.solvers.kernels.general.workspace`), allocated once per
+        label-set width."""
         if kmax not in self._work:
-            N, n = self.model.N, self.model.n
-            shapes = [
-                (N + 1, n),
-                (N + 1,),
-                (N + 1, n),
-                (N + 1,),
-                (N,),
-                (N, kmax),
-                (N, kmax),
-                (N,),
-                (N,),
-                (N,),
-            ]
-            kinds = [float, float, float, float, np.int64, float, np.int64, np.int64, np.int64, float]
-            arrays = [np.zeros(shape, dtype=kind) for shape, kind in zip(shapes, kinds, strict=True)]
-            self._work[kmax] = (*arrays, np.zeros(5, np.int64), np.zeros(2), np.zeros(N, np.int64))
+            model = self.model
+            self._work[kmax] = kernel.workspace(model.N, model.n, model.scenario.p, kmax)
         return self._work[kmax]
 
     def _from_prev(self, u_prev: np.ndarray) -> np.ndarray:
         """Transition costs from ``u_prev`` to every pattern (cached: few distinct ``u_prev``)."""
         key = u_prev.astype(np.int64).tobytes()
         if key not in self._prev_costs:
-            self._prev_costs[key] = transition_costs(self.model, u_prev[None, :], self._full.patterns)[0]
+            costs = transition_costs(self.model, u_prev[None, :], self._full.patterns)[0]
+            self._prev_costs[key] = np.ascontiguousarray(costs)
         return self._prev_costs[key]
 
     def solve_general(self, inst: Instance, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         k = self._k
-        model = self.model
-        sc = model.scenario
-        N = model.N
         pk = self._pack(masks)
-        Ad, C, Q = self._consts
-        switching = sc.switching
-        trans0 = self._from_prev(inst.u_prev) if switching else np.zeros(1)
-        sv, scs, xs, acc, seq, vals, order, nxt, kept, base, ival, fval, best = self._workspace(pk.kmax)
-        args = (Ad, C, Q, self._S, sv, scs, inst.reference, inst.affine, pk.D, pk.dcost, pk.dSd, pk.lab,
-                pk.cnt, self._trans, trans0, switching)  # fmt: skip
-        work = (xs, acc, seq, vals, order, nxt, kept, base, ival, fval)
-        incumbent = np.inf
-        if warm_start is not None:
-            incumbent = float(general_cost(model, inst, warm_start))
-        timed_out = False
-        if deadline.remaining() is None:
-            k.solve_once(inst.x, sc.P, self._T, self._K, self._L, *args, *work, best, incumbent)
-        else:  # slices of nodes, the clock checked between them
-            k.prepare(Ad, C, Q, sc.P, self._T, self._K, self._L, inst.reference, inst.affine, sv, scs)
-            k.start(inst.x, *args, *work, incumbent)
-            while not k.search(*args, SLICE, *work, best):
-                if deadline.expired():
-                    timed_out = True
+        trans0 = self._from_prev(inst.u_prev) if self.model.scenario.switching else self._no_trans
+        x, ref, g = _floats(inst.x), _floats(inst.reference), _floats(inst.affine)
+        M, CQP, trans = self._M, self._CQP, self._trans
+        E, F, vals, IW, order = self._workspace(pk.kmax)
+        incumbent = _INF if warm_start is None else float(general_cost(self.model, inst, warm_start))
+        limited = deadline.remaining() is not None
+        u = np.empty(self._u_shape, _INT8)
+        # one call: bound, search, write u; a time limit's first slice may stop short (STOPPED)
+        outcome, cost, bound, nodes, first = self._solve_one(
+            x, ref, g, trans0, M, CQP, trans, pk.D, pk.DT, pk.PI, pk.patterns, E, F, vals, IW, order,
+            incumbent, SLICE if limited else UNLIMITED, u,
+        )  # fmt: skip
+        if outcome == k.STOPPED:  # slices of nodes, the clock checked between them
+            while not deadline.expired():
+                if k.search(ref, g, trans0, M, CQP, trans, pk.D, pk.DT, pk.PI, E, F, vals, IW, order, SLICE):
                     break
-        nodes = int(ival[k.NODES])
-        if ival[k.FOUND]:  # the best sequence found (the canonical optimum once the search ended)
-            u = pk.patterns[np.arange(N), best]
-        elif warm_start is not None:
-            u = np.asarray(warm_start, dtype=np.int8)
-        else:
-            u = np.zeros((N, model.m), dtype=np.int8)
-        if timed_out:
+            outcome, cost, bound, nodes, first = k.conclude(pk.PI, pk.patterns, E, F, vals, IW, u)
+        if first < 0:  # no leaf reached: the warm start, else every step's zero pattern
+            u = np.zeros(self._u_shape, _INT8) if warm_start is None else np.asarray(warm_start, _INT8)
+        if outcome == k.STOPPED:
             return RawSolution(u=u, status=TIME_LIMIT, nodes=nodes)
-        if not ival[k.FOUND]:
+        if outcome == k.INFEASIBLE:
             return RawSolution(u=u, status=INFEASIBLE, nodes=nodes)
         # the canonical leaf's cost (the terminal bound is the exact cost) and its label
-        return RawSolution(
-            u=u,
-            status=OPTIMAL,
-            nodes=nodes,
-            bound=float(fval[k.BEST]),
-            cost=float(vals[N - 1, best[N - 1]]),
-            first=int(pk.lab[0, best[0]]),
-        )
+        return RawSolution(u, OPTIMAL, nodes, bound, cost, first)  # positional: faster than keywords

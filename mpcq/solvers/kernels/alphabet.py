@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mpcq.solvers.kernels.lq import affine_cost_to_go
+
 __all__ = [
     "DEPTH",
     "IVAL",
@@ -68,7 +70,8 @@ def _tie(best):
 
 @_inlined
 def prepare(x_qs, x_ref, drift_map, T, Kc, Lm, Ad, err0, w, s, c):
-    """Fill the error ``err0``, the drifts ``w`` and the affine part ``(s, c)`` of the LQ bound."""
+    """Fill the error ``err0``, the drifts ``w`` and the affine part ``(s, c)`` of the LQ bound
+    (:func:`~mpcq.solvers.kernels.lq.affine_cost_to_go` in the error form: ``g = w``, ``r = 0``)."""
     N, n = w.shape
     for i in range(n):
         err0[i] = x_qs[i] - x_ref[i]
@@ -78,34 +81,7 @@ def prepare(x_qs, x_ref, drift_map, T, Kc, Lm, Ad, err0, w, s, c):
             for b in range(n):
                 acc += drift_map[j, a, b] * x_ref[b]
             w[j, a] = acc
-    for i in range(n):
-        s[N, i] = 0.0
-    c[N] = 0.0
-    tvec = np.empty(n)
-    inner = np.empty(n)
-    for j in range(N - 1, -1, -1):
-        # t = K_j s_{j+1};  c' = c_{j+1} - s_{j+1}' Lm_j s_{j+1}
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                acc += Kc[j, a, b] * s[j + 1, b]
-            tvec[a] = acc
-        cprime = c[j + 1] - _quad(s[j + 1], Lm[j])
-        # inner = T_j w_j + t ; s_j = Ad' inner ; c_j = w'T w + 2 w't + c'
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                acc += T[j, a, b] * w[j, b]
-            inner[a] = acc + tvec[a]
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                acc += Ad[b, a] * inner[b]
-            s[j, a] = acc
-        wt = 0.0
-        for a in range(n):
-            wt += w[j, a] * tvec[a]
-        c[j] = _quad(w[j], T[j]) + 2.0 * wt + cprime
+    affine_cost_to_go(Ad, T, Kc, Lm, w, s, c, None, None, None, None)
 
 
 @_inlined

@@ -6,13 +6,20 @@ cost ``uᵀRu``, its transition cost from the parent's pattern (``ΔuᵀSΔu + s
 a step limit forbids it) and is bounded below by the unconstrained LQ cost-to-go
 ``V_{j+1}(x) = xᵀS_{j+1}x + 2s_{j+1}ᵀx + c_{j+1}`` of the stage costs without switching terms, over
 ``u ∈ R^m``: admissible because the levels lie in R^m and the dropped terms are nonnegative. At the
-last step ``V_N`` is the terminal cost itself, so a leaf's bound is its cost.
+last step ``V_N`` is the terminal cost itself, so a leaf's bound is its cost. The affine part
+``(s_j, c_j)`` is :func:`~mpcq.solvers.kernels.lq.affine_cost_to_go`, the recursion the alphabet
+search shares.
 
 Two passes make the answer canonical: pass 0 visits children in bound order and finds ``J*``;
 pass 1 visits them in label order, cuts every subtree whose bound exceeds ``J* + tol`` and stops
 at the first leaf within it, which is the lexicographically smallest optimal label sequence (the
 answer ``enumerate`` gives). The whole search state lives in a workspace, so a solve with a time
 limit runs in slices of nodes.
+
+As in :mod:`~mpcq.solvers.kernels.alphabet`, the entry points take the constants and the workspace
+packed in a few arrays (:func:`model_constants`, :func:`label_tables`, :func:`workspace`, each with
+its split), and a solve is one call of :func:`solve_one`'s entry point (fixed signature, the search
+inlined into it), which also writes the answer's patterns.
 """
 
 from __future__ import annotations
@@ -20,126 +27,62 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mpcq.solvers.kernels.lq import affine_cost_to_go
+
 __all__ = [
     "BEST",
     "DEPTH",
     "DONE",
     "FOUND",
+    "INFEASIBLE",
+    "IVAL",
     "LIMIT",
     "NODES",
+    "OPTIMAL",
     "PASS",
+    "SIGNATURE",
+    "STOPPED",
+    "conclude",
+    "label_tables",
+    "model_constants",
     "prepare",
+    "run_one",
     "search",
-    "solve_once",
+    "solve_one",
+    "split_model",
+    "split_tables",
+    "split_workspace",
     "start",
+    "workspace",
 ]
 
 # integer workspace slots
 DEPTH, NODES, PASS, DONE, FOUND = 0, 1, 2, 3, 4
 # float workspace slots
 BEST, LIMIT = 0, 1
+#: integer slots of the workspace's header (DEPTH, NODES, PASS, DONE, FOUND and spare ones)
+IVAL = 8
+#: outcomes of :func:`conclude`: both passes ended with a leaf, ended with none, or stopped early
+OPTIMAL, INFEASIBLE, STOPPED = 0, 1, 2
+
+#: The search's parts are inlined into the entry points: a compiled call counts references on every
+#: array it passes, which costs more than the work of a node.
+_inlined = njit(cache=True, inline="always")
 
 
-@njit(cache=True)
-def prepare(Ad, C, Q, P, T, Kc, Lm, ref, g, sv, sc):
-    """The affine part ``(s_j, c_j)`` of the LQ cost-to-go for one reference and affine terms."""
-    N = g.shape[0]
-    n = Ad.shape[0]
-    p = C.shape[0]
-    # V_N(x) = (Cx - r)'P(Cx - r): s_N = -C'P r_N, c_N = r_N'P r_N
-    Pr = np.zeros(p)
-    for a in range(p):
-        for b in range(p):
-            Pr[a] += P[a, b] * ref[N, b]
-    for a in range(n):
-        acc = 0.0
-        for b in range(p):
-            acc -= C[b, a] * Pr[b]
-        sv[N, a] = acc
-    cN = 0.0
-    for a in range(p):
-        cN += ref[N, a] * Pr[a]
-    sc[N] = cN
-    t = np.zeros(n)
-    inner = np.zeros(n)
-    Qr = np.zeros(p)
-    for j in range(N - 1, -1, -1):
-        # t = K_j s_{j+1};  c' = c_{j+1} - s_{j+1}' L_j s_{j+1}
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                acc += Kc[j, a, b] * sv[j + 1, b]
-            t[a] = acc
-        quad = 0.0
-        for a in range(n):
-            row = 0.0
-            for b in range(n):
-                row += Lm[j, a, b] * sv[j + 1, b]
-            quad += sv[j + 1, a] * row
-        cprime = sc[j + 1] - quad
-        # inner = T_j g_j + t ; s_j = -C'Q r_j + Ad' inner ; c_j = r'Qr + g'T g + 2 g't + c'
-        gTg = 0.0
-        gt = 0.0
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                acc += T[j, a, b] * g[j, b]
-            inner[a] = acc + t[a]
-            gTg += g[j, a] * acc
-            gt += g[j, a] * t[a]
-        for a in range(p):
-            acc = 0.0
-            for b in range(p):
-                acc += Q[a, b] * ref[j, b]
-            Qr[a] = acc
-        rQr = 0.0
-        for a in range(p):
-            rQr += ref[j, a] * Qr[a]
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                acc += Ad[b, a] * inner[b]
-            for b in range(p):
-                acc -= C[b, a] * Qr[b]
-            sv[j, a] = acc
-        sc[j] = rQr + gTg + 2.0 * gt + cprime
-
-
-@njit(cache=True)
+@_inlined
 def _expand(
-    d,
-    Ad,
-    C,
-    Q,
-    Sm,
-    sv,
-    sc,
-    ref,
-    g,
-    D,
-    dcost,
-    dSd,
-    lab,
-    cnt,
-    trans,
-    trans0,
-    switching,
-    xs,
-    acc,
-    seq,
-    vals,
-    order,
-    nxt,
-    fval,
-    ipass,
-):
+    d, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, xs, acc, seq,
+    vals, order, nxt, fval, ipass, e, y, Sy,
+):  # fmt: skip
     """Bound the children of the node at depth ``d`` and order them (by bound in pass 0, by label
-    in pass 1); children that cannot beat the incumbent (pass 0) or the limit (pass 1) are dropped."""
+    in pass 1); children that cannot beat the incumbent (pass 0) or the limit (pass 1) are dropped.
+    ``e`` (p,), ``y`` and ``Sy`` (n,) are scratch. Returns ``(children kept, cost before step d's
+    input)``."""
     n = xs.shape[1]
     p = C.shape[0]
     # state term of step d
     st = 0.0
-    e = np.empty(p)
     for a in range(p):
         acc_e = -ref[d, a]
         for b in range(n):
@@ -152,13 +95,11 @@ def _expand(
         st += e[a] * row
     base = acc[d] + st
     # y = Ad x_d + g_d ; V_{d+1}(y + dk) = V(y) + 2 dk.(S y + s) + dk'S dk
-    y = np.empty(n)
     for a in range(n):
         acc_y = g[d, a]
         for b in range(n):
             acc_y += Ad[a, b] * xs[d, b]
         y[a] = acc_y
-    Sy = np.empty(n)
     vy = sc[d + 1]
     for a in range(n):
         row = 0.0
@@ -199,262 +140,242 @@ def _expand(
     return kept, base
 
 
-@njit(cache=True)
-def search(
-    Ad,
-    C,
-    Q,
-    Sm,
-    sv,
-    sc,
-    ref,
-    g,
-    D,
-    dcost,
-    dSd,
-    lab,
-    cnt,
-    trans,
-    trans0,
-    switching,
-    budget,
-    xs,
-    acc,
-    seq,
-    vals,
-    order,
-    nxt,
-    kept,
-    base,
-    ival,
-    fval,
-    best_seq,
-):
-    """Run the DFS for at most ``budget`` nodes from the workspace; True when both passes ended."""
+@_inlined
+def search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budget):
+    """Run the DFS for at most ``budget`` more nodes from the workspace; True when both passes ended.
+
+    Takes the packed arguments (:func:`model_constants`, :func:`label_tables`, :func:`workspace`);
+    start a solve with :func:`prepare` and :func:`start`. Pass 0 begins at the root, in bound order;
+    when it ends with a leaf (or an incumbent) pass 1 begins, in label order, within the limit.
+    """
     N = D.shape[0]
+    Sm, _, _, _, Ad, C, Q, _ = _split_model(M, CQP, N)
+    dcost, dSd, lab, cnt, flag = _split_tables(DT, PI, N)
+    switching = flag != 0
+    xs, sv, y, Sy, sc, acc, base, fval, e, ival, seq, nxt, kept, best_seq = _split_workspace(E, F, IW, N)
     n = xs.shape[1]
     nodes = 0
     while nodes < budget:
         if ival[DONE]:
             return True
         d = ival[DEPTH]
-        if d < 0:  # a pass ended
-            if ival[PASS] == 0 and fval[BEST] < np.inf:
+        if d < 0:  # no pass began yet, or one ended: the next one starts at the root
+            if ival[PASS] < 0:
+                ival[PASS] = 0
+            elif ival[PASS] == 0 and fval[BEST] < np.inf:
                 ival[PASS] = 1
                 fval[LIMIT] = fval[BEST] + 1e-9 * (1.0 + abs(fval[BEST]))
-                ival[DEPTH] = 0
-                kept[0], base[0] = _expand(
-                    0,
-                    Ad,
-                    C,
-                    Q,
-                    Sm,
-                    sv,
-                    sc,
-                    ref,
-                    g,
-                    D,
-                    dcost,
-                    dSd,
-                    lab,
-                    cnt,
-                    trans,
-                    trans0,
-                    switching,
-                    xs,
-                    acc,
-                    seq,
-                    vals,
-                    order,
-                    nxt,
-                    fval,
-                    1,
-                )
-                continue
-            ival[DONE] = 1
-            return True
-        if nxt[d] >= kept[d]:
-            ival[DEPTH] = d - 1
-            continue
-        k = order[d, nxt[d]]
-        nxt[d] += 1
-        bound = vals[d, k]
-        limit = fval[BEST] if ival[PASS] == 0 else fval[LIMIT]
-        if (ival[PASS] == 0 and bound >= limit) or (ival[PASS] == 1 and bound > limit):
-            if ival[PASS] == 0:  # children are in bound order: the rest cannot do better
-                ival[DEPTH] = d - 1
-            continue
-        nodes += 1
-        ival[NODES] += 1
-        seq[d] = k
-        if d == N - 1:  # a leaf: its bound is its cost
-            if ival[PASS] == 0:
-                fval[BEST] = bound
-                for j in range(N):
-                    best_seq[j] = seq[j]
-                ival[FOUND] = 1
             else:
-                for j in range(N):
-                    best_seq[j] = seq[j]
-                fval[BEST] = min(fval[BEST], bound)
                 ival[DONE] = 1
                 return True
-            continue
-        # child node at depth d + 1
-        stage = dcost[d, k]
-        if switching:
-            stage += trans0[lab[d, k]] if d == 0 else trans[lab[d - 1, seq[d - 1]], lab[d, k]]
-        acc[d + 1] = base[d] + stage
-        for a in range(n):
-            acc_x = g[d, a] + D[d, k, a]
-            for b in range(n):
-                acc_x += Ad[a, b] * xs[d, b]
-            xs[d + 1, a] = acc_x
-        kept[d + 1], base[d + 1] = _expand(
-            d + 1,
-            Ad,
-            C,
-            Q,
-            Sm,
-            sv,
-            sc,
-            ref,
-            g,
-            D,
-            dcost,
-            dSd,
-            lab,
-            cnt,
-            trans,
-            trans0,
-            switching,
-            xs,
-            acc,
-            seq,
-            vals,
-            order,
-            nxt,
-            fval,
-            ival[PASS],
-        )
-        ival[DEPTH] = d + 1
+            child = 0
+        else:
+            if nxt[d] >= kept[d]:
+                ival[DEPTH] = d - 1
+                continue
+            k = order[d, nxt[d]]
+            nxt[d] += 1
+            bound = vals[d, k]
+            limit = fval[BEST] if ival[PASS] == 0 else fval[LIMIT]
+            if (ival[PASS] == 0 and bound >= limit) or (ival[PASS] == 1 and bound > limit):
+                if ival[PASS] == 0:  # children are in bound order: the rest cannot do better
+                    ival[DEPTH] = d - 1
+                continue
+            nodes += 1
+            ival[NODES] += 1
+            seq[d] = k
+            if d == N - 1:  # a leaf: its bound is its cost
+                if ival[PASS] == 0:
+                    fval[BEST] = bound
+                    for j in range(N):
+                        best_seq[j] = seq[j]
+                    ival[FOUND] = 1
+                else:
+                    for j in range(N):
+                        best_seq[j] = seq[j]
+                    fval[BEST] = min(fval[BEST], bound)
+                    ival[DONE] = 1
+                    return True
+                continue
+            # child node at depth d + 1
+            child = d + 1
+            stage = dcost[d, k]
+            if switching:
+                stage += trans0[lab[d, k]] if d == 0 else trans[lab[d - 1, seq[d - 1]], lab[d, k]]
+            acc[child] = base[d] + stage
+            for a in range(n):
+                acc_x = g[d, a] + D[d, k, a]
+                for b in range(n):
+                    acc_x += Ad[a, b] * xs[d, b]
+                xs[child, a] = acc_x
+        # bound and order the children of the new node (one call site: inlined once)
+        kept[child], base[child] = _expand(
+            child, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, xs,
+            acc, seq, vals, order, nxt, fval, ival[PASS], e, y, Sy,
+        )  # fmt: skip
+        ival[DEPTH] = child
     return ival[DONE] == 1
 
 
-@njit(cache=True)
-def start(
-    x0,
-    Ad,
-    C,
-    Q,
-    Sm,
-    sv,
-    sc,
-    ref,
-    g,
-    D,
-    dcost,
-    dSd,
-    lab,
-    cnt,
-    trans,
-    trans0,
-    switching,
-    xs,
-    acc,
-    seq,
-    vals,
-    order,
-    nxt,
-    kept,
-    base,
-    ival,
-    fval,
-    incumbent,
-):
-    """Reset the workspace for a new solve; ``incumbent`` is the cost of a known feasible sequence
-    (e.g. the shifted previous solution) or ``inf``."""
-    n = xs.shape[1]
-    for a in range(n):
+@_inlined
+def start(x0, N, E, F, IW, incumbent):
+    """Reset the workspace (:func:`workspace`, for horizon ``N``) for a new solve from ``x0``, after
+    :func:`prepare`; :func:`search` bounds the root's children on its first step. ``incumbent`` is
+    the cost of a known feasible sequence (e.g. the shifted previous solution) or ``inf``."""
+    xs, _, _, _, _, acc, _, fval, _, ival, _, _, _, _ = _split_workspace(E, F, IW, N)
+    for a in range(xs.shape[1]):
         xs[0, a] = x0[a]
     acc[0] = 0.0
-    ival[DEPTH] = 0
+    ival[DEPTH] = -1
     ival[NODES] = 0
-    ival[PASS] = 0
+    ival[PASS] = -1  # no pass began
     ival[DONE] = 0
     ival[FOUND] = 0
     # a known sequence's cost, nudged up so that pass 0 can still reach that sequence's leaf
     fval[BEST] = incumbent + 1e-9 * (1.0 + abs(incumbent)) if incumbent < np.inf else np.inf
     fval[LIMIT] = np.inf
-    kept[0], base[0] = _expand(
-        0,
-        Ad,
-        C,
-        Q,
-        Sm,
-        sv,
-        sc,
-        ref,
-        g,
-        D,
-        dcost,
-        dSd,
-        lab,
-        cnt,
-        trans,
-        trans0,
-        switching,
-        xs,
-        acc,
-        seq,
-        vals,
-        order,
-        nxt,
-        fval,
-        0,
+
+
+# ---------------------------------------------------------------------- packed arguments
+# As in kernels.alphabet: each array handed to a compiled function from Python costs its dispatcher
+# time, so the entry points take the constants and the workspace packed in a few arrays. Each split
+# is one plain-slicing function, compiled for the kernels and called as is from Python, so the two
+# sides cannot disagree on a layout.
+
+
+def model_constants(Sm, T, Kc, Lm, Ad, C, Q, P) -> tuple[np.ndarray, np.ndarray]:
+    """The per-model constants as ``(M, CQP)``: the (n, n) matrices ``S_0..S_N``, ``T``, ``K``, ``L``
+    and ``Ad`` stacked in one (4N + 2, n, n) array, and ``[C | Q | P]`` side by side in one
+    (p, n + 2p) array (see :func:`split_model`)."""
+    M = np.ascontiguousarray(np.concatenate([Sm, T, Kc, Lm, Ad[None]]), dtype=np.float64)
+    CQP = np.ascontiguousarray(np.concatenate([C, Q, P], axis=1), dtype=np.float64)
+    return M, CQP
+
+
+def split_model(M, CQP, N):
+    """``(Sm, T, Kc, Lm, Ad, C, Q, P)`` of :func:`model_constants`."""
+    n, p = M.shape[1], CQP.shape[0]
+    return (
+        M[: N + 1], M[N + 1 : 2 * N + 1], M[2 * N + 1 : 3 * N + 1], M[3 * N + 1 : 4 * N + 1], M[4 * N + 1],
+        CQP[:, :n], CQP[:, n : n + p], CQP[:, n + p :],
+    )  # fmt: skip
+
+
+def label_tables(dcost, dSd, lab, cnt, switching: bool) -> tuple[np.ndarray, np.ndarray]:
+    """One set of per-step label sets as ``(DT, PI)``: the float tables ``dcost`` (each label's input
+    cost) and ``dSd`` (``dᵀS_{j+1}d``), (N, kmax) each, stacked; and an int (N + 1, max(kmax, N + 1))
+    table whose first N rows hold each step's labels ``lab`` and whose last row holds each step's
+    label count ``cnt`` and then the ``switching`` flag (see :func:`split_tables`)."""
+    N, kmax = lab.shape
+    DT = np.ascontiguousarray(np.concatenate([dcost, dSd]), dtype=np.float64)
+    PI = np.zeros((N + 1, max(kmax, N + 1)), dtype=np.int64)
+    PI[:N, :kmax] = lab
+    PI[N, :N] = cnt
+    PI[N, N] = int(bool(switching))
+    return DT, PI
+
+
+def split_tables(DT, PI, N):
+    """``(dcost, dSd, lab, cnt, switching)`` of :func:`label_tables`."""
+    return DT[:N], DT[N:], PI[:N], PI[N, :N], PI[N, N]
+
+
+def workspace(N: int, n: int, p: int, kmax: int) -> tuple:
+    """A search workspace ``(E, F, vals, IW, order)`` (see :func:`split_workspace`; the kernels
+    reset what they read)."""
+    return (
+        np.zeros((2 * N + 4, n)),
+        np.zeros(3 * N + 4 + p),
+        np.zeros((N, kmax)),
+        np.zeros(IVAL + 4 * N, dtype=np.int64),
+        np.zeros((N, kmax), dtype=np.int64),
     )
 
 
-@njit(cache=True)
-def solve_once(
-    x0,
-    P,
-    T,
-    Kc,
-    Lm,
-    Ad,
-    C,
-    Q,
-    Sm,
-    sv,
-    sc,
-    ref,
-    g,
-    D,
-    dcost,
-    dSd,
-    lab,
-    cnt,
-    trans,
-    trans0,
-    switching,
-    xs,
-    acc,
-    seq,
-    vals,
-    order,
-    nxt,
-    kept,
-    base,
-    ival,
-    fval,
-    best_seq,
-    incumbent,
+def split_workspace(E, F, IW, N):
+    """The named parts of :func:`workspace`'s ``E``, ``F`` and ``IW``: ``(xs, sv, y, Sy, sc, acc,
+    base, fval, e, ival, seq, nxt, kept, best_seq)`` (``y``, ``Sy`` and ``e`` are scratch)."""
+    return (
+        E[: N + 1], E[N + 1 : 2 * N + 2], E[2 * N + 2], E[2 * N + 3], F[: N + 1], F[N + 1 : 2 * N + 2],
+        F[2 * N + 2 : 3 * N + 2], F[3 * N + 2 : 3 * N + 4], F[3 * N + 4 :], IW[:IVAL],
+        IW[IVAL : IVAL + N], IW[IVAL + N : IVAL + 2 * N], IW[IVAL + 2 * N : IVAL + 3 * N],
+        IW[IVAL + 3 * N : IVAL + 4 * N],
+    )  # fmt: skip
+
+
+# inlined where they are used, so the views cost nothing
+_split_model = njit(cache=True, inline="always")(split_model)
+_split_tables = njit(cache=True, inline="always")(split_tables)
+_split_workspace = njit(cache=True, inline="always")(split_workspace)
+
+
+@_inlined
+def prepare(ref, g, M, CQP, E, F, IW):
+    """The affine part ``(s_j, c_j)`` of the LQ cost-to-go for one reference and affine terms
+    (:func:`~mpcq.solvers.kernels.lq.affine_cost_to_go`), into the workspace."""
+    N = g.shape[0]
+    _, T, Kc, Lm, Ad, C, Q, P = _split_model(M, CQP, N)
+    _, sv, _, _, sc, _, _, _, _, _, _, _, _, _ = _split_workspace(E, F, IW, N)
+    affine_cost_to_go(Ad, T, Kc, Lm, g, sv, sc, C, Q, P, ref)
+
+
+@_inlined
+def run_one(x0, ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, incumbent, budget):
+    """One solve in one call: :func:`prepare`, :func:`start` and up to ``budget`` nodes of
+    :func:`search`; True when the search ended (else continue it with :func:`search`)."""
+    prepare(ref, g, M, CQP, E, F, IW)
+    start(x0, D.shape[0], E, F, IW, incumbent)
+    return search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budget)
+
+
+@_inlined
+def conclude(PI, pat, E, F, vals, IW, u):
+    """After a search that ended or stopped: ``(outcome, cost, bound, nodes, first label)``.
+
+    ``outcome`` is :data:`OPTIMAL` (both passes ended at a leaf: the canonical optimum), :data:`INFEASIBLE`
+    (ended with no leaf) or :data:`STOPPED` (stopped early). Where a leaf was found its patterns are
+    written to ``u`` (N, m) and ``cost``, ``bound`` and ``first`` are its cost, the best cost found and
+    its first label; else ``u`` is left as it is, the costs are inf and ``first`` is -1.
+    """
+    N = pat.shape[0]
+    _, _, _, _, _, _, _, fval, _, ival, _, _, _, best_seq = _split_workspace(E, F, IW, N)
+    lab = PI[:N]
+    outcome = STOPPED
+    if ival[DONE]:
+        outcome = OPTIMAL if ival[FOUND] else INFEASIBLE
+    if not ival[FOUND]:
+        return outcome, np.inf, np.inf, ival[NODES], -1
+    for j in range(N):
+        for i in range(u.shape[1]):
+            u[j, i] = pat[j, best_seq[j], i]
+    return outcome, vals[N - 1, best_seq[N - 1]], fval[BEST], ival[NODES], lab[0, best_seq[0]]
+
+
+#: the one signature :func:`solve_one` is compiled for (the arrays ``GeneralBranchAndBound`` packs)
+SIGNATURE = (
+    "Tuple((int64, float64, float64, int64, int64))(float64[::1], float64[:, ::1], float64[:, ::1], "
+    "float64[::1], float64[:, :, ::1], float64[:, ::1], float64[:, ::1], float64[:, :, ::1], "
+    "float64[:, ::1], int64[:, ::1], int8[:, :, ::1], float64[:, ::1], float64[::1], float64[:, ::1], "
+    "int64[::1], int64[:, ::1], float64, int64, int8[:, ::1])"
+)
+
+
+def _solve_one(
+    x0, ref, g, trans0, M, CQP, trans, D, DT, PI, pat, E, F, vals, IW, order, incumbent, budget, u
 ):
-    """:func:`prepare`, :func:`start` and a :func:`search` to the end in one call (a solve without
-    a time limit: one dispatch from Python instead of three)."""
-    prepare(Ad, C, Q, P, T, Kc, Lm, ref, g, sv, sc)
-    start(x0, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching,
-          xs, acc, seq, vals, order, nxt, kept, base, ival, fval, incumbent)  # fmt: skip
-    return search(Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching,
-                  1 << 62, xs, acc, seq, vals, order, nxt, kept, base, ival, fval, best_seq)  # fmt: skip
+    """:func:`run_one` and :func:`conclude`: ``(outcome, cost, bound, nodes, first label)``, the
+    patterns in ``u``; outcome :data:`STOPPED` when the budget ran out first."""
+    run_one(x0, ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, incumbent, budget)
+    return conclude(PI, pat, E, F, vals, IW, u)
+
+
+#: compiled at import (or loaded from the cache): the one body of the search that is compiled
+_compiled_solve_one = njit(SIGNATURE, cache=True)(_solve_one)
+
+
+def solve_one():
+    """The compiled :func:`_solve_one`'s entry point: with one fixed signature the call skips
+    numba's type dispatch, so every argument must be exactly of that type (C-contiguous, those
+    dtypes; the caller guarantees it)."""
+    overload = _compiled_solve_one.overloads.get(_compiled_solve_one.signatures[0])
+    return getattr(overload, "entry_point", _compiled_solve_one)
