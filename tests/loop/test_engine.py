@@ -40,6 +40,8 @@ def test_each_policy_gets_its_controller(paper):
 
 def test_timed_runs_time_every_decision_and_report_progress(paper):
     seen = []
-    run = mpcq.simulate(paper, mpcq.MPC(paper, 2), [1.0, 0.0], 150, timed=True, progress=lambda *a: seen.append(a))
+    run = mpcq.simulate(
+        paper, mpcq.MPC(paper, 2), [1.0, 0.0], 150, timed=True, progress=lambda *a: seen.append(a)
+    )
     assert run.decision_times.shape == (150,) and np.all(run.decision_times > 0)
     assert seen == [(100, 150), (150, 150)]
