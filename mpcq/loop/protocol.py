@@ -67,7 +67,7 @@ class ClosedLoopProtocol:
 #: The paper's closed-loop test: 12 unit-circle starts × 70 steps, seed 0.
 PAPER_TEST_PROTOCOL = ClosedLoopProtocol()
 
-#: The closed-loop test of scenarios with ``n > 2`` states (issue 14's): 8 unit-sphere starts × 40 steps.
+#: The closed-loop test of scenarios with ``n > 2`` states : 8 unit-sphere starts × 40 steps.
 SPHERE_TEST_PROTOCOL = ClosedLoopProtocol(starts=8, steps=40)
 
 

@@ -2,8 +2,8 @@
 dataset rows, the drive and the environment on seeded instance sets.
 
 ``python -m tests.integration.behaviour OUT.npz`` writes the record; ``test_behaviour.py`` compares the
-code of today with ``tests/data/behaviour.npz``, the record written before the package was reorganised
-into layers (issue: one house with visible floors), so a move that changed an answer is caught.
+code of today with ``tests/integration/behaviour.npz``, the record written before the package was reorganised
+into layers (docs/design.md §4), so a move that changed an answer is caught.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Behaviour is unchanged by reorganisation: every recorded answer is reproduced exactly.
 
-``tests/data/behaviour.npz`` was written by :mod:`tests.integration.behaviour` on the code as it
+``tests/integration/behaviour.npz`` was written by :mod:`tests.integration.behaviour` on the code as it
 stood before the package was split into layers; the same functions run on today's code must give
 the same labels, patterns, costs, statuses and node counts (costs to the last bit, where the same
 arithmetic runs; within 1e-12 relative where a merge reordered it).
@@ -13,7 +13,7 @@ import pytest
 
 from . import behaviour
 
-RECORD = Path(__file__).parent.parent / "data" / "behaviour.npz"
+RECORD = Path(__file__).parent / "behaviour.npz"
 
 
 @pytest.fixture(scope="module")

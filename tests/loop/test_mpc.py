@@ -1,4 +1,4 @@
-"""The MPC entry points (issue 12): states whose cost overflows are refused, a non-finite cost is
+"""The MPC entry points (mpcq.loop.mpc): states whose cost overflows are refused, a non-finite cost is
 never called optimal, and large but safe states still solve exactly."""
 
 import subprocess
@@ -13,7 +13,7 @@ from mpcq.loop.mpc import _group_rows
 from mpcq.solvers.base import RawSolution
 from mpcq.solvers.status import ERROR, OPTIMAL, TIME_LIMIT, reported_status, reported_statuses
 
-from .conftest import random_scenario
+from ..helpers import random_scenario
 
 HUGE = 1e308
 

@@ -11,7 +11,7 @@ import mpcq
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenario import Scenario
 
-from .test_general import agree, general_scenario, random_problem, solve
+from ..helpers import agree, general_scenario, random_problem, solve
 
 PEERS = ["highs", "osqp-bnb", "daqp", "sphere"]
 

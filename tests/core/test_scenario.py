@@ -7,7 +7,7 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
 
-from .conftest import random_scenario
+from ..helpers import random_scenario
 
 
 def test_paper_matches_section_v(paper):
@@ -115,6 +115,15 @@ def test_alphabet_is_cached(paper):
 def test_shipped_scenario_file_is_the_builtin(paper):
     from pathlib import Path
 
-    sc = load_scenario(Path(__file__).parent.parent / "scenarios" / "paper.toml")
+    sc = load_scenario(Path(__file__).parents[2] / "scenarios" / "paper.toml")
     for key in ("A", "B", "H", "P", "Q", "R", "Ad", "Bd", "Phi"):
         np.testing.assert_array_equal(getattr(sc, key), getattr(paper, key))
+
+
+def test_overcomplete_family_is_seeded_and_documented():
+    a, b = mpcq.load_scenario("overcomplete-m64"), mpcq.load_scenario("overcomplete-m64")
+    np.testing.assert_array_equal(a.B, b.B)
+    assert (a.n, a.m) == (4, 64) and np.any(a.A != 0)
+    np.testing.assert_allclose(a.R, 0.02 * np.eye(64))
+    assert np.max(np.linalg.eigvals(a.H).real) < 0
+    assert mpcq.MPC(a, 3).method == "box-bnb"

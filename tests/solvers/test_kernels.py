@@ -1,4 +1,4 @@
-"""The compiled entry points of the alphabet search (issue 15) and of the general class's branch and
+"""The compiled entry points of the alphabet search and of the general class's branch and
 bound: one packed call per decision, the sliced path of a time limit and the lean ``Solution`` give
 exactly what the plain path gives."""
 
@@ -13,7 +13,7 @@ from mpcq.loop.mpc import Solution, _solution
 from mpcq.solvers import bnb, general
 from mpcq.solvers.base import Deadline
 
-from .conftest import random_scenario
+from ..helpers import random_scenario
 
 
 def cases(sc, N, count, seed):

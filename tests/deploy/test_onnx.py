@@ -25,7 +25,7 @@ from mpcq.learn.rl.dqn import q_policy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
 from mpcq.learn.transfer import map_policy, transfer_target
 
-from .conftest import random_scenario
+from ..helpers import random_scenario
 
 #: a tiny surrogate: the default features (the nearest direction among them), few epochs
 TINY = TrainConfig(hidden=(32, 32), epochs=4, lr=1e-2, batch=256, seed=0)

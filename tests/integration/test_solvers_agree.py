@@ -15,7 +15,7 @@ from mpcq.core.horizon import HorizonModel, general_condensed, general_cost, ins
 from mpcq.solvers.bnb import AlphabetBranchAndBound
 from mpcq.solvers.general import GeneralBranchAndBound
 
-from .conftest import random_scenario
+from ..helpers import draw, random_scenario
 
 ALL = ["exact", "sphere", "enumerate", "scip", "highs", "osqp-bnb"]
 RTOL = 1e-8
@@ -264,3 +264,25 @@ def test_uninterruptible_solvers_report_an_overrun(paper):
     sol = mpcq.MPC(paper, 3, solver="enumerate", time_limit=1e-7).solve([0.9, 0.0], [1.0, 0.0])
     assert sol.status == "time_limit"
     assert mpcq.MPC(paper, 3, solver="enumerate", time_limit=60).solve([0.9, 0.0], [1.0, 0.0]).optimal
+
+
+@pytest.mark.parametrize("horizon", [1, 2, 3])
+def test_exact_matches_gurobi_and_scip_on_overcomplete_m32(horizon):
+    sc = mpcq.load_scenario("overcomplete-m32")
+    X, Xr = draw(np.random.default_rng(horizon), 3, 4)
+    exact = mpcq.MPC(sc, horizon)
+    peers = [mpcq.MPC(sc, horizon, solver="scip", time_limit=20)] if horizon <= 2 else []
+    try:
+        import gurobipy  # noqa: F401
+
+        peers.append(mpcq.MPC(sc, horizon, solver="gurobi", time_limit=20))
+    except ImportError:
+        pass
+    for i in range(3):
+        a = exact.solve(X[i], Xr[i])
+        assert a.status == "optimal"
+        for peer in peers:
+            b = peer.solve(X[i], Xr[i])
+            if b.status == "optimal":
+                assert a.cost == pytest.approx(b.cost, rel=1e-7)
+            assert a.cost <= b.cost + 1e-9 * (1 + b.cost)  # never worse, even where the peer stopped

@@ -13,51 +13,7 @@ import mpcq
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenario import Scenario
 
-LEVELS = ([-1, 0, 1], [0, 1], [-2, -1, 0, 1, 2])
-
-
-def general_scenario(seed: int, *, switching: bool = True, outputs: int = 1) -> Scenario:
-    """n = 2, m = 3 with ternary, binary and five-level channels, C ≠ I, w, and (optionally)
-    squared and 1-norm switching effort and step limits."""
-    rng = np.random.default_rng(seed)
-    n, m = 2, 3
-    extra = dict(S=0.1 * np.eye(m) + 0.02, S1=[0.05, 0.1, 0.0], max_step=[1, 1, 2]) if switching else {}
-    return Scenario.from_matrices(
-        name=f"general-{seed}",
-        A=rng.normal(scale=0.3, size=(n, n)),
-        B=rng.normal(size=(n, m)),
-        h=0.1,
-        H=-np.eye(n),
-        P=2 * np.eye(outputs),
-        Q=np.eye(outputs),
-        R=0.05 * np.eye(m),
-        C=rng.normal(size=(outputs, n)),
-        levels=LEVELS,
-        w=rng.normal(scale=0.01, size=n),
-        **extra,
-    )
-
-
-def random_problem(sc: Scenario, N: int, rng: np.random.Generator) -> dict:
-    return dict(
-        x_qs=rng.uniform(-1, 1, sc.n),
-        x_ref=None,
-        available=rng.random(sc.m) > 0.3,
-        reference=rng.normal(size=(N + 1, sc.p)),
-        u_prev=np.array([rng.choice(lv) for lv in sc.levels]),
-        disturbance=rng.normal(scale=0.01, size=(N, sc.n)),
-    )
-
-
-def solve(mpc, problem):
-    p = dict(problem)
-    return mpc.solve(p.pop("x_qs"), p.pop("x_ref"), p.pop("available"), **p)
-
-
-def agree(a, b) -> bool:
-    if a.status != b.status:
-        return False
-    return a.status != "optimal" or abs(a.cost - b.cost) <= 1e-8 * (1 + abs(b.cost))
+from ..helpers import agree, general_scenario, random_problem, solve
 
 
 @pytest.mark.parametrize("switching", [True, False])
@@ -210,7 +166,7 @@ def test_bad_keys_through_the_cli_exit_2(tmp_path, paper):
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], proc.stderr
 
 
-@pytest.mark.parametrize("solver", ["alphabet-bnb"])  # the others solve it (tests/test_general_peers.py)
+@pytest.mark.parametrize("solver", ["alphabet-bnb"])  # the others solve it (tests/integration/test_general_peers.py)
 def test_solvers_of_the_paper_shape_refuse_the_general_class_clearly(solver):
     with pytest.raises(MpcqInputError, match="solves only the paper's problem shape"):
         mpcq.MPC(general_scenario(0), 2, solver=solver)

@@ -10,19 +10,7 @@ import pytest
 
 from mpcq.evaluate.closed_loop import ClosedLoopReport
 
-
-def run(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "mpcq", *args], capture_output=True, text=True, cwd=cwd, timeout=300
-    )
-
-
-def assert_clean_failure(proc, words):
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, proc.stderr
-    assert words in lines[0]
+from ..helpers import assert_clean_failure, run
 
 
 def test_import_and_help_stay_light():

@@ -14,7 +14,7 @@ from mpcq.evaluate.drives import simulate_drive
 from mpcq.learn.features import default_features
 from mpcq.learn.surrogate import TrainConfig, mirror_labels, train_surrogate
 
-from .test_general import general_scenario, random_problem
+from ..helpers import general_scenario, random_problem
 
 
 @pytest.mark.parametrize("N", [1, 2, 3])

@@ -1,4 +1,4 @@
-"""The fast exact solvers (issue 6): exactness at scale, batching, warm starts, large m."""
+"""The exact solvers (mpcq.solvers.exact and the alphabet branch and bound): exactness at scale, batching, warm starts, large m."""
 
 import numpy as np
 import pytest
@@ -13,7 +13,7 @@ from mpcq.core.scenarios.overcomplete import ternary16
 from mpcq.solvers.general import GeneralBranchAndBound
 from mpcq.solvers.kernels.lq import affine_cost_to_go
 
-from .conftest import random_scenario
+from ..helpers import random_scenario
 
 
 def draw(rng, count, n=2, spread=0.1):

@@ -24,8 +24,7 @@ from mpcq.deploy.codegen import (
     generate_c,
 )
 
-from .conftest import random_scenario
-from .test_general import general_scenario, random_problem
+from ..helpers import general_scenario, random_problem, random_scenario
 
 needs_cc = pytest.mark.skipif(
     shutil.which("cc") is None, reason="no C compiler 'cc' on PATH: the generated C cannot be built"
@@ -258,7 +257,7 @@ def test_the_files_are_deterministic_documented_and_refuse_bad_input(tmp_path):
 
 @needs_cc
 def test_the_readme_build_line_makes_an_object_and_the_cli_writes_the_files(tmp_path):
-    from .test_cli import assert_clean_failure, run
+    from ..helpers import assert_clean_failure, run
 
     proc = run("codegen", "--scenario", "npc-drive", "--horizon", "5", "--out", str(tmp_path / "g"))
     assert proc.returncode == 0, proc.stderr
