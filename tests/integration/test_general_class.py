@@ -166,7 +166,8 @@ def test_bad_keys_through_the_cli_exit_2(tmp_path, paper):
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], proc.stderr
 
 
-@pytest.mark.parametrize("solver", ["alphabet-bnb"])  # the others solve it (tests/integration/test_general_peers.py)
+# the others solve it (tests/integration/test_general_peers.py)
+@pytest.mark.parametrize("solver", ["alphabet-bnb"])
 def test_solvers_of_the_paper_shape_refuse_the_general_class_clearly(solver):
     with pytest.raises(MpcqInputError, match="solves only the paper's problem shape"):
         mpcq.MPC(general_scenario(0), 2, solver=solver)

@@ -1,4 +1,5 @@
-"""The exact solvers (mpcq.solvers.exact and the alphabet branch and bound): exactness at scale, batching, warm starts, large m."""
+"""The exact solvers (mpcq.solvers.exact and the alphabet branch and bound): exactness at scale,
+batching, warm starts, large m."""
 
 import numpy as np
 import pytest
