@@ -21,7 +21,7 @@ import numpy as np
 
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.labels import breaks_step_limits, previous_patterns
-from mpcq.core.scenario import Scenario
+from mpcq.core.scenario import DEFINITENESS_TOL, Scenario
 
 __all__ = [
     "COST_LIMIT",
@@ -81,6 +81,14 @@ class HorizonModel:
     def __post_init__(self) -> None:
         if not isinstance(self.N, (int, np.integer)) or isinstance(self.N, bool) or self.N < 1:
             raise MpcqInputError(f"the horizon must be an integer >= 1, got {self.N!r}")
+        sc = self.scenario
+        if sc.singular_R and not sc.allow_singular_R and not self.hessian_definite:
+            raise MpcqInputError(
+                f"scenario '{sc.name}': R is only positive semidefinite and the MPC's Hessian over "
+                f"N={self.N} steps is singular (an input sequence with neither cost nor effect, e.g. "
+                "a bridge's common mode): set `allow_singular_R` (allow_singular_R = true in the TOML "
+                "file) to accept it, as the exact solvers do, or make R positive definite"
+            )
 
     @cached_property
     def n(self) -> int:
@@ -220,6 +228,14 @@ class HorizonModel:
             D = difference_matrix(self.N, self.m)
             g += D.T @ np.kron(np.eye(self.N), sc.S) @ D
         return (g + g.T) / 2
+
+    @cached_property
+    def hessian_definite(self) -> bool:
+        """Whether :attr:`general_hessian` is positive definite (always, when ``R`` is): what the
+        solvers that factor it need; with a semidefinite ``R`` it depends on the dynamics."""
+        G = self.general_hessian
+        scale = max(1.0, float(np.max(np.abs(G))))
+        return bool(np.linalg.eigvalsh(G).min() > DEFINITENESS_TOL * scale)
 
     @cached_property
     def hessian(self) -> np.ndarray:

@@ -150,8 +150,9 @@ class Scenario:
         scenario, whose every solve needs a ``reference``.
     P, Q, R : ndarray
         Terminal and stage weights on the output error (``p×p``), input weight (``m×m``): ``P``
-        positive definite, ``Q`` semidefinite, ``R`` positive definite (semidefinite with
-        ``allow_singular_R``).
+        positive definite, ``Q`` semidefinite, ``R`` semidefinite (e.g. ``R = 0``, cost on the
+        output error and switching only): an MPC of the scenario then needs its Hessian definite
+        through the dynamics, or ``allow_singular_R``.
     K : ndarray or None
         The stabilising gain when ``H`` was given as ``A + BK`` (kept for provenance).
     levels : tuple of m tuples of int
@@ -217,8 +218,12 @@ class Scenario:
         """Build and validate a scenario; ``H`` is given directly, as ``A + B K``, or not at all
         (a tracking scenario); ``Ad, Bd`` may replace ``A, B``.
 
-        ``allow_singular_R`` accepts a semidefinite ``R`` (e.g. ``R = 0``, the MPC whose objective
-        is the DQN's reward); only the solvers that do not factor ``R`` accept such a scenario.
+        A semidefinite ``R`` (e.g. ``R = 0``) is accepted; an MPC of the scenario checks that its
+        condensed Hessian is still definite (every input sequence costs something or moves the
+        output), which the solvers that factor it need. ``allow_singular_R`` (TOML key
+        ``allow_singular_R = true``) accepts a singular Hessian too (e.g. a bridge's common mode, or
+        ``R = 0`` with channels that cancel): the exact solvers handle it, the factoring ones refuse
+        it in one line.
 
         Raises
         ------
@@ -309,7 +314,7 @@ class Scenario:
         for wname, value, size, strict in (
             ("P", P, p, True),
             ("Q", Q, p, False),
-            ("R", R, m, not allow_singular_R),
+            ("R", R, m, False),  # semidefinite: the MPC checks its Hessian (HorizonModel)
         ):
             wm = _as_matrix(wname, value, name)
             _check_shape(wname, wm, (size, size), name)
@@ -488,6 +493,14 @@ class Scenario:
         """The paper's problem shape (§1): ternary channels, ``C = I``, no ``w``, no switching terms,
         a system to emulate. Every solver handles it; the general class needs the general solvers."""
         return self.ternary and self.C is None and self.w is None and not self.switching and not self.tracking
+
+    @cached_property
+    def singular_R(self) -> bool:
+        """``R`` is only semidefinite (e.g. ``R = 0``): then the MPC's Hessian must be definite
+        through the dynamics (checked by :class:`~mpcq.core.horizon.HorizonModel`), unless
+        :attr:`allow_singular_R` accepts a singular one."""
+        scale = max(1.0, float(np.max(np.abs(self.R))))
+        return bool(np.linalg.eigvalsh(self.R).min() <= DEFINITENESS_TOL * scale)
 
     @cached_property
     def enumerable(self) -> bool:

@@ -72,8 +72,10 @@ class Solver:
     name = "base"
     #: the solver enumerates directions, so it needs the patterns to be enumerable
     needs_alphabet = False
-    #: the solver factors the Hessian, so it needs ``R`` positive definite
-    needs_definite_R = False
+    #: the solver factors the MPC's Hessian, so it needs it positive definite (always true when ``R``
+    #: is; with a semidefinite ``R`` it depends on the dynamics: :attr:`HorizonModel.hessian_definite
+    #: <mpcq.core.horizon.HorizonModel.hessian_definite>`)
+    needs_definite_hessian = False
     #: :meth:`solve_general` solves the whole general class (docs/design.md §2); the others are refused,
     #: in one line, a scenario outside the paper's problem shape
     general = False
@@ -83,10 +85,10 @@ class Solver:
     def __init__(self, model: HorizonModel) -> None:
         if not (self.general or model.scenario.standard):
             refuse_general(self)
-        if self.needs_definite_R and model.scenario.allow_singular_R:
+        if self.needs_definite_hessian and model.scenario.singular_R and not model.hessian_definite:
             raise MpcqInputError(
-                f"solver '{self.name}' needs R positive definite; scenario "
-                f"'{model.scenario.name}' has a singular R: use exact, enumerate, scip or highs"
+                f"solver '{self.name}' factors the MPC's Hessian, which scenario '{model.scenario.name}' "
+                "(R only semidefinite) leaves singular: use exact, enumerate, scip or highs"
             )
         self.model = model
 

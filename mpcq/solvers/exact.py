@@ -40,7 +40,9 @@ def exact_solver(model: HorizonModel, *, lattice: bool = True) -> Solver:
     sc = model.scenario
     if not sc.standard:
         return GeneralBranchAndBound(model)
-    if sc.m <= MAX_ENUMERATED_CHANNELS and (len(sc.alphabet()) <= MAX_ALPHABET or sc.allow_singular_R):
+    if sc.m <= MAX_ENUMERATED_CHANNELS and (
+        len(sc.alphabet()) <= MAX_ALPHABET or (sc.singular_R and not model.hessian_definite)
+    ):
         return AlphabetBranchAndBound(model, lattice=lattice)
 
     return SphereDecoding(model) if sc.m <= BOX_CHANNELS else BoxBranchAndBound(model)

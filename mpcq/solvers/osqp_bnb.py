@@ -60,7 +60,7 @@ class OsqpBranchAndBound(Solver):
         import osqp
 
         # the general search's bound needs no inverse of the Hessian; the paper's keeps its need
-        self.needs_definite_R = model.scenario.standard
+        self.needs_definite_hessian = model.scenario.standard
         super().__init__(model)
         settings = dict(
             eps_abs=1e-7,

@@ -169,7 +169,7 @@ class DaqpBranchAndBound(Solver):
         self._daqp = _require("daqp")
         # the general model's regulariser makes any semidefinite Hessian definite; the paper's
         # model keeps its requirement
-        self.needs_definite_R = model.scenario.standard
+        self.needs_definite_hessian = model.scenario.standard
         super().__init__(model)
         self._settings = settings
         self._general = None

@@ -40,7 +40,7 @@ class SphereDecoding(Solver):
 
     def __init__(self, model: HorizonModel) -> None:
         # the general class asks for a definite Hessian, not a definite R (S or C may supply it)
-        self.needs_definite_R = model.scenario.standard
+        self.needs_definite_hessian = model.scenario.standard
         super().__init__(model)
         self._k = kernel
         self._general: tuple | None = None

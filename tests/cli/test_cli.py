@@ -117,7 +117,7 @@ def bad_files(tmp_path):
         ("nonhurwitz", "H must be Hurwitz"),
         ("nan", "the sample time h must be > 0"),
         ("shape", "R must be 4x4"),
-        ("rnotpd", "R must be positive definite"),
+        ("rnotpd", "R must be positive semidefinite"),
         ("garbage", "is not valid TOML"),
     ],
 )

@@ -4,6 +4,7 @@ import scipy.linalg
 
 import mpcq
 from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import HorizonModel
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
 
@@ -68,7 +69,7 @@ GOOD = dict(
         ({"H": [[0, 1], [-1, 2]]}, "Hurwitz"),
         ({"H": [[0, 1], [-1, 0]]}, "Hurwitz"),
         ({"A": [[np.nan, 0], [0, 0]]}, "NaN"),
-        ({"R": np.diag([0.05, 0.05, 0.05, 0.0])}, "R must be positive definite"),
+        ({"R": np.diag([0.05, 0.05, 0.05, -0.01])}, "R must be positive semidefinite"),
         ({"P": -np.eye(2)}, "P must be positive definite"),
         ({"Q": np.diag([1.0, -1.0])}, "Q must be positive semidefinite"),
         ({"Q": [[1.0, 0.5], [0.0, 1.0]]}, "Q must be symmetric"),
@@ -86,6 +87,25 @@ def test_each_fault_has_its_message(change, words):
 
 def test_semidefinite_q_is_accepted():
     Scenario.from_matrices(**{**GOOD, "Q": np.zeros((2, 2))})
+
+
+def test_a_semidefinite_r_is_accepted_where_the_mpc_hessian_stays_definite():
+    """R = 0 on one channel: that channel still moves the state, so every MPC's Hessian is definite
+    and no key is needed; R = 0 on all four lets channels 1 and 3 cancel (the same direction with
+    opposite signs, no cost): singular, refused by the MPC in one line naming the key, accepted with
+    it."""
+    one = Scenario.from_matrices(**{**GOOD, "R": np.diag([0.05, 0.05, 0.05, 0.0])})
+    assert one.singular_R and not one.allow_singular_R
+    for N in (1, 3):
+        assert HorizonModel(one, N).hessian_definite
+        assert mpcq.MPC(one, N, solver="sphere").solve([0.3, 0.0], [0.4, 0.1]).status == "optimal"
+    none = Scenario.from_matrices(**{**GOOD, "R": np.zeros((4, 4))})
+    with pytest.raises(MpcqInputError, match="allow_singular_R"):
+        mpcq.MPC(none, 2)
+    accepted = Scenario.from_matrices(**{**GOOD, "R": np.zeros((4, 4)), "allow_singular_R": True})
+    assert mpcq.MPC(accepted, 2).solve([0.3, 0.0], [0.4, 0.1]).status == "optimal"
+    with pytest.raises(MpcqInputError, match="factors the MPC's Hessian"):
+        mpcq.MPC(accepted, 2, solver="sphere")
 
 
 def test_h_and_k_are_exclusive():

@@ -253,10 +253,10 @@ def test_reward_matched_scenario_with_singular_r(paper):
             assert_agree(sols, ("reward", horizon, trial))
             np.testing.assert_array_equal(sols["exact"].u, sols["enumerate"].u)
     for name in ("sphere", "osqp-bnb"):
-        with pytest.raises(MpcqInputError, match="needs R positive definite"):
+        with pytest.raises(MpcqInputError, match="factors the MPC's Hessian"):
             mpcq.MPC(sc, 2, solver=name)
-    with pytest.raises(MpcqInputError, match="R must be positive definite"):
-        Scenario.from_matrices(**{**sc.to_dict(), "allow_singular_R": False})
+    with pytest.raises(MpcqInputError, match="allow_singular_R"):  # channels 1 and 3 cancel at no cost
+        mpcq.MPC(Scenario.from_matrices(**{**sc.to_dict(), "allow_singular_R": False}), 2)
 
 
 def test_uninterruptible_solvers_report_an_overrun(paper):

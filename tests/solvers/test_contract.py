@@ -19,7 +19,7 @@ NEEDS = {"gurobi": "gurobipy", "daqp": "daqp", "guided": None}
 def test_every_registered_solver_is_a_solver_with_declared_capabilities(name, paper):
     solver = solver_factory(name)(HorizonModel(paper, 2))
     assert isinstance(solver, Solver)
-    for flag in ("general", "batched", "needs_alphabet", "needs_definite_R"):
+    for flag in ("general", "batched", "needs_alphabet", "needs_definite_hessian"):
         assert isinstance(getattr(type(solver), flag), bool), (name, flag)
     x, xr = np.array([0.4, -0.2]), np.array([0.5, 0.0])
     raw = solver.solve(x, xr, None, Deadline(None))
