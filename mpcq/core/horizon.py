@@ -25,50 +25,20 @@ from mpcq.core.scenario import DEFINITENESS_TOL, Scenario
 
 __all__ = [
     "COST_LIMIT",
+    "MODEL_LIMIT",
     "HorizonModel",
     "Instance",
     "difference_matrix",
     "general_condensed",
     "general_cost",
     "instance",
-    "lq_cost_to_go",
+    "stage_model",
     "switching_effort",
 ]
 
 #: The largest MPC cost ``J`` the solvers are handed: far below the float maximum (~1.8e308), so the
 #: sums, bounds and tie tolerances they form on the way stay finite. See ``HorizonModel.state_limit``.
 COST_LIMIT = 1e300
-
-
-def lq_cost_to_go(
-    Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, P: np.ndarray, R: np.ndarray, N: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(S, T, K, L)`` of the unconstrained LQ cost-to-go with state weights ``Q`` (stages) and
-    ``P`` (terminal): ``S_N = P``, ``M = R + BdᵀS_{j+1}Bd``, ``L_j = Bd M⁺ Bdᵀ`` (a pseudo-inverse:
-    ``R`` may be singular), ``T_j = S_{j+1} − S_{j+1} L_j S_{j+1}``, ``K_j = I − S_{j+1} L_j``,
-    ``S_j = Q + AdᵀT_jAd``. With ``u ∈ R^m`` instead of the level sets the optimal tail cost from
-    error ``e`` at step ``j`` is ``eᵀS_j e`` plus terms affine in ``e`` (``K`` carries them), so it
-    is an admissible lower bound of the true tail: the one recursion every branch and bound uses.
-    The affine part ``(s_j, c_j)`` depends on the solve (its drifts, reference and affine terms) and
-    is computed per solve by the compiled ``mpcq.solvers.kernels.lq.affine_cost_to_go`` from ``T``,
-    ``K`` and ``L``.
-    """
-    n = Ad.shape[0]
-    S = np.zeros((N + 1, n, n))
-    T = np.zeros((N, n, n))
-    K = np.zeros((N, n, n))
-    L = np.zeros((N, n, n))
-    S[N] = P
-    for j in range(N - 1, -1, -1):
-        s_next = S[j + 1]
-        M = R + Bd.T @ s_next @ Bd
-        L[j] = Bd @ np.linalg.pinv(M, hermitian=True) @ Bd.T
-        T[j] = s_next - s_next @ L[j] @ s_next
-        T[j] = (T[j] + T[j].T) / 2
-        K[j] = np.eye(n) - s_next @ L[j]
-        S[j] = Q + Ad.T @ T[j] @ Ad
-        S[j] = (S[j] + S[j].T) / 2
-    return S, T, K, L
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,14 +135,6 @@ class HorizonModel:
                 return float("inf") if kappa == 0 else 0.0
             return float(np.sqrt(COST_LIMIT / kappa))
 
-    @cached_property
-    def output_riccati(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """:func:`lq_cost_to_go` of the general class in state space: output weights ``CᵀQC`` and
-        ``CᵀPC`` (switching terms left out, so it stays a lower bound)."""
-        sc = self.scenario
-        C = sc.Cmat
-        return lq_cost_to_go(sc.Ad, sc.Bd, C.T @ sc.Q @ C, C.T @ sc.P @ C, sc.R, self.N)
-
     # ------------------------------------------------------------------ exact cost
     def cost(self, x_qs: np.ndarray, x_ref: np.ndarray, U: np.ndarray) -> np.ndarray | float:
         """``J`` of pattern sequence(s) ``U`` ((N, m) or (B, N, m)) by rolling the systems out."""
@@ -259,7 +221,8 @@ class HorizonModel:
 @dataclass(frozen=True)
 class Instance:
     """One solve of the general problem: the state, the output reference over the horizon, the
-    previous pattern and the affine terms ``g_j = w + d_j`` of the dynamics.
+    previous pattern, the affine terms ``g_j = w_j + d_j`` of the dynamics and, for a model that
+    moves (docs/design.md §7), the model of each stage.
 
     Build it with :func:`instance`, which validates and fills the defaults.
     """
@@ -267,7 +230,22 @@ class Instance:
     x: np.ndarray  #: (n,) the state x_qs
     reference: np.ndarray  #: (N+1, p) r_0 .. r_N
     u_prev: np.ndarray  #: (m,) int, u_{-1}
-    affine: np.ndarray  #: (N, n) g_j = w + d_j
+    affine: np.ndarray  #: (N, n) g_j = w_j + d_j
+    Ad: np.ndarray | None = None  #: (N, n, n) A_j of each stage; None: the scenario's
+    Bd: np.ndarray | None = None  #: (N, n, m) B_j of each stage; None: the scenario's
+
+    @property
+    def moving(self) -> bool:
+        """Whether the solve has its own ``Ad`` or ``Bd`` (a moving ``w`` is only an affine term)."""
+        return self.Ad is not None or self.Bd is not None
+
+    def stage_Ad(self, j: int, scenario: Scenario) -> np.ndarray:
+        """``A_j``: this solve's, else the scenario's."""
+        return scenario.Ad if self.Ad is None else self.Ad[j]
+
+    def stage_Bd(self, j: int, scenario: Scenario) -> np.ndarray:
+        """``B_j``: this solve's, else the scenario's."""
+        return scenario.Bd if self.Bd is None else self.Bd[j]
 
 
 def _general_matrix(value, shape: tuple[int, ...], name: str, fix: str) -> np.ndarray:
@@ -282,6 +260,37 @@ def _general_matrix(value, shape: tuple[int, ...], name: str, fix: str) -> np.nd
     return arr
 
 
+def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
+    """A model array given for a solve, held (``shape``) or per stage (``(N, *shape)``), as the
+    validated (N, *shape) float array."""
+    arr = value if isinstance(value, np.ndarray) and value.dtype == np.float64 else None
+    if arr is None:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise MpcqInputError(f"`{name}` must be numbers of shape {shape} or {(N, *shape)}") from None
+    if arr.shape == shape:
+        arr = np.broadcast_to(arr, (N, *shape))
+    elif arr.shape != (N, *shape):
+        raise MpcqInputError(
+            f"`{name}` must have shape {shape} (held over the horizon) or {(N, *shape)} (one per "
+            f"stage of the N={N} horizon), got {arr.shape}"
+        )
+    if not np.isfinite(arr).all():
+        raise MpcqInputError(f"`{name}` contains NaN or infinite entries")
+    if np.abs(arr).max(initial=0.0) > MODEL_LIMIT:
+        raise MpcqInputError(
+            f"`{name}` has entries up to {np.abs(arr).max():.3g}: the predictions would overflow; "
+            f"scale the model so that every |entry| <= {MODEL_LIMIT:.0e}"
+        )
+    return np.ascontiguousarray(arr)
+
+
+#: The largest entry of a model passed to a solve: far below overflow over any horizon of the
+#: few states a finite-control-set plant has (a scenario's own model is checked when it is built).
+MODEL_LIMIT = 1e12
+
+
 def instance(
     model: HorizonModel,
     x_qs: np.ndarray,
@@ -290,9 +299,13 @@ def instance(
     reference=None,
     u_prev=None,
     disturbance=None,
+    Ad=None,
+    Bd=None,
+    w=None,
 ) -> Instance:
     """The validated :class:`Instance` of one solve (docs/design.md §2 defaults: ``r_j = C Φ^j x_ref``,
-    ``u_prev = 0``, no disturbance)."""
+    ``u_prev = 0``, no disturbance, the scenario's model; §7: ``Ad``, ``Bd`` and ``w`` held or per
+    stage)."""
     sc = model.scenario
     N, n, p = model.N, model.n, sc.p
     if reference is None:
@@ -319,11 +332,24 @@ def instance(
             )
     prev = _previous_pattern(model, u_prev)
     affine = model.constant_affine
+    if w is not None:
+        affine = stage_model(w, (n,), N, "w")
     if disturbance is not None:
         affine = affine + _general_matrix(
             disturbance, (N, n), "disturbance", "one n-vector per step d_0..d_{N-1}"
         )
-    return Instance(np.asarray(x_qs, float), np.ascontiguousarray(ref, float), prev, affine)
+    stages_A = None if Ad is None else stage_model(Ad, (n, n), N, "Ad")
+    stages_B = None
+    if Bd is not None:
+        if not sc.pattern_labels:
+            raise MpcqInputError(
+                f"scenario '{sc.name}' labels its moves by their direction under its own Bd, which a "
+                "moving Bd changes: build it with time_varying = true (labels by pattern) to pass `Bd`"
+            )
+        stages_B = stage_model(Bd, (n, model.m), N, "Bd")
+    return Instance(
+        np.asarray(x_qs, float), np.ascontiguousarray(ref, float), prev, affine, stages_A, stages_B
+    )
 
 
 def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
@@ -361,7 +387,7 @@ def general_cost(model: HorizonModel, inst: Instance, U: np.ndarray) -> np.ndarr
         delta = u - prev
         total += switching_effort(sc, delta)
         feasible &= ~breaks_step_limits(sc, delta)
-        x = x @ sc.Ad.T + u @ sc.Bd.T + inst.affine[j]
+        x = x @ inst.stage_Ad(j, sc).T + u @ inst.stage_Bd(j, sc).T + inst.affine[j]
         prev = u
     err = x @ C.T - inst.reference[model.N]
     total += np.einsum("bi,ij,bj->b", err, sc.P, err)

@@ -131,6 +131,14 @@ def _as_vector(name: str, value: Any, size: int, scenario: str) -> np.ndarray:
     return arr
 
 
+def _flag(data: dict[str, Any], key: str, scenario: str) -> bool:
+    """A true/false TOML key (false when absent)."""
+    value = data.get(key, False)
+    if not isinstance(value, (bool, np.bool_)):
+        raise MpcqInputError(f"scenario '{scenario}': {key} must be true or false, got {value!r}")
+    return bool(value)
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """A validated scenario: the paper's emulation problem (docs/design.md §1) or any member of the
@@ -165,6 +173,10 @@ class Scenario:
         Per-channel transition limits ``|Δu_{j,i}| ≤ max_step_i`` (``None``: none).
     w : ndarray (n,)
         Constant affine term of the discrete model, ``x⁺ = Ad x + Bd u + w`` (zero by default).
+    time_varying : bool
+        The model moves between solves (docs/design.md §7): a solve may take its own ``Ad``, ``Bd``
+        and ``w``, so moves are labelled by their patterns (a direction ``Bd u`` changes with
+        ``Bd``). Off by default; only a moving ``Bd`` needs it.
 
     Notes
     -----
@@ -182,6 +194,7 @@ class Scenario:
     R: np.ndarray
     K: np.ndarray | None = None
     allow_singular_R: bool = False
+    time_varying: bool = False
     levels: tuple = ()
     C: np.ndarray | None = None
     S: np.ndarray | None = None
@@ -206,6 +219,7 @@ class Scenario:
         K: Any | None = None,
         name: str = "custom",
         allow_singular_R: bool = False,
+        time_varying: bool = False,
         levels: Any = None,
         C: Any = None,
         S: Any = None,
@@ -363,6 +377,7 @@ class Scenario:
             H=hm,
             K=k,
             allow_singular_R=bool(allow_singular_R),
+            time_varying=bool(time_varying),
             levels=lv,
             C=c,
             S=s_mat,
@@ -375,6 +390,8 @@ class Scenario:
 
     #: TOML keys of the general class (docs/design.md §2), beside ``name, A, B, h, H, K, P, Q, R``
     GENERAL_KEYS = ("levels", "C", "S", "S1", "max_step", "w", "Ad", "Bd")
+    #: TOML keys that are true or false (off by default)
+    FLAGS = ("allow_singular_R", "time_varying")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, default_name: str = "custom") -> Scenario:
@@ -385,7 +402,7 @@ class Scenario:
         missing = [key for key in (*model, "h", "P", "Q", "R") if key not in data]
         if missing:
             raise MpcqInputError(f"scenario '{name}': missing key(s) {', '.join(missing)}")
-        known = {"name", "A", "B", "h", "H", "K", "P", "Q", "R", "allow_singular_R", *cls.GENERAL_KEYS}
+        known = {"name", "A", "B", "h", "H", "K", "P", "Q", "R", *cls.FLAGS, *cls.GENERAL_KEYS}
         unknown = sorted(set(data) - known)
         if unknown:
             raise MpcqInputError(
@@ -399,7 +416,7 @@ class Scenario:
             P=data["P"],
             Q=data["Q"],
             R=data["R"],
-            allow_singular_R=bool(data.get("allow_singular_R", False)),
+            **{flag: _flag(data, flag, name) for flag in cls.FLAGS},
             **{key: data.get(key) for key in ("A", "B", *cls.GENERAL_KEYS)},
         )
 
@@ -441,8 +458,9 @@ class Scenario:
                 out[key] = value.tolist()
         if self.K is not None:
             out["K"] = self.K.tolist()
-        if self.allow_singular_R:
-            out["allow_singular_R"] = True
+        for flag in self.FLAGS:
+            if getattr(self, flag):
+                out[flag] = True
         if self.discrete is not None:
             out["Ad"], out["Bd"] = (mat.tolist() for mat in self.discrete)
         if any(lv != (-1, 0, 1) for lv in self.levels):
@@ -484,6 +502,12 @@ class Scenario:
         return self.S is not None or self.S1 is not None or self.max_step is not None
 
     @cached_property
+    def pattern_labels(self) -> bool:
+        """The label set is the patterns themselves, not the directions ``Bd u``: where switching
+        terms make patterns of one direction differ, or the model moves (:attr:`time_varying`)."""
+        return self.switching or self.time_varying
+
+    @cached_property
     def ternary(self) -> bool:
         """Every channel has the paper's levels ``{-1, 0, 1}``."""
         return all(lv == (-1, 0, 1) for lv in self.levels)
@@ -492,7 +516,13 @@ class Scenario:
     def standard(self) -> bool:
         """The paper's problem shape (§1): ternary channels, ``C = I``, no ``w``, no switching terms,
         a system to emulate. Every solver handles it; the general class needs the general solvers."""
-        return self.ternary and self.C is None and self.w is None and not self.switching and not self.tracking
+        return (
+            self.ternary
+            and self.C is None
+            and self.w is None
+            and not self.pattern_labels
+            and not self.tracking
+        )
 
     @cached_property
     def singular_R(self) -> bool:
@@ -600,7 +630,9 @@ class Scenario:
         key = None if mask is None else mask.tobytes()
         if key not in self._alphabets:
             if mask is None:
-                self._alphabets[key] = Alphabet.build(self.Bd, self.R, self.levels, by_pattern=self.switching)
+                self._alphabets[key] = Alphabet.build(
+                    self.Bd, self.R, self.levels, by_pattern=self.pattern_labels
+                )
             else:
                 self._alphabets[key] = self.alphabet().restrict(mask)
         return self._alphabets[key]

@@ -55,7 +55,7 @@ from mpcq.core.alphabet import all_patterns, pattern_codes
 from mpcq.core.horizon import HorizonModel, instance
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
-from mpcq.solvers.general import transition_costs
+from mpcq.solvers.general import output_cost_to_go, transition_costs
 
 __all__ = [
     "CBatch",
@@ -167,7 +167,7 @@ def _bake(sc: Scenario, N: int) -> _Baked:
     start = np.searchsorted(plabel[grouped], np.arange(K + 1))
     support = ((pats != 0).astype(np.int64) << np.arange(m)).sum(axis=1)
     full_idx = index[np.arange(m)[None, :], full.patterns.astype(np.int64) - low] @ radix
-    S = model.output_riccati[0]
+    S = output_cost_to_go(model)[0]
     D = np.broadcast_to(full.directions, (N, K, sc.n))
     # the same expression as the general solver's pack, so the bound terms are the same numbers
     dSd = np.einsum("jka,jab,jkb->jk", D, S[1:], D)
@@ -281,7 +281,7 @@ def _header(sc: Scenario, bk: _Baked, N: int, budget: int) -> str:
 def _tables(sc: Scenario, bk: _Baked) -> dict[str, str]:
     """The values of the ``static const`` tables in ``mpcq_solver.c.in`` (C initializers)."""
     model = bk.model
-    S, T, Kc, L = model.output_riccati
+    S, T, Kc, L = output_cost_to_go(model)
     K = len(bk.directions)
     out = {
         "NPAT": str(len(bk.patterns)),

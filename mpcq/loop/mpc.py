@@ -26,7 +26,7 @@ from mpcq.core.horizon import HorizonModel, general_cost, instance, switching_ef
 from mpcq.core.labels import blocked_labels
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
-from mpcq.solvers.base import Deadline
+from mpcq.solvers.base import Deadline, refuse_moving
 from mpcq.solvers.registry import solver_factory
 from mpcq.solvers.status import OPTIMAL, reported_status, reported_statuses
 
@@ -189,6 +189,9 @@ class MPC:
         reference: Any = None,
         u_prev: Any = None,
         disturbance: Any = None,
+        Ad: Any = None,
+        Bd: Any = None,
+        w: Any = None,
     ) -> Solution:
         """Solve the MPC problem from quantised state ``x_qs`` and reference state ``x_ref``.
 
@@ -207,7 +210,14 @@ class MPC:
             The pattern applied before this step (default 0): what switching terms and step limits
             measure the first move from.
         disturbance : array (N, n), optional
-            A preview ``d_j`` added to the dynamics (with the scenario's ``w``).
+            A preview ``d_j`` added to the dynamics (with the scenario's ``w``, or this solve's).
+        Ad, Bd, w : arrays, optional
+            This solve's model (docs/design.md §7), each held over the horizon (the scenario's shape,
+            ``(n, n)``, ``(n, m)``, ``(n,)``) or one per stage (``(N, n, n)``, ``(N, n, m)``,
+            ``(N, n)``); None: the scenario's. The answer is the one a scenario built with that model
+            gives (the same statuses, proofs and canonical sequence); a moving ``Bd`` needs a
+            scenario labelled by pattern (``time_varying``, or switching terms). Solved by
+            ``exact``, ``enumerate`` and ``scip``.
         """
         model = self.model
         n, m, N = model.n, model.m, model.N
@@ -217,8 +227,19 @@ class MPC:
         if warm_start is not None:
             warm_start = self._check_warm_start(warm_start, masks)
         inst = None
-        if not self._standard or reference is not None or u_prev is not None or disturbance is not None:
-            inst = instance(self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance)
+        if (
+            not self._standard
+            or reference is not None
+            or u_prev is not None
+            or disturbance is not None
+            or Ad is not None
+            or Bd is not None
+            or w is not None
+        ):
+            inst = instance(
+                self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance,
+                Ad=Ad, Bd=Bd, w=w,
+            )  # fmt: skip
         elif rho is None:
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
         return self._solve(xi, rho, masks, warm_start, inst)
@@ -236,6 +257,8 @@ class MPC:
         if inst is None:
             raw = self._solver.solve(xi, rho, masks, deadline, warm_start)
         else:
+            if (inst.Ad is not None or inst.Bd is not None) and not self._solver.moving_model:
+                refuse_moving(self._solver)
             raw = self._solver.solve_general(inst, masks, deadline, warm_start)
         elapsed = time.perf_counter() - start
         u = raw.u
@@ -256,9 +279,7 @@ class MPC:
             raw.nodes,
         )
 
-    def solve_batch(
-        self, Xqs: Any, Xref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
-    ) -> BatchSolution:
+    def solve_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> BatchSolution:
         """Solve many independent instances; the fast path for dataset generation.
 
         Parameters
@@ -271,6 +292,10 @@ class MPC:
             The previous patterns (general class, docs/design.md §2).
         reference : array (N+1, p) shared or (B, N+1, p), optional
             Output references (general class).
+        Ad, Bd, w : arrays, optional
+            Each instance's model (docs/design.md §7): shared, as :meth:`solve` takes it (held or per
+            stage), or one per instance, stacked per stage: ``(B, N, n, n)``, ``(B, N, n, m)``,
+            ``(B, N, n)``.
 
         Notes
         -----
@@ -283,32 +308,45 @@ class MPC:
         Xr = None if Xref is None else as_states(Xref, n, "Xref", self._state_limit)
         if Xr is not None and len(X) != len(Xr):
             raise MpcqInputError(f"Xqs and Xref must have the same length, got {len(X)} and {len(Xr)}")
-        context = self._batch_context(len(X), u_prev, reference)
+        context = self._batch_context(len(X), **general)
         if Xr is None and context is None:
             raise MpcqInputError("give Xref (the states of the system to emulate) or a reference")
         return self._solve_batch(X, Xr, batch_masks(available, len(X), m), context)
 
-    def _batch_context(self, count: int, u_prev: Any, reference: Any) -> list[dict] | None:
+    def _batch_context(self, count: int, **general: Any) -> list[dict] | None:
         """Per-instance general keywords for :meth:`solve` (None when the batch is of the paper's
-        shape); one shared ``u_prev``/``reference`` is broadcast."""
+        shape); a keyword shared by the batch is handed to every instance as it is."""
         sc, N = self.scenario, self.horizon
-        if u_prev is None and reference is None and sc.standard:
+        n, m = sc.n, sc.m
+        per_instance = {
+            "u_prev": (m,),
+            "reference": (N + 1, sc.p),
+            "Ad": (N, n, n),
+            "Bd": (N, n, m),
+            "w": (N, n),
+        }
+        unknown = sorted(set(general) - set(per_instance))
+        if unknown:
+            raise MpcqInputError(
+                f"solve_batch takes no keyword `{unknown[0]}`; its keywords are {', '.join(per_instance)}"
+            )
+        given = {key: value for key, value in general.items() if value is not None}
+        if not given and sc.standard:
             return None
-        ups = None if u_prev is None else np.asarray(u_prev)
-        if ups is not None and ups.ndim == 1:
-            ups = np.broadcast_to(ups, (count, *ups.shape))
-        refs = None if reference is None else np.asarray(reference, dtype=float)
-        if refs is not None and refs.ndim == 2:
-            refs = np.broadcast_to(refs, (count, *refs.shape))
-        for name, arr, shape in (("u_prev", ups, (sc.m,)), ("reference", refs, (N + 1, sc.p))):
-            if arr is not None and arr.shape != (count, *shape):
+        columns: dict[str, Any] = {}
+        for key, value in given.items():
+            arr = np.asarray(value)
+            shape = per_instance[key]
+            if arr.ndim <= len(shape):
+                columns[key] = [arr] * count  # shared: each solve checks its shape
+            elif arr.shape == (count, *shape):
+                columns[key] = arr  # one per instance
+            else:
                 raise MpcqInputError(
-                    f"{name} must have shape {shape} or ({count}, *{shape}), got {arr.shape}"
+                    f"`{key}` must be shared by the batch or have shape {(count, *shape)} (one per "
+                    f"instance), got {arr.shape}"
                 )
-        return [
-            {"u_prev": None if ups is None else ups[b], "reference": None if refs is None else refs[b]}
-            for b in range(count)
-        ]
+        return [{key: col[b] for key, col in columns.items()} for b in range(count)]
 
     def _solve_batch(
         self,
@@ -362,7 +400,7 @@ class MPC:
         )
 
     def first_move_costs(
-        self, Xqs: Any, Xref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None
+        self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any
     ) -> np.ndarray:
         """The best cost ``J`` with each first move fixed, for a batch of instances.
 
@@ -374,12 +412,13 @@ class MPC:
         The tail after the first move is the horizon-(N−1) problem from the next states, solved
         exactly by this controller's solver; ``available`` ((m,) or (B, m)) holds over the horizon.
         In the general class (docs/design.md §2) the labels are those of the scenario's label set
-        (patterns, where switching terms apply), ``u_prev`` ((m,) or (B, m)) and ``reference``
-        ((N+1, p) or (B, N+1, p)) are :meth:`solve`'s, and a move that breaks a step limit is ``inf``.
+        (patterns, where switching terms apply), ``general`` takes :meth:`solve_batch`'s keywords
+        (``u_prev``, ``reference`` and the model ``Ad``, ``Bd``, ``w``, docs/design.md §7, whose
+        stages after the first are the tail's), and a move that breaks a step limit is ``inf``.
         """
         sc = self.scenario
-        if u_prev is not None or reference is not None or not self._error_form:
-            return self._general_first_move_costs(Xqs, Xref, available, u_prev, reference)
+        if any(value is not None for value in general.values()) or not self._error_form:
+            return self._general_first_move_costs(Xqs, Xref, available, general)
         X, Xr = self._batch_states(Xqs, Xref)
         B = len(X)
         masks = batch_masks(available, B, sc.m)
@@ -498,17 +537,18 @@ class MPC:
         sc = self.scenario
         return not (sc.switching or sc.C is not None or sc.w is not None or sc.tracking)
 
-    def _general_first_move_costs(self, Xqs, Xref, available, u_prev, reference) -> np.ndarray:
+    def _general_first_move_costs(self, Xqs, Xref, available, general: dict) -> np.ndarray:
         """:meth:`first_move_costs` of the general class: each instance's stage-0 cost of every
         admissible first pattern plus the exact horizon-(N−1) optimum from the state it leads to,
-        with that pattern as the tail's ``u_prev`` and the reference shifted by one step."""
+        with that pattern as the tail's ``u_prev`` and the reference (and a moving model's stages)
+        shifted by one step."""
         sc, N = self.scenario, self.horizon
         n, m = sc.n, sc.m
         X = as_states(Xqs, n, "Xqs", self._state_limit)
         Xr = None if Xref is None else as_states(Xref, n, "Xref", self._state_limit)
         B = len(X)
         masks = batch_masks(available, B, m)
-        context = self._batch_context(B, u_prev, reference) or [{"u_prev": None, "reference": None}] * B
+        context = self._batch_context(B, **general) or [{}] * B
         full = sc.alphabet()
         out = np.full((B, len(full)), np.inf)
         tails: list[tuple[int, int, np.ndarray, dict]] = []  # (row, label, next state, tail keywords)
@@ -524,9 +564,16 @@ class MPC:
                 + np.einsum("ki,ij,kj->k", patterns, sc.R, patterns)
                 + switching_effort(sc, patterns - inst.u_prev)
             )
-            nxt = inst.x @ sc.Ad.T + patterns @ sc.Bd.T + inst.affine[0]
+            nxt = inst.x @ inst.stage_Ad(0, sc).T + patterns @ inst.stage_Bd(0, sc).T + inst.affine[0]
+            tail_model = {"w": inst.affine[1:]}
+            if inst.Ad is not None:
+                tail_model["Ad"] = inst.Ad[1:]
+            if inst.Bd is not None:
+                tail_model["Bd"] = inst.Bd[1:]
             for label, x1, pattern in zip(labels, nxt, full.patterns[labels], strict=True):
-                tails.append((b, int(label), x1, {"u_prev": pattern, "reference": inst.reference[1:]}))
+                tails.append(
+                    (b, int(label), x1, {"u_prev": pattern, "reference": inst.reference[1:], **tail_model})
+                )
         if not tails:
             return out
         rows = np.array([t[0] for t in tails])
@@ -571,12 +618,12 @@ class MPC:
 
     def act_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The policy interface for many states: labels (B,) of the optimal first moves
-        (``general``: :meth:`solve_batch`'s ``u_prev`` and ``reference``)."""
+        (``general``: :meth:`solve_batch`'s keywords)."""
         return self.solve_batch(Xqs, Xref, available, **general).first
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The optimal first pattern ``u_0`` (m,) int8; ``general`` takes :meth:`solve`'s
-        ``reference``, ``u_prev`` and ``disturbance``."""
+        ``reference``, ``u_prev``, ``disturbance`` and the model ``Ad``, ``Bd``, ``w``."""
         return self.solve(x_qs, x_ref, available, **general).u[0].copy()
 
     def cost(
@@ -584,19 +631,18 @@ class MPC:
         x_qs: Any,
         x_ref: Any,
         u: Any,
-        *,
-        reference: Any = None,
-        u_prev: Any = None,
-        disturbance: Any = None,
+        **general: Any,
     ) -> float:
         """``J`` of the pattern sequence ``u`` (N, m) from ``x_qs``, ``x_ref`` (or a ``reference``);
-        ``inf`` where a step limit forbids a transition."""
+        ``inf`` where a step limit forbids a transition. ``general``: :meth:`solve`'s keywords
+        (``reference``, ``u_prev``, ``disturbance``, ``Ad``, ``Bd``, ``w``)."""
         n = self.scenario.n
         xi = as_state(x_qs, n, "x_qs")
         rho = None if x_ref is None else as_state(x_ref, n, "x_ref")
-        if self.scenario.standard and reference is None and u_prev is None and disturbance is None:
+        given = {key: value for key, value in general.items() if value is not None}
+        if self.scenario.standard and not given:
             return float(self.model.cost(xi, rho, u))
-        inst = instance(self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance)
+        inst = instance(self.model, xi, rho, **given)
         return float(general_cost(self.model, inst, u))
 
     def _label(self, pattern: np.ndarray) -> int:

@@ -14,7 +14,15 @@ import numpy as np
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.horizon import HorizonModel, Instance
 
-__all__ = ["Deadline", "RawSolution", "Solver", "channel_bounds", "refuse_general", "step_alphabets"]
+__all__ = [
+    "Deadline",
+    "RawSolution",
+    "Solver",
+    "channel_bounds",
+    "refuse_general",
+    "refuse_moving",
+    "step_alphabets",
+]
 
 
 @dataclass
@@ -76,6 +84,9 @@ class Solver:
     #: is; with a semidefinite ``R`` it depends on the dynamics: :attr:`HorizonModel.hessian_definite
     #: <mpcq.core.horizon.HorizonModel.hessian_definite>`)
     needs_definite_hessian = False
+    #: :meth:`solve_general` takes a model passed to the solve (``Instance.Ad``, ``Bd``: docs/design.md
+    #: §7); the others are refused it in one line
+    moving_model = False
     #: :meth:`solve_general` solves the whole general class (docs/design.md §2); the others are refused,
     #: in one line, a scenario outside the paper's problem shape
     general = False
@@ -133,6 +144,14 @@ def refuse_general(solver: Solver) -> None:
         f"solver '{getattr(solver, 'name', solver)}' solves only the paper's problem shape (ternary "
         "channels, C = I, no w, no switching terms or step limits, the default reference); use exact, "
         "enumerate, scip or gurobi"
+    )
+
+
+def refuse_moving(solver: Solver) -> None:
+    """One clear line for a solver that solves only the scenario's own model."""
+    raise MpcqInputError(
+        f"solver '{getattr(solver, 'name', solver)}' solves the scenario's own model; a model passed "
+        "to the solve (`Ad`, `Bd`) needs exact, enumerate or scip"
     )
 
 

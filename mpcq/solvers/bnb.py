@@ -25,9 +25,10 @@ import numpy as np
 
 import mpcq.solvers.kernels.alphabet as kernels
 from mpcq.common.checks import state_vector, unit_vector
-from mpcq.core.horizon import HorizonModel, lq_cost_to_go
+from mpcq.core.horizon import HorizonModel
 from mpcq.solvers.base import Deadline, RawSolution, Solver, step_alphabets
 from mpcq.solvers.general import GeneralBranchAndBound
+from mpcq.solvers.kernels.lq import lq_cost_to_go
 from mpcq.solvers.status import OPTIMAL, TIME_LIMIT
 
 __all__ = ["AlphabetBranchAndBound", "lattice_basis"]
@@ -135,6 +136,7 @@ class AlphabetBranchAndBound(Solver):
     name = "alphabet-bnb"
     needs_alphabet = True
     batched = True
+    moving_model = True  # through the general branch and bound
 
     def __init__(self, model: HorizonModel, *, lattice: bool = True) -> None:
         super().__init__(model)

@@ -88,15 +88,18 @@ def _binary_quadratic(quadratic: np.ndarray, group: np.ndarray, b) -> tuple:
 
 
 class ScipMIQP(Solver):
-    """The MIQP of eq. 6 in cvxpy on SCIP (and of the general class, docs/design.md §2)."""
+    """The MIQP of eq. 6 in cvxpy on SCIP (and of the general class, docs/design.md §2, with a model
+    passed to the solve, §7: then the states are variables tied by each stage's dynamics, whose
+    ``Ad``, ``Bd`` are parameters)."""
 
     name = "scip"
     general = True
+    moving_model = True
 
     def __init__(self, model: HorizonModel, **scip_params: float) -> None:
         super().__init__(model)
         self._params = {"limits/gap": 0.0, "limits/absgap": 0.0, **scip_params}
-        self._general = None
+        self._general: dict[bool, tuple] = {}
         if model.scenario.standard:
             self._build_standard()
 
@@ -121,9 +124,11 @@ class ScipMIQP(Solver):
         terms.append(cp.sum_squares(sqrt_p @ (xi - model.phi_powers[N] @ self._rho0)))
         self._problem = cp.Problem(cp.Minimize(cp.sum(terms)), [self._u <= self._ub, self._u >= -self._ub])
 
-    def _build_general(self) -> None:
+    def _build_general(self, moving: bool) -> tuple:
         """The general MIQP: each channel's nonzero levels as binaries (at most one on), the
-        1-norm switching term through ``t ≥ ±Δu``, the step limits as linear constraints."""
+        1-norm switching term through ``t ≥ ±Δu``, the step limits as linear constraints; with
+        ``moving``, state variables and each stage's ``Ad``, ``Bd`` as parameters (a product of two
+        parameters would leave DPP)."""
         import cvxpy as cp
 
         model = self.model
@@ -139,6 +144,10 @@ class ScipMIQP(Solver):
             "u_prev": cp.Parameter(m),
             "ub": cp.Parameter((N * m, width), nonneg=True),
         }
+        if moving:
+            params |= {f"Ad{j}": cp.Parameter((n, n)) for j in range(N)}
+            params |= {f"Bd{j}": cp.Parameter((n, m)) for j in range(N)}
+            states = cp.Variable((N + 1, n))
         values, exists = np.tile(values, (N, 1)), np.tile(exists, (N, 1))  # one row per (step, channel)
         flat = cp.sum(cp.multiply(values, b), axis=1)
         U = [flat[j * m : (j + 1) * m] for j in range(N)]
@@ -147,6 +156,9 @@ class ScipMIQP(Solver):
         C = sc.Cmat
         terms, constraints = [], [b <= params["ub"], cp.sum(b, axis=1) <= 1]
         x = params["x"]
+        if moving:
+            constraints.append(states[0] == x)
+            x = states[0]
         for j in range(N):
             if j > 0:  # j = 0's state term is a constant, added back by MPC.solve
                 terms.append(cp.sum_squares(sqrt_q @ (C @ x - params["reference"][j])))
@@ -160,20 +172,29 @@ class ScipMIQP(Solver):
                 terms.append(sc.S1 @ t)
             if sc.max_step is not None:
                 constraints += [delta <= sc.max_step, -delta <= sc.max_step]
-            x = sc.Ad @ x + sc.Bd @ U[j] + params["affine"][j]
+            if moving:
+                step = params[f"Ad{j}"] @ x + params[f"Bd{j}"] @ U[j] + params["affine"][j]
+                constraints.append(states[j + 1] == step)
+                x = states[j + 1]
+            else:
+                x = sc.Ad @ x + sc.Bd @ U[j] + params["affine"][j]
         terms.append(cp.sum_squares(sqrt_p @ (C @ x - params["reference"][N])))
         problem = cp.Problem(cp.Minimize(cp.sum(terms)), constraints)
-        self._general = (problem, b, params, values, exists)
+        return problem, b, params, values, exists
 
     def solve_general(self, inst, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         import cvxpy as cp
 
         model = self.model
         N, m = model.N, model.m
-        if self._general is None:
-            self._build_general()
-        problem, b, params, values, exists = self._general
+        if inst.moving not in self._general:
+            self._general[inst.moving] = self._build_general(inst.moving)
+        problem, b, params, values, exists = self._general[inst.moving]
         available = np.ones((N, m), bool) if masks is None else masks
+        if inst.moving:
+            for j in range(N):
+                params[f"Ad{j}"].value = inst.stage_Ad(j, model.scenario)
+                params[f"Bd{j}"].value = inst.stage_Bd(j, model.scenario)
         params["x"].value = inst.x
         params["affine"].value = inst.affine
         params["reference"].value = inst.reference

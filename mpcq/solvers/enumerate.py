@@ -35,6 +35,7 @@ class Enumerate(Solver):
 
     name = "enumerate"
     general = True
+    moving_model = True
     needs_alphabet = True
 
     def __init__(self, model: HorizonModel, max_sequences: int = MAX_SEQUENCES) -> None:
@@ -94,8 +95,9 @@ def enumerate_general(
     for j, al in enumerate(alphabets):
         err = x @ C.T - inst.reference[j]
         stage = np.einsum("bi,ij,bj->b", err, sc.Q, err)
-        base = x @ sc.Ad.T + inst.affine[j]
-        x = (base[:, None, :] + al.directions[None, :, :]).reshape(-1, model.n)
+        base = x @ inst.stage_Ad(j, sc).T + inst.affine[j]
+        moves = al.directions if inst.Bd is None else al.patterns @ inst.Bd[j].T
+        x = (base[:, None, :] + moves[None, :, :]).reshape(-1, model.n)
         step = (cost + stage)[:, None] + al.costs[None, :]
         if sc.switching:
             step = step + transition_costs(model, prev, al.patterns)

@@ -4,7 +4,10 @@ set (directions, or patterns when switching terms make the decision depend on ``
 :class:`~mpcq.core.horizon.Instance`.
 
 It and :func:`~mpcq.solvers.enumerate.enumerate_general` return the lexicographically smallest
-optimal label sequence, so they agree label for label. A problem whose step limits admit no
+optimal label sequence, so they agree label for label. Both take a model passed to the solve (held
+or per stage, docs/design.md §7): the branch and bound then computes its bound's quadratic part and
+each label's move in the same compiled call as the search, so the solve costs about what a solve of
+the scenario's own model costs. A problem whose step limits admit no
 sequence (e.g. a dropped channel that ``u_prev`` cannot reach in one step) ends with status
 ``infeasible``.
 """
@@ -18,12 +21,14 @@ from mpcq.common.errors import AlphabetTooLargeError
 from mpcq.core.horizon import HorizonModel, Instance, general_cost, switching_effort
 from mpcq.core.labels import breaks_step_limits
 from mpcq.solvers.base import Deadline, RawSolution, Solver, step_alphabets
+from mpcq.solvers.kernels.lq import lq_cost_to_go
 from mpcq.solvers.status import INFEASIBLE, OPTIMAL, TIME_LIMIT
 
 __all__ = [
     "MAX_LABELS",
     "SLICE",
     "GeneralBranchAndBound",
+    "output_cost_to_go",
     "transition_costs",
 ]
 
@@ -45,6 +50,15 @@ def transition_costs(model: HorizonModel, from_patterns: np.ndarray, to_patterns
     cost = switching_effort(sc, delta)
     cost[breaks_step_limits(sc, delta)] = np.inf
     return cost
+
+
+def output_cost_to_go(model: HorizonModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`~mpcq.solvers.kernels.lq.lq_cost_to_go` of the general class in state space, on the
+    scenario's model: output weights ``CᵀQC`` and ``CᵀPC`` (switching terms left out, so it stays a
+    lower bound)."""
+    sc = model.scenario
+    C = sc.Cmat
+    return lq_cost_to_go(sc.Ad, sc.Bd, C.T @ sc.Q @ C, C.T @ sc.P @ C, sc.R, model.N)
 
 
 class _Pack:
@@ -70,6 +84,13 @@ class _Pack:
         dSd = np.einsum("jka,jab,jkb->jk", self.D, S[1:], self.D)
         self.DT, self.PI = kernel.label_tables(dcost, dSd, lab, cnt, model.scenario.switching)
         self.kmax = kmax
+        self._moving: tuple[np.ndarray, np.ndarray] | None = None
+
+    def moving(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(D, DT)`` buffers a solve with its own model overwrites (the moves and ``dᵀSd``)."""
+        if self._moving is None:
+            self._moving = (self.D.copy(), self.DT.copy())
+        return self._moving
 
 
 def _floats(a: np.ndarray) -> np.ndarray:
@@ -86,19 +107,25 @@ class GeneralBranchAndBound(Solver):
     name = "general-bnb"
     general = True
     needs_alphabet = True
+    moving_model = True
 
     def __init__(self, model: HorizonModel) -> None:
         super().__init__(model)
         self._k = kernel
         sc = model.scenario
         full = sc.alphabet()  # fails clearly when the patterns cannot be enumerated
-        if sc.switching and len(full) > MAX_LABELS:
+        if sc.pattern_labels and len(full) > MAX_LABELS:
             raise AlphabetTooLargeError(
                 f"the general branch and bound takes up to {MAX_LABELS} patterns per step, scenario "
                 f"'{sc.name}' has {len(full)}; use scip or gurobi"
             )
-        self._S, T, K, L = model.output_riccati
+        self._S, T, K, L = output_cost_to_go(model)
         self._M, self._CQP = kernel.model_constants(self._S, T, K, L, sc.Ad, sc.Cmat, sc.Q, sc.P)
+        C = sc.Cmat
+        self._W = np.ascontiguousarray(np.stack([C.T @ sc.Q @ C, C.T @ sc.P @ C]))
+        self._R = np.ascontiguousarray(sc.R, dtype=np.float64)
+        self._moving_M: np.ndarray | None = None  # the constants a solve with its own model writes
+        self._held: dict[str, np.ndarray] = {}  # the scenario's Ad, Bd per stage, on first use
         self._trans = np.ascontiguousarray(
             transition_costs(model, full.patterns, full.patterns) if sc.switching else np.zeros((1, 1))
         )
@@ -109,6 +136,7 @@ class GeneralBranchAndBound(Solver):
         self._work: dict[int, tuple] = {}
         self._u_shape = (model.N, model.m)
         self._solve_one = kernel.solve_one()  # compiled (or loaded from the cache) now
+        self._solve_moving = None  # compiled on the first solve with its own model
 
     def _pack(self, masks: np.ndarray | None) -> _Pack:
         key = None if masks is None else masks.tobytes()
@@ -132,24 +160,50 @@ class GeneralBranchAndBound(Solver):
             self._prev_costs[key] = np.ascontiguousarray(costs)
         return self._prev_costs[key]
 
+    def _stages(self, inst: Instance) -> tuple[np.ndarray, np.ndarray]:
+        """This solve's ``(Ad, Bd)`` per stage: its own, else the scenario's."""
+        if inst.Ad is not None and inst.Bd is not None:
+            return _floats(inst.Ad), _floats(inst.Bd)
+        if not self._held:
+            sc, N = self.model.scenario, self.model.N
+            for key, mat in (("Ad", sc.Ad), ("Bd", sc.Bd)):
+                self._held[key] = np.ascontiguousarray(np.broadcast_to(mat, (N, *mat.shape)))
+        Ad = self._held["Ad"] if inst.Ad is None else _floats(inst.Ad)
+        Bd = self._held["Bd"] if inst.Bd is None else _floats(inst.Bd)
+        return Ad, Bd
+
     def solve_general(self, inst: Instance, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         k = self._k
         pk = self._pack(masks)
         trans0 = self._from_prev(inst.u_prev) if self.model.scenario.switching else self._no_trans
         x, ref, g = _floats(inst.x), _floats(inst.reference), _floats(inst.affine)
-        M, CQP, trans = self._M, self._CQP, self._trans
+        CQP, trans = self._CQP, self._trans
         E, F, vals, IW, order = self._workspace(pk.kmax)
         incumbent = _INF if warm_start is None else float(general_cost(self.model, inst, warm_start))
-        limited = deadline.remaining() is not None
+        budget = SLICE if deadline.remaining() is not None else UNLIMITED
         u = np.empty(self._u_shape, _INT8)
-        # one call: bound, search, write u; a time limit's first slice may stop short (STOPPED)
-        outcome, cost, bound, nodes, first = self._solve_one(
-            x, ref, g, trans0, M, CQP, trans, pk.D, pk.DT, pk.PI, pk.patterns, E, F, vals, IW, order,
-            incumbent, SLICE if limited else UNLIMITED, u,
-        )  # fmt: skip
+        # one call: (the solve's own model,) bound, search, write u; a time limit's first slice may
+        # stop short (STOPPED)
+        if inst.moving:
+            if self._solve_moving is None:
+                self._solve_moving = kernel.solve_moving()
+                self._moving_M = self._M.copy()
+            M = self._moving_M
+            D, DT = pk.moving()
+            Ad, Bd = self._stages(inst)
+            outcome, cost, bound, nodes, first = self._solve_moving(
+                x, ref, g, trans0, Ad, Bd, self._W, self._R, M, CQP, trans, D, DT, pk.PI, pk.patterns,
+                E, F, vals, IW, order, incumbent, budget, u,
+            )  # fmt: skip
+        else:
+            M, D, DT = self._M, pk.D, pk.DT
+            outcome, cost, bound, nodes, first = self._solve_one(
+                x, ref, g, trans0, M, CQP, trans, D, DT, pk.PI, pk.patterns, E, F, vals, IW, order,
+                incumbent, budget, u,
+            )  # fmt: skip
         if outcome == k.STOPPED:  # slices of nodes, the clock checked between them
             while not deadline.expired():
-                if k.search(ref, g, trans0, M, CQP, trans, pk.D, pk.DT, pk.PI, E, F, vals, IW, order, SLICE):
+                if k.search(ref, g, trans0, M, CQP, trans, D, DT, pk.PI, E, F, vals, IW, order, SLICE):
                     break
             outcome, cost, bound, nodes, first = k.conclude(pk.PI, pk.patterns, E, F, vals, IW, u)
         if first < 0:  # no leaf reached: the warm start, else every step's zero pattern

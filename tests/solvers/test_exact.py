@@ -9,10 +9,10 @@ from hypothesis import strategies as st
 import mpcq
 import mpcq.solvers.kernels.alphabet as alphabet_kernel
 import mpcq.solvers.kernels.general as general_kernel
-from mpcq.core.horizon import HorizonModel, lq_cost_to_go
+from mpcq.core.horizon import HorizonModel
 from mpcq.core.scenarios.overcomplete import ternary16
-from mpcq.solvers.general import GeneralBranchAndBound
-from mpcq.solvers.kernels.lq import affine_cost_to_go
+from mpcq.solvers.general import GeneralBranchAndBound, output_cost_to_go
+from mpcq.solvers.kernels.lq import affine_cost_to_go, lq_cost_to_go
 
 from ..helpers import random_scenario
 
@@ -218,7 +218,7 @@ def test_compiled_bound_equals_a_numpy_oracle():
     N = 3
     model = HorizonModel(drive, N)
     solver = GeneralBranchAndBound(model)
-    S = model.output_riccati[0]
+    S = output_cost_to_go(model)[0]
     E, F, _, IW, _ = general_kernel.workspace(N, drive.n, drive.p, 4)
     for _ in range(5):
         ref = rng.normal(size=(N + 1, drive.p))

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mpcq.solvers.kernels.lq import affine_cost_to_go
+from mpcq.solvers.kernels.lq import affine_cost_to_go, cost_to_go, stage_directions
 
 __all__ = [
     "BEST",
@@ -40,14 +40,17 @@ __all__ = [
     "NODES",
     "OPTIMAL",
     "PASS",
+    "MOVING_SIGNATURE",
     "SIGNATURE",
     "STOPPED",
     "conclude",
     "label_tables",
     "model_constants",
+    "moving_model",
     "prepare",
     "run_one",
     "search",
+    "solve_moving",
     "solve_one",
     "split_model",
     "split_tables",
@@ -94,11 +97,12 @@ def _expand(
             row += Q[a, b] * e[b]
         st += e[a] * row
     base = acc[d] + st
-    # y = Ad x_d + g_d ; V_{d+1}(y + dk) = V(y) + 2 dk.(S y + s) + dk'S dk
+    # y = A_d x_d + g_d ; V_{d+1}(y + dk) = V(y) + 2 dk.(S y + s) + dk'S dk
+    A = Ad[d]
     for a in range(n):
         acc_y = g[d, a]
         for b in range(n):
-            acc_y += Ad[a, b] * xs[d, b]
+            acc_y += A[a, b] * xs[d, b]
         y[a] = acc_y
     vy = sc[d + 1]
     for a in range(n):
@@ -203,10 +207,11 @@ def search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budg
             if switching:
                 stage += trans0[lab[d, k]] if d == 0 else trans[lab[d - 1, seq[d - 1]], lab[d, k]]
             acc[child] = base[d] + stage
+            A = Ad[d]
             for a in range(n):
                 acc_x = g[d, a] + D[d, k, a]
                 for b in range(n):
-                    acc_x += Ad[a, b] * xs[d, b]
+                    acc_x += A[a, b] * xs[d, b]
                 xs[child, a] = acc_x
         # bound and order the children of the new node (one call site: inlined once)
         kept[child], base[child] = _expand(
@@ -245,18 +250,22 @@ def start(x0, N, E, F, IW, incumbent):
 
 def model_constants(Sm, T, Kc, Lm, Ad, C, Q, P) -> tuple[np.ndarray, np.ndarray]:
     """The per-model constants as ``(M, CQP)``: the (n, n) matrices ``S_0..S_N``, ``T``, ``K``, ``L``
-    and ``Ad`` stacked in one (4N + 2, n, n) array, and ``[C | Q | P]`` side by side in one
-    (p, n + 2p) array (see :func:`split_model`)."""
-    M = np.ascontiguousarray(np.concatenate([Sm, T, Kc, Lm, Ad[None]]), dtype=np.float64)
+    and each stage's ``A_j`` (``Ad`` (n, n) held, or (N, n, n)) stacked in one (5N + 1, n, n) array,
+    and ``[C | Q | P]`` side by side in one (p, n + 2p) array (see :func:`split_model`). A model that
+    moves overwrites ``S``, ``T``, ``K``, ``L`` and ``A`` per solve (:func:`solve_moving`)."""
+    N = T.shape[0]
+    stages = np.broadcast_to(Ad, (N, *Ad.shape[-2:]))
+    M = np.ascontiguousarray(np.concatenate([Sm, T, Kc, Lm, stages]), dtype=np.float64)
     CQP = np.ascontiguousarray(np.concatenate([C, Q, P], axis=1), dtype=np.float64)
     return M, CQP
 
 
 def split_model(M, CQP, N):
-    """``(Sm, T, Kc, Lm, Ad, C, Q, P)`` of :func:`model_constants`."""
+    """``(Sm, T, Kc, Lm, Ad, C, Q, P)`` of :func:`model_constants` (``Ad`` per stage, (N, n, n))."""
     n, p = M.shape[1], CQP.shape[0]
     return (
-        M[: N + 1], M[N + 1 : 2 * N + 1], M[2 * N + 1 : 3 * N + 1], M[3 * N + 1 : 4 * N + 1], M[4 * N + 1],
+        M[: N + 1], M[N + 1 : 2 * N + 1], M[2 * N + 1 : 3 * N + 1], M[3 * N + 1 : 4 * N + 1],
+        M[4 * N + 1 : 5 * N + 1],
         CQP[:, :n], CQP[:, n : n + p], CQP[:, n + p :],
     )  # fmt: skip
 
@@ -373,9 +382,60 @@ def _solve_one(
 _compiled_solve_one = njit(SIGNATURE, cache=True)(_solve_one)
 
 
+@_inlined
+def moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat):
+    """A solve's own model into the packed constants: the quadratic part of the LQ cost-to-go
+    (:func:`~mpcq.solvers.kernels.lq.cost_to_go`) and each stage's ``A_j`` into ``M``, each label's
+    move ``B_j u`` into ``D`` and its ``dᵀS_{j+1}d`` into ``DT``. ``Ad`` (N, n, n), ``Bd`` (N, n, m)
+    per stage; ``W`` (2, n, n) holds ``CᵀQC`` and ``CᵀPC``."""
+    N = D.shape[0]
+    Sm, T, Kc, Lm, Am, _, _, _ = _split_model(M, CQP, N)
+    _, dSd, _, cnt, _ = _split_tables(DT, PI, N)
+    cost_to_go(Ad, Bd, W[0], W[1], R, Sm, T, Kc, Lm)
+    n = Ad.shape[1]
+    for j in range(N):
+        for a in range(n):
+            for b in range(n):
+                Am[j, a, b] = Ad[j, a, b]
+    stage_directions(Bd, pat, cnt, Sm, D, dSd)
+
+
+#: the signature of :func:`solve_moving`: :data:`SIGNATURE`'s, after ``Ad``, ``Bd``, ``W``, ``R``
+MOVING_SIGNATURE = SIGNATURE.replace(
+    "float64[::1], float64[:, :, ::1]",
+    "float64[::1], float64[:, :, ::1], float64[:, :, ::1], float64[:, :, ::1], float64[:, ::1], "
+    "float64[:, :, ::1]",
+    1,
+)
+
+
+def _solve_moving(
+    x0, ref, g, trans0, Ad, Bd, W, R, M, CQP, trans, D, DT, PI, pat, E, F, vals, IW, order, incumbent,
+    budget, u,
+):  # fmt: skip
+    """:func:`_solve_one` of a solve with its own model (:func:`moving_model` first, into ``M``,
+    ``D`` and ``DT``, which a stopped search then continues with)."""
+    moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat)
+    run_one(x0, ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, incumbent, budget)
+    return conclude(PI, pat, E, F, vals, IW, u)
+
+
+_compiled_solve_moving = njit(MOVING_SIGNATURE, cache=True)(_solve_moving)
+
+
+def _entry(compiled):
+    """The entry point of a compiled function of one fixed signature: the call skips numba's type
+    dispatch, so every argument must be exactly of that type (C-contiguous, those dtypes; the
+    caller guarantees it)."""
+    overload = compiled.overloads.get(compiled.signatures[0])
+    return getattr(overload, "entry_point", compiled)
+
+
 def solve_one():
-    """The compiled :func:`_solve_one`'s entry point: with one fixed signature the call skips
-    numba's type dispatch, so every argument must be exactly of that type (C-contiguous, those
-    dtypes; the caller guarantees it)."""
-    overload = _compiled_solve_one.overloads.get(_compiled_solve_one.signatures[0])
-    return getattr(overload, "entry_point", _compiled_solve_one)
+    """The compiled :func:`_solve_one`'s entry point (see :func:`_entry`)."""
+    return _entry(_compiled_solve_one)
+
+
+def solve_moving():
+    """The compiled :func:`_solve_moving`'s entry point (see :func:`_entry`)."""
+    return _entry(_compiled_solve_moving)

@@ -1,31 +1,244 @@
-"""The affine part of the unconstrained LQ cost-to-go, compiled: the one recursion both branch and
-bounds bound their tails with.
+"""The unconstrained LQ cost-to-go, compiled: the one recursion every branch and bound bounds its
+tails with, and its quadratic part for models that move (docs/design.md §7).
 
-:func:`mpcq.core.horizon.lq_cost_to_go` computes the quadratic part ``S_j`` (and ``T_j``, ``K_j``,
-``L_j``) once per model in numpy. What depends on the instance is the affine part ``(s_j, c_j)`` of
-
-    V_j(x) = xᵀS_j x + 2 s_jᵀx + c_j,
-
-the least cost of steps ``j..N`` from state ``x`` with real-valued inputs, stage cost
+The least cost of steps ``j..N`` from state ``x`` with real-valued inputs, stage cost
 ``(Cx − r_j)ᵀQ(Cx − r_j) + uᵀRu``, terminal cost ``(Cx − r_N)ᵀP(Cx − r_N)`` and dynamics
-``x⁺ = Ad x + Bd u + g_j``. Completing the square in ``u`` gives, with ``t_j = K_j s_{j+1}``,
+``x⁺ = A_j x + B_j u + g_j`` is
+
+    V_j(x) = xᵀS_j x + 2 s_jᵀx + c_j.
+
+Its quadratic part (:func:`cost_to_go`) depends on the model only: with ``Q_x = CᵀQC``,
+``S_N = CᵀPC``, ``M_j = R + B_jᵀS_{j+1}B_j``, ``L_j = B_j M_j⁺ B_jᵀ`` (a pseudo-inverse: ``R`` may be
+singular), ``T_j = S_{j+1} − S_{j+1} L_j S_{j+1}``, ``K_j = I − S_{j+1} L_j`` and
+``S_j = Q_x + A_jᵀT_jA_j``. A fixed model computes it once; a model passed to a solve (per stage or
+held) computes it per solve, in the same compiled code. With ``u ∈ R^m`` instead of the level sets it
+is an admissible lower bound of the true tail.
+
+The affine part (:func:`affine_cost_to_go`) depends on the solve (its drifts, reference and affine
+terms). Completing the square in ``u`` gives, with ``t_j = K_j s_{j+1}``,
 
     s_N = −CᵀP r_N,
     c_N = r_NᵀP r_N,
-    s_j = Adᵀ(T_j g_j + t_j) − CᵀQ r_j,
+    s_j = A_jᵀ(T_j g_j + t_j) − CᵀQ r_j,
     c_j = r_jᵀQ r_j + g_jᵀT_j g_j + 2 g_jᵀt_j + c_{j+1} − s_{j+1}ᵀL_j s_{j+1}.
 
 The alphabet search's error form ``e_{j+1} = Ad e_j + w_j + Bd u_j`` (weights ``Q``, ``P`` on ``e``) is
 this recursion with ``C = I``, ``r = 0`` and ``g = w``: every reference term is then an exact zero
 (``C`` appears in no other term), so that caller passes ``ref=None`` and they are not computed.
+
+Every function takes the model matrices either as one matrix held over the horizon (``(n, n)``,
+``(n, m)``) or stacked per stage (``(N, n, n)``, ``(N, n, m)``): :func:`stage` picks step ``j``'s, and
+numba compiles each form apart, so a held model pays nothing for the option.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba.extending import overload
 
-__all__ = ["affine_cost_to_go"]
+__all__ = [
+    "PINV_RTOL",
+    "affine_cost_to_go",
+    "cost_to_go",
+    "lq_cost_to_go",
+    "stage",
+    "stage_directions",
+    "symmetric_pinv",
+]
+
+#: Eigenvalues of ``M_j`` below this fraction of its largest are taken as zero by the pseudo-inverse
+#: (a bridge's common mode with ``R = 0`` leaves one at rounding level).
+PINV_RTOL = 1e-12
+
+
+def stage(A: np.ndarray, j: int) -> np.ndarray:
+    """Step ``j``'s matrix of ``A``: ``A`` itself when one matrix holds over the horizon (2-D),
+    else ``A[j]`` (stacked per stage, 3-D)."""
+    return A if A.ndim == 2 else A[j]
+
+
+@overload(stage, inline="always")
+def _stage(A, j):
+    if A.ndim == 2:
+        return lambda A, j: A
+    return lambda A, j: A[j]
+
+
+@njit(cache=True)
+def symmetric_pinv(A, out):
+    """The pseudo-inverse of the symmetric positive semidefinite ``A`` (m, m) into ``out``: cyclic
+    Jacobi rotations to its eigenvectors, eigenvalues below :data:`PINV_RTOL` of the largest
+    dropped. For the few inputs of a finite-control-set plant it costs less than a LAPACK call."""
+    m = A.shape[0]
+    W = A.copy()
+    V = np.eye(m)
+    for _ in range(64):
+        off, diag = 0.0, 0.0
+        for p in range(m):
+            diag += W[p, p] * W[p, p]
+            for q in range(p + 1, m):
+                off += W[p, q] * W[p, q]
+        if off <= 1e-32 * diag or off == 0.0:
+            break
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                apq = W[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (W[q, q] - W[p, p]) / (2.0 * apq)
+                t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta < 0.0:
+                    t = -t
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(m):  # W <- W J (columns p, q)
+                    wkp, wkq = W[k, p], W[k, q]
+                    W[k, p] = c * wkp - s * wkq
+                    W[k, q] = s * wkp + c * wkq
+                for k in range(m):  # W <- Jᵀ W (rows p, q)
+                    wpk, wqk = W[p, k], W[q, k]
+                    W[p, k] = c * wpk - s * wqk
+                    W[q, k] = s * wpk + c * wqk
+                for k in range(m):  # V <- V J
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    largest = 0.0
+    for p in range(m):
+        largest = max(largest, abs(W[p, p]))
+    cut = PINV_RTOL * largest
+    for a in range(m):
+        for b in range(m):
+            out[a, b] = 0.0
+    for p in range(m):
+        lam = W[p, p]
+        if lam > cut:
+            for a in range(m):
+                va = V[a, p] / lam
+                for b in range(m):
+                    out[a, b] += va * V[b, p]
+
+
+@njit(cache=True)
+def cost_to_go(Ad, Bd, Qx, Px, R, S, T, Kc, Lm):
+    """Fill ``S`` (N+1, n, n) and ``T``, ``Kc``, ``Lm`` (N, n, n) with the quadratic part of ``V_j``
+    (see the module) for state weights ``Qx = CᵀQC`` and ``Px = CᵀPC``; ``Ad``, ``Bd`` held or per
+    stage (:func:`stage`)."""
+    N = T.shape[0]
+    n = S.shape[1]
+    m = R.shape[0]
+    SB = np.empty((n, m))
+    Mm = np.empty((m, m))
+    Mi = np.empty((m, m))
+    BMi = np.empty((n, m))
+    SL = np.empty((n, n))
+    TA = np.empty((n, n))
+    for a in range(n):
+        for b in range(n):
+            S[N, a, b] = 0.5 * (Px[a, b] + Px[b, a])
+    for j in range(N - 1, -1, -1):
+        A = stage(Ad, j)
+        B = stage(Bd, j)
+        Sn = S[j + 1]
+        for a in range(n):  # S B
+            for i in range(m):
+                acc = 0.0
+                for b in range(n):
+                    acc += Sn[a, b] * B[b, i]
+                SB[a, i] = acc
+        for i in range(m):  # M = R + Bᵀ S B
+            for k in range(m):
+                acc = R[i, k]
+                for a in range(n):
+                    acc += B[a, i] * SB[a, k]
+                Mm[i, k] = acc
+        for i in range(m):
+            for k in range(i + 1, m):
+                mean = 0.5 * (Mm[i, k] + Mm[k, i])
+                Mm[i, k] = mean
+                Mm[k, i] = mean
+        symmetric_pinv(Mm, Mi)
+        for a in range(n):  # B M⁺
+            for i in range(m):
+                acc = 0.0
+                for k in range(m):
+                    acc += B[a, k] * Mi[k, i]
+                BMi[a, i] = acc
+        for a in range(n):  # L = B M⁺ Bᵀ
+            for b in range(a, n):
+                acc = 0.0
+                for i in range(m):
+                    acc += BMi[a, i] * B[b, i]
+                Lm[j, a, b] = acc
+                Lm[j, b, a] = acc
+        for a in range(n):  # S L, K = I − S L
+            for b in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += Sn[a, k] * Lm[j, k, b]
+                SL[a, b] = acc
+                Kc[j, a, b] = (1.0 if a == b else 0.0) - acc
+        for a in range(n):  # T = S − S L S
+            for b in range(a, n):
+                acc = Sn[a, b]
+                for k in range(n):
+                    acc -= SL[a, k] * Sn[k, b]
+                T[j, a, b] = acc
+        for a in range(n):
+            for b in range(a + 1, n):
+                T[j, b, a] = T[j, a, b]
+        for a in range(n):  # S_j = Qx + Aᵀ T A
+            for b in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += T[j, a, k] * A[k, b]
+                TA[a, b] = acc
+        for a in range(n):
+            for b in range(a, n):
+                acc = 0.5 * (Qx[a, b] + Qx[b, a])
+                for k in range(n):
+                    acc += A[k, a] * TA[k, b]
+                S[j, a, b] = acc
+                S[j, b, a] = acc
+
+
+@njit(cache=True)
+def stage_directions(Bd, pat, cnt, S, D, dSd):
+    """Each step's moves ``D[j, k] = B_j pat[j, k]`` (N, kmax, n) and ``dSd[j, k] = D[j, k]ᵀ S_{j+1}
+    D[j, k]`` for the first ``cnt[j]`` labels of step ``j`` (``Bd`` held or per stage)."""
+    N, _, m = pat.shape
+    n = D.shape[2]
+    for j in range(N):
+        B = stage(Bd, j)
+        Sn = S[j + 1]
+        for k in range(cnt[j]):
+            for a in range(n):
+                acc = 0.0
+                for i in range(m):
+                    acc += B[a, i] * pat[j, k, i]
+                D[j, k, a] = acc
+            quad = 0.0
+            for a in range(n):
+                row = 0.0
+                for b in range(n):
+                    row += Sn[a, b] * D[j, k, b]
+                quad += D[j, k, a] * row
+            dSd[j, k] = quad
+
+
+def lq_cost_to_go(
+    Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, P: np.ndarray, R: np.ndarray, N: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(S, T, K, L)`` of :func:`cost_to_go` over ``N`` steps for state weights ``Q`` (stages) and
+    ``P`` (terminal), as new arrays: what a solver of a fixed model computes once."""
+    Ad, Bd = np.ascontiguousarray(Ad, dtype=float), np.ascontiguousarray(Bd, dtype=float)
+    n = Ad.shape[-1]
+    S = np.zeros((N + 1, n, n))
+    T, K, L = np.zeros((N, n, n)), np.zeros((N, n, n)), np.zeros((N, n, n))
+    floats = [np.ascontiguousarray(a, dtype=float) for a in (Q, P, R)]
+    cost_to_go(Ad, Bd, *floats, S, T, K, L)
+    return S, T, K, L
 
 
 @njit(cache=True, inline="always")
@@ -34,10 +247,10 @@ def affine_cost_to_go(Ad, T, Kc, Lm, g, s, c, C, Q, P, ref):
 
     Parameters
     ----------
-    Ad : (n, n)
-        The dynamics.
+    Ad : (n, n) or (N, n, n)
+        The dynamics, held or per stage.
     T, Kc, Lm : (N, n, n)
-        ``T_j``, ``K_j`` and ``L_j`` of :func:`~mpcq.core.horizon.lq_cost_to_go` on the same weights.
+        ``T_j``, ``K_j`` and ``L_j`` of :func:`cost_to_go` on the same weights and model.
     g : (N, n)
         The affine terms of the dynamics (the drifts ``w_j`` in the error form).
     s, c : (N+1, n), (N+1,)
@@ -78,6 +291,7 @@ def affine_cost_to_go(Ad, T, Kc, Lm, g, s, c, C, Q, P, ref):
     t = np.empty(n)
     inner = np.empty(n)
     for j in range(N - 1, -1, -1):
+        A = stage(Ad, j)
         # t = K_j s_{j+1};  c' = c_{j+1} - s_{j+1}' L_j s_{j+1}
         for a in range(n):
             acc = 0.0
@@ -106,7 +320,7 @@ def affine_cost_to_go(Ad, T, Kc, Lm, g, s, c, C, Q, P, ref):
             for a in range(n):
                 acc = 0.0
                 for b in range(n):
-                    acc += Ad[b, a] * inner[b]
+                    acc += A[b, a] * inner[b]
                 s[j, a] = acc
             c[j] = gTg + 2.0 * gt + cprime
         else:
@@ -121,7 +335,7 @@ def affine_cost_to_go(Ad, T, Kc, Lm, g, s, c, C, Q, P, ref):
             for a in range(n):
                 acc = 0.0
                 for b in range(n):
-                    acc += Ad[b, a] * inner[b]
+                    acc += A[b, a] * inner[b]
                 for b in range(p):
                     acc -= C[b, a] * Qr[b]
                 s[j, a] = acc

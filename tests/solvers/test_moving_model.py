@@ -1,0 +1,150 @@
+"""A model passed to the solve (docs/design.md §7): the answers of a scenario built with that model,
+held or per stage, against brute force, rebuilt scenarios and SCIP; one-line refusals."""
+
+import numpy as np
+import pytest
+
+import mpcq
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.scenario import Scenario
+from mpcq.solvers.kernels.lq import lq_cost_to_go, symmetric_pinv
+
+
+def _rebuilt(sc: Scenario, Ad, Bd, w=None) -> Scenario:
+    data = {k: v for k, v in sc.to_dict().items() if k not in ("A", "B", "Ad", "Bd", "w")}
+    return Scenario.from_matrices(**data, Ad=Ad, Bd=Bd, w=w)
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return mpcq.load_scenario("npc-drive")
+
+
+def test_a_held_model_gives_the_answer_of_the_scenario_built_with_it(drive):
+    rng = np.random.default_rng(0)
+    N = 2
+    mpc = mpcq.MPC(drive, N)
+    for _ in range(4):
+        Ad = drive.Ad + 0.01 * rng.normal(size=drive.Ad.shape)
+        Bd = drive.Bd * (1 + 0.1 * rng.normal(size=drive.Bd.shape))
+        x, ref = rng.normal(size=drive.n), rng.normal(size=(N + 1, drive.p))
+        sol = mpc.solve(x, reference=ref, Ad=Ad, Bd=Bd)
+        rebuilt = mpcq.MPC(_rebuilt(drive, Ad, Bd), N).solve(x, reference=ref)
+        assert sol.status == rebuilt.status == "optimal"
+        np.testing.assert_array_equal(sol.u, rebuilt.u)
+        assert sol.cost == pytest.approx(rebuilt.cost, rel=1e-9)
+
+
+def test_per_stage_models_equal_brute_force_and_scip(drive):
+    rng = np.random.default_rng(1)
+    N = 3
+    exact, brute = mpcq.MPC(drive, N), mpcq.MPC(drive, N, solver="enumerate")
+    scip = mpcq.MPC(drive, N, solver="scip")
+    for trial in range(6):
+        Ad = drive.Ad + 0.01 * rng.normal(size=(N, *drive.Ad.shape))
+        Bd = drive.Bd * (1 + 0.2 * rng.normal(size=(N, *drive.Bd.shape)))
+        keys = dict(
+            reference=rng.normal(size=(N + 1, drive.p)),
+            u_prev=rng.integers(-1, 2, size=drive.m),
+            Ad=Ad,
+            Bd=Bd,
+            w=0.1 * rng.normal(size=(N, drive.n)),
+        )
+        x = rng.normal(size=drive.n)
+        a, b = exact.solve(x, **keys), brute.solve(x, **keys)
+        assert a.status == b.status == "optimal"
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.cost == pytest.approx(b.cost, rel=1e-9)
+        assert exact.cost(x, None, a.u, **keys) == pytest.approx(a.cost, rel=1e-12)
+        if trial < 2:
+            s = scip.solve(x, **keys)
+            assert s.status == "optimal" and s.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-9)
+
+
+def test_a_time_varying_scenario_takes_a_moving_bd_and_labels_by_pattern():
+    paper = mpcq.load_scenario("paper")
+    sc = Scenario.from_matrices(**paper.to_dict(), time_varying=True)
+    assert sc.pattern_labels and not sc.standard and len(sc.alphabet()) == 81
+    rng = np.random.default_rng(2)
+    N = 2
+    exact, brute = mpcq.MPC(sc, N), mpcq.MPC(sc, N, solver="enumerate")
+    for _ in range(4):
+        Bd = paper.Bd * (1 + 0.3 * rng.normal(size=(N, *paper.Bd.shape)))
+        x, xr = rng.normal(size=2), rng.normal(size=2)
+        a, b = exact.solve(x, xr, Bd=Bd), brute.solve(x, xr, Bd=Bd)
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.cost == pytest.approx(b.cost, rel=1e-9)
+    batch = exact.solve_batch(rng.normal(size=(3, 2)), rng.normal(size=(3, 2)), Bd=paper.Bd * 1.1)
+    assert list(batch.status) == ["optimal"] * 3
+
+
+def test_an_ad_or_w_moves_on_any_scenario_and_solve_batch_takes_one_per_instance():
+    paper = mpcq.load_scenario("paper")
+    rng = np.random.default_rng(3)
+    N = 3
+    mpc = mpcq.MPC(paper, N)
+    X, Xr = rng.normal(size=(4, 2)), rng.normal(size=(4, 2))
+    Ad = paper.Ad + 0.02 * rng.normal(size=(4, N, 2, 2))
+    batch = mpc.solve_batch(X, Xr, Ad=Ad)
+    for b in range(4):
+        one = mpc.solve(X[b], Xr[b], Ad=Ad[b])
+        rebuilt = mpcq.MPC(_rebuilt(paper, Ad[b][0], paper.Bd), N)
+        if np.allclose(Ad[b], Ad[b][0]):
+            np.testing.assert_array_equal(one.u, rebuilt.solve(X[b], Xr[b]).u)
+        np.testing.assert_array_equal(batch.u[b], one.u)
+        brute = mpcq.MPC(paper, N, solver="enumerate").solve(X[b], Xr[b], Ad=Ad[b])
+        assert one.cost == pytest.approx(brute.cost, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("keys", "message"),
+    [
+        ({"Bd": np.ones((2, 4))}, "labels its moves by their direction"),
+        ({"Ad": np.ones((3, 3))}, r"`Ad` must have shape \(2, 2\)"),
+        ({"Ad": np.ones((5, 2, 2))}, "one per stage of the N=3 horizon"),
+        ({"Ad": np.full((2, 2), np.nan)}, "`Ad` contains NaN"),
+        ({"w": [1e300, 0.0]}, "would overflow"),
+    ],
+)
+def test_bad_models_are_refused_in_one_line(keys, message):
+    with pytest.raises(MpcqInputError, match=message):
+        mpcq.MPC("paper", 3).solve([0.1, 0.0], [0.2, 0.0], **keys)
+
+
+def test_solvers_of_the_scenarios_own_model_refuse_one_passed_to_the_solve(drive):
+    with pytest.raises(MpcqInputError, match="needs exact, enumerate or scip"):
+        mpcq.MPC(drive, 2, solver="highs").solve(np.zeros(6), reference=np.zeros((3, 2)), Ad=drive.Ad)
+
+
+def test_the_compiled_pseudo_inverse_and_recursion_against_numpy():
+    rng = np.random.default_rng(4)
+    for m, rank in ((3, 3), (3, 2), (4, 1), (6, 4)):
+        F = rng.normal(size=(m, rank))
+        A = F @ F.T
+        out = np.zeros((m, m))
+        symmetric_pinv(A, out)
+        np.testing.assert_allclose(out, np.linalg.pinv(A, hermitian=True), atol=1e-9, rtol=1e-7)
+    # the recursion is the LQ optimum: V_0(x) = min over real inputs of the horizon cost
+    n, m, N = 3, 2, 4
+    Ad, Bd = rng.normal(size=(N, n, n)) * 0.5, rng.normal(size=(N, n, m))
+    Q, P, R = np.eye(n), 2 * np.eye(n), 0.1 * np.eye(m)
+    S = lq_cost_to_go(Ad, Bd, Q, P, R, N)[0]
+    x0 = rng.normal(size=n)
+    # condensed: x_j = Φ_j x0 + Σ Γ_ji u_i
+    Phi = [np.eye(n)]
+    for j in range(N):
+        Phi.append(Ad[j] @ Phi[-1])
+    G = np.zeros(((N + 1) * n, N * m))
+    for j in range(1, N + 1):
+        for i in range(j):
+            M = Bd[i]
+            for k in range(i + 1, j):
+                M = Ad[k] @ M
+            G[j * n : (j + 1) * n, i * m : (i + 1) * m] = M
+    W = np.kron(np.eye(N + 1), Q)
+    W[N * n :, N * n :] = P
+    z = np.concatenate([p @ x0 for p in Phi])
+    H = G.T @ W @ G + np.kron(np.eye(N), R)
+    f = G.T @ W @ z
+    best = z @ W @ z - f @ np.linalg.solve(H, f)
+    assert x0 @ S[0] @ x0 == pytest.approx(best, rel=1e-9)
