@@ -279,7 +279,18 @@ class MPC:
             raw.nodes,
         )
 
-    def solve_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> BatchSolution:
+    def solve_batch(
+        self,
+        Xqs: Any,
+        Xref: Any = None,
+        available: Any = None,
+        *,
+        u_prev: Any = None,
+        reference: Any = None,
+        Ad: Any = None,
+        Bd: Any = None,
+        w: Any = None,
+    ) -> BatchSolution:
         """Solve many independent instances; the fast path for dataset generation.
 
         Parameters
@@ -308,7 +319,7 @@ class MPC:
         Xr = None if Xref is None else as_states(Xref, n, "Xref", self._state_limit)
         if Xr is not None and len(X) != len(Xr):
             raise MpcqInputError(f"Xqs and Xref must have the same length, got {len(X)} and {len(Xr)}")
-        context = self._batch_context(len(X), **general)
+        context = self._batch_context(len(X), u_prev=u_prev, reference=reference, Ad=Ad, Bd=Bd, w=w)
         if Xr is None and context is None:
             raise MpcqInputError("give Xref (the states of the system to emulate) or a reference")
         return self._solve_batch(X, Xr, batch_masks(available, len(X), m), context)
