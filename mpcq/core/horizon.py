@@ -283,7 +283,8 @@ def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
             f"`{name}` has entries up to {np.abs(arr).max():.3g}: the predictions would overflow; "
             f"scale the model so that every |entry| <= {MODEL_LIMIT:.0e}"
         )
-    return np.ascontiguousarray(arr)
+    out = np.ascontiguousarray(arr)
+    return out if out.flags.writeable else out.copy()  # the compiled kernels take writeable arrays
 
 
 #: The largest entry of a model passed to a solve: far below overflow over any horizon of the

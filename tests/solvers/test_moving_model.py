@@ -148,3 +148,14 @@ def test_the_compiled_pseudo_inverse_and_recursion_against_numpy():
     f = G.T @ W @ z
     best = z @ W @ z - f @ np.linalg.solve(H, f)
     assert x0 @ S[0] @ x0 == pytest.approx(best, rel=1e-9)
+
+
+def test_read_only_models_are_taken(drive):
+    """Arrays a user cannot write (e.g. zero-copy views of a Parquet column) are solved as any other."""
+    Ad, Bd = np.repeat(drive.Ad[None], 2, 0), np.repeat(drive.Bd[None], 2, 0)
+    Ad.flags.writeable = Bd.flags.writeable = False
+    mpc, ref = mpcq.MPC(drive, 2), np.ones((3, drive.p))
+    moving = mpc.solve(np.zeros(drive.n), reference=ref, Ad=Ad, Bd=Bd)
+    fixed = mpc.solve(np.zeros(drive.n), reference=ref)
+    np.testing.assert_array_equal(moving.u, fixed.u)
+    assert moving.cost == pytest.approx(fixed.cost, rel=1e-12)
