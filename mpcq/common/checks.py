@@ -18,6 +18,7 @@ __all__ = [
     "step_masks",
     "too_large",
     "unit_vector",
+    "within",
 ]
 
 
@@ -83,23 +84,38 @@ def state_vector(value: Any, n: int, name: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def as_state(value: Any, n: int, name: str, limit: float = np.inf) -> np.ndarray:
-    """A finite float vector of length ``n`` with entries below ``limit`` in magnitude."""
-    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (n,) and n <= 32:
+#: Arrays up to this many entries are checked by :func:`within` in a Python loop.
+_FEW = 64
+
+
+def within(values: np.ndarray, limit: float) -> bool:
+    """Whether every entry of the float array ``values`` is below ``limit`` in magnitude (False for
+    NaN and ±inf).
+
+    >>> within(np.array([1.0, -2.0]), 3.0), within(np.array([1.0, np.nan]), 3.0)
+    (True, False)
+    """
+    if values.size <= _FEW:
         # the common case of one decision: a Python loop over a few floats is several times
         # cheaper than numpy's reductions on a tiny array (NaN fails the comparison too)
-        for entry in value.tolist():
+        for entry in values.ravel().tolist():  # noqa: SIM110 (a generator in all() is slower)
             if not -limit < entry < limit:
-                break
-        else:
-            return value
+                return False
+        return True
+    return bool((np.abs(values) < limit).all())
+
+
+def as_state(value: Any, n: int, name: str, limit: float = np.inf) -> np.ndarray:
+    """A finite float vector of length ``n`` with entries below ``limit`` in magnitude."""
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (n,) and within(value, limit):
+        return value
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise MpcqInputError(f"{name} must be a vector of {n} numbers") from None
     if arr.shape != (n,):
         raise MpcqInputError(f"{name} must have shape ({n},), got {arr.shape}")
-    if not (np.abs(arr) < limit).all():  # also False for NaN and ±inf
+    if not within(arr, limit):
         if not np.all(np.isfinite(arr)):
             raise MpcqInputError(f"{name} contains NaN or infinite entries")
         raise MpcqInputError(too_large(name, float(np.abs(arr).max()), limit))

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
+from mpcq.common.checks import within
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.labels import breaks_step_limits, previous_patterns
 from mpcq.core.scenario import DEFINITENESS_TOL, Scenario
@@ -74,6 +76,15 @@ class HorizonModel:
         those solves' instances (kept writeable so compiled kernels see one array type; never
         written)."""
         return np.tile(self.scenario.wvec, (self.N, 1))
+
+    @cached_property
+    def p(self) -> int:
+        return self.scenario.p
+
+    @cached_property
+    def zero_prev(self) -> np.ndarray:
+        """``u_prev = 0``, the default previous pattern (int64; never written)."""
+        return np.zeros(self.m, dtype=np.int64)
 
     @cached_property
     def _checked_prev(self) -> dict:
@@ -218,13 +229,14 @@ class HorizonModel:
 
 
 # ---------------------------------------------------------------------- the general class (docs/design.md §2)
-@dataclass(frozen=True)
-class Instance:
+class Instance(NamedTuple):
     """One solve of the general problem: the state, the output reference over the horizon, the
     previous pattern, the affine terms ``g_j = w_j + d_j`` of the dynamics and, for a model that
     moves (docs/design.md §7), the model of each stage.
 
-    Build it with :func:`instance`, which validates and fills the defaults.
+    Build it with :func:`instance`, which validates and fills the defaults: every array is then a
+    C-contiguous float64 one (``u_prev`` int64). A named tuple: built on every solve, it costs a
+    fraction of a frozen dataclass.
     """
 
     x: np.ndarray  #: (n,) the state x_qs
@@ -269,20 +281,20 @@ def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
             raise MpcqInputError(f"`{name}` must be numbers of shape {shape} or {(N, *shape)}") from None
-    if arr.shape == shape:
-        arr = np.broadcast_to(arr, (N, *shape))
-    elif arr.shape != (N, *shape):
+    if arr.shape != shape and arr.shape != (N, *shape):
         raise MpcqInputError(
             f"`{name}` must have shape {shape} (held over the horizon) or {(N, *shape)} (one per "
             f"stage of the N={N} horizon), got {arr.shape}"
         )
-    if not np.isfinite(arr).all():
-        raise MpcqInputError(f"`{name}` contains NaN or infinite entries")
-    if np.abs(arr).max(initial=0.0) > MODEL_LIMIT:
+    if not within(arr, MODEL_LIMIT):
+        if not np.isfinite(arr).all():
+            raise MpcqInputError(f"`{name}` contains NaN or infinite entries")
         raise MpcqInputError(
             f"`{name}` has entries up to {np.abs(arr).max():.3g}: the predictions would overflow; "
-            f"scale the model so that every |entry| <= {MODEL_LIMIT:.0e}"
+            f"scale the model so that every |entry| < {MODEL_LIMIT:.0e}"
         )
+    if arr.shape == shape:
+        return np.array(np.broadcast_to(arr, (N, *shape)))  # a new, writeable, contiguous array
     out = np.ascontiguousarray(arr)
     return out if out.flags.writeable else out.copy()  # the compiled kernels take writeable arrays
 
@@ -308,7 +320,7 @@ def instance(
     ``u_prev = 0``, no disturbance, the scenario's model; §7: ``Ad``, ``Bd`` and ``w`` held or per
     stage)."""
     sc = model.scenario
-    N, n, p = model.N, model.n, sc.p
+    N, n, p = model.N, model.n, model.p
     if reference is None:
         if sc.tracking:
             raise MpcqInputError(
@@ -319,17 +331,23 @@ def instance(
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
         ref = (model.phi_powers @ x_ref) @ sc.Cmat.T
     else:
-        ref = np.asarray(reference, dtype=float) if isinstance(reference, np.ndarray) else None
-        if ref is None or ref.shape != (N + 1, p):
-            ref = _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
+        ref = reference
+        if not (
+            type(ref) is np.ndarray
+            and ref.dtype == np.float64
+            and ref.shape == (N + 1, p)
+            and ref.flags.c_contiguous
+        ):
+            ref = np.ascontiguousarray(
+                _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
+            )
         limit = model.state_limit
-        largest = np.abs(ref).max()
-        if not largest <= limit:  # also NaN
+        if not within(ref, limit):
             if not np.all(np.isfinite(ref)):
                 raise MpcqInputError("reference contains NaN or infinite entries")
             raise MpcqInputError(
-                f"reference is too large (entries up to {largest:.3g}): the cost would "
-                f"overflow; scale it so that every |entry| <= {limit:.2g}"
+                f"reference is too large (entries up to {np.abs(ref).max():.3g}): the cost would "
+                f"overflow; scale it so that every |entry| < {limit:.2g}"
             )
     prev = _previous_pattern(model, u_prev)
     affine = model.constant_affine
@@ -348,18 +366,17 @@ def instance(
                 "moving Bd changes: build it with time_varying = true (labels by pattern) to pass `Bd`"
             )
         stages_B = stage_model(Bd, (n, model.m), N, "Bd")
-    return Instance(
-        np.asarray(x_qs, float), np.ascontiguousarray(ref, float), prev, affine, stages_A, stages_B
-    )
+    x = x_qs if type(x_qs) is np.ndarray and x_qs.dtype == np.float64 else np.asarray(x_qs, float)
+    return Instance(np.ascontiguousarray(x), np.ascontiguousarray(ref), prev, affine, stages_A, stages_B)
 
 
 def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
     """``u_prev`` (default 0) as validated int64 levels (:func:`~mpcq.core.labels.previous_patterns`),
     remembered per distinct pattern (few occur)."""
     if u_prev is None:
-        u_prev = np.zeros(model.m, dtype=np.int64)
+        return model.zero_prev
     raw = np.asarray(u_prev)
-    key = (raw.dtype.str, raw.shape, raw.tobytes())
+    key = (raw.dtype, raw.shape, raw.tobytes())
     known = model._checked_prev.get(key)
     if known is None:
         known = previous_patterns(model.scenario, raw)

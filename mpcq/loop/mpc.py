@@ -257,7 +257,7 @@ class MPC:
         if inst is None:
             raw = self._solver.solve(xi, rho, masks, deadline, warm_start)
         else:
-            if (inst.Ad is not None or inst.Bd is not None) and not self._solver.moving_model:
+            if inst.moving and not self._solver.moving_model:
                 refuse_moving(self._solver)
             raw = self._solver.solve_general(inst, masks, deadline, warm_start)
         elapsed = time.perf_counter() - start

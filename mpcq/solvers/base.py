@@ -48,6 +48,7 @@ class Deadline:
 
     def __init__(self, seconds: float | None) -> None:
         self._end = None if seconds is None else time.perf_counter() + seconds
+        self.unlimited = seconds is None  #: whether it never expires
 
     def expired(self) -> bool:
         return self._end is not None and time.perf_counter() >= self._end

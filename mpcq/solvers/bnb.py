@@ -202,7 +202,7 @@ class AlphabetBranchAndBound(Solver):
             n = self.model.n
             x_qs, x_ref = state_vector(x_qs, n, "x_qs"), state_vector(x_ref, n, "x_ref")
         warm = self._no_warm if warm_start is None else pk.positions_of(warm_start)
-        limited = deadline.remaining() is not None
+        limited = not deadline.unlimited
         u = np.empty(self._u_shape, _INT8)
         M, work = self._M, self._work
         # one call: set up, search, pick, write u; NaN when a time limit's first slice ran out

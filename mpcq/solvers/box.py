@@ -76,7 +76,7 @@ class BoxBranchAndBound(Solver):
         stack = (np.zeros(3 * depth, np.int64), np.zeros(3 * depth), np.zeros(3 * depth),
                  np.zeros(3 * depth, np.int64))  # fmt: skip
         trail = (np.zeros(depth, np.int64), np.zeros(depth), np.zeros(depth))
-        budget = 1 << 62 if deadline.remaining() is None else self.SLICE
+        budget = 1 << 62 if deadline.unlimited else self.SLICE
         args = (self._At, self._norms, b, self._d, lo, hi, budget, self.SWEEPS, self.ROOT_SWEEPS, ival, fval,
                 *work, *stack, *trail)  # fmt: skip
         timed_out = False

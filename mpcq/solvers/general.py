@@ -132,6 +132,7 @@ class GeneralBranchAndBound(Solver):
         self._no_trans = np.zeros(1)
         self._full = full
         self._packs: dict[bytes | None, _Pack] = {}
+        self._all_channels: _Pack | None = None  # the pack of most solves, kept at hand
         self._prev_costs: dict[bytes, np.ndarray] = {}
         self._work: dict[int, tuple] = {}
         self._u_shape = (model.N, model.m)
@@ -139,9 +140,13 @@ class GeneralBranchAndBound(Solver):
         self._solve_moving = None  # compiled on the first solve with its own model
 
     def _pack(self, masks: np.ndarray | None) -> _Pack:
+        if masks is None and self._all_channels is not None:
+            return self._all_channels
         key = None if masks is None else masks.tobytes()
         if key not in self._packs:
             self._packs[key] = _Pack(self.model, masks, self._S)
+        if key is None:
+            self._all_channels = self._packs[key]
         return self._packs[key]
 
     def _workspace(self, kmax: int) -> tuple:
@@ -178,9 +183,9 @@ class GeneralBranchAndBound(Solver):
         trans0 = self._from_prev(inst.u_prev) if self.model.scenario.switching else self._no_trans
         x, ref, g = _floats(inst.x), _floats(inst.reference), _floats(inst.affine)
         CQP, trans = self._CQP, self._trans
-        E, F, vals, IW, order = self._workspace(pk.kmax)
+        E, F, vals, IW, order = self._work.get(pk.kmax) or self._workspace(pk.kmax)
         incumbent = _INF if warm_start is None else float(general_cost(self.model, inst, warm_start))
-        budget = SLICE if deadline.remaining() is not None else UNLIMITED
+        budget = UNLIMITED if deadline.unlimited else SLICE
         u = np.empty(self._u_shape, _INT8)
         # one call: (the solve's own model,) bound, search, write u; a time limit's first slice may
         # stop short (STOPPED)

@@ -96,7 +96,7 @@ class SphereDecoding(Solver):
     ) -> bool:
         """Run :func:`~mpcq.solvers.kernels.sphere.sphere_search` to the end or the deadline, in
         slices of :data:`SLICE` nodes when a time limit is set; True when the deadline cut it short."""
-        budget = 1 << 62 if deadline.remaining() is None else SLICE
+        budget = 1 << 62 if deadline.unlimited else SLICE
         args = (*problem, budget, ival, fval, *work)
         while not self._k.sphere_search(*args):
             if deadline.expired():
