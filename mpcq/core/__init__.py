@@ -12,7 +12,7 @@ from mpcq.core.alphabet import Alphabet
 from mpcq.core.horizon import HorizonModel, Instance, instance
 from mpcq.core.loading import load_scenario
 from mpcq.core.optimality import TIE_RTOL, agrees, tie_tolerance
-from mpcq.core.policy import PatternPolicy, Policy, SequencePolicy, SupportAware
+from mpcq.core.policy import ModelAware, PatternPolicy, Policy, SequencePolicy, SupportAware
 from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios import BUILTIN_SCENARIOS
 
@@ -27,6 +27,7 @@ __all__ = [
     "Scenario",
     "SequencePolicy",
     "SupportAware",
+    "ModelAware",
     "agrees",
     "instance",
     "load_scenario",

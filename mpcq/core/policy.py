@@ -40,7 +40,7 @@ import numpy as np
 
 from mpcq.core.scenario import Scenario
 
-__all__ = ["PatternPolicy", "Policy", "SequencePolicy", "SupportAware"]
+__all__ = ["ModelAware", "PatternPolicy", "Policy", "SequencePolicy", "SupportAware"]
 
 
 @runtime_checkable
@@ -126,6 +126,14 @@ class SupportAware(Protocol):
     def uncounted(self) -> AbstractContextManager:
         """A context in which decisions are not counted nor warned about (timing states, say)."""
         ...
+
+
+@runtime_checkable
+class ModelAware(Protocol):
+    """A policy that decides with the model of the solve when the model moves (docs/design.md §7):
+    its ``act`` and ``act_pattern`` take ``Ad``, ``Bd``, ``w`` (held or per stage) as keywords."""
+
+    takes_model: bool
 
 
 @runtime_checkable

@@ -148,6 +148,9 @@ class MPC:
     paper's scenario). A solve never reports a non-finite cost as ``"optimal"``.
     """
 
+    #: :class:`~mpcq.core.policy.ModelAware`: a solve takes ``Ad``, ``Bd``, ``w`` (docs/design.md §7)
+    takes_model = True
+
     def __init__(
         self,
         scenario: Scenario | str,

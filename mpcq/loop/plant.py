@@ -3,6 +3,8 @@
 ``x⁺ = Ad x + Bd u + w`` (docs/design.md §1, §5) and, for an emulation scenario, ``ρ⁺ = Φ ρ``. Every
 closed loop of mpcq — :func:`~mpcq.loop.rollout.simulate`, dataset generation, the drives, the
 gymnasium environment — advances through :class:`Plant`, for one state (n,) or a batch (B, n).
+A model that moves (docs/design.md §7) is a :class:`ModelSchedule`: the plant's ``(Ad, Bd, w)`` at
+each step, and the stages a controller predicts with.
 
 Examples
 --------
@@ -16,11 +18,19 @@ Examples
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import stage_model
 from mpcq.core.scenario import Scenario
 
-__all__ = ["Plant"]
+__all__ = ["ModelSchedule", "Plant", "StepModel"]
+
+#: A step's model ``(Ad, Bd, w)``; ``None`` for an entry that is the scenario's own.
+StepModel = tuple[Any, Any, Any]
 
 
 class Plant:
@@ -45,12 +55,91 @@ class Plant:
         self.Ad, self.Bd, self.w = scenario.Ad, scenario.Bd, scenario.w
         self.Phi = None if scenario.tracking else scenario.Phi
 
-    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def step(self, x: np.ndarray, u: np.ndarray, model: StepModel | None = None) -> np.ndarray:
         """``Ad x + Bd u + w`` for one state ``x`` (n,) and pattern ``u`` (m,), or a batch (B, n),
-        (B, m)."""
-        nxt = self.Ad @ x + self.Bd @ u if x.ndim == 1 else x @ self.Ad.T + u @ self.Bd.T
-        return nxt if self.w is None else nxt + self.w
+        (B, m); ``model``: this step's ``(Ad, Bd, w)`` (validated, see :class:`ModelSchedule`) in
+        place of the scenario's."""
+        Ad, Bd, w = (self.Ad, self.Bd, self.w) if model is None else model
+        nxt = Ad @ x + Bd @ u if x.ndim == 1 else x @ Ad.T + u @ Bd.T
+        return nxt if w is None else nxt + w
 
     def reference_step(self, x_ref: np.ndarray) -> np.ndarray:
         """``Φ x_ref`` for one reference state (n,) or a batch (B, n)."""
         return self.Phi @ x_ref if x_ref.ndim == 1 else x_ref @ self.Phi.T
+
+
+_MODEL_KEYS = ("Ad", "Bd", "w")
+
+
+class ModelSchedule:
+    """A model that moves: ``model(k) -> (Ad, Bd, w)`` the plant's at step ``k`` (each entry an
+    array of the scenario's shape, or ``None`` for the scenario's own), asked once per step.
+
+    The controller at step ``k`` predicts with the stages ``k .. k+N-1`` (:meth:`stages`): the
+    model is known ahead, as a rotor angle at a known speed is.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    model : callable(k) -> (Ad, Bd, w)
+        The entries it gives (not None) must be the same at every step.
+    horizon : int
+        The controller's ``N``.
+    """
+
+    def __init__(self, scenario: Scenario, model: Callable[[int], StepModel], horizon: int) -> None:
+        if not callable(model):
+            raise MpcqInputError("`model` must be a function k -> (Ad, Bd, w) (None for an entry that stays)")
+        self.scenario = scenario
+        self.horizon = horizon
+        self._model = model
+        self._given: tuple[bool, ...] | None = None  # which of Ad, Bd, w the function gives
+        self._known: dict[int, tuple] = {}
+
+    def _checked(self, k: int) -> tuple:
+        sc = self.scenario
+        value = self._model(k)
+        if not (isinstance(value, tuple | list) and len(value) == 3):
+            raise MpcqInputError(f"`model({k})` must return a tuple (Ad, Bd, w), got {type(value).__name__}")
+        given = tuple(entry is not None for entry in value)
+        if self._given is None:
+            self._given = given
+        elif given != self._given:
+            raise MpcqInputError(
+                f"`model({k})` gives {_named(given)}, `model` gave {_named(self._given)} before: give "
+                "the same entries at every step"
+            )
+        shapes = ((sc.n, sc.n), (sc.n, sc.m), (sc.n,))
+        return tuple(
+            None if entry is None else stage_model(entry, shape, 1, f"model({k}) {key}")[0]
+            for entry, shape, key in zip(value, shapes, _MODEL_KEYS, strict=True)
+        )
+
+    def _at(self, k: int) -> tuple:
+        known = self._known.get(k)
+        if known is None:
+            known = self._known[k] = self._checked(k)
+        return known
+
+    def at(self, k: int) -> StepModel:
+        """The plant's ``(Ad, Bd, w)`` at step ``k``, the scenario's where the function gives None
+        (``w`` None when the scenario has none); the steps before ``k`` are forgotten."""
+        Ad, Bd, w = self._at(k)
+        for old in [j for j in self._known if j < k]:
+            del self._known[old]
+        sc = self.scenario
+        return (sc.Ad if Ad is None else Ad, sc.Bd if Bd is None else Bd, sc.w if w is None else w)
+
+    def stages(self, k: int) -> dict[str, np.ndarray]:
+        """The solve keywords of step ``k``: each entry the function gives, stacked over the stages
+        ``k .. k+N-1`` ((N, n, n), (N, n, m), (N, n))."""
+        rows = [self._at(k + j) for j in range(self.horizon)]
+        return {
+            key: np.stack([row[i] for row in rows])
+            for i, key in enumerate(_MODEL_KEYS)
+            if rows[0][i] is not None
+        }
+
+
+def _named(given: tuple[bool, ...]) -> str:
+    return ", ".join(key for key, g in zip(_MODEL_KEYS, given, strict=True) if g) or "none"

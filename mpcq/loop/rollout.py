@@ -35,11 +35,11 @@ import numpy as np
 from mpcq.common.checks import as_state
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
-from mpcq.core.policy import PatternPolicy
+from mpcq.core.policy import ModelAware, PatternPolicy
 from mpcq.core.scenario import Scenario
 from mpcq.loop.dropout import as_dropout
 from mpcq.loop.mpc import MPC
-from mpcq.loop.plant import Plant
+from mpcq.loop.plant import ModelSchedule, Plant, StepModel
 from mpcq.solvers.status import INFEASIBLE, POLICY
 
 __all__ = [
@@ -114,18 +114,36 @@ def total_cost(runs: list[Trajectory]) -> float:
 class LoopState:
     """The state of one closed loop (``x_qs`` (n,)) or of ``B`` loops in lockstep (``x_qs`` (B, n))
     between decisions: the quantised state, the emulated one (None for a tracking scenario), the last
-    pattern ``u_prev`` (0 before the first move) and the step count ``k``."""
+    pattern ``u_prev`` (0 before the first move) and the step count ``k``; with a ``schedule``
+    (a model that moves, one loop) the plant steps with the model of step ``k``."""
 
-    def __init__(self, plant: Plant, x_qs: np.ndarray, x_ref: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        x_qs: np.ndarray,
+        x_ref: np.ndarray | None = None,
+        schedule: ModelSchedule | None = None,
+    ) -> None:
         self.plant = plant
         self.x_qs = x_qs
         self.x_ref = x_ref
         self.u_prev = np.zeros((*x_qs.shape[:-1], plant.scenario.m), dtype=np.int8)
         self.k = 0
+        self.schedule = schedule
+        #: the solve keywords ``Ad``, ``Bd``, ``w`` of this step's prediction (empty for a fixed
+        #: model), set by :meth:`look_ahead`
+        self.prediction: dict[str, np.ndarray] = {}
+
+    def look_ahead(self) -> None:
+        """Set :attr:`prediction` to the schedule's stages ``k .. k+N-1`` (before the decision, and
+        outside its timing: the model is the plant's, not the controller's work)."""
+        if self.schedule is not None:
+            self.prediction = self.schedule.stages(self.k)
 
     def advance(self, pattern: np.ndarray) -> None:
         """Apply ``pattern`` (m,) (or (B, m)): one plant step of both systems."""
-        self.x_qs = self.plant.step(self.x_qs, pattern)
+        model: StepModel | None = None if self.schedule is None else self.schedule.at(self.k)
+        self.x_qs = self.plant.step(self.x_qs, pattern, model)
         if self.x_ref is not None:
             self.x_ref = self.plant.reference_step(self.x_ref)
         self.u_prev = np.asarray(pattern, dtype=np.int8)
@@ -201,13 +219,16 @@ class RecedingHorizon:
 
     def decide(self, state: LoopState, mask: np.ndarray | None, window: np.ndarray | None) -> Decision:
         sc = self.mpc.scenario
+        model = state.prediction
         if window is not None:
-            sol = self.mpc.solve(state.x_qs, None, available=mask, reference=window, u_prev=state.u_prev)
+            sol = self.mpc.solve(
+                state.x_qs, None, available=mask, reference=window, u_prev=state.u_prev, **model
+            )
         elif self._switching:
             sol = self.mpc.solve(state.x_qs, state.x_ref, available=mask, warm_start=self._warm,
-                                 u_prev=state.u_prev)  # fmt: skip
+                                 u_prev=state.u_prev, **model)  # fmt: skip
         else:
-            sol = self.mpc.solve(state.x_qs, state.x_ref, available=mask, warm_start=self._warm)
+            sol = self.mpc.solve(state.x_qs, state.x_ref, available=mask, warm_start=self._warm, **model)
         if sol.status == INFEASIBLE:  # the step limits cannot follow a dropout: channels hold or drop
             self._warm = None
             pattern = held_pattern(state.u_prev, mask)
@@ -235,7 +256,12 @@ class PolicyController:
 
     def decide(self, state: LoopState, mask: np.ndarray | None, window: np.ndarray | None) -> Decision:
         sc = self.policy.scenario
-        general: dict[str, Any] = {}
+        general: dict[str, Any] = dict(state.prediction)
+        if general and not (isinstance(self.policy, ModelAware) and self.policy.takes_model):
+            raise MpcqInputError(
+                f"policy {self.policy.description} predicts with its scenario's fixed model; a loop "
+                "whose model moves needs the exact MPC, or a policy trained on the moving parameter"
+            )
         if self._switching or window is not None:
             general["u_prev"] = state.u_prev
         if window is not None:
@@ -292,6 +318,7 @@ def simulate(
     reference: Any = None,
     timed: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    model: Callable[[int], StepModel] | None = None,
 ) -> Trajectory:
     """Run ``policy`` closed loop for ``steps`` steps from ``x0``.
 
@@ -320,6 +347,10 @@ def simulate(
         Record each decision's wall-clock time (``Trajectory.decision_times``).
     progress : callable(done, total), optional
         Called every 100 steps and at the end.
+    model : callable(k) -> (Ad, Bd, w), optional
+        A model that moves (docs/design.md §7): the plant's at step ``k``, each entry the scenario's
+        shape or None (the scenario's own). The plant steps with it and the controller at step
+        ``k`` predicts with the stages ``k .. k+N-1`` (:class:`~mpcq.loop.plant.ModelSchedule`).
     """
     sc = load_scenario(scenario)
     if not isinstance(steps, (int, np.integer)) or steps < 1:
@@ -330,11 +361,12 @@ def simulate(
     N = controller.horizon
     refs = _reference_rows(sc, reference, steps + N) if tracking else None
     x_start = as_state(x0, sc.n, "x0")
+    schedule = None if model is None else ModelSchedule(sc, model, N)
     if tracking:
-        state = LoopState(Plant(sc), x_start)
+        state = LoopState(Plant(sc), x_start, schedule=schedule)
     else:
         x_qs = x_start.copy() if x_qs0 is None else as_state(x_qs0, sc.n, "x_qs0")
-        state = LoopState(Plant(sc), x_qs, x_start)
+        state = LoopState(Plant(sc), x_qs, x_start, schedule)
     drop = as_dropout(dropout)
     rng = np.random.default_rng(seed)
     states, refs_seen = [state.x_qs], [state.x_ref]
@@ -345,6 +377,7 @@ def simulate(
         window = None
         if refs is not None:
             window = refs[k : k + N + 1] if N + 1 + k <= len(refs) else refs[-(N + 1) :]
+        state.look_ahead()
         start = time.perf_counter() if timed else 0.0
         decision = controller.decide(state, mask, window)
         if timed:
