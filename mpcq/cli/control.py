@@ -24,9 +24,11 @@ from mpcq.cli.common import (
     time_limit_or_none,
     warn,
 )
+from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenarios.npc_drive import is_drive
-from mpcq.evaluate.drives import simulate_drive
+from mpcq.core.scenarios.pmsm_drive import is_pmsm_drive
+from mpcq.evaluate.drives import simulate_drive, simulate_pmsm_drive
 from mpcq.evaluate.simulation import check_format, simulate_unit_circle
 from mpcq.learn.checkpoint import load_policy
 from mpcq.loop.dropout import ChannelDropout
@@ -127,7 +129,8 @@ def simulate(
     time_limit: TimeLimitOpt = DEFAULT_TIME_LIMIT,
     fmt: Annotated[str, typer.Option("--format", help="Trajectory file format: parquet or csv.")] = "parquet",
     periods: Annotated[
-        int, typer.Option(help="npc-drive: fundamental periods measured (after one settling period).")
+        int,
+        typer.Option(help="npc-drive, pmsm-drive: fundamental periods measured (after one settling period)."),
     ] = 2,
     model: Annotated[
         Path | None,
@@ -139,13 +142,14 @@ def simulate(
 
     Above 2-D the starts are seeded on the unit sphere and the figure shows the emulation error.
     --model runs a trained policy (surrogate, DQN, per-channel heads, ONNX) instead of the MPC.
-    On npc-drive: the inverter's closed loop over whole fundamental periods, with the field's
-    figures (THD, switching frequency, solve times) in DIR/summary.json, the trajectory and a figure.
+    On npc-drive and pmsm-drive: the inverter's closed loop over whole fundamental periods, with the
+    field's figures (THD, switching frequency, RMS current error, solve times) in DIR/summary.json,
+    the trajectory and a figure (pmsm-drive's model turns with the rotor at every step).
     """
     sc = load_scenario(scenario)
     limit = time_limit_or_none(time_limit)
-    if is_drive(sc):
-        _simulate_drive(horizon, solver, periods, limit, out, model)
+    if is_drive(sc) or is_pmsm_drive(sc):
+        _simulate_drive(sc.name, horizon, solver, periods, limit, out, model)
         return
     check_format(fmt)  # before any solve
     if model is not None:
@@ -172,19 +176,29 @@ def simulate(
 
 
 def _simulate_drive(
-    horizon: int, solver: str, periods: int, time_limit: float | None, out: Path, model: Path | None
+    name: str,
+    horizon: int,
+    solver: str,
+    periods: int,
+    time_limit: float | None,
+    out: Path,
+    model: Path | None,
 ) -> None:
-    policy = None if model is None else load_policy(model, "npc-drive")
-
+    if model is not None and name == "pmsm-drive":
+        raise MpcqInputError(
+            "pmsm-drive's model turns with the rotor: its closed loop runs the exact MPC (leave out --model)"
+        )
+    options = {} if model is None else {"policy": load_policy(model, name)}
+    run = simulate_drive if name == "npc-drive" else simulate_pmsm_drive
     with count_progress() as bar:
-        task = bar.add_task("npc-drive closed loop", total=None)
-        result = simulate_drive(
+        task = bar.add_task(f"{name} closed loop", total=None)
+        result = run(
             horizon,
             periods=periods,
             solver=solver,
             time_limit=time_limit,
             progress=lambda done, total: bar.update(task, completed=done, total=total),
-            policy=policy,
+            **options,
         )
     files = result.write(out)
     print_markdown(result.to_markdown())

@@ -1,15 +1,17 @@
-"""The ``npc-drive`` closed loop: finite-control-set MPC of a three-level NPC inverter driving an
-induction machine, measured as the power-electronics field measures it.
+"""The drives' closed loops, measured as the power-electronics field measures them: ``npc-drive``
+(a three-level NPC inverter and an induction machine, :func:`simulate_drive`) and ``pmsm-drive``
+(a PMSM behind a two-level bridge, its model turning with the rotor, :func:`simulate_pmsm_drive`).
 
-Over whole fundamental periods (after settling ones) the exact MPC tracks the sinusoidal stator
-current reference; :class:`DriveResult` gives the field's figures: the stator-current total
-harmonic distortion (THD, %, the DFT over an integer number of periods with the fundamental and its
-neighbouring bins removed, relative to the 1 pu peak, averaged over the phases), the average device
-switching frequency (Hz: each ``|Δu| = 1`` transition of a leg turns one of its four devices on;
-ON transitions over 12 devices and the simulated time), solve-time median / p99 / max and statuses.
+Over whole fundamental periods (after settling ones) the exact MPC tracks the current reference;
+:class:`DriveResult` gives the field's figures: the phase-current total harmonic distortion (THD,
+%, the DFT over an integer number of periods with the fundamental and its neighbouring bins
+removed, relative to the reference's peak, averaged over the phases), the average device switching
+frequency (Hz: each unit step ``|Δu| = 1`` of a leg turns one device on; ON transitions over the
+devices and the simulated time), the RMS current error, solve-time median / p99 / max and statuses.
 
-The machine's per-unit parameters, the 25 µs sampling time and the 50 Hz fundamental are those of
-miOSQP's power-converter example (Stellato, Geyer & Goulart); the code here is mpcq's own.
+``npc-drive``'s per-unit parameters, 25 µs sampling and 50 Hz fundamental are those of miOSQP's
+power-converter example (Stellato, Geyer & Goulart); ``pmsm-drive``'s are gym-electric-motor's default
+PMSM (:mod:`mpcq.core.scenarios.pmsm_drive`); the code here is mpcq's own.
 """
 
 from __future__ import annotations
@@ -24,18 +26,21 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import atomic_path, write_json
 from mpcq.common.plots import pyplot, save_figure
 from mpcq.core.policy import PatternPolicy
+from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios.npc_drive import DRIVE, INV_PARK, DriveParameters, initial_state, npc_drive
+from mpcq.core.scenarios.pmsm_drive import PMSM, PmsmParameters, park, pmsm_drive, pmsm_model
 from mpcq.loop.mpc import MPC
-from mpcq.loop.rollout import simulate
+from mpcq.loop.rollout import Trajectory, simulate
 
-__all__ = ["DriveResult", "simulate_drive", "thd_percent"]
+__all__ = ["DriveResult", "DriveSpec", "simulate_drive", "simulate_pmsm_drive", "thd_percent"]
 
 SCHEMA = "mpcq-drive/1"
 
 
-def thd_percent(phase_currents: np.ndarray, samples_per_period: int) -> float:
-    """Stator-current THD (%) of (T, 3) phase currents over their whole periods, relative to a 1 pu
-    peak: the one-sided DFT amplitudes without the fundamental and its two neighbouring bins."""
+def thd_percent(phase_currents: np.ndarray, samples_per_period: int, peak: float = 1.0) -> float:
+    """Phase-current THD (%) of (T, 3) phase currents over their whole periods, relative to the
+    fundamental's ``peak`` (1 pu by default): the one-sided DFT amplitudes without the fundamental
+    and its two neighbouring bins."""
     periods = len(phase_currents) // samples_per_period
     if periods < 1:
         raise MpcqInputError("THD needs at least one whole fundamental period")
@@ -47,22 +52,47 @@ def thd_percent(phase_currents: np.ndarray, samples_per_period: int) -> float:
         amp = np.abs(spectrum[:, phase])
         k = int(np.argmax(amp))
         amp[max(0, k - 1) : k + 2] = 0.0
-        out.append(100.0 * np.sqrt(np.sum(amp**2)))
+        out.append(100.0 * np.sqrt(np.sum(amp**2)) / peak)
     return float(np.mean(out))
+
+
+@dataclass(frozen=True)
+class DriveSpec:
+    """What the figures of a drive need to know of it."""
+
+    name: str  #: the scenario's name
+    Ts: float  #: sampling period (s)
+    steps_per_period: int  #: steps per fundamental period
+    devices: int  #: switching devices (one turns on per unit step of a leg)
+    peak: float  #: the reference's phase-current peak (the THD's base)
+    unit: str  #: the currents' unit ("pu", "A")
+    switching_weight: float  #: λ of the scenario's ``S1``
+
+    @classmethod
+    def npc(cls, params: DriveParameters = DRIVE) -> DriveSpec:
+        return cls("npc-drive", params.Ts, params.steps_per_period, 12, 1.0, "pu", params.switching_weight)
+
+    @classmethod
+    def pmsm(cls, params: PmsmParameters = PMSM) -> DriveSpec:
+        peak = float(np.hypot(params.i_d_ref, params.i_q_ref))
+        return cls("pmsm-drive", params.tau, params.steps_per_period, 6, peak, "A", params.switching_weight)
 
 
 @dataclass
 class DriveResult:
-    """One closed loop of ``npc-drive``: states, patterns, solve times and statuses per step."""
+    """One closed loop of a drive: states, patterns, phase currents, solve times and statuses."""
 
     horizon: int
     solver: str
-    X: np.ndarray  #: (T+1, 6) states
+    X: np.ndarray  #: (T+1, n) states
     U: np.ndarray  #: (T, 3) applied patterns
     solve_times: np.ndarray  #: (T,) seconds
     statuses: list
     settle_steps: int  #: steps before the measured window
-    params: DriveParameters = field(default=DRIVE)
+    spec: DriveSpec = field(default_factory=DriveSpec.npc)
+    currents: np.ndarray | None = None  #: (T, 3) phase currents after each move
+    references: np.ndarray | None = None  #: (T, 3) their references
+    errors: np.ndarray | None = None  #: (T, 2) the tracked current error after each move
 
     @property
     def controller(self) -> str:
@@ -76,12 +106,11 @@ class DriveResult:
 
     def phase_currents(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured and reference phase currents (T, 3)."""
-        return self.X[1:, :2] @ INV_PARK.T, self.X[1:, 4:6] @ INV_PARK.T
+        return self.currents, self.references
 
     @property
     def thd_percent(self) -> float:
-        currents, _ = self.phase_currents()
-        return thd_percent(currents[self._window()], self.params.steps_per_period)
+        return thd_percent(self.currents[self._window()], self.spec.steps_per_period, self.spec.peak)
 
     @property
     def switching_frequency_hz(self) -> float:
@@ -92,8 +121,13 @@ class DriveResult:
             else np.vstack([np.zeros((1, 3)), self.U[: window.stop - 1]])
         )
         on = np.abs(self.U[window].astype(int) - prev.astype(int)).sum()
-        seconds = (window.stop - window.start) * self.params.Ts
-        return float(on / 12.0 / seconds)
+        seconds = (window.stop - window.start) * self.spec.Ts
+        return float(on / self.spec.devices / seconds)
+
+    @property
+    def rms_error(self) -> float:
+        """RMS of the current error's norm over the measured window (the currents' unit)."""
+        return float(np.sqrt(np.mean(np.sum(self.errors[self._window()] ** 2, axis=1))))
 
     def summary(self) -> dict:
         window = self._window()
@@ -102,17 +136,20 @@ class DriveResult:
         counts: dict[str, int] = {}
         for s in statuses:
             counts[s] = counts.get(s, 0) + 1
+        spp = self.spec.steps_per_period
         return {
             "schema": SCHEMA,
-            "scenario": "npc-drive",
+            "scenario": self.spec.name,
             "horizon": self.horizon,
             "solver": self.solver,
-            "periods": (window.stop - window.start) // self.params.steps_per_period,
-            "settle_periods": self.settle_steps // self.params.steps_per_period,
+            "periods": (window.stop - window.start) // spp,
+            "settle_periods": self.settle_steps // spp,
             "steps": window.stop - window.start,
-            "switching_weight": self.params.switching_weight,
+            "switching_weight": self.spec.switching_weight,
             "thd_percent": self.thd_percent,
             "switching_frequency_hz": self.switching_frequency_hz,
+            "rms_current_error": self.rms_error,
+            "current_unit": self.spec.unit,
             "solve_time_median_s": float(np.median(times)),
             "solve_time_p99_s": float(np.percentile(times, 99)),
             "solve_time_max_s": float(np.max(times)),
@@ -125,13 +162,15 @@ class DriveResult:
         return (
             "\n".join(
                 [
-                    f"npc-drive, {self.controller}: {s['periods']} fundamental periods "
-                    f"({s['steps']} steps of {self.params.Ts * 1e6:g} µs) after {s['settle_periods']} "
+                    f"{self.spec.name}, {self.controller}: {s['periods']} fundamental periods "
+                    f"({s['steps']} steps of {self.spec.Ts * 1e6:g} µs) after {s['settle_periods']} "
                     "settling.",
                     "",
-                    "| THD | switching frequency per device | solve median | p99 | max | statuses |",
-                    "|---|---|---|---|---|---|",
+                    "| THD | switching frequency per device | RMS current error | solve median | p99 | max "
+                    "| statuses |",
+                    "|---|---|---|---|---|---|---|",
                     f"| {s['thd_percent']:.2f} % | {s['switching_frequency_hz']:.0f} Hz | "
+                    f"{s['rms_current_error']:.3g} {self.spec.unit} | "
                     f"{s['solve_time_median_s'] * 1e6:.0f} µs | {s['solve_time_p99_s'] * 1e6:.0f} µs | "
                     f"{s['solve_time_max_s'] * 1e6:.0f} µs | {statuses} |",
                 ]
@@ -150,7 +189,7 @@ class DriveResult:
         frame = pd.DataFrame(
             {
                 "step": np.arange(len(self.U)),
-                "time_s": np.arange(1, len(self.U) + 1) * self.params.Ts,
+                "time_s": np.arange(1, len(self.U) + 1) * self.spec.Ts,
                 **{f"i_{p}": currents[:, k] for k, p in enumerate("abc")},
                 **{f"i_ref_{p}": refs[:, k] for k, p in enumerate("abc")},
                 **{f"u_{p}": self.U[:, k] for k, p in enumerate("abc")},
@@ -165,32 +204,51 @@ class DriveResult:
         return files
 
     def plot(self, path: Path) -> Path:
-
         plt = pyplot()
-        spp = self.params.steps_per_period
+        spp = self.spec.steps_per_period
         last = slice(len(self.U) - spp, len(self.U))
         currents, refs = self.phase_currents()
-        t_ms = np.arange(spp) * self.params.Ts * 1e3
+        t_ms = np.arange(spp) * self.spec.Ts * 1e3
         fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+        low, high = min(self.U.min(), 0), max(self.U.max(), 1)
+        gap = 1.5 * (high - low)
         for k, colour in enumerate(("tab:orange", "tab:green", "tab:blue")):
             ax.plot(t_ms, currents[last, k], color=colour, lw=1.0, label=f"i_{'abc'[k]}")
             ax.plot(t_ms, refs[last, k], color=colour, ls="--", lw=1.0)
-            bx.step(t_ms, self.U[last, k] + 2.5 * (1 - k), color=colour, lw=0.8, where="post")
+            bx.step(t_ms, self.U[last, k] + gap * (1 - k), color=colour, lw=0.8, where="post")
         s = self.summary()
         ax.set_title(
-            f"npc-drive, {self.controller}: THD {s['thd_percent']:.2f} %, "
+            f"{self.spec.name}, {self.controller}: THD {s['thd_percent']:.2f} %, "
             f"{s['switching_frequency_hz']:.0f} Hz per device, solve median "
             f"{s['solve_time_median_s'] * 1e6:.0f} µs (p99 {s['solve_time_p99_s'] * 1e6:.0f} µs)",
             fontsize=9,
         )
-        ax.set_ylabel("phase current (pu); dashed: reference")
-        ax.set_ylim(-1.3, 1.3)
+        ax.set_ylabel(f"phase current ({self.spec.unit}); dashed: reference")
+        ax.set_ylim(-1.3 * self.spec.peak, 1.3 * self.spec.peak)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
-        bx.set_yticks([2.5, 0, -2.5], ["u_a", "u_b", "u_c"])
+        bx.set_yticks([gap, 0, -gap], ["u_a", "u_b", "u_c"])
         bx.set_xlabel("time in the last period (ms)")
         bx.grid(alpha=0.3)
         return save_figure(fig, path)
+
+
+def _controller(sc: Scenario, horizon: int, solver: str, time_limit: float | None, policy):
+    """The MPC, or the learned ``policy`` checked against the drive's scenario."""
+    if policy is None:
+        return MPC(sc, horizon, solver=solver, time_limit=time_limit)
+    if policy.scenario.fingerprint != sc.fingerprint:
+        raise MpcqInputError(
+            f"the policy was trained for scenario '{policy.scenario.name}', not this {sc.name}"
+        )
+    return policy
+
+
+def _result(run: Trajectory, horizon: int, name: str, settle: int, spec: DriveSpec, currents, refs, errors):
+    return DriveResult(
+        horizon, name, run.x_qs, run.patterns, run.decision_times, run.status, settle, spec, currents, refs,
+        errors,
+    )  # fmt: skip
 
 
 def simulate_drive(
@@ -215,16 +273,10 @@ def simulate_drive(
     drives the loop instead of the MPC; ``horizon`` is then the one of the law it learned, the
     statuses read ``policy`` and the solve times are its decision times.
     """
-    if periods < 1 or settle_periods < 0:
-        raise MpcqInputError("`periods` must be >= 1 and `settle_periods` >= 0")
+    _check_periods(periods, settle_periods)
     sc = npc_drive(params)
-    if policy is not None:
-        if policy.scenario.fingerprint != sc.fingerprint:
-            raise MpcqInputError(
-                f"the policy was trained for scenario '{policy.scenario.name}', not this npc-drive"
-            )
-        horizon = policy.horizon
-    controller = policy if policy is not None else MPC(sc, horizon, solver=solver, time_limit=time_limit)
+    controller = _controller(sc, horizon, solver, time_limit, policy)
+    horizon = controller.horizon
     spp = params.steps_per_period
     steps = (periods + settle_periods) * spp
     run = simulate(
@@ -232,6 +284,53 @@ def simulate_drive(
         timed=True, progress=progress,
     )  # fmt: skip
     name = solver if policy is None else policy.kind
-    return DriveResult(
-        horizon, name, run.x_qs, run.patterns, run.decision_times, run.status, settle_periods * spp, params
+    X = run.x_qs[1:]
+    currents, refs = X[:, :2] @ INV_PARK.T, X[:, 4:6] @ INV_PARK.T
+    errors = X[:, :2] - X[:, 4:6]
+    return _result(run, horizon, name, settle_periods * spp, DriveSpec.npc(params), currents, refs, errors)
+
+
+def _check_periods(periods: int, settle_periods: int) -> None:
+    if periods < 1 or settle_periods < 0:
+        raise MpcqInputError("`periods` must be >= 1 and `settle_periods` >= 0")
+
+
+def simulate_pmsm_drive(
+    horizon: int,
+    *,
+    periods: int = 2,
+    settle_periods: int = 1,
+    solver: str = "exact",
+    time_limit: float | None = None,
+    params: PmsmParameters = PMSM,
+    progress: Callable[[int, int], None] | None = None,
+) -> DriveResult:
+    """The exact MPC (``solver``) of ``pmsm-drive`` in closed loop over ``settle_periods + periods``
+    electrical periods (1000 steps each at the default 2000 rpm), from the reference currents at
+    rotor angle 0; figures are measured on the last ``periods``.
+
+    The rotor turns by ``ω τ`` each step, so the plant's ``Bd`` moves every step and each solve
+    predicts with its stages' ``Bd(θ_k + j ω τ)`` (:func:`~mpcq.core.scenarios.pmsm_drive.pmsm_model`,
+    through :func:`~mpcq.loop.rollout.simulate`'s ``model``); ``u_prev`` is the applied pattern. Solve
+    times are the decisions' (the model's stages are computed before each, outside its timing).
+    """
+    _check_periods(periods, settle_periods)
+    sc = pmsm_drive(params)
+    controller = _controller(sc, horizon, solver, time_limit, None)
+    spp = params.steps_per_period
+    steps = (periods + settle_periods) * spp
+    angles = params.omega * params.tau * np.arange(steps + horizon + 1)
+    bridge = pmsm_model(params, angles)  # every step's Bd at once
+    target = np.array([params.i_d_ref, params.i_q_ref])
+    run = simulate(
+        sc, controller, target, steps, reference=np.tile(target, (steps + horizon, 1)),
+        timed=True, progress=progress, model=lambda k: (None, bridge[k], None),
+    )  # fmt: skip
+    X = run.x_qs[1:]
+    # dq -> abc at the angle each current is sampled at (the start of the next step)
+    to_abc = INV_PARK @ np.swapaxes(park(angles[1 : steps + 1]), 1, 2)  # (T, 3, 2)
+    currents = np.einsum("tad,td->ta", to_abc, X)
+    refs = to_abc @ target
+    return _result(
+        run, horizon, solver, settle_periods * spp, DriveSpec.pmsm(params), currents, refs, X - target
     )

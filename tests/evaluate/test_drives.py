@@ -61,3 +61,18 @@ def test_cli_simulate_on_the_drive(tmp_path):
     ):
         assert key in summary
     assert (tmp_path / "currents.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_pmsm_drive_tracks_its_currents_with_a_turning_model(tmp_path):
+    from mpcq.evaluate.drives import simulate_pmsm_drive
+
+    result = simulate_pmsm_drive(2, periods=1, settle_periods=0)
+    s = result.summary()
+    assert s["scenario"] == "pmsm-drive" and s["statuses"] == {"optimal": 1000} and s["current_unit"] == "A"
+    # a few amperes of ripple on 120 A: a loop that ignored the rotation would leave the reference
+    assert s["rms_current_error"] < 10 and 0 < s["thd_percent"] < 10
+    assert 100 < s["switching_frequency_hz"] < 50_000
+    # the phase currents are the dq currents turned back at each step's angle: same peak
+    assert np.abs(result.currents).max() == pytest.approx(120, rel=0.1)
+    files = result.write(tmp_path)
+    assert [f.name for f in files] == ["summary.json", "trajectory.parquet", "currents.png"]

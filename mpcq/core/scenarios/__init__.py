@@ -8,7 +8,9 @@
 * ``binary-neuromimetic``: the paper's system on 8 on/off channels
   (:mod:`~mpcq.core.scenarios.neuromimetic`);
 * ``npc-drive``: a three-level NPC inverter and induction machine
-  (:mod:`~mpcq.core.scenarios.npc_drive`).
+  (:mod:`~mpcq.core.scenarios.npc_drive`);
+* ``pmsm-drive``: gym-electric-motor's default PMSM behind a two-level bridge, dq current control
+  with an input matrix that turns with the rotor (:mod:`~mpcq.core.scenarios.pmsm_drive`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from mpcq.core.scenarios.neuromimetic import binary_neuromimetic
 from mpcq.core.scenarios.npc_drive import npc_drive
 from mpcq.core.scenarios.overcomplete import overcomplete, ternary16
 from mpcq.core.scenarios.paper import paper, paper_rotated, paper_skewed, reward_matched
+from mpcq.core.scenarios.pmsm_drive import pmsm_drive
 
 __all__ = [
     "BUILTIN_SCENARIOS",
@@ -29,6 +32,7 @@ __all__ = [
     "paper",
     "paper_rotated",
     "paper_skewed",
+    "pmsm_drive",
     "reward_matched",
     "ternary16",
 ]
@@ -44,4 +48,5 @@ BUILTIN_SCENARIOS: dict[str, Callable[[], Scenario]] = {
     "overcomplete-m128": lambda: overcomplete(128),
     "binary-neuromimetic": binary_neuromimetic,
     "npc-drive": npc_drive,
+    "pmsm-drive": pmsm_drive,
 }
