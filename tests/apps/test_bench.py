@@ -162,3 +162,11 @@ def test_cli_bench_bad_input(tmp_path, args, words):
     )
     assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
     assert words in res.stderr
+
+
+def test_the_timing_harness_takes_no_budget_as_none_or_inf():
+    from mpcq.apps.bench.timing import time_each
+
+    for budget in (None, float("inf")):
+        timing, results = time_each(lambda i: i * i, 5, budget_s=budget)
+        assert results == [0, 1, 4, 9, 16] and len(timing.seconds) == 5

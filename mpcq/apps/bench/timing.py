@@ -76,14 +76,15 @@ def time_each(
     warmup: int = 0,
 ) -> tuple[Timing, list]:
     """Time ``call(i)`` for ``i = 0..count-1``, one call at a time; stop early once ``budget_s``
-    seconds have passed (the calls made so far count). ``warmup`` untimed calls of ``call(0)``
-    come first (compilation, caches). Returns the :class:`Timing` and every call's result."""
+    seconds have passed (the calls made so far count; None or inf: no budget). ``warmup`` untimed
+    calls of ``call(0)`` come first (compilation, caches). Returns the :class:`Timing` and every
+    call's result."""
     for _ in range(warmup):
         call(0)
     ns = np.zeros(count, dtype=np.int64)
     results: list = []
     clock = time.perf_counter_ns
-    deadline = None if budget_s is None else clock() + int(budget_s * 1e9)
+    deadline = None if budget_s is None or not np.isfinite(budget_s) else clock() + int(budget_s * 1e9)
     done = 0
     for i in range(count):
         t0 = clock()
