@@ -163,7 +163,7 @@ def main() -> None:
             result.plot(args.out / "npc_drive.png")
             visited = result
     every = 40 if args.quick else 4
-    window = slice(visited.settle_steps, visited.settle_steps + visited.params.steps_per_period, every)
+    window = slice(visited.settle_steps, visited.settle_steps + visited.spec.steps_per_period, every)
     states = visited.X[window]
     prevs = np.vstack([np.zeros((1, 3)), visited.U[:-1]])[window].astype(np.int8)
     horizons = (1, 3) if args.quick else (1, 3, 5, 10)

@@ -15,6 +15,7 @@ __all__ = [
     "mask_groups",
     "normalise_mask",
     "state_vector",
+    "repeated",
     "step_masks",
     "too_large",
     "unit_vector",
@@ -84,6 +85,19 @@ def state_vector(value: Any, n: int, name: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def repeated(value: np.ndarray, count: int) -> np.ndarray:
+    """``count`` copies of ``value`` stacked on a new first axis: a new, writeable, C-contiguous
+    array (what ``np.broadcast_to(...).copy()`` gives, several times faster on the small arrays of
+    one solve).
+
+    >>> repeated(np.array([1.0, 2.0]), 3).tolist()
+    [[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]]
+    """
+    out = np.empty((count, *value.shape), dtype=value.dtype)
+    out[:] = value
+    return out
+
+
 #: Arrays up to this many entries are checked by :func:`within` in a Python loop.
 _FEW = 64
 
@@ -107,8 +121,13 @@ def within(values: np.ndarray, limit: float) -> bool:
 
 def as_state(value: Any, n: int, name: str, limit: float = np.inf) -> np.ndarray:
     """A finite float vector of length ``n`` with entries below ``limit`` in magnitude."""
-    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (n,) and within(value, limit):
-        return value
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (n,) and n <= _FEW:
+        # the common case of one decision, inlined (it runs twice per solve): see within()
+        for entry in value.tolist():
+            if not -limit < entry < limit:
+                break
+        else:
+            return value
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -133,7 +152,7 @@ def step_masks(available: Any, horizon: int, m: int) -> np.ndarray | None:
     arr = np.asarray(available)
     if arr.ndim == 1:
         mask = normalise_mask(arr, m)
-        return None if mask is None else np.broadcast_to(mask, (horizon, m)).copy()
+        return None if mask is None else repeated(mask, horizon)
     if arr.shape != (horizon, m):
         raise MpcqInputError(f"channel mask must have shape ({m},) or ({horizon}, {m}), got {arr.shape}")
     rows = [normalise_mask(row, m) for row in arr]
@@ -172,7 +191,7 @@ def batch_masks(available: Any, batch: int, m: int) -> np.ndarray | None:
     arr = np.asarray(available)
     if arr.ndim == 1:
         mask = normalise_mask(arr, m)
-        return None if mask is None else np.broadcast_to(mask, (batch, m)).copy()
+        return None if mask is None else repeated(mask, batch)
     if arr.shape != (batch, m):
         raise MpcqInputError(f"channel masks must have shape ({m},) or ({batch}, {m}), got {arr.shape}")
     if arr.dtype != bool:

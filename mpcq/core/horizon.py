@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mpcq.common.checks import within
+from mpcq.common.checks import repeated, within
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.labels import breaks_step_limits, previous_patterns
 from mpcq.core.scenario import DEFINITENESS_TOL, Scenario
@@ -275,13 +275,14 @@ def _general_matrix(value, shape: tuple[int, ...], name: str, fix: str) -> np.nd
 def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
     """A model array given for a solve, held (``shape``) or per stage (``(N, *shape)``), as the
     validated (N, *shape) float array."""
-    arr = value if isinstance(value, np.ndarray) and value.dtype == np.float64 else None
+    arr = value if type(value) is np.ndarray and value.dtype is _FLOAT64 else None
     if arr is None:
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
             raise MpcqInputError(f"`{name}` must be numbers of shape {shape} or {(N, *shape)}") from None
-    if arr.shape != shape and arr.shape != (N, *shape):
+    held = arr.shape == shape
+    if not held and arr.shape != (N, *shape):
         raise MpcqInputError(
             f"`{name}` must have shape {shape} (held over the horizon) or {(N, *shape)} (one per "
             f"stage of the N={N} horizon), got {arr.shape}"
@@ -293,11 +294,13 @@ def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
             f"`{name}` has entries up to {np.abs(arr).max():.3g}: the predictions would overflow; "
             f"scale the model so that every |entry| < {MODEL_LIMIT:.0e}"
         )
-    if arr.shape == shape:
-        return np.array(np.broadcast_to(arr, (N, *shape)))  # a new, writeable, contiguous array
+    if held:
+        return repeated(arr, N)
     out = np.ascontiguousarray(arr)
     return out if out.flags.writeable else out.copy()  # the compiled kernels take writeable arrays
 
+
+_FLOAT64 = np.dtype(np.float64)
 
 #: The largest entry of a model passed to a solve: far below overflow over any horizon of the
 #: few states a finite-control-set plant has (a scenario's own model is checked when it is built).

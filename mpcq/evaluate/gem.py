@@ -28,7 +28,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -41,6 +41,7 @@ from mpcq.solvers.status import OPTIMAL, POLICY
 
 __all__ = [
     "GemController",
+    "GemDecision",
     "GemMPC",
     "GemOneStep",
     "GemPlant",
@@ -185,15 +186,24 @@ def _ref_limits(ref_names, currents, names, limits) -> np.ndarray:
     return limits[_indices(names, currents)]
 
 
+class GemDecision(NamedTuple):
+    """A controller's move: the pattern, the status (a solver's, or ``"policy"``) and the seconds
+    its solver (or search) took, without reading the model from the environment."""
+
+    pattern: np.ndarray
+    status: str
+    solve_time: float
+
+
 class GemController(Protocol):
     """A controller of a :class:`GemPlant`: the pattern for the measured state and reference."""
 
     plant: GemPlant
     description: str
 
-    def decide(self, state: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, str]:
-        """``(pattern (m,) int, status)`` for the environment's normalised ``state``, the reference
-        currents (A) and the pattern applied before."""
+    def decide(self, state: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> GemDecision:
+        """The move for the environment's normalised ``state``, the reference currents (A) and the
+        pattern applied before."""
         ...
 
 
@@ -206,13 +216,13 @@ class GemMPC:
         self.mpc = MPC(plant.scenario, horizon, solver=solver, time_limit=time_limit)
         self.description = f"mpcq {self.mpc.method} MPC N = {horizon}"
 
-    def decide(self, state: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, str]:
+    def decide(self, state: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> GemDecision:
         N = self.mpc.horizon
         x = self.plant.currents(state)
         sol = self.mpc.solve(
             x, reference=np.tile(reference, (N + 1, 1)), u_prev=u_prev, **self.plant.stages(state, N)
         )
-        return sol.u[0], sol.status
+        return GemDecision(sol.u[0], sol.status, sol.solve_time)
 
 
 class GemOneStep:
@@ -227,7 +237,8 @@ class GemOneStep:
         self._ps = env.unwrapped.physical_system
         self._patterns = [np.array(p) for p in plant.actions]
 
-    def decide(self, state: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, str]:
+    def decide(self, state: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> GemDecision:
+        start = time.perf_counter()
         plant, ps = self.plant, self._ps
         i = plant.currents(state)
         omega = plant.speed(state)
@@ -246,7 +257,7 @@ class GemOneStep:
             err = float(np.sum((i + plant.tau * derivative - reference) ** 2))
             if err < best_err:
                 best, best_err = pattern, err
-        return best, POLICY
+        return GemDecision(best, POLICY, time.perf_counter() - start)
 
 
 @dataclass(frozen=True)
@@ -259,7 +270,8 @@ class GemRun:
     references: np.ndarray  #: (T, n) references (A) each decision tracked
     patterns: np.ndarray  #: (T, m) applied patterns
     phase_currents: np.ndarray | None  #: (T+1, 3) i_a, i_b, i_c (A) for a PMSM
-    decision_times: np.ndarray  #: (T,) seconds
+    decision_times: np.ndarray  #: (T,) seconds per decision, reading the model included
+    solve_times: np.ndarray  #: (T,) seconds of the solver (or search) alone
     statuses: list
     ended: bool  #: whether the environment ended the episode (a limit violated)
     tau: float
@@ -316,6 +328,8 @@ class GemRun:
             "switching_frequency_hz": self.switching_frequency_hz,
             "decision_time_median_s": float(np.median(times)),
             "decision_time_p99_s": float(np.percentile(times, 99)),
+            "solve_time_median_s": float(np.median(self.solve_times)),
+            "solve_time_p99_s": float(np.percentile(self.solve_times, 99)),
             "statuses": counts,
             "all_optimal": counts.get(OPTIMAL, 0) == self.steps,
             "limit_violated": self.ended,
@@ -352,15 +366,24 @@ def run_gem(
         (state, ref), _ = env.reset(seed=seed)
         m = plant.scenario.m
         u_prev = np.zeros(m, dtype=np.int64)
-        currents, refs, patterns, phases, times, statuses = [plant.currents(state)], [], [], [], [], []
+        currents, refs, patterns, phases, times, solves, statuses = (
+            [plant.currents(state)],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+        )
         if plant.kind == "pmsm":
             phases.append(state[plant.phase_index] * plant.limits[plant.phase_index])
         ended = False
         for k in range(steps):
             reference = plant.reference(ref)
             start = time.perf_counter()
-            pattern, status = ctrl.decide(state, reference, u_prev)
+            pattern, status, solve_time = ctrl.decide(state, reference, u_prev)
             times.append(time.perf_counter() - start)
+            solves.append(solve_time)
             pattern = np.asarray(pattern, dtype=np.int64)
             (state, ref), _, terminated, truncated, _ = env.step(
                 plant.actions[tuple(int(v) for v in pattern)]
@@ -389,6 +412,7 @@ def run_gem(
         np.array(patterns, dtype=np.int8),
         np.array(phases) if phases else None,
         np.array(times),
+        np.array(solves),
         statuses,
         ended,
         plant.tau,

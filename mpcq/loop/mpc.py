@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mpcq.common.checks import as_state, as_states, batch_masks, mask_groups, step_masks
+from mpcq.common.checks import as_state, as_states, batch_masks, mask_groups, repeated, step_masks
 from mpcq.common.errors import MpcqInputError, SolverError
 from mpcq.core.horizon import HorizonModel, general_cost, instance, switching_effort
 from mpcq.core.labels import blocked_labels
@@ -389,7 +389,7 @@ class MPC:
         elif fast:
             groups = [(None, np.arange(B))] if masks is None else _group_rows(masks)
             for mask, idx in groups:
-                horizon_mask = None if mask is None else np.broadcast_to(mask, (N, m)).copy()
+                horizon_mask = None if mask is None else repeated(mask, N)
                 U[idx], cost[idx], nodes[idx] = self._solver.solve_many(X[idx], Xr[idx], horizon_mask)
         else:
             for i in range(B):

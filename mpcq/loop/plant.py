@@ -134,11 +134,13 @@ class ModelSchedule:
         """The solve keywords of step ``k``: each entry the function gives, stacked over the stages
         ``k .. k+N-1`` ((N, n, n), (N, n, m), (N, n))."""
         rows = [self._at(k + j) for j in range(self.horizon)]
-        return {
-            key: np.stack([row[i] for row in rows])
-            for i, key in enumerate(_MODEL_KEYS)
-            if rows[0][i] is not None
-        }
+        out = {}
+        for i, key in enumerate(_MODEL_KEYS):
+            if rows[0][i] is not None:
+                stages = out[key] = np.empty((self.horizon, *rows[0][i].shape))
+                for j, row in enumerate(rows):
+                    stages[j] = row[i]
+        return out
 
 
 def _named(given: tuple[bool, ...]) -> str:

@@ -159,11 +159,12 @@ class GeneralBranchAndBound(Solver):
 
     def _from_prev(self, u_prev: np.ndarray) -> np.ndarray:
         """Transition costs from ``u_prev`` to every pattern (cached: few distinct ``u_prev``)."""
-        key = u_prev.astype(np.int64).tobytes()
-        if key not in self._prev_costs:
+        key = u_prev.tobytes()  # int64 levels (core.horizon.instance validates them)
+        costs = self._prev_costs.get(key)
+        if costs is None:
             costs = transition_costs(self.model, u_prev[None, :], self._full.patterns)[0]
-            self._prev_costs[key] = np.ascontiguousarray(costs)
-        return self._prev_costs[key]
+            costs = self._prev_costs[key] = np.ascontiguousarray(costs)
+        return costs
 
     def _stages(self, inst: Instance) -> tuple[np.ndarray, np.ndarray]:
         """This solve's ``(Ad, Bd)`` per stage: its own, else the scenario's."""
