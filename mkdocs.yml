@@ -88,6 +88,7 @@ nav:
       - Deployment: deployment.md
       - Scale-out with Dask: scale-out.md
       - General class and npc-drive: general-class.md
+      - Models that move (pmsm-drive, gym-electric-motor): models-that-move.md
   - Results:
       - results.md
       - Recorded reports:

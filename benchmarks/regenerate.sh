@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Regenerate every recorded result under benchmarks/results/ with the current code, in order (about
-# 90 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
+# 105 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
 # Run from the repository root with the venv set up (`make venv`); pass names to run only some:
 #   bash benchmarks/regenerate.sh bench bench-N3 evaluate
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH"
-all=(exact_solvers surrogate_targets dqn_targets bench bench-overcomplete bench-N3 evaluate reproduce npc_drive codegen scale)
+all=(exact_solvers surrogate_targets dqn_targets bench bench-overcomplete bench-N3 evaluate reproduce npc_drive codegen scale models_that_move)
 targets=("${@:-${all[@]}}")
 for target in "${targets[@]}"; do
     echo "== $target"
@@ -17,6 +17,7 @@ for target in "${targets[@]}"; do
         npc_drive) python benchmarks/npc_drive.py ;;
         codegen) python benchmarks/codegen.py ;;
         scale) python benchmarks/scale.py ;;
+        models_that_move) python benchmarks/models_that_move.py ;;
         # trains surrogates/paper-N<h>-default (and its datasets) where missing, for each horizon
         bench) mpcq bench --horizon 1,2,3,5,8,10,12,15,20 --train --out benchmarks/results/bench ;;
         # per-channel surrogates (surrogates/overcomplete-m<m>-N<h>-default) trained where missing
