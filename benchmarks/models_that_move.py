@@ -19,7 +19,8 @@ built-in pmsm-drive, and gym-electric-motor's finite-set environments driven by 
    ``Finite-CC-PermExDc-v0``. Controllers: gym-electric-motor's own one-step enumeration
    (:class:`~mpcq.evaluate.gem.GemOneStep`) and mpcq's exact MPC at N = 1, 2, 3, 5, 10, each for
    4500 steps from ``reset(seed=0)``, measured after 500: RMS current error, THD (the steady runs),
-   switching frequency per device, solve time per step, all solves optimal, limit violations.
+   switching frequency per device, solve time per step, all solves optimal, limit violations (N = 10
+   not on the default references, whose steps leave it transients of seconds per solve).
 
 Writes ``benchmarks/results/models_that_move.{json,md,png}``.
 """
@@ -216,7 +217,10 @@ def gem_table(quick: bool) -> dict:
     runs = {}
     for label, (env_id, options, weight) in setups.items():
         out[label] = {}
-        for controller in ("one-step", *horizons):
+        # a reference step (the default references move as a Wiener process) leaves the N = 10 search
+        # a transient whose solves take seconds each; N = 10 is measured on the steady runs
+        chosen = horizons if "default" not in label else tuple(N for N in horizons if N < 10)
+        for controller in ("one-step", *chosen):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 env = make_env(env_id, **options)
