@@ -266,3 +266,50 @@ def test_the_readme_build_line_makes_an_object_and_the_cli_writes_the_files(tmp_
     assert obj.stat().st_size > 0
     assert_clean_failure(run("codegen", "--scenario", "ternary16", "--out", str(tmp_path / "x")), "codegen")
     assert_clean_failure(run("codegen", "--node-budget", "0", "--out", str(tmp_path / "x")), "--node-budget")
+
+
+@needs_cc
+def test_time_varying_c_takes_the_model_of_each_solve_and_equals_exact(tmp_path):
+    """``--time-varying``: pmsm-drive N = 3 with each solve's turning Bd (random rotor angles), and
+    npc-drive N = 2 with every stage's Ad, Bd and w perturbed, against MPC.solve with the same model;
+    the scenario's own model (NULL) against the fixed solve."""
+    from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model
+
+    rng = np.random.default_rng(7)
+    out = tmp_path / "pmsm"
+    generate_c("pmsm-drive", 3, out, time_varying=True)
+    c = CSolver(compile_shared(out, flags=STRICT_FLAGS), "pmsm-drive")
+    assert c.time_varying and "mpcq_solve_moving(" in (out / "mpcq_solver.h").read_text()
+    mpc, count, step = mpcq.MPC("pmsm-drive", 3), 400, PMSM.omega * PMSM.tau
+    X = np.array([0.0, 120.0]) + rng.normal(scale=5.0, size=(count, 2))
+    refs = np.tile([0.0, 120.0], (count, 4, 1))
+    prevs = rng.integers(0, 2, size=(count, 3))
+    angles = rng.uniform(0, 2 * np.pi, count)[:, None] + step * np.arange(3)
+    Bd = pmsm_model(PMSM, angles)  # (count, 3, 2, 3): each instance's stages
+    got = c.batch_moving(X, refs, prevs, Bd=Bd)
+    want = [mpc.solve(X[i], reference=refs[i], u_prev=prevs[i], Bd=Bd[i]) for i in range(count)]
+    assert np.all(got.status == OPTIMAL)
+    np.testing.assert_array_equal(got.u, np.stack([s.u for s in want]))
+    assert_same_optimum(got.cost, np.array([s.cost for s in want]))
+    code, u, cost = c.solve_moving(X[0], refs[0], prevs[0])  # no model: the scenario's
+    fixed = mpc.solve(X[0], reference=refs[0], u_prev=prevs[0])
+    assert code == OPTIMAL and np.array_equal(u, fixed.u)
+    assert abs(cost - fixed.cost) <= 1e-9 * (1 + fixed.cost)
+
+    sc = mpcq.load_scenario("npc-drive")
+    out = tmp_path / "npc"
+    generate_c(sc, 2, out, time_varying=True)
+    c = CSolver(compile_shared(out, flags=STRICT_FLAGS), sc)
+    mpc = mpcq.MPC(sc, 2)
+    for _ in range(40):
+        Ad = sc.Ad + 0.01 * rng.normal(size=(2, 6, 6))
+        Bdn = sc.Bd * (1 + 0.1 * rng.normal(size=(2, 6, 3)))
+        w = 0.01 * rng.normal(size=(2, 6))
+        x, ref, up = rng.normal(size=6), rng.normal(size=(3, 2)), rng.integers(-1, 2, size=3)
+        code, u, cost = c.solve_moving(x, ref, up, Ad=Ad, Bd=Bdn, w=w)
+        sol = mpc.solve(x, reference=ref, u_prev=up, Ad=Ad, Bd=Bdn, w=w)
+        assert code == OPTIMAL and np.array_equal(u, sol.u) and abs(cost - sol.cost) <= 1e-9 * (1 + sol.cost)
+    with pytest.raises(MpcqInputError, match="`Bd` must have shape"):
+        c.solve_moving(x, ref, up, Bd=np.zeros((3, 3)))
+    with pytest.raises(MpcqInputError, match="time_varying = true"):
+        generate_c("paper", 3, tmp_path / "paper", time_varying=True)

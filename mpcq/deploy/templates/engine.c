@@ -1,13 +1,51 @@
 //@ engine.c: the search of the generated mpcq_solver.c (mpcq codegen), copied after the text of
 //@ mpcq_solver.c.in. Nothing is filled in: these //@ notes are dropped, and the lines between
 //@ //@if XREF and //@endif (mpcq_solve, the paper's call) are kept only for scenarios with a
-//@ system to emulate (MPCQ_HAS_XREF 1). It uses the macros and tables of mpcq_solver.c.in, so it
+//@ system to emulate (MPCQ_HAS_XREF 1), and those between //@if MOVING and //@endif (the model of
+//@ each solve, mpcq_solve_moving) only for `mpcq codegen --time-varying`. The model is read through
+//@ AD_(j), WA_(j), DIR_(j), SR_, TR_, KR_, LR_ and DSD_: the baked tables, or with MPCQ_MOVING the
+//@ solve's own, stage by stage. It uses the macros and tables of mpcq_solver.c.in, so it
 //@ is compiled as part of the generated mpcq_solver.c (tests/test_codegen.py, with STRICT_FLAGS);
 //@ as it stands it is valid C after that top, e.g. with TOP the text of a generated
 //@ mpcq_solver.c (paper scenario) before "/* The search state" and DIR its folder:
 //@   cc -std=c99 -pedantic -fsyntax-only -I DIR -include TOP engine.c
+#if MPCQ_MOVING
+/* The model of one solve, stage by stage (fill_model): A_j, w_j, the LQ cost-to-go S_j, T_j, K_j,
+ * L_j of its stages, each label's move B_j u and d'S_{j+1}d. */
+typedef struct {
+    double ad[NH][NX][NX];
+    double wa[NH][NX];
+    double sr[NH + 1][NX][NX];
+    double tr[NH][NX][NX];
+    double kr[NH][NX][NX];
+    double lr[NH][NX][NX];
+    double dir[NH][NL][NX];
+    double dsd[NH][NL];
+} mpcq_model;
+#define AD_(j) (w->model.ad[j])
+#define WA_(j) (w->model.wa[j])
+#define DIR_(j) (w->model.dir[j])
+#define SR_ (w->model.sr)
+#define TR_ (w->model.tr)
+#define KR_ (w->model.kr)
+#define LR_ (w->model.lr)
+#define DSD_ (w->model.dsd)
+#else
+#define AD_(j) AD
+#define WA_(j) WA
+#define DIR_(j) DIR
+#define SR_ SR
+#define TR_ TR
+#define KR_ KR
+#define LR_ LR
+#define DSD_ DSD
+#endif
+
 /* The search state: one node per depth (depth-first, iterative). */
 typedef struct {
+#if MPCQ_MOVING
+    mpcq_model model;
+#endif
     const mpcq_table *tab[NH];
     double ref[NH + 1][NY];
     double sv[NH + 1][NX]; /* V_j(x) = x'S_j x + 2 sv_j'x + sc_j, the admissible tail bound */
@@ -109,7 +147,7 @@ static void prepare(mpcq_work *w)
         for (a = 0; a < NX; a++) {
             acc = 0.0;
             for (b = 0; b < NX; b++) {
-                acc += KR[j][a][b] * w->sv[j + 1][b];
+                acc += KR_[j][a][b] * w->sv[j + 1][b];
             }
             t[a] = acc;
         }
@@ -117,7 +155,7 @@ static void prepare(mpcq_work *w)
         for (a = 0; a < NX; a++) {
             row = 0.0;
             for (b = 0; b < NX; b++) {
-                row += LR[j][a][b] * w->sv[j + 1][b];
+                row += LR_[j][a][b] * w->sv[j + 1][b];
             }
             quad += w->sv[j + 1][a] * row;
         }
@@ -127,11 +165,11 @@ static void prepare(mpcq_work *w)
         for (a = 0; a < NX; a++) {
             acc = 0.0;
             for (b = 0; b < NX; b++) {
-                acc += TR[j][a][b] * WA[b];
+                acc += TR_[j][a][b] * WA_(j)[b];
             }
             inner[a] = acc + t[a];
-            gtg += WA[a] * acc;
-            gt += WA[a] * t[a];
+            gtg += WA_(j)[a] * acc;
+            gt += WA_(j)[a] * t[a];
         }
         for (a = 0; a < NY; a++) {
             acc = 0.0;
@@ -147,7 +185,7 @@ static void prepare(mpcq_work *w)
         for (a = 0; a < NX; a++) {
             acc = 0.0;
             for (b = 0; b < NX; b++) {
-                acc += AD[b][a] * inner[b];
+                acc += AD_(j)[b][a] * inner[b];
             }
             for (b = 0; b < NY; b++) {
                 acc -= CM[b][a] * qr[b];
@@ -188,9 +226,9 @@ static void expand(mpcq_work *w, int d)
     }
     base = w->acc[d] + st;
     for (a = 0; a < NX; a++) {
-        acc = WA[a];
+        acc = WA_(d)[a];
         for (b = 0; b < NX; b++) {
-            acc += AD[a][b] * w->xs[d][b];
+            acc += AD_(d)[a][b] * w->xs[d][b];
         }
         y[a] = acc;
     }
@@ -198,7 +236,7 @@ static void expand(mpcq_work *w, int d)
     for (a = 0; a < NX; a++) {
         row = 0.0;
         for (b = 0; b < NX; b++) {
-            row += SR[d + 1][a][b] * y[b];
+            row += SR_[d + 1][a][b] * y[b];
         }
         sy[a] = row + w->sv[d + 1][a];
         vy += y[a] * (row + 2.0 * w->sv[d + 1][a]);
@@ -221,9 +259,9 @@ static void expand(mpcq_work *w, int d)
 #endif
         lin = 0.0;
         for (a = 0; a < NX; a++) {
-            lin += DIR[lab][a] * sy[a];
+            lin += DIR_(d)[lab][a] * sy[a];
         }
-        bound = base + stage + vy + 2.0 * lin + DSD[d][lab];
+        bound = base + stage + vy + 2.0 * lin + DSD_[d][lab];
         if (pass == 0) {
             if (bound >= limit) {
                 if (bound < min_cut) {
@@ -346,9 +384,9 @@ static int search(mpcq_work *w)
 #endif
         w->acc[d + 1] = w->base[d] + stage;
         for (a = 0; a < NX; a++) {
-            acc = WA[a] + DIR[w->tab[d]->lab[k]][a];
+            acc = WA_(d)[a] + DIR_(d)[w->tab[d]->lab[k]][a];
             for (b = 0; b < NX; b++) {
-                acc += AD[a][b] * w->xs[d][b];
+                acc += AD_(d)[a][b] * w->xs[d][b];
             }
             w->xs[d + 1][a] = acc;
         }
@@ -356,6 +394,251 @@ static int search(mpcq_work *w)
         w->depth = d + 1;
     }
 }
+
+//@if MOVING
+
+/* The pseudo-inverse of the symmetric positive semidefinite A into out: cyclic Jacobi rotations to
+ * its eigenvectors, eigenvalues below 1e-12 of the largest dropped (the compiled
+ * mpcq.solvers.kernels.lq.symmetric_pinv, step for step). */
+static void pinv_sym(double A[NU][NU], double out[NU][NU])
+{
+    double V[NU][NU], off, diag, apq, theta, t, c, s, x, y, largest = 0.0, cut, lam, va;
+    int sweep, p, q, k, a, b;
+    for (p = 0; p < NU; p++) {
+        for (q = 0; q < NU; q++) {
+            V[p][q] = p == q ? 1.0 : 0.0;
+        }
+    }
+    for (sweep = 0; sweep < 64; sweep++) {
+        off = 0.0;
+        diag = 0.0;
+        for (p = 0; p < NU; p++) {
+            diag += A[p][p] * A[p][p];
+            for (q = p + 1; q < NU; q++) {
+                off += A[p][q] * A[p][q];
+            }
+        }
+        if (off <= 1e-32 * diag || off == 0.0) {
+            break;
+        }
+        for (p = 0; p < NU - 1; p++) {
+            for (q = p + 1; q < NU; q++) {
+                apq = A[p][q];
+                if (apq == 0.0) {
+                    continue;
+                }
+                theta = (A[q][q] - A[p][p]) / (2.0 * apq);
+                t = 1.0 / (fabs(theta) + sqrt(theta * theta + 1.0));
+                if (theta < 0.0) {
+                    t = -t;
+                }
+                c = 1.0 / sqrt(t * t + 1.0);
+                s = t * c;
+                for (k = 0; k < NU; k++) { /* A <- A J (columns p, q) */
+                    x = A[k][p];
+                    y = A[k][q];
+                    A[k][p] = c * x - s * y;
+                    A[k][q] = s * x + c * y;
+                }
+                for (k = 0; k < NU; k++) { /* A <- J'A (rows p, q) */
+                    x = A[p][k];
+                    y = A[q][k];
+                    A[p][k] = c * x - s * y;
+                    A[q][k] = s * x + c * y;
+                }
+                for (k = 0; k < NU; k++) { /* V <- V J */
+                    x = V[k][p];
+                    y = V[k][q];
+                    V[k][p] = c * x - s * y;
+                    V[k][q] = s * x + c * y;
+                }
+            }
+        }
+    }
+    for (p = 0; p < NU; p++) {
+        if (fabs(A[p][p]) > largest) {
+            largest = fabs(A[p][p]);
+        }
+    }
+    cut = 1e-12 * largest;
+    for (a = 0; a < NU; a++) {
+        for (b = 0; b < NU; b++) {
+            out[a][b] = 0.0;
+        }
+    }
+    for (p = 0; p < NU; p++) {
+        lam = A[p][p];
+        if (lam > cut) {
+            for (a = 0; a < NU; a++) {
+                va = V[a][p] / lam;
+                for (b = 0; b < NU; b++) {
+                    out[a][b] += va * V[b][p];
+                }
+            }
+        }
+    }
+}
+
+/* B_j: the solve's (bd, N*n*m row-major) or the scenario's. */
+static void stage_input(const double *bd, int j, double B[NX][NU])
+{
+    int a, i;
+    for (a = 0; a < NX; a++) {
+        for (i = 0; i < NU; i++) {
+            B[a][i] = bd ? bd[(j * NX + a) * NU + i] : BD[a][i];
+        }
+    }
+}
+
+/* The model of one solve (ad N*n*n, bd N*n*m, wv N*n, each row-major per stage, or NULL for the
+ * scenario's): its stages, the unconstrained LQ cost-to-go of their stage costs (the compiled
+ * mpcq.solvers.kernels.lq.cost_to_go: S_N = C'PC, M = R + B'S B, L = B M+ B', K = I - S L,
+ * T = S - S L S, S_j = C'QC + A'T A), each label's move B_j u and d'S_{j+1}d. */
+static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const double *wv)
+{
+    double B[NX][NU], qx[NX][NX], px[NX][NX], SB[NX][NU], M[NU][NU], Mi[NU][NU], BMi[NX][NU];
+    double SL[NX][NX], TA[NX][NX], acc, accp, mean, quad, row;
+    int j, a, b, c, d, i, k;
+    for (a = 0; a < NX; a++) {
+        for (b = 0; b < NX; b++) {
+            acc = 0.0;
+            accp = 0.0;
+            for (c = 0; c < NY; c++) {
+                for (d = 0; d < NY; d++) {
+                    acc += CM[c][a] * QW[c][d] * CM[d][b];
+                    accp += CM[c][a] * PW[c][d] * CM[d][b];
+                }
+            }
+            qx[a][b] = acc;
+            px[a][b] = accp;
+        }
+    }
+    for (j = 0; j < NH; j++) {
+        for (a = 0; a < NX; a++) {
+            for (b = 0; b < NX; b++) {
+                mv->ad[j][a][b] = ad ? ad[(j * NX + a) * NX + b] : AD[a][b];
+            }
+            mv->wa[j][a] = wv ? wv[j * NX + a] : WA[a];
+        }
+    }
+    for (a = 0; a < NX; a++) {
+        for (b = 0; b < NX; b++) {
+            mv->sr[NH][a][b] = 0.5 * (px[a][b] + px[b][a]);
+        }
+    }
+    for (j = NH - 1; j >= 0; j--) {
+        double (*A)[NX] = mv->ad[j];
+        double (*Sn)[NX] = mv->sr[j + 1];
+        stage_input(bd, j, B);
+        for (a = 0; a < NX; a++) { /* S B */
+            for (i = 0; i < NU; i++) {
+                acc = 0.0;
+                for (b = 0; b < NX; b++) {
+                    acc += Sn[a][b] * B[b][i];
+                }
+                SB[a][i] = acc;
+            }
+        }
+        for (i = 0; i < NU; i++) { /* M = R + B'S B */
+            for (k = 0; k < NU; k++) {
+                acc = RW[i][k];
+                for (a = 0; a < NX; a++) {
+                    acc += B[a][i] * SB[a][k];
+                }
+                M[i][k] = acc;
+            }
+        }
+        for (i = 0; i < NU; i++) {
+            for (k = i + 1; k < NU; k++) {
+                mean = 0.5 * (M[i][k] + M[k][i]);
+                M[i][k] = mean;
+                M[k][i] = mean;
+            }
+        }
+        pinv_sym(M, Mi);
+        for (a = 0; a < NX; a++) { /* B M+ */
+            for (i = 0; i < NU; i++) {
+                acc = 0.0;
+                for (k = 0; k < NU; k++) {
+                    acc += B[a][k] * Mi[k][i];
+                }
+                BMi[a][i] = acc;
+            }
+        }
+        for (a = 0; a < NX; a++) { /* L = B M+ B' */
+            for (b = a; b < NX; b++) {
+                acc = 0.0;
+                for (i = 0; i < NU; i++) {
+                    acc += BMi[a][i] * B[b][i];
+                }
+                mv->lr[j][a][b] = acc;
+                mv->lr[j][b][a] = acc;
+            }
+        }
+        for (a = 0; a < NX; a++) { /* S L, K = I - S L */
+            for (b = 0; b < NX; b++) {
+                acc = 0.0;
+                for (k = 0; k < NX; k++) {
+                    acc += Sn[a][k] * mv->lr[j][k][b];
+                }
+                SL[a][b] = acc;
+                mv->kr[j][a][b] = (a == b ? 1.0 : 0.0) - acc;
+            }
+        }
+        for (a = 0; a < NX; a++) { /* T = S - S L S */
+            for (b = a; b < NX; b++) {
+                acc = Sn[a][b];
+                for (k = 0; k < NX; k++) {
+                    acc -= SL[a][k] * Sn[k][b];
+                }
+                mv->tr[j][a][b] = acc;
+                mv->tr[j][b][a] = acc;
+            }
+        }
+        for (a = 0; a < NX; a++) { /* S_j = C'QC + A'T A */
+            for (b = 0; b < NX; b++) {
+                acc = 0.0;
+                for (k = 0; k < NX; k++) {
+                    acc += mv->tr[j][a][k] * A[k][b];
+                }
+                TA[a][b] = acc;
+            }
+        }
+        for (a = 0; a < NX; a++) {
+            for (b = a; b < NX; b++) {
+                acc = 0.5 * (qx[a][b] + qx[b][a]);
+                for (k = 0; k < NX; k++) {
+                    acc += A[k][a] * TA[k][b];
+                }
+                mv->sr[j][a][b] = acc;
+                mv->sr[j][b][a] = acc;
+            }
+        }
+    }
+    for (j = 0; j < NH; j++) { /* each label's move and d'S_{j+1}d */
+        stage_input(bd, j, B);
+        for (k = 0; k < NL; k++) {
+            const signed char *pat = PAT[FULL.pat[k]];
+            for (a = 0; a < NX; a++) {
+                acc = 0.0;
+                for (i = 0; i < NU; i++) {
+                    acc += B[a][i] * pat[i];
+                }
+                mv->dir[j][k][a] = acc;
+            }
+            quad = 0.0;
+            for (a = 0; a < NX; a++) {
+                row = 0.0;
+                for (b = 0; b < NX; b++) {
+                    row += mv->sr[j + 1][a][b] * mv->dir[j][k][b];
+                }
+                quad += mv->dir[j][k][a] * row;
+            }
+            mv->dsd[j][k] = quad;
+        }
+    }
+}
+//@endif
 
 /* One solve from a filled w->ref and w->prev. */
 static int solve(mpcq_work *w, const double *x_qs, const unsigned char *available, signed char *u,
@@ -403,10 +686,9 @@ static int solve(mpcq_work *w, const double *x_qs, const unsigned char *availabl
     return done ? MPCQ_OPTIMAL : MPCQ_BUDGET;
 }
 
-int mpcq_solve_general(const double *x_qs, const double *reference, const signed char *u_prev,
-                       const unsigned char *available, signed char *u, double *cost)
+/* w->prev and w->ref of a general solve; MPCQ_BAD_INPUT for a u_prev off its levels, else 0. */
+static int start_general(mpcq_work *w, const double *reference, const signed char *u_prev)
 {
-    mpcq_work w;
     int i, j, code = 0;
     for (i = 0; i < NU; i++) {
         int v = u_prev ? u_prev[i] - LEVEL_LOW : -LEVEL_LOW;
@@ -415,14 +697,41 @@ int mpcq_solve_general(const double *x_qs, const double *reference, const signed
         }
         code += LVL[i][v] * RADIX[i];
     }
-    w.prev = code;
+    w->prev = code;
     for (j = 0; j <= NH; j++) {
         for (i = 0; i < NY; i++) {
-            w.ref[j][i] = reference[j * NY + i];
+            w->ref[j][i] = reference[j * NY + i];
         }
     }
+    return 0;
+}
+
+int mpcq_solve_general(const double *x_qs, const double *reference, const signed char *u_prev,
+                       const unsigned char *available, signed char *u, double *cost)
+{
+    mpcq_work w;
+    if (start_general(&w, reference, u_prev)) {
+        return MPCQ_BAD_INPUT;
+    }
+#if MPCQ_MOVING
+    fill_model(&w.model, 0, 0, 0);
+#endif
     return solve(&w, x_qs, available, u, cost);
 }
+//@if MOVING
+
+int mpcq_solve_moving(const double *x_qs, const double *reference, const signed char *u_prev,
+                      const unsigned char *available, const double *ad, const double *bd,
+                      const double *wv, signed char *u, double *cost)
+{
+    mpcq_work w;
+    if (start_general(&w, reference, u_prev)) {
+        return MPCQ_BAD_INPUT;
+    }
+    fill_model(&w.model, ad, bd, wv);
+    return solve(&w, x_qs, available, u, cost);
+}
+//@endif
 //@if XREF
 
 
@@ -452,6 +761,9 @@ int mpcq_solve(const double *x_qs, const double *x_ref, const unsigned char *ava
             w.ref[j][i] = acc;
         }
     }
+#if MPCQ_MOVING
+    fill_model(&w.model, 0, 0, 0);
+#endif
     return solve(&w, x_qs, available, u, cost);
 }
 //@endif

@@ -14,6 +14,11 @@ const char *mpcq_fingerprint(void);
 int mpcq_batch(int count, const double *x, const double *x_ref, const double *reference,
                const signed char *u_prev, const unsigned char *available, signed char *u,
                double *cost, int *status, long long *ns);
+#if MPCQ_TIME_VARYING
+int mpcq_batch_moving(int count, const double *x, const double *reference, const signed char *u_prev,
+                      const double *ad, const double *bd, const double *w, signed char *u,
+                      double *cost, int *status, long long *ns);
+#endif
 
 void mpcq_dims(int *out)
 {
@@ -23,6 +28,7 @@ void mpcq_dims(int *out)
     out[3] = MPCQ_HORIZON;
     out[4] = MPCQ_HAS_XREF;
     out[5] = MPCQ_NODE_BUDGET;
+    out[6] = MPCQ_TIME_VARYING;
 }
 
 const char *mpcq_fingerprint(void)
@@ -68,3 +74,30 @@ int mpcq_batch(int count, const double *x, const double *x_ref, const double *re
     }
     return 0;
 }
+#if MPCQ_TIME_VARYING
+
+/* count solves of mpcq_solve_moving, instance i with its own stages (ad, bd, w each count * the
+ * per-solve size, or NULL for the scenario's); no masks. ns as for mpcq_batch. */
+int mpcq_batch_moving(int count, const double *x, const double *reference, const signed char *u_prev,
+                      const double *ad, const double *bd, const double *w, signed char *u,
+                      double *cost, int *status, long long *ns)
+{
+    const int nu = MPCQ_HORIZON * MPCQ_N_INPUTS;
+    const size_t na = (size_t)MPCQ_HORIZON * MPCQ_N_STATES * MPCQ_N_STATES;
+    const size_t nb = (size_t)MPCQ_HORIZON * MPCQ_N_STATES * MPCQ_N_INPUTS;
+    const size_t nw = (size_t)MPCQ_HORIZON * MPCQ_N_STATES;
+    int i;
+    for (i = 0; i < count; i++) {
+        long long t0 = ns ? now_ns() : 0;
+        status[i] = mpcq_solve_moving(x + (size_t)i * MPCQ_N_STATES,
+                                      reference + (size_t)i * (MPCQ_HORIZON + 1) * MPCQ_N_OUTPUTS,
+                                      u_prev ? u_prev + (size_t)i * MPCQ_N_INPUTS : NULL, NULL,
+                                      ad ? ad + i * na : NULL, bd ? bd + i * nb : NULL,
+                                      w ? w + i * nw : NULL, u + (size_t)i * nu, cost + i);
+        if (ns) {
+            ns[i] = now_ns() - t0;
+        }
+    }
+    return 0;
+}
+#endif
