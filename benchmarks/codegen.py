@@ -17,6 +17,13 @@
    two measured periods (1600 instances, as in ``benchmarks/npc_drive.py``), the generated C in a C
    loop (median / p99 / max per solve) beside ``exact`` through ``MPC.solve``.
 
+3. ``pmsm-drive``, N = 3 and 5, ``mpcq codegen --time-varying``: 10 000 instances, each with a
+   random rotor angle (its stages' ``Bd(θ + j ω τ)`` passed to ``mpcq_solve_moving``, which computes
+   the LQ cost-to-go per solve), the dq currents within ±10 A of the reference and a random previous
+   pattern; the C loop (median / p99 / max) beside ``exact`` through ``MPC.solve(..., Bd=)``, every
+   cost and sequence checked against exact's. Targets: p99 <= 5 µs at N = 3, <= 10 µs at N = 5 (the
+   drive's 10 µs period).
+
 Builds use the test flags (``-O2 -std=c99 -Wall -Wextra -Werror -pedantic``); one thread.
 Writes ``benchmarks/results/codegen.{json,md}``.
 """
@@ -203,6 +210,50 @@ def drive_section(work: Path, periods: int) -> dict:
     }
 
 
+def moving_section(work: Path, count: int, horizons: tuple[int, ...]) -> dict:
+    from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model
+
+    sc = mpcq.load_scenario("pmsm-drive")
+    rng = np.random.default_rng(0)
+    out = {}
+    for N in horizons:
+        print(f"pmsm-drive N={N} --time-varying: C loop, exact", flush=True)
+        target = np.array([PMSM.i_d_ref, PMSM.i_q_ref])
+        X = target + rng.uniform(-10, 10, size=(count, 2))
+        refs = np.tile(target, (count, N + 1, 1))
+        prevs = rng.integers(0, 2, size=(count, 3)).astype(np.int8)
+        angles = rng.uniform(0, 2 * np.pi, size=count)[:, None] + PMSM.omega * PMSM.tau * np.arange(N)
+        Bd = pmsm_model(PMSM, angles)
+        folder = work / f"pmsm-drive-N{N}-tv"
+        generate_c(sc, N, folder, time_varying=True)
+        cs = CSolver(compile_shared(folder, flags=STRICT_FLAGS), sc)
+        cs.batch_moving(X, refs, prevs, Bd=Bd)
+        runs = [cs.batch_moving(X, refs, prevs, Bd=Bd, timed=True) for _ in range(REPEATS)]
+        c_stats = stats_us(Timing(np.concatenate([r.ns for r in runs]) / 1e9))
+        mpc = mpcq.MPC(sc, N)
+        exact_timing, sols = time_each(
+            lambda i, mpc=mpc, X=X, refs=refs, prevs=prevs, Bd=Bd: mpc.solve(
+                X[i], reference=refs[i], u_prev=prevs[i], Bd=Bd[i]
+            ),
+            count,
+            warmup=1,
+        )
+        costs, U = np.array([sol.cost for sol in sols]), np.array([sol.u for sol in sols])
+        limit = 5.0 if N <= 3 else 10.0
+        out[str(N)] = {
+            "instances": count,
+            "c_loop": c_stats,
+            "exact_mpc_solve": stats_us(exact_timing),
+            "agreement_with_exact": agreement(runs[0].cost, runs[0].u, costs, U),
+            "status_counts": counts(runs[0].status),
+            "ratio_exact_to_c_loop": exact_timing.median_us / c_stats["median_us"],
+            "p99_target_us": limit,
+            "met": c_stats["p99_us"] <= limit,
+            "object": object_size(folder),
+        }
+    return out
+
+
 def compiler() -> str:
     done = subprocess.run(["cc", "--version"], capture_output=True, text=True, check=False)
     return done.stdout.splitlines()[0] if done.returncode == 0 and done.stdout else "unknown"
@@ -223,6 +274,7 @@ def main() -> None:
         work = Path(tmp)
         paper = paper_section(work, count, (3,) if args.quick else (1, 2, 3, 4, 5))
         drive = drive_section(work, 1 if args.quick else 2)
+        moving = moving_section(work, count, (3,) if args.quick else (3, 5))
     report = {
         "schema": SCHEMA,
         "command": " ".join(["python", *sys.argv]),
@@ -232,6 +284,7 @@ def main() -> None:
         "flags": " ".join(STRICT_FLAGS),
         "paper_N3": paper,
         "npc_drive_N5": drive,
+        "pmsm_drive_time_varying": moving,
         "targets": {
             "paper_N3_c_median_us": 1.0,
             "npc_drive_N5_c_p99_us": 25.0,
@@ -323,6 +376,25 @@ def render(report: dict) -> str:
         f"{d['agreement_with_exact']['same_optimal_cost']:.2%}; same sequence: "
         f"{d['agreement_with_exact']['same_sequence']:.2%}; statuses {d['status_counts']}. Object file: "
         f"{_size(d['object'])}.",
+        "",
+        "## pmsm-drive, `--time-varying`: the model an argument of each solve",
+        "",
+        "Each instance with a random rotor angle: its stages' `Bd(θ + j ω τ)` passed to `mpcq_solve_moving`, "
+        "which computes the stages' LQ cost-to-go in the call.",
+        "",
+        "| N | C loop median | p99 | max | `MPC.solve(..., Bd=)` median | same cost / sequence as exact | "
+        "p99 target |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for N, t in report.get("pmsm_drive_time_varying", {}).items():
+        same = t["agreement_with_exact"]
+        lines.append(
+            f"| {N} | {t['c_loop']['median_us']:.2f} µs | {t['c_loop']['p99_us']:.2f} µs | "
+            f"{t['c_loop']['max_us']:.1f} µs | {t['exact_mpc_solve']['median_us']:.1f} µs | "
+            f"{same['same_optimal_cost']:.2%} / {same['same_sequence']:.2%} "
+            f"| <= {t['p99_target_us']:g} µs: {'met' if t['met'] else 'not met'} |"
+        )
+    lines += [
         "",
         f"Targets (generated C median <= 1 µs at paper N = 3; npc-drive N = 5 p99 <= 25 µs): "
         f"{'met' if report['targets']['met'] else 'not met'}; `MPC.solve` median <= 10 µs at paper N = 3: "
