@@ -89,6 +89,7 @@ nav:
       - Scale-out with Dask: scale-out.md
       - General class and npc-drive: general-class.md
       - Models that move (pmsm-drive, gym-electric-motor): models-that-move.md
+      - Output feedback (observers): output-feedback.md
   - Results:
       - results.md
       - Recorded reports:
@@ -102,6 +103,7 @@ nav:
           - npc-drive: recorded/npc_drive.md
           - Deployment (C code generation, exported surrogate): recorded/codegen.md
           - Exact at scale: recorded/scale.md
+          - Models that move (pmsm-drive, gym-electric-motor): recorded/models_that_move.md
   - CLI reference: cli.md
   - API reference:
       - api/index.md

@@ -16,11 +16,13 @@ from mpcq.core.loading import load_scenario
 from mpcq.core.policy import PatternPolicy, Policy
 from mpcq.core.scenario import Scenario
 from mpcq.loop.mpc import MPC, Solution
+from mpcq.loop.observer import Observer
 from mpcq.loop.rollout import simulate
 
 __all__ = [
     "MPC",
     "MpcqInputError",
+    "Observer",
     "PatternPolicy",
     "Policy",
     "Scenario",

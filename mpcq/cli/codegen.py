@@ -7,8 +7,11 @@ from typing import Annotated
 
 import typer
 
-from mpcq.cli.common import HorizonOpt, ScenarioOpt, console
+from mpcq.cli.common import HorizonOpt, ScenarioOpt, console, parse_matrix, parse_vector
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.loading import load_scenario
 from mpcq.deploy.codegen import generate_c
+from mpcq.loop.observer import Observer
 
 __all__ = ["codegen", "register"]
 
@@ -35,11 +38,49 @@ def codegen(
             help="Add mpcq_solve_moving: each solve's Ad, Bd, w are arguments (pattern-labelled scenarios).",
         ),
     ] = False,
+    observer: Annotated[
+        str | None,
+        typer.Option(
+            "--observer",
+            help="Add mpcq_correct and mpcq_predict: 'kalman' (with --measure and the noise variances) "
+            "or 'luenberger' (with --measure and --poles).",
+        ),
+    ] = None,
+    measure: Annotated[str | None, typer.Option(help="--observer: rows of Cm, e.g. '1,0'.")] = None,
+    measurement_noise: Annotated[
+        float, typer.Option(help="--observer kalman: variance of each measurement's noise.")
+    ] = 1e-4,
+    process_noise: Annotated[float, typer.Option(help="--observer kalman: process noise variance.")] = 1e-6,
+    poles: Annotated[
+        str | None, typer.Option(help="--observer luenberger: the estimate error's poles, e.g. '0.5,0.6'.")
+    ] = None,
 ) -> None:
     """Generate C99 of the exact MPC for one scenario and horizon (libm only, no allocation).
 
     --time-varying adds mpcq_solve_moving, whose model (each stage's Ad, Bd, w) is an argument of the
     solve, for plants whose model moves (pmsm-drive: the bridge turns with the rotor).
     """
-    for path in generate_c(scenario, horizon, out, node_budget=node_budget, time_varying=time_varying):
+    built = None
+    if observer is not None:
+        built = _observer(scenario, observer, measure, measurement_noise, process_noise, poles)
+    for path in generate_c(
+        scenario, horizon, out, node_budget=node_budget, time_varying=time_varying, observer=built
+    ):
         console.print(f"written: {path}")
+
+
+def _observer(
+    scenario, kind: str, measure, measurement_noise: float, process_noise: float, poles
+) -> Observer:
+    """The observer ``--observer`` asks for."""
+    if measure is None:
+        raise MpcqInputError("--observer needs --measure (the rows of Cm, e.g. '1,0')")
+    sc = load_scenario(scenario)
+    Cm = parse_matrix(measure, "--measure")
+    if kind == "kalman":
+        return Observer.kalman(sc, Cm, process_noise, measurement_noise)
+    if kind == "luenberger":
+        if poles is None:
+            raise MpcqInputError("--observer luenberger needs --poles (e.g. '0.5,0.6')")
+        return Observer.luenberger(sc, Cm, parse_vector(poles, "--poles"))
+    raise MpcqInputError(f"--observer must be kalman or luenberger, got '{kind}'")

@@ -25,14 +25,17 @@ from mpcq.cli.common import (
     warn,
 )
 from mpcq.common.errors import MpcqInputError
+from mpcq.common.io import atomic_path, write_json
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenarios.npc_drive import is_drive
 from mpcq.core.scenarios.pmsm_drive import is_pmsm_drive
 from mpcq.evaluate.drives import simulate_drive, simulate_pmsm_drive
+from mpcq.evaluate.output_feedback import output_feedback_report
 from mpcq.evaluate.simulation import check_format, simulate_unit_circle
 from mpcq.learn.checkpoint import load_policy
 from mpcq.loop.dropout import ChannelDropout
 from mpcq.loop.mpc import MPC
+from mpcq.loop.observer import Observer
 from mpcq.solvers.status import TIME_LIMIT
 
 __all__ = [
@@ -136,6 +139,22 @@ def simulate(
         Path | None,
         typer.Option(help="A trained policy (folder, .onnx) drives the loop instead of the MPC."),
     ] = None,
+    measure: Annotated[
+        str | None,
+        typer.Option(
+            help="Output feedback: rows of Cm (e.g. '1,0'); a Kalman filter estimates the state from "
+            "y = Cm x + v and the loop runs from its estimates, beside the full-state loop."
+        ),
+    ] = None,
+    measurement_noise: Annotated[
+        float, typer.Option(help="--measure: variance of each measurement's noise v.")
+    ] = 1e-4,
+    process_noise: Annotated[
+        float, typer.Option(help="--measure: variance of the process noise on each state, per step.")
+    ] = 1e-6,
+    known_start: Annotated[
+        bool, typer.Option(help="--measure: the observer starts at the true start (else at 0).")
+    ] = False,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/simulate"),
 ) -> None:
     """Run the MPC closed loop from points on the unit circle; write the trajectories and Fig. 2(a).
@@ -145,9 +164,18 @@ def simulate(
     On npc-drive and pmsm-drive: the inverter's closed loop over whole fundamental periods, with the
     field's figures (THD, switching frequency, RMS current error, solve times) in DIR/summary.json,
     the trajectory and a figure (pmsm-drive's model turns with the rotor at every step).
+    --measure runs the loop from a Kalman filter's estimates of y = Cm x + v (measurement and process
+    noise of the given variances) beside the full-state loop under the same process noise:
+    DIR/output_feedback.{md,json,png}.
     """
     sc = load_scenario(scenario)
     limit = time_limit_or_none(time_limit)
+    if measure is not None:
+        _simulate_output_feedback(
+            sc, horizon, solver, limit, points, steps, seed, measure, measurement_noise, process_noise,
+            known_start, out,
+        )  # fmt: skip
+        return
     if is_drive(sc) or is_pmsm_drive(sc):
         _simulate_drive(sc.name, horizon, solver, periods, limit, out, model)
         return
@@ -173,6 +201,41 @@ def simulate(
     if hit:
         warn(f"{hit} solves hit the {limit:g} s time limit (raise --time-limit, or 0 for none)")
     console.print(f"trajectories: {data_path}\nfigure: {fig_path}")
+
+
+def _simulate_output_feedback(
+    sc,
+    horizon,
+    solver,
+    limit,
+    points,
+    steps,
+    seed,
+    measure,
+    measurement_noise,
+    process_noise,
+    known_start,
+    out,
+) -> None:
+    Cm = parse_matrix(measure, "--measure")
+    if not (measurement_noise > 0 and process_noise >= 0):
+        raise MpcqInputError("--measurement-noise must be > 0 and --process-noise >= 0 (variances)")
+    observer = Observer.kalman(sc, Cm, process_noise, measurement_noise)
+    controller = MPC(sc, horizon=horizon, solver=solver, time_limit=limit)
+    with count_progress() as bar:
+        task = bar.add_task("output feedback", total=None)
+        report = output_feedback_report(
+            sc, controller, observer, points=points, steps=steps, seed=seed,
+            measurement_noise=measurement_noise, process_noise=process_noise, known_start=known_start,
+        )  # fmt: skip
+        bar.update(task, completed=1, total=1)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [write_json(out / "output_feedback.json", report.summary())]
+    with atomic_path(out / "output_feedback.md") as tmp:
+        tmp.write_text(report.to_markdown())
+    files += [out / "output_feedback.md", report.plot(out / "output_feedback.png")]
+    print_markdown(report.to_markdown())
+    console.print("written: " + ", ".join(str(f) for f in files))
 
 
 def _simulate_drive(

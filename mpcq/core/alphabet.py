@@ -274,14 +274,20 @@ class Alphabet:
 
     def position(self, label: int) -> int:
         """Row of full-alphabet ``label`` in this (possibly masked) alphabet; KeyError if absent."""
-        pos = int(np.searchsorted(self.labels, label))
+        labels = self.labels
+        if 0 <= label < len(labels) and labels[label] == label:  # rows 0..label all present (unmasked)
+            return int(label)
+        pos = int(np.searchsorted(labels, label))
         if pos >= len(self.labels) or self.labels[pos] != label:
             raise KeyError(f"direction {label} is not available under this channel mask")
         return pos
 
     def contains(self, label: int) -> bool:
         """Whether full-alphabet ``label`` is available here."""
-        pos = int(np.searchsorted(self.labels, label))
+        labels = self.labels
+        if 0 <= label < len(labels) and labels[label] == label:
+            return True
+        pos = int(np.searchsorted(labels, label))
         return pos < len(self.labels) and self.labels[pos] == label
 
     def nearest(self, vectors: Any, *, exclude_zero: bool = False) -> np.ndarray:

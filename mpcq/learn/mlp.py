@@ -72,6 +72,9 @@ class MLPPolicy:
         self._n = scenario.n
         self._step_limited = scenario.max_step is not None
         self._checked_prev: dict[tuple, np.ndarray] = {}
+        #: the one reference a tracking scenario's rows were labelled with (None: emulation)
+        self._trained_reference = tracking_reference(scenario, self.horizon) if scenario.tracking else None
+        self._trained_bytes = None if self._trained_reference is None else self._trained_reference.tobytes()
         # inference folds the standardisation into the first layer: W (x - mean) / scale + b
         W1, b1 = self.layers[0]
         self._first = ((W1 / self.scale).T.copy(), b1 - (W1 / self.scale) @ self.mean)
@@ -186,9 +189,18 @@ class MLPPolicy:
                 f"a learned policy takes u_prev and reference only, not {', '.join(sorted(other))}"
             )
         if reference is not None:
-            expected = tracking_reference(self.scenario, self.horizon) if self.scenario.tracking else None
+            expected = self._trained_reference
             refs = np.asarray(reference, dtype=float)
-            if expected is None or refs.shape[-2:] != expected.shape or not np.allclose(refs, expected):
+            # the loop hands the same window every step: compare bytes first (np.allclose costs
+            # several times a decision)
+            same = (
+                expected is not None
+                and refs.shape == expected.shape
+                and refs.tobytes() == self._trained_bytes
+            )
+            if not same and (
+                expected is None or refs.shape[-2:] != expected.shape or not np.allclose(refs, expected)
+            ):
                 raise MpcqInputError(
                     "this policy was trained on its scenario's default reference; it cannot follow "
                     "another one (solve with the MPC, or train on rows with that reference)"
@@ -200,7 +212,7 @@ class MLPPolicy:
             u_prev = np.zeros(self.scenario.m, np.int8)
         if count == 1:  # single decisions: each distinct pattern checked once
             raw = np.asarray(u_prev)
-            key = (raw.dtype.str, raw.shape, raw.tobytes())
+            key = (raw.dtype, raw.shape, raw.tobytes())
             checked = self._checked_prev.get(key)
             if checked is None:
                 checked = previous_patterns(self.scenario, raw, 1)

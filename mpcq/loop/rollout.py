@@ -39,6 +39,7 @@ from mpcq.core.policy import ModelAware, PatternPolicy
 from mpcq.core.scenario import Scenario
 from mpcq.loop.dropout import as_dropout
 from mpcq.loop.mpc import MPC
+from mpcq.loop.observer import Observer, covariance
 from mpcq.loop.plant import ModelSchedule, Plant, StepModel
 from mpcq.solvers.status import INFEASIBLE, POLICY
 
@@ -80,6 +81,9 @@ class Trajectory:
         The output matrix the reference is compared through (with ``reference``).
     decision_times : ndarray (T,) or None
         Wall-clock seconds of each decision, for a run made with ``timed=True``.
+    x_hat : ndarray (T+1, n) or None
+        With an observer: the estimate each decision used (its last row: the prediction after the
+        last move).
     """
 
     x_ref: np.ndarray | None
@@ -91,6 +95,12 @@ class Trajectory:
     reference: np.ndarray | None = None
     C: np.ndarray | None = None
     decision_times: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
+
+    @property
+    def estimate_errors(self) -> np.ndarray | None:
+        """``x_qs − x_hat`` per step (T+1, n), for a run with an observer."""
+        return None if self.x_hat is None else self.x_qs - self.x_hat
 
     @property
     def errors(self) -> np.ndarray:
@@ -131,8 +141,15 @@ class LoopState:
         self.k = 0
         self.schedule = schedule
         #: the solve keywords ``Ad``, ``Bd``, ``w`` of this step's prediction (empty for a fixed
-        #: model), set by :meth:`look_ahead`
+        #: model), set by :meth:`look_ahead`, and an observer's ``disturbance`` preview
         self.prediction: dict[str, np.ndarray] = {}
+        #: what the controller sees of ``x_qs``: an observer's estimate (None: the state itself)
+        self.estimate: np.ndarray | None = None
+
+    @property
+    def seen(self) -> np.ndarray:
+        """The state the controller decides from: the estimate where an observer runs, else ``x_qs``."""
+        return self.x_qs if self.estimate is None else self.estimate
 
     def look_ahead(self) -> None:
         """Set :attr:`prediction` to the schedule's stages ``k .. k+N-1`` (before the decision, and
@@ -169,9 +186,10 @@ def label_decision(scenario: Scenario, label: int, mask: np.ndarray | None) -> n
     """The pattern (m,) int8 that applies direction ``label`` under ``mask``: its cheapest available
     pattern; a label the mask makes unavailable is refused."""
     al = scenario.alphabet(mask)
-    if not al.contains(label):
-        raise ValueError(f"the policy chose direction {label}, unavailable under the mask")
-    return al.patterns[al.position(label)]
+    try:
+        return al.patterns[al.position(label)]
+    except KeyError:
+        raise ValueError(f"the policy chose direction {label}, unavailable under the mask") from None
 
 
 def _label_of(scenario: Scenario, pattern: np.ndarray) -> int:
@@ -222,13 +240,13 @@ class RecedingHorizon:
         model = state.prediction
         if window is not None:
             sol = self.mpc.solve(
-                state.x_qs, None, available=mask, reference=window, u_prev=state.u_prev, **model
+                state.seen, None, available=mask, reference=window, u_prev=state.u_prev, **model
             )
         elif self._switching:
-            sol = self.mpc.solve(state.x_qs, state.x_ref, available=mask, warm_start=self._warm,
+            sol = self.mpc.solve(state.seen, state.x_ref, available=mask, warm_start=self._warm,
                                  u_prev=state.u_prev, **model)  # fmt: skip
         else:
-            sol = self.mpc.solve(state.x_qs, state.x_ref, available=mask, warm_start=self._warm, **model)
+            sol = self.mpc.solve(state.seen, state.x_ref, available=mask, warm_start=self._warm, **model)
         if sol.status == INFEASIBLE:  # the step limits cannot follow a dropout: channels hold or drop
             self._warm = None
             pattern = held_pattern(state.u_prev, mask)
@@ -267,9 +285,9 @@ class PolicyController:
         if window is not None:
             general["reference"] = window
         if self._labels:
-            label = int(self.policy.act(state.x_qs, state.x_ref, mask, **general))
+            label = int(self.policy.act(state.seen, state.x_ref, mask, **general))
             return Decision(label_decision(sc, label, mask), label, POLICY)
-        pattern = np.asarray(self.policy.act_pattern(state.x_qs, state.x_ref, mask, **general), np.int8)
+        pattern = np.asarray(self.policy.act_pattern(state.seen, state.x_ref, mask, **general), np.int8)
         if mask is not None and np.any(pattern[~mask] != 0):
             raise ValueError("the policy used a dropped channel")
         return Decision(pattern, _label_of(sc, pattern), POLICY)
@@ -319,6 +337,9 @@ def simulate(
     timed: bool = False,
     progress: Callable[[int, int], None] | None = None,
     model: Callable[[int], StepModel] | None = None,
+    observer: Observer | None = None,
+    measurement_noise: Any = None,
+    process_noise: Any = None,
 ) -> Trajectory:
     """Run ``policy`` closed loop for ``steps`` steps from ``x0``.
 
@@ -338,7 +359,7 @@ def simulate(
     dropout : int, float or ChannelDropout, optional
         Channels dropped at random each step (int: how many; float: probability per channel).
     seed : int
-        Seed of the dropout draws.
+        Seed of the dropout draws and (a separate stream) of the noise.
     reference : array (steps + N, p) or callable, optional
         A tracking scenario's output reference: ``r_0 .. r_{steps+N-1}`` as rows (``N`` the
         controller's horizon), or ``reference(k) -> (p,)``. Required for a tracking scenario; given
@@ -351,6 +372,15 @@ def simulate(
         A model that moves (docs/design.md §7): the plant's at step ``k``, each entry the scenario's
         shape or None (the scenario's own). The plant steps with it and the controller at step
         ``k`` predicts with the stages ``k .. k+N-1`` (:class:`~mpcq.loop.plant.ModelSchedule`).
+    observer : Observer, optional
+        Output feedback (docs/design.md §9): each step measures ``y = Cm x_qs + v``, the observer
+        corrects its estimate, the controller decides from the estimate (and, with a disturbance
+        model, the estimated disturbance as its preview), and the observer predicts with the
+        applied pattern and the step's model. It is reset to its own prior first.
+    measurement_noise : covariance (p_m × p_m, or its diagonal of variances), optional
+        ``v ~ N(0, V)`` on each measurement (needs an observer).
+    process_noise : covariance (n × n, or its diagonal), optional
+        ``w_k ~ N(0, W)`` added to the plant after each step (with or without an observer).
     """
     sc = load_scenario(scenario)
     if not isinstance(steps, (int, np.integer)) or steps < 1:
@@ -369,6 +399,8 @@ def simulate(
         state = LoopState(Plant(sc), x_qs, x_start, schedule)
     drop = as_dropout(dropout)
     rng = np.random.default_rng(seed)
+    noise = _Noise(sc, observer, measurement_noise, process_noise, seed)
+    estimates: list[np.ndarray] = []
     states, refs_seen = [state.x_qs], [state.x_ref]
     labels, patterns, masks, status = [], [], [], []
     times = np.zeros(steps) if timed else None
@@ -378,12 +410,22 @@ def simulate(
         if refs is not None:
             window = refs[k : k + N + 1] if N + 1 + k <= len(refs) else refs[-(N + 1) :]
         state.look_ahead()
+        if observer is not None:
+            state.estimate = observer.correct(noise.measure(state.x_qs))
+            estimates.append(state.estimate)
+            if observer.disturbance is not None:
+                state.prediction = {**state.prediction, "disturbance": observer.preview(N)}
         start = time.perf_counter() if timed else 0.0
         decision = controller.decide(state, mask, window)
         if timed:
             times[k] = time.perf_counter() - start
         pattern = np.asarray(decision.pattern, dtype=np.int8)
+        if observer is not None:
+            Ad, Bd, w = (None, None, None) if state.schedule is None else state.schedule.at(state.k)
+            observer.predict(pattern, Ad=Ad, Bd=Bd, w=w)
         state.advance(pattern)
+        if noise.process is not None:
+            state.x_qs = state.x_qs + noise.disturb()
         states.append(state.x_qs)
         refs_seen.append(state.x_ref)
         labels.append(decision.label)
@@ -402,4 +444,43 @@ def simulate(
         reference=None if refs is None else refs[: steps + 1],
         C=sc.Cmat if tracking else None,
         decision_times=times,
+        x_hat=None if observer is None else np.array([*estimates, observer.x_hat]),
     )
+
+
+class _Noise:
+    """The noise of one run: measurements through the observer's ``Cm`` with covariance ``V``,
+    process noise with covariance ``W`` (each drawn through a square root of its covariance), each
+    from a stream of its own (the dropout draws stay those of ``seed``)."""
+
+    def __init__(self, sc: Scenario, observer: Observer | None, V: Any, W: Any, seed: int) -> None:
+        if V is not None and observer is None:
+            raise MpcqInputError("`measurement_noise` needs an `observer` (its Cm says what is measured)")
+        # the observer's model may differ from the plant's (a robustness study), its sizes may not
+        if observer is not None and observer.Cm.shape[1] != sc.n:
+            raise MpcqInputError(
+                f"the observer measures {observer.Cm.shape[1]} states, scenario '{sc.name}' has {sc.n}"
+            )
+        # one stream each, so a full-state run with the same seed sees the same process noise
+        self.measure_rng = np.random.default_rng([seed, 9, 0])
+        self.process_rng = np.random.default_rng([seed, 9, 1])
+        self.Cm = None if observer is None else observer.Cm
+        self.measure_root = None if V is None else _root(covariance(V, self.Cm.shape[0], "measurement_noise"))
+        self.process = None if W is None else _root(covariance(W, sc.n, "process_noise"))
+        if observer is not None:
+            observer.reset()  # from its own prior, as every run
+
+    def measure(self, x: np.ndarray) -> np.ndarray:
+        y = self.Cm @ x
+        if self.measure_root is not None:
+            y = y + self.measure_root @ self.measure_rng.standard_normal(len(y))
+        return y
+
+    def disturb(self) -> np.ndarray:
+        return self.process @ self.process_rng.standard_normal(self.process.shape[0])
+
+
+def _root(cov: np.ndarray) -> np.ndarray:
+    """A square root ``F`` with ``F Fᵀ = cov`` (semidefinite allowed)."""
+    vals, vecs = np.linalg.eigh(cov)
+    return vecs * np.sqrt(np.clip(vals, 0.0, None))

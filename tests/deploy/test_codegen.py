@@ -313,3 +313,37 @@ def test_time_varying_c_takes_the_model_of_each_solve_and_equals_exact(tmp_path)
         c.solve_moving(x, ref, up, Bd=np.zeros((3, 3)))
     with pytest.raises(MpcqInputError, match="time_varying = true"):
         generate_c("paper", 3, tmp_path / "paper", time_varying=True)
+
+
+@needs_cc
+def test_the_generated_observer_follows_the_python_one_step_for_step(tmp_path):
+    """``--observer``: a noisy closed loop from one output recorded in Python (observer + MPC), then
+    replayed through mpcq_correct, mpcq_solve and mpcq_predict: the same estimates and patterns."""
+    from mpcq.loop.observer import Observer
+
+    from ..loop.test_observer import oscillator
+
+    sc = oscillator()
+    Cm, W, V = np.array([[1.0, 0.0]]), 1e-4, 4e-4
+    obs = Observer.kalman(sc, Cm, W, V, disturbance=None)
+    generate_c(sc, 3, tmp_path / "obs", observer=obs)
+    c = CSolver(compile_shared(tmp_path / "obs", flags=STRICT_FLAGS), sc)
+    assert (c.n_estimated, c.n_measured) == (2, 1)
+    run = mpcq.simulate(sc, mpcq.MPC(sc, 3), [0.7, -0.2], 60, observer=obs, measurement_noise=V,
+                        process_noise=W, seed=5)  # fmt: skip
+    # the measurements the run saw: its estimates undo the gain (y = Cm x̂⁻ + (x̂ − x̂⁻) / L)
+    x_hat, x_ref = np.zeros(2), np.array([0.7, -0.2])
+    prior = np.zeros(2)
+    for k in range(60):
+        innovation = (run.x_hat[k] - prior)[0] / obs.gain[0, 0]
+        y = Cm @ prior + innovation
+        x_hat = c.correct(prior, y)
+        np.testing.assert_allclose(x_hat, run.x_hat[k], rtol=1e-9, atol=1e-12)
+        code, u, _ = c.solve(x_hat, x_ref)
+        assert code == OPTIMAL
+        np.testing.assert_array_equal(u[0], run.patterns[k])
+        prior = c.predict(x_hat, u[0])
+        x_ref = sc.Phi @ x_ref
+    np.testing.assert_allclose(prior, run.x_hat[-1], rtol=1e-9, atol=1e-12)
+    with pytest.raises(MpcqInputError, match="built for scenario"):
+        generate_c("paper", 3, tmp_path / "other", observer=obs)

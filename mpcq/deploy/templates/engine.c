@@ -4,7 +4,8 @@
 //@ system to emulate (MPCQ_HAS_XREF 1), and those between //@if MOVING and //@endif (the model of
 //@ each solve, mpcq_solve_moving) only for `mpcq codegen --time-varying`. The model is read through
 //@ AD_(j), WA_(j), DIR_(j), SR_, TR_, KR_, LR_ and DSD_: the baked tables, or with MPCQ_MOVING the
-//@ solve's own, stage by stage. It uses the macros and tables of mpcq_solver.c.in, so it
+//@ solve's own, stage by stage. //@if OBSERVER keeps mpcq_correct and mpcq_predict (--observer).
+//@ It uses the macros and tables of mpcq_solver.c.in, so it
 //@ is compiled as part of the generated mpcq_solver.c (tests/test_codegen.py, with STRICT_FLAGS);
 //@ as it stands it is valid C after that top, e.g. with TOP the text of a generated
 //@ mpcq_solver.c (paper scenario) before "/* The search state" and DIR its folder:
@@ -765,5 +766,51 @@ int mpcq_solve(const double *x_qs, const double *x_ref, const unsigned char *ava
     fill_model(&w.model, 0, 0, 0);
 #endif
     return solve(&w, x_qs, available, u, cost);
+}
+//@endif
+//@if OBSERVER
+
+void mpcq_correct(double *x_hat, const double *y)
+{
+    double innovation[NM], acc;
+    int a, b, i;
+    for (i = 0; i < NM; i++) {
+        acc = y[i];
+        for (b = 0; b < NX; b++) {
+            acc -= OBS_CM[i][b] * x_hat[b];
+        }
+        innovation[i] = acc;
+    }
+    for (a = 0; a < NA; a++) {
+        acc = 0.0;
+        for (i = 0; i < NM; i++) {
+            acc += OBS_GAIN[a][i] * innovation[i];
+        }
+        x_hat[a] += acc;
+    }
+}
+
+void mpcq_predict(double *x_hat, const signed char *u)
+{
+    double next[NX], acc;
+    int a, b, i;
+    for (a = 0; a < NX; a++) {
+        acc = WA[a];
+        for (b = 0; b < NX; b++) {
+            acc += AD[a][b] * x_hat[b];
+        }
+        for (i = 0; i < NU; i++) {
+            acc += OBS_B[a][i] * u[i];
+        }
+#if MPCQ_OBS_DISTURBANCES > 0
+        for (i = 0; i < ND; i++) {
+            acc += OBS_G[a][i] * x_hat[NX + i];
+        }
+#endif
+        next[a] = acc;
+    }
+    for (a = 0; a < NX; a++) {
+        x_hat[a] = next[a];
+    }
 }
 //@endif

@@ -29,6 +29,8 @@ void mpcq_dims(int *out)
     out[4] = MPCQ_HAS_XREF;
     out[5] = MPCQ_NODE_BUDGET;
     out[6] = MPCQ_TIME_VARYING;
+    out[7] = MPCQ_N_ESTIMATED;
+    out[8] = MPCQ_N_MEASURED;
 }
 
 const char *mpcq_fingerprint(void)

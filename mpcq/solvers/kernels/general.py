@@ -24,6 +24,8 @@ inlined into it), which also writes the answer's patterns.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import njit
 
@@ -420,7 +422,11 @@ def _solve_moving(
     return conclude(PI, pat, E, F, vals, IW, u)
 
 
-_compiled_solve_moving = njit(MOVING_SIGNATURE, cache=True)(_solve_moving)
+@functools.cache
+def _compiled_solve_moving():
+    """:func:`_solve_moving` compiled (or loaded from the cache) on the first solve with its own
+    model: a second copy of the whole search, which most processes never need, so not at import."""
+    return njit(MOVING_SIGNATURE, cache=True)(_solve_moving)
 
 
 def _entry(compiled):
@@ -437,5 +443,5 @@ def solve_one():
 
 
 def solve_moving():
-    """The compiled :func:`_solve_moving`'s entry point (see :func:`_entry`)."""
-    return _entry(_compiled_solve_moving)
+    """The compiled :func:`_solve_moving`'s entry point (see :func:`_entry`), compiled on first use."""
+    return _entry(_compiled_solve_moving())
