@@ -38,17 +38,24 @@ DEFAULT_TIME_LIMIT_S = 10.0
 
 
 def dataset_path(
-    scenario: str, horizon: int, split: str, perturb: float | None = None, dropout: int = 0
+    scenario: str,
+    horizon: int,
+    split: str,
+    perturb: float | None = None,
+    dropout: int = 0,
+    measured: bool = False,
 ) -> Path:
-    """``datasets/<scenario>-N<h>-<split>[-perturb<σ>][-dropout<k>].parquet``; σ only when it is not
-    the split's default (:func:`mpcq.data.config.train_split_config`,
-    :func:`~mpcq.data.config.test_split_config`)."""
+    """``datasets/<scenario>-N<h>-<split>[-perturb<σ>][-dropout<k>][-measured].parquet``; σ only
+    when it is not the split's default (:func:`mpcq.data.config.train_split_config`,
+    :func:`~mpcq.data.config.test_split_config`); ``measured`` for a dataset with estimates."""
     name = f"{scenario}-N{horizon}-{split}"
     default_perturb = DEFAULT_TRAIN_PERTURB if split == "train" else 0.0
     if perturb is not None and perturb != default_perturb:
         name += f"-perturb{perturb:g}"
     if dropout:
         name += f"-dropout{dropout}"
+    if measured:
+        name += "-measured"
     return DATASETS / f"{name}.parquet"
 
 

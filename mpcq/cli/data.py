@@ -19,6 +19,7 @@ from mpcq.cli.common import (
     SolverOpt,
     TimeLimitOpt,
     console,
+    parse_matrix,
     time_limit_or_none,
 )
 from mpcq.common.errors import MpcqInputError
@@ -60,6 +61,19 @@ def generate(
     keep_unsolved: Annotated[
         bool, typer.Option(help="Keep rows whose solve was not optimal (label -1).")
     ] = False,
+    measure: Annotated[
+        str | None,
+        typer.Option(
+            help="Rows of Cm (e.g. '1,0'): rows also carry x_hat, a Kalman filter's estimate from "
+            "y = Cm x + v (with --measurement-noise)."
+        ),
+    ] = None,
+    measurement_noise: Annotated[
+        float, typer.Option(help="--measure: variance of each measurement's noise v.")
+    ] = 0.0,
+    process_noise: Annotated[
+        float, typer.Option(help="Variance of the noise added to each state after each step.")
+    ] = 0.0,
     workers: Annotated[
         int | None,
         typer.Option(help="Worker processes (default: one per core; small exact jobs in-process)."),
@@ -90,9 +104,12 @@ def generate(
         dropout=dropout,
         time_limit=time_limit_or_none(time_limit),
         keep_unsolved=keep_unsolved,
+        measure=None if measure is None else tuple(map(tuple, parse_matrix(measure, "--measure"))),
+        measurement_noise=measurement_noise,
+        process_noise=process_noise,
     )
     name = config.scenario_object().name
-    target = out or dataset_path(name, horizon, split, config.perturb, dropout)
+    target = out or dataset_path(name, horizon, split, config.perturb, dropout, measure is not None)
     if target.suffix != ".parquet":
         raise MpcqInputError(f"--out must end in .parquet, got '{target}'")
     start = time.perf_counter()

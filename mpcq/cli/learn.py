@@ -73,6 +73,13 @@ def train_surrogate(
             "cost from the argmax; default for the standard class)."
         ),
     ] = None,
+    state: Annotated[
+        str,
+        typer.Option(
+            help="The state the features see: true (x_qs), or estimate (x_hat, a dataset made with "
+            "mpcq generate --measure)."
+        ),
+    ] = SURROGATE.state,
 ) -> None:
     """Train a surrogate of the MPC's optimal first move on a generated dataset (a classifier over
     directions, or per-channel level heads past the alphabet)."""
@@ -84,6 +91,7 @@ def train_surrogate(
         seed=seed,
         head=head,
         decode=decode,
+        state=state,
     )
     data = data or dataset_path(name, horizon, "train")
     if not data.exists():

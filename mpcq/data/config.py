@@ -14,6 +14,7 @@ import numpy as np
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
+from mpcq.loop.observer import Observer
 from mpcq.loop.protocol import PAPER_TEST_PROTOCOL
 
 __all__ = [
@@ -54,6 +55,8 @@ FEATURES = {
     "reference": "output reference r_0..r_N flattened, for tracking scenarios (which have no x_ref, e, v)",
     "prev_label": "label of the move applied at step k-1 (the zero direction at k = 0)",
     "mask": "channels available at step k (held over the horizon by the MPC), when dropout is on",
+    "x_hat": "a Kalman filter's estimate of x_qs(k) from y = Cm x_qs + v (datasets made with "
+    "`measure`); the label is still the MPC's move at the true x_qs(k)",
 }
 
 LABEL_DEFINITION = (
@@ -101,6 +104,15 @@ class GenerationConfig:
         Seconds per solve; a solve that hits it is not optimal and its row is not labelled.
     keep_unsolved : bool
         Keep rows whose solve was not optimal (label -1, with their status) instead of dropping them.
+    measure : tuple of rows, optional
+        ``Cm`` (p_m, n): rows also carry ``x_hat``, a steady-state Kalman filter's estimate of
+        ``x_qs`` from ``y = Cm x_qs + v`` (docs/design.md §9), started from the trajectory's start
+        and run beside it (which the MPC still drives from the true state, its label): a policy trained on
+        ``x_hat`` learns the move that is best for the state behind the estimate.
+    measurement_noise : float
+        Variance of each measurement's noise ``v`` (> 0 with ``measure``; the filter's ``V``).
+    process_noise : float
+        Variance of the noise added to each state after each step (the filter's ``W``).
     """
 
     n: int | None = None
@@ -114,6 +126,9 @@ class GenerationConfig:
     dropout: int = 0
     time_limit: float | None = None
     keep_unsolved: bool = False
+    measure: tuple[tuple[float, ...], ...] | None = None
+    measurement_noise: float = 0.0
+    process_noise: float = 0.0
     scenario_data: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -141,6 +156,20 @@ class GenerationConfig:
         m = len((self.scenario_data.get("B") or self.scenario_data["Bd"])[0])
         if self.dropout >= m:
             raise MpcqInputError(f"cannot drop {self.dropout} of {m} channels every step")
+        for key in ("measurement_noise", "process_noise"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise MpcqInputError(f"`{key}` must be a variance >= 0, got {value!r}")
+        if self.measure is not None:
+            rows = np.atleast_2d(np.asarray(self.measure, dtype=float))
+            object.__setattr__(self, "measure", tuple(tuple(float(v) for v in row) for row in rows))
+            if not self.measurement_noise > 0:
+                raise MpcqInputError(
+                    "`measure` needs `measurement_noise` > 0 (the variance of v in y = Cm x + v)"
+                )
+            self.observer()  # refuses a Cm of the wrong width or an unobservable pair in one line
+        elif self.measurement_noise:
+            raise MpcqInputError("`measurement_noise` needs `measure` (the rows of Cm)")
 
     @property
     def rows_per_trajectory(self) -> int:
@@ -156,6 +185,13 @@ class GenerationConfig:
 
     def scenario_object(self) -> Scenario:
         return Scenario.from_dict(self.scenario_data)
+
+    def observer(self) -> Observer | None:
+        """The Kalman filter of the ``x_hat`` column (None without ``measure``)."""
+        if self.measure is None:
+            return None
+        W = self.process_noise
+        return Observer.kalman(self.scenario_object(), self.measure, W, self.measurement_noise)
 
     def fingerprint(self) -> str:
         """Hash of everything that determines the rows (for ``--resume``)."""

@@ -21,6 +21,7 @@ from mpcq.data.config import (
 )
 from mpcq.data.store import SCHEMA_VERSION, _fixed, arrow_schema
 from mpcq.loop.mpc import MPC
+from mpcq.loop.observer import Observer
 from mpcq.loop.plant import Plant
 from mpcq.loop.rollout import LoopState
 from mpcq.solvers.status import OPTIMAL
@@ -105,9 +106,17 @@ def generate_chunk(config: GenerationConfig, chunk: int):
     zero = sc.alphabet().zero_label if sc.enumerable else -1
     prev = np.full(B, zero, dtype=np.int32)
     variants = 2 if config.perturb > 0 else 1
+    # with measurements, a Kalman filter beside each trajectory, from its start (an emulation's
+    # x_qs(0) = x(0), which the rows show; a prior of 0 would teach a policy to read the start off
+    # x_ref instead of the estimate), the noise of each from streams of its own
+    observer = config.observer()
+    observers = [] if observer is None else [observer.with_prior(x0) for x0 in starts]
+    measure_rngs = [_trajectory_rng(config, int(t), 2) for t in ids] if observers else []
+    process_rngs = [_trajectory_rng(config, int(t), 3) for t in ids] if config.process_noise else []
     shape = (T, variants, B)
     cols = {
         "x_qs": np.zeros((*shape, n)),
+        "x_hat": np.zeros((*shape, n)),
         "x_ref": np.zeros((*shape, n)),
         "u_prev": np.zeros((*shape, m), np.int8),
         "prev_label": np.zeros(shape, np.int32),
@@ -126,8 +135,15 @@ def generate_chunk(config: GenerationConfig, chunk: int):
             for b, rng in enumerate(rngs):
                 masks[b, rng.choice(m, size=config.dropout, replace=False)] = False
         states = [loop.x_qs]
+        offsets = np.zeros((B, n))
         if variants == 2:
-            states.append(loop.x_qs + config.perturb * np.array([_offset(rng, n) for rng in rngs]))
+            offsets = config.perturb * np.array([_offset(rng, n) for rng in rngs])
+            states.append(loop.x_qs + offsets)
+        if observers:
+            x_hat = _corrected(observers, measure_rngs, loop.x_qs, config.measurement_noise)
+            cols["x_hat"][k, 0] = x_hat
+            if variants == 2:  # the perturbed state keeps the estimate's error
+                cols["x_hat"][k, 1] = x_hat + offsets
         # u_{-1} = 0 (docs/design.md §2's default) before the first move
         u_prev = loop.u_prev if sc.switching else None
         for v, xq in enumerate(states):
@@ -148,7 +164,13 @@ def generate_chunk(config: GenerationConfig, chunk: int):
             if v == 0:
                 applied = sol.u[:, 0]
                 prev = sol.first.astype(np.int32)
+        if observers:
+            for obs, pattern in zip(observers, applied, strict=True):
+                obs.predict(pattern)
         loop.advance(applied)
+        if process_rngs:
+            scale = np.sqrt(config.process_noise)
+            loop.x_qs = loop.x_qs + scale * np.array([rng.standard_normal(n) for rng in process_rngs])
     # order rows by trajectory, then step, then on-path before perturbed
     flat = {
         key: np.moveaxis(val, 2, 0).reshape(B * T * variants, *val.shape[3:]) for key, val in cols.items()
@@ -172,12 +194,15 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         perturb=variants == 2,
         tracking=0 if reference is None else reference.size,
         switching=sc.switching,
+        estimate=bool(observers),
     )
     arrays = {
         "trajectory": pa.array(traj[keep]),
         "step": pa.array(step[keep]),
         "x_qs": _fixed(flat["x_qs"][keep], schema.field("x_qs").type),
     }
+    if observers:
+        arrays["x_hat"] = _fixed(flat["x_hat"][keep], schema.field("x_hat").type)
     if reference is None:
         e = flat["x_ref"] - flat["x_qs"]
         v_dir = flat["x_ref"] @ ((sc.Phi - np.eye(n)) / sc.h).T
@@ -204,6 +229,15 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         arrays["perturbed"] = pa.array(np.tile(np.arange(variants) == 1, B * T)[keep])
     table = pa.Table.from_arrays([arrays[f.name] for f in schema], schema=schema)
     return table, dropped
+
+
+def _corrected(
+    observers: list[Observer], rngs: list[np.random.Generator], x_qs: np.ndarray, variance: float
+) -> np.ndarray:
+    """Each trajectory's estimate (B, n) after measuring ``y = Cm x_qs + v``, ``v ~ N(0, variance·I)``."""
+    Cm = observers[0].Cm
+    y = x_qs @ Cm.T + np.sqrt(variance) * np.array([rng.standard_normal(len(Cm)) for rng in rngs])
+    return np.array([obs.correct(row) for obs, row in zip(observers, y, strict=True)])
 
 
 def metadata(
@@ -243,7 +277,23 @@ def metadata(
         "rows": rows,
         "dropped_not_optimal": dropped,
         "keep_unsolved": config.keep_unsolved,
+        "measurement": _measurement_record(config),
+        "process_noise": config.process_noise,
         "config_fingerprint": config.fingerprint(),
+    }
+
+
+def _measurement_record(config: GenerationConfig) -> dict | None:
+    """What the ``x_hat`` column was estimated from (None without measurements)."""
+    observer = config.observer()
+    if observer is None:
+        return None
+    return {
+        "Cm": observer.Cm.tolist(),
+        "measurement_noise": config.measurement_noise,
+        "observer": "steady-state Kalman filter from each trajectory's start, W = process_noise, "
+        "V = measurement_noise",
+        "gain": observer.gain.tolist(),
     }
 
 

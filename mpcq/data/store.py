@@ -39,16 +39,28 @@ SINGLE_FILE_ROWS = 2_000_000
 
 
 # ---------------------------------------------------------------------- schema
-def arrow_schema(n: int, m: int, *, dropout: bool, perturb: bool, tracking: int = 0, switching: bool = False):
+def arrow_schema(
+    n: int,
+    m: int,
+    *,
+    dropout: bool,
+    perturb: bool,
+    tracking: int = 0,
+    switching: bool = False,
+    estimate: bool = False,
+):
     """The Arrow schema of a dataset (fixed-size lists for vectors).
 
     ``tracking``: the length ``(N+1)·p`` of the ``reference`` column of a tracking scenario (which
-    has no ``x_ref``, ``e`` or ``v``); ``switching``: add the ``u_prev`` column.
+    has no ``x_ref``, ``e`` or ``v``); ``switching``: add the ``u_prev`` column; ``estimate``: add
+    the ``x_hat`` column (an observer's estimate of ``x_qs``, for a dataset made with measurements).
     """
     import pyarrow as pa
 
     vec = pa.list_(pa.float64(), n)
     fields = [pa.field("trajectory", pa.int64()), pa.field("step", pa.int32()), pa.field("x_qs", vec)]
+    if estimate:
+        fields.append(pa.field("x_hat", vec))
     if tracking:
         fields.append(pa.field("reference", pa.list_(pa.float64(), tracking)))
     else:

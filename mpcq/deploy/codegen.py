@@ -710,6 +710,8 @@ class CSolver:
             self._lib.mpcq_correct.restype = None
             self._lib.mpcq_predict.argtypes = [vp] * 2
             self._lib.mpcq_predict.restype = None
+            self._lib.mpcq_observe_batch.argtypes = [ctypes.c_int] + [vp] * 5
+            self._lib.mpcq_observe_batch.restype = None
         if self.time_varying:
             self._lib.mpcq_solve_moving.argtypes = [vp] * 9
             self._lib.mpcq_solve_moving.restype = ctypes.c_int
@@ -762,6 +764,29 @@ class CSolver:
         pattern = np.ascontiguousarray(np.asarray(u, dtype=np.int8).reshape(self.m))
         self._lib.mpcq_predict(_ptr(out), _ptr(pattern))
         return out
+
+    def observe_batch(
+        self, x_hat: Any, Y: Any, U: Any, *, timed: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The observer alone over a recorded run in one C loop (``mpcq_observe_batch``): from the
+        prior ``x_hat`` (n_estimated,), step ``i`` corrects with ``Y[i]`` (p_m,) and predicts with
+        the applied ``U[i]`` (m,). Returns the corrected estimates (T, n_estimated) and, with
+        ``timed``, each step's nanoseconds for its pair of calls (``clock_gettime``)."""
+        if not self.n_estimated:
+            raise MpcqInputError("this library has no observer: generate it with --observer")
+        Y = np.ascontiguousarray(np.asarray(Y, dtype=float))
+        T = len(Y)
+        U = np.ascontiguousarray(np.asarray(U, dtype=np.int8))
+        if Y.shape != (T, self.n_measured) or U.shape != (T, self.m):
+            raise MpcqInputError(
+                f"Y must be (T, {self.n_measured}) measurements and U (T, {self.m}) patterns, got "
+                f"{Y.shape} and {U.shape}"
+            )
+        prior = np.array(x_hat, dtype=float).reshape(self.n_estimated).copy()
+        out = np.zeros((T, self.n_estimated))
+        ns = np.zeros(T, dtype=np.int64) if timed else None
+        self._lib.mpcq_observe_batch(T, _ptr(prior), _ptr(Y), _ptr(U), _ptr(out), _ptr(ns))
+        return out, ns
 
     def _stages(self, Ad: Any, Bd: Any, w: Any) -> tuple:
         """Each of ``Ad``, ``Bd``, ``w`` as the validated (N, ...) float stages, or None."""

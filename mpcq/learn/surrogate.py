@@ -36,6 +36,7 @@ from mpcq.learn.support import support_box
 __all__ = [
     "ARCHITECTURES",
     "HEADS",
+    "STATES",
     "SurrogatePolicy",
     "TrainConfig",
     "TrainingHistory",
@@ -53,6 +54,9 @@ ARCHITECTURES: dict[str, dict[str, Any]] = {
     "default": dict(hidden=[128, 128], epochs=120, lr=3e-3, batch=128),
 }
 
+
+#: The states a surrogate can be trained on: the true one, or an observer's estimate of it.
+STATES = ("true", "estimate")
 
 #: Output heads: ``classes`` (a softmax over the direction alphabet's labels) and ``channels``
 #: (one softmax over the levels of each channel, :mod:`mpcq.learn.heads`; the only one past the alphabet).
@@ -87,8 +91,14 @@ class TrainConfig:
     #: ``search`` (a level search on the MPC's cost from it); default: ``search`` where the
     #: scenario is of the standard class, else ``argmax``
     decode: str | None = None
+    #: the state the features see: ``true`` (the ``x_qs`` column) or ``estimate`` (``x_hat``, in a
+    #: dataset generated with ``measure``: the policy learns the move best for the state behind
+    #: the estimate, for output feedback, docs/design.md §9)
+    state: str = "true"
 
     def __post_init__(self) -> None:
+        if self.state not in STATES:
+            raise MpcqInputError(f"unknown state '{self.state}'; choose {' or '.join(STATES)}")
         if self.head is not None and self.head not in HEADS:
             raise MpcqInputError(f"unknown head '{self.head}'; choose {' or '.join(HEADS)}")
         if self.decode is not None and self.decode not in DECODES:
@@ -230,7 +240,12 @@ def train_surrogate(
     else:
         labels = table.column("label").to_numpy().astype(np.int64)
         keep = labels >= 0
-    x_qs = vectors(table, "x_qs")[keep]
+    if cfg["state"] == "estimate" and "x_hat" not in table.column_names:
+        raise MpcqInputError(
+            f"dataset {data} has no estimates (x_hat): generate it with `measure` (the rows of Cm) "
+            "and `measurement_noise`, or train on the true state"
+        )
+    x_qs = vectors(table, "x_hat" if cfg["state"] == "estimate" else "x_qs")[keep]
     x_ref = vectors(table, "x_ref")[keep] if "x_ref" in table.column_names else None
     u_prev = row_context(table, dmeta["horizon"]).get("u_prev")
     u_prev = None if u_prev is None else u_prev[keep]
@@ -387,6 +402,7 @@ def train_surrogate(
             "seed": dmeta.get("seed"),
             "split": dmeta.get("split"),
             "solver": dmeta.get("solver"),
+            "measurement": dmeta.get("measurement"),
         },
         "metrics": {
             "train_accuracy": history.train_accuracy[history.best_epoch],

@@ -20,11 +20,15 @@ constant disturbance.
 Examples
 --------
 >>> import numpy as np, mpcq
->>> sc = mpcq.load_scenario("paper")
->>> obs = Observer.kalman(sc, [[1.0, 0.0]], W=1e-4 * np.eye(2), V=[[1e-3]])
+>>> sc = mpcq.load_scenario("chain3")  # observable from its first state
+>>> obs = Observer.kalman(sc, [[1.0, 0.0, 0.0]], W=1e-4 * np.eye(3), V=[[1e-3]])
 >>> obs.gain.shape, obs.correct([0.1]).shape
-((2, 1), (2,))
+((3, 1), (3,))
 >>> obs.predict(np.zeros(sc.m, np.int8))
+>>> Observer.kalman(mpcq.load_scenario("paper"), [[1.0, 0.0]], W=1e-4, V=1e-3)
+Traceback (most recent call last):
+...
+mpcq.common.errors.MpcqInputError: (Ad, Cm) is not observable from these 1 measurements: ...
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.horizon import stage_model
@@ -127,14 +132,20 @@ class Observer:
     ) -> None:
         self.scenario = scenario
         self.Cm = Cm
-        self.gain = gain
+        self.gain = np.ascontiguousarray(gain, dtype=float)
         self.kind = kind
         self.disturbance = disturbance
         self.covariance = covariance
         self._n = scenario.n
-        self._A, self._Cmeas = _augmented(scenario.Ad, Cm, disturbance)
-        self._prior = np.zeros(len(self._A))
-        self._posterior = self._prior.copy()
+        A, Cmeas = _augmented(scenario.Ad, Cm, disturbance)
+        # packed for the compiled updates (each numba call pays per array it is given): the time
+        # update x̂⁻ ← A x̂ + B u + g as one matrix [A | B | g], the measurement update's
+        # [Cm; Lᵀ], and the prior (row 0) and posterior (row 1) in one array
+        self._step = _time_update(A, scenario.Bd, scenario.wvec)
+        self._measure = np.ascontiguousarray(np.stack([Cmeas, self.gain.T]))
+        self._states = np.zeros((2, len(A)))
+        self._estimate = self._states[1, : self._n]  # a view: the corrected state estimate
+        self._sizes = (Cm.shape[0], scenario.m)  # (p_m, m), checked on every call
         self._corrected = False
         self._x0 = None if x0 is None else _matrix(x0, (1, self._n), "x0")[0]
         self.reset()
@@ -225,14 +236,14 @@ class Observer:
     @property
     def x_hat(self) -> np.ndarray:
         """The state estimate (n,): the corrected one after :meth:`correct`, else the prior."""
-        return (self._posterior if self._corrected else self._prior)[: self._n].copy()
+        return self._states[int(self._corrected), : self._n].copy()
 
     @property
     def d_hat(self) -> np.ndarray | None:
         """The estimated disturbance ``d`` (n_d,) (None without a disturbance model)."""
         if self.disturbance is None:
             return None
-        return (self._posterior if self._corrected else self._prior)[self._n :].copy()
+        return self._states[int(self._corrected), self._n :].copy()
 
     def preview(self, horizon: int) -> np.ndarray | None:
         """The solve's ``disturbance`` preview (N, n): ``G d̂`` held over the horizon (None without a
@@ -247,38 +258,79 @@ class Observer:
     def reset(self, x0: Any = None) -> None:
         """Start again from the prior ``x0`` (n,) (default: the one it was built with, else 0; the
         disturbance estimate from 0)."""
-        self._prior[:] = 0.0
+        self._states[:] = 0.0
         start = self._x0 if x0 is None else _matrix(x0, (1, self._n), "x0")[0]
         if start is not None:
-            self._prior[: self._n] = start
-        self._posterior[:] = self._prior
+            self._states[:, : self._n] = start
         self._corrected = False
 
     def correct(self, y: Any) -> np.ndarray:
         """The measurement update with ``y`` (p_m,); returns the estimate (n,) for the next solve."""
-        y = _matrix(y, (1, self.Cm.shape[0]), "y")[0]
-        innovation = y - self._Cmeas @ self._prior
-        self._posterior = self._prior + self.gain @ innovation
+        p = self._sizes[0]
+        if not (type(y) is np.ndarray and y.dtype == np.float64 and y.shape == (p,)):
+            y = _matrix(y, (1, p), "y")[0]
+        # one compiled call: the update and its finiteness check (a NaN measurement is refused)
+        if not _correct_kernel(self._measure, self._states, y):
+            raise MpcqInputError("`y` contains NaN or infinite entries")
         self._corrected = True
-        return self._posterior[: self._n].copy()
+        return self._estimate.copy()
 
     def predict(self, u: Any, Ad: Any = None, Bd: Any = None, w: Any = None) -> None:
         """The time update with the applied pattern ``u`` (m,) and, where the model moves, this step's
         ``Ad`` (n, n), ``Bd`` (n, m), ``w`` (n,) (docs/design.md §7; None: the scenario's)."""
-        sc, n = self.scenario, self._n
-        u = np.asarray(u, dtype=float)
-        if u.shape != (sc.m,):
-            raise MpcqInputError(f"`u` must be the applied pattern, {sc.m} levels, got shape {u.shape}")
-        A = sc.Ad if Ad is None else stage_model(Ad, (n, n), 1, "Ad")[0]
-        B = sc.Bd if Bd is None else stage_model(Bd, (n, sc.m), 1, "Bd")[0]
-        g = sc.wvec if w is None else stage_model(w, (n,), 1, "w")[0]
-        start = self._posterior if self._corrected else self._prior
-        nxt = start.copy()
-        nxt[:n] = A @ start[:n] + B @ u + g
-        if self.disturbance is not None:
-            nxt[:n] += self.disturbance @ start[n:]
-        self._prior = nxt
+        m = self._sizes[1]
+        if not (type(u) is np.ndarray and u.shape == (m,)):
+            u = np.asarray(u, dtype=float)
+            if u.shape != (m,):
+                raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {u.shape}")
+        step = self._step
+        if Ad is not None or Bd is not None or w is not None:
+            n = self._n
+            step, size = step.copy(), len(step)
+            if Ad is not None:
+                step[:n, :n] = stage_model(Ad, (n, n), 1, "Ad")[0]
+            if Bd is not None:
+                step[:n, size : size + m] = stage_model(Bd, (n, m), 1, "Bd")[0]
+            if w is not None:
+                step[:n, -1] = stage_model(w, (n,), 1, "w")[0]
+        # from the posterior, or (two predictions in a row) from the last prior
+        _predict_kernel(step, self._states, u, int(self._corrected))
         self._corrected = False
+
+
+@njit(cache=True)
+def _correct_kernel(measure, states, y):  # pragma: no cover - compiled
+    """``states[1] = states[0] + L (y − Cm states[0])`` with ``measure = [Cm; Lᵀ]``; False where the
+    innovation is not finite."""
+    p, size = measure.shape[1], measure.shape[2]
+    finite = True
+    for i in range(size):
+        states[1, i] = states[0, i]
+    for r in range(p):
+        innovation = y[r]
+        for c in range(size):
+            innovation -= measure[0, r, c] * states[0, c]
+        if not np.isfinite(innovation):
+            finite = False
+        for i in range(size):
+            states[1, i] += measure[1, r, i] * innovation
+    return finite
+
+
+@njit(cache=True)
+def _predict_kernel(step, states, u, source):  # pragma: no cover - compiled
+    """The prior ``states[0] = A x + B u + g`` from ``x = states[source]``, ``step = [A | B | g]``."""
+    size = step.shape[0]
+    m = step.shape[1] - size - 1
+    out = np.empty(size)
+    for i in range(size):
+        acc = step[i, size + m]
+        for c in range(size):
+            acc += step[i, c] * states[source, c]
+        for j in range(m):
+            acc += step[i, size + j] * u[j]
+        out[i] = acc
+    states[0, :] = out
 
 
 def _measurement(scenario: Scenario, Cm: Any) -> np.ndarray:
@@ -313,6 +365,16 @@ def _augmented(Ad: np.ndarray, Cm: np.ndarray, G: np.ndarray | None) -> tuple[np
     n, nd = G.shape
     A = np.block([[Ad, G], [np.zeros((nd, n)), np.eye(nd)]])
     return A, np.hstack([Cm, np.zeros((Cm.shape[0], nd))])
+
+
+def _time_update(A: np.ndarray, Bd: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``[A | B | g]`` of the estimated model's time update (zero input rows for a disturbance)."""
+    size, n, m = len(A), len(Bd), Bd.shape[1]
+    step = np.zeros((size, size + m + 1))
+    step[:, :size] = A
+    step[:n, size : size + m] = Bd
+    step[:n, -1] = w
+    return step
 
 
 def _check_observable(A: np.ndarray, Ca: np.ndarray, disturbance: np.ndarray | None) -> None:

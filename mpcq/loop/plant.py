@@ -130,6 +130,12 @@ class ModelSchedule:
         sc = self.scenario
         return (sc.Ad if Ad is None else Ad, sc.Bd if Bd is None else Bd, sc.w if w is None else w)
 
+    def given(self, k: int) -> tuple:
+        """The ``(Ad, Bd, w)`` the function gives at step ``k``, None where it gives none: what a
+        controller or observer built on its own scenario knows of the step (the plant's other
+        entries, e.g. a disturbance ``w`` of the plant's scenario, stay the plant's)."""
+        return self._at(k)
+
     def stages(self, k: int) -> dict[str, np.ndarray]:
         """The solve keywords of step ``k``: each entry the function gives, stacked over the stages
         ``k .. k+N-1`` ((N, n, n), (N, n, m), (N, n))."""

@@ -421,7 +421,8 @@ def simulate(
             times[k] = time.perf_counter() - start
         pattern = np.asarray(decision.pattern, dtype=np.int8)
         if observer is not None:
-            Ad, Bd, w = (None, None, None) if state.schedule is None else state.schedule.at(state.k)
+            # the step's model as the function gives it: the observer's own scenario for the rest
+            Ad, Bd, w = (None, None, None) if state.schedule is None else state.schedule.given(state.k)
             observer.predict(pattern, Ad=Ad, Bd=Bd, w=w)
         state.advance(pattern)
         if noise.process is not None:

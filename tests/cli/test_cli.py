@@ -143,6 +143,9 @@ def test_bad_scenario_files_exit_2(bad_files, key, words):
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--available", "1,0"], "channel mask"),
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--solver", "magic"], "unknown solver"),
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--time-limit", "-1"], "--time-limit must be"),
+        (["generate", "--n", "10", "--measure", "1,0", "--measurement-noise", "1e-4"], "not observable"),
+        (["generate", "--n", "10", "--scenario", "chain3", "--measure", "1,0,0"], "--measurement-noise > 0"),
+        (["train-surrogate", "--state", "guess"], "unknown state 'guess'"),
     ],
 )
 def test_bad_arguments_exit_2(args, words):
@@ -265,3 +268,17 @@ def test_reproduce_quick_writes_every_figure_and_the_report(tmp_path):
         assert (tmp_path / "fig" / name).stat().st_size > 10_000
     text = (tmp_path / "fig" / "report.md").read_text()
     assert "90.7 %" in text and "94.1 %" in text and "mean nothing" in text
+
+
+def test_generate_measured_and_train_on_estimates(tmp_path):
+    """``mpcq generate --measure`` writes ``x_hat``; ``train-surrogate --state estimate`` trains on it."""
+    data = tmp_path / "measured.parquet"
+    proc = run("generate", "--n", "300", "--scenario", "chain3", "--steps", "15", "--measure", "1,0,0",
+               "--measurement-noise", "4e-4", "--process-noise", "1e-4", "--out", str(data))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "x_hat" in pd.read_parquet(data).columns
+    out = tmp_path / "sur"
+    proc = run("train-surrogate", "--data", str(data), "--scenario", "chain3", "--hidden", "16",
+               "--epochs", "2", "--state", "estimate", "--out", str(out))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((out / "model.json").read_text())["training"]["state"] == "estimate"

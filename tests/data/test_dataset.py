@@ -230,3 +230,58 @@ def test_cli_generate_and_info(tmp_path):
         res = run(*args)
         assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
         assert words in res.stderr
+
+
+def test_a_measured_dataset_carries_a_kalman_filters_estimates(tmp_path):
+    """``measure``: rows carry ``x_hat``, the filter from each trajectory's start on
+    ``y = Cm x_qs + v`` (the trajectory's own noise stream), replayed here by hand; the process
+    noise pushes the true state; labels stay the MPC's moves at the true state."""
+    sc = mpcq.load_scenario("chain3")
+    Cm, V, W = [[1.0, 0.0, 0.0]], 4e-4, 1e-4
+    config = ds.GenerationConfig(
+        n=600, scenario="chain3", steps=20, perturb=0.02, measure=Cm, measurement_noise=V, process_noise=W
+    )
+    out = tmp_path / "measured.parquet"
+    ds.generate(config, out, workers=1)
+    table, meta = ds.load_dataset(out)
+    assert meta["measurement"]["Cm"] == Cm and meta["measurement"]["measurement_noise"] == V
+    assert meta["process_noise"] == W
+    onpath = ~table.column("perturbed").to_numpy()
+    traj = table.column("trajectory").to_numpy()
+    x_qs, x_hat, pattern = (ds.vectors(table, c) for c in ("x_qs", "x_hat", "pattern"))
+    observer = mpcq.Observer.kalman(sc, Cm, W, V)
+    for t in (0, 7):
+        rows = onpath & (traj == t)
+        obs = observer.with_prior(x_qs[rows][0])
+        rng = np.random.default_rng([0, 0, t, 2])  # the trajectory's measurement stream
+        for x, estimate, u in zip(x_qs[rows], x_hat[rows], pattern[rows], strict=True):
+            y = np.asarray(Cm) @ x + np.sqrt(V) * rng.standard_normal(1)
+            np.testing.assert_allclose(obs.correct(y), estimate, rtol=1e-12, atol=1e-14)
+            obs.predict(u)
+    # the perturbed rows keep their step's estimate error
+    np.testing.assert_allclose((x_qs - x_hat)[~onpath], (x_qs - x_hat)[onpath], atol=1e-12)
+    # the plant is pushed by N(0, W) per state and step
+    xq, pat, same = x_qs[onpath], pattern[onpath], traj[onpath][1:] == traj[onpath][:-1]
+    residual = (xq[1:] - xq[:-1] @ sc.Ad.T - pat[:-1] @ sc.Bd.T)[same]
+    assert np.std(residual) == pytest.approx(np.sqrt(W), rel=0.15)
+    # the labels are the MPC's at the true state
+    mpc = mpcq.MPC(sc, 3)
+    x_ref, labels = ds.vectors(table, "x_ref"), table.column("label").to_numpy()
+    for i in range(0, table.num_rows, 97):
+        assert mpc.solve(x_qs[i], x_ref[i]).first == labels[i]
+
+
+@pytest.mark.parametrize(
+    ("fields", "words"),
+    [
+        (dict(measure=[[1.0, 0.0, 0.0]]), "needs `measurement_noise` > 0"),
+        (dict(measure=[[1.0, 0.0]], measurement_noise=1e-4), "must have n=3 columns"),
+        (dict(measurement_noise=1e-4), "needs `measure`"),
+        (dict(process_noise=float("nan")), "must be a variance"),
+    ],
+)
+def test_bad_measurements_are_refused_in_one_line(fields, words):
+    with pytest.raises(MpcqInputError, match=words):
+        ds.GenerationConfig(n=10, scenario="chain3", **fields)
+    with pytest.raises(MpcqInputError, match="not observable"):
+        ds.GenerationConfig(n=10, measure=[[1.0, 0.0]], measurement_noise=1e-4)  # paper: Ad = I

@@ -334,9 +334,11 @@ def test_the_generated_observer_follows_the_python_one_step_for_step(tmp_path):
     # the measurements the run saw: its estimates undo the gain (y = Cm x̂⁻ + (x̂ − x̂⁻) / L)
     x_hat, x_ref = np.zeros(2), np.array([0.7, -0.2])
     prior = np.zeros(2)
+    measured = []
     for k in range(60):
         innovation = (run.x_hat[k] - prior)[0] / obs.gain[0, 0]
         y = Cm @ prior + innovation
+        measured.append(y)
         x_hat = c.correct(prior, y)
         np.testing.assert_allclose(x_hat, run.x_hat[k], rtol=1e-9, atol=1e-12)
         code, u, _ = c.solve(x_hat, x_ref)
@@ -345,5 +347,11 @@ def test_the_generated_observer_follows_the_python_one_step_for_step(tmp_path):
         prior = c.predict(x_hat, u[0])
         x_ref = sc.Phi @ x_ref
     np.testing.assert_allclose(prior, run.x_hat[-1], rtol=1e-9, atol=1e-12)
+    # the observer alone in one C loop (what benchmarks/output_feedback.py times): the same estimates
+    estimates, ns = c.observe_batch(np.zeros(2), np.array(measured), run.patterns, timed=True)
+    np.testing.assert_allclose(estimates, run.x_hat[:60], rtol=1e-9, atol=1e-12)
+    assert ns.shape == (60,) and np.all(ns >= 0)
+    with pytest.raises(MpcqInputError, match="measurements"):
+        c.observe_batch(np.zeros(2), np.zeros((3, 2)), run.patterns[:3])
     with pytest.raises(MpcqInputError, match="built for scenario"):
         generate_c("paper", 3, tmp_path / "other", observer=obs)

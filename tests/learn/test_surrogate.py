@@ -131,3 +131,26 @@ def test_evaluate_report(trained):
     assert EvaluationReport.from_dict(written).to_markdown() == report.to_markdown()
     for name in ("report.json", "report.md", "confusion.png", "closed_loop.png", "closed_loop_dropout.png"):
         assert (root / "report" / name).stat().st_size > 0
+
+
+def test_a_surrogate_trains_on_estimates_and_refuses_a_dataset_without_them(tmp_path):
+    """``state='estimate'``: the features see the ``x_hat`` column (a measured dataset); a dataset
+    without estimates is refused in one line."""
+    measured, plain = tmp_path / "measured.parquet", tmp_path / "plain.parquet"
+    common = dict(n=400, scenario="chain3", steps=20, perturb=0.0)
+    noisy = dict(measure=[[1.0, 0.0, 0.0]], measurement_noise=1e-2, process_noise=1e-4)
+    ds.generate(ds.GenerationConfig(**common, **noisy), measured, workers=1)
+    ds.generate(ds.GenerationConfig(**common), plain, workers=1)
+    small = dict(hidden=(16,), epochs=3, seed=0)
+    on_estimates, history = train_surrogate(measured, TrainConfig(**small, state="estimate"))
+    on_truth, _ = train_surrogate(measured, TrainConfig(**small))
+    assert on_estimates.meta["training"]["state"] == "estimate"
+    assert on_estimates.meta["dataset"]["measurement"]["Cm"] == [[1.0, 0.0, 0.0]]
+    table, _ = ds.load_dataset(measured)
+    x_hat, x_qs = ds.vectors(table, "x_hat"), ds.vectors(table, "x_qs")
+    assert not np.allclose(x_hat, x_qs)  # noisy estimates: the two networks saw different inputs
+    assert not np.array_equal(on_estimates.mean, on_truth.mean)  # standardised on other inputs
+    with pytest.raises(MpcqInputError, match="no estimates"):
+        train_surrogate(plain, TrainConfig(**small, state="estimate"))
+    with pytest.raises(MpcqInputError, match="unknown state"):
+        TrainConfig(state="measured")

@@ -10,7 +10,9 @@
 * ``npc-drive``: a three-level NPC inverter and induction machine
   (:mod:`~mpcq.core.scenarios.npc_drive`);
 * ``pmsm-drive``: gym-electric-motor's default PMSM behind a two-level bridge, dq current control
-  with an input matrix that turns with the rotor (:mod:`~mpcq.core.scenarios.pmsm_drive`).
+  with an input matrix that turns with the rotor (:mod:`~mpcq.core.scenarios.pmsm_drive`);
+* ``chain3``: a third-order chain on six ternary channels, observable from its first state alone:
+  output feedback (:mod:`~mpcq.core.scenarios.chain`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from mpcq.core.scenario import Scenario
+from mpcq.core.scenarios.chain import chain3
 from mpcq.core.scenarios.neuromimetic import binary_neuromimetic
 from mpcq.core.scenarios.npc_drive import npc_drive
 from mpcq.core.scenarios.overcomplete import overcomplete, ternary16
@@ -27,6 +30,7 @@ from mpcq.core.scenarios.pmsm_drive import pmsm_drive
 __all__ = [
     "BUILTIN_SCENARIOS",
     "binary_neuromimetic",
+    "chain3",
     "npc_drive",
     "overcomplete",
     "paper",
@@ -49,4 +53,5 @@ BUILTIN_SCENARIOS: dict[str, Callable[[], Scenario]] = {
     "binary-neuromimetic": binary_neuromimetic,
     "npc-drive": npc_drive,
     "pmsm-drive": pmsm_drive,
+    "chain3": chain3,
 }

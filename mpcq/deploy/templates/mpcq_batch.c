@@ -19,6 +19,10 @@ int mpcq_batch_moving(int count, const double *x, const double *reference, const
                       const double *ad, const double *bd, const double *w, signed char *u,
                       double *cost, int *status, long long *ns);
 #endif
+#if MPCQ_N_ESTIMATED
+void mpcq_observe_batch(int count, double *x_hat, const double *y, const signed char *u, double *x_hats,
+                        long long *ns);
+#endif
 
 void mpcq_dims(int *out)
 {
@@ -101,5 +105,29 @@ int mpcq_batch_moving(int count, const double *x, const double *reference, const
         }
     }
     return 0;
+}
+#endif
+#if MPCQ_N_ESTIMATED
+
+/* count steps of the observer alone: mpcq_correct(x_hat, y_i), the corrected estimate into x_hats
+ * (count * MPCQ_N_ESTIMATED, or NULL), then mpcq_predict(x_hat, u_i); ns[i] (when not NULL) is the
+ * time of step i's pair of calls. x_hat holds the last prior afterwards. */
+void mpcq_observe_batch(int count, double *x_hat, const double *y, const signed char *u, double *x_hats,
+                        long long *ns)
+{
+    int i, j;
+    for (i = 0; i < count; i++) {
+        long long t0 = ns ? now_ns() : 0;
+        mpcq_correct(x_hat, y + (size_t)i * MPCQ_N_MEASURED);
+        if (x_hats) {
+            for (j = 0; j < MPCQ_N_ESTIMATED; j++) {
+                x_hats[(size_t)i * MPCQ_N_ESTIMATED + j] = x_hat[j];
+            }
+        }
+        mpcq_predict(x_hat, u + (size_t)i * MPCQ_N_INPUTS);
+        if (ns) {
+            ns[i] = now_ns() - t0;
+        }
+    }
 }
 #endif
