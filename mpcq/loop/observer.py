@@ -266,62 +266,81 @@ class Observer:
 
     def correct(self, y: Any) -> np.ndarray:
         """The measurement update with ``y`` (p_m,); returns the estimate (n,) for the next solve."""
-        p = self._sizes[0]
-        if not (type(y) is np.ndarray and y.dtype == np.float64 and y.shape == (p,)):
-            y = _matrix(y, (1, p), "y")[0]
-        # one compiled call: the update and its finiteness check (a NaN measurement is refused)
-        if not _correct_kernel(self._measure, self._states, y):
-            raise MpcqInputError("`y` contains NaN or infinite entries")
+        if type(y) is not np.ndarray or y.ndim != 1 or y.dtype.kind != "f":
+            y = _matrix(y, (1, self._sizes[0]), "y")[0]
+        # one compiled call, which checks the size and finiteness too (a refused y changes nothing)
+        refused = _correct_kernel(self._measure, self._states, y)
+        if refused:
+            raise MpcqInputError(
+                f"`y` must be {self._sizes[0]} measurements, got shape {y.shape}"
+                if refused == _WRONG_SIZE
+                else "`y` contains NaN or infinite entries"
+            )
         self._corrected = True
         return self._estimate.copy()
 
     def predict(self, u: Any, Ad: Any = None, Bd: Any = None, w: Any = None) -> None:
         """The time update with the applied pattern ``u`` (m,) and, where the model moves, this step's
         ``Ad`` (n, n), ``Bd`` (n, m), ``w`` (n,) (docs/design.md §7; None: the scenario's)."""
-        m = self._sizes[1]
-        if not (type(u) is np.ndarray and u.shape == (m,)):
-            u = np.asarray(u, dtype=float)
-            if u.shape != (m,):
-                raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {u.shape}")
         step = self._step
         if Ad is not None or Bd is not None or w is not None:
-            n = self._n
-            step, size = step.copy(), len(step)
-            if Ad is not None:
-                step[:n, :n] = stage_model(Ad, (n, n), 1, "Ad")[0]
-            if Bd is not None:
-                step[:n, size : size + m] = stage_model(Bd, (n, m), 1, "Bd")[0]
-            if w is not None:
-                step[:n, -1] = stage_model(w, (n,), 1, "w")[0]
+            step = self._moved(Ad, Bd, w)
+        if type(u) is not np.ndarray or u.ndim != 1:
+            u = np.asarray(u, dtype=float).reshape(-1)
         # from the posterior, or (two predictions in a row) from the last prior
-        _predict_kernel(step, self._states, u, int(self._corrected))
+        if _predict_kernel(step, self._states, u, self._corrected):
+            m = self._sizes[1]
+            raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {np.shape(u)}")
         self._corrected = False
+
+    def _moved(self, Ad: Any, Bd: Any, w: Any) -> np.ndarray:
+        """``[A | B | g]`` with this step's ``Ad``, ``Bd``, ``w`` where given."""
+        n, m = self._n, self._sizes[1]
+        step = self._step.copy()
+        size = len(step)
+        if Ad is not None:
+            step[:n, :n] = stage_model(Ad, (n, n), 1, "Ad")[0]
+        if Bd is not None:
+            step[:n, size : size + m] = stage_model(Bd, (n, m), 1, "Bd")[0]
+        if w is not None:
+            step[:n, -1] = stage_model(w, (n,), 1, "w")[0]
+        return step
+
+
+#: What the compiled updates return when they refuse their input (0: done).
+_NOT_FINITE, _WRONG_SIZE = 1, 2
 
 
 @njit(cache=True)
 def _correct_kernel(measure, states, y):  # pragma: no cover - compiled
-    """``states[1] = states[0] + L (y − Cm states[0])`` with ``measure = [Cm; Lᵀ]``; False where the
-    innovation is not finite."""
+    """``states[1] = states[0] + L (y − Cm states[0])`` with ``measure = [Cm; Lᵀ]``; 0, or
+    ``_WRONG_SIZE`` / ``_NOT_FINITE`` (then nothing is written)."""
     p, size = measure.shape[1], measure.shape[2]
-    finite = True
+    if y.shape[0] != p:
+        return 2
+    for r in range(p):
+        if not np.isfinite(y[r]):
+            return 1
     for i in range(size):
         states[1, i] = states[0, i]
     for r in range(p):
         innovation = y[r]
         for c in range(size):
             innovation -= measure[0, r, c] * states[0, c]
-        if not np.isfinite(innovation):
-            finite = False
         for i in range(size):
             states[1, i] += measure[1, r, i] * innovation
-    return finite
+    return 0
 
 
 @njit(cache=True)
-def _predict_kernel(step, states, u, source):  # pragma: no cover - compiled
-    """The prior ``states[0] = A x + B u + g`` from ``x = states[source]``, ``step = [A | B | g]``."""
+def _predict_kernel(step, states, u, corrected):  # pragma: no cover - compiled
+    """The prior ``states[0] = A x + B u + g`` from the posterior ``x = states[1]`` (or, not
+    ``corrected``, the last prior), ``step = [A | B | g]``; 0, or ``_WRONG_SIZE`` (nothing written)."""
     size = step.shape[0]
     m = step.shape[1] - size - 1
+    if u.shape[0] != m:
+        return 2
+    source = 1 if corrected else 0
     out = np.empty(size)
     for i in range(size):
         acc = step[i, size + m]
@@ -331,6 +350,7 @@ def _predict_kernel(step, states, u, source):  # pragma: no cover - compiled
             acc += step[i, size + j] * u[j]
         out[i] = acc
     states[0, :] = out
+    return 0
 
 
 def _measurement(scenario: Scenario, Cm: Any) -> np.ndarray:

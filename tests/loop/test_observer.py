@@ -75,6 +75,27 @@ def test_bad_observers_are_refused_in_one_line(paper, build, words):
     assert "\n" not in message and all(word in message for word in words), message
 
 
+@pytest.mark.parametrize(
+    "call, words",
+    [
+        (lambda obs: obs.correct([np.nan]), "`y` contains NaN"),
+        (lambda obs: obs.correct(np.zeros(2)), "`y` must be 1 measurements"),
+        (lambda obs: obs.correct(["a"]), "`y` must be a matrix of numbers"),
+        (lambda obs: obs.predict(np.zeros(2, np.int8)), "`u` must be the applied pattern, 3 levels"),
+        (lambda obs: obs.predict(np.zeros(3), Bd=np.zeros((2, 2))), "Bd"),
+    ],
+)
+def test_bad_measurements_and_patterns_are_refused_and_change_nothing(paper, call, words):
+    obs = Observer.kalman(paper, [[1.0, 0.0]], 1e-4, 4e-4, x0=[0.3, -0.1])
+    obs.correct([0.25])
+    before = obs.x_hat
+    with pytest.raises(MpcqInputError, match=words):
+        call(obs)
+    np.testing.assert_array_equal(obs.x_hat, before)
+    obs.predict(np.zeros(3, np.int8))  # the observer goes on as if the bad call had not been made
+    np.testing.assert_allclose(obs.x_hat, paper.Ad @ before)
+
+
 def test_the_closed_loop_from_outputs_is_the_hand_written_loop(paper):
     Cm, V, W = np.array([[1.0, 0.0]]), 4e-4, 1e-4
     obs = Observer.kalman(paper, Cm, W, V)
