@@ -1,6 +1,6 @@
 """Output feedback (docs/design.md §9): observers behind the quantised controller, measured.
 
-    python benchmarks/output_feedback.py          # the recorded run (about 25 minutes)
+    python benchmarks/output_feedback.py          # the recorded run (about 5 minutes)
     python benchmarks/output_feedback.py --quick  # a smoke run
 
 1. The Kalman gain against the Riccati equation: the prior covariance's fixed-point residual, the

@@ -247,10 +247,8 @@ def _simulate_drive(
     out: Path,
     model: Path | None,
 ) -> None:
-    if model is not None and name == "pmsm-drive":
-        raise MpcqInputError(
-            "pmsm-drive's model turns with the rotor: its closed loop runs the exact MPC (leave out --model)"
-        )
+    # on pmsm-drive a policy must decide with the turning model (a surrogate with the Bd feature):
+    # the closed loop refuses any other in one line
     options = {} if model is None else {"policy": load_policy(model, name)}
     run = simulate_drive if name == "npc-drive" else simulate_pmsm_drive
     with count_progress() as bar:

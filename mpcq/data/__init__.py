@@ -24,6 +24,7 @@ Examples
 from mpcq.data.config import (
     DEFAULT_TRAIN_PERTURB,
     FEATURES,
+    PMSM_TRAIN_PERTURB,
     TEST_N,
     TEST_STEPS,
     TRAIN_N,
@@ -47,6 +48,7 @@ from mpcq.data.store import (
 
 __all__ = [
     "DEFAULT_TRAIN_PERTURB",
+    "PMSM_TRAIN_PERTURB",
     "FEATURES",
     "SCHEMA_VERSION",
     "TEST_N",

@@ -14,12 +14,14 @@ import numpy as np
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
+from mpcq.core.scenarios.pmsm_drive import PMSM, is_pmsm_drive
 from mpcq.loop.observer import Observer
 from mpcq.loop.protocol import PAPER_TEST_PROTOCOL
 
 __all__ = [
     "CHUNK_TRAJECTORIES",
     "DEFAULT_TRAIN_PERTURB",
+    "PMSM_TRAIN_PERTURB",
     "FEATURES",
     "LABEL_DEFINITION",
     "NO_LABEL_DEFINITION",
@@ -40,6 +42,10 @@ CHUNK_TRAJECTORIES = 64
 #: path, so a policy learns what to do once it has erred (0 for the test split).
 DEFAULT_TRAIN_PERTURB = 0.02
 
+#: The train split's default --perturb for ``pmsm-drive``, whose states are currents in A (its
+#: closed loop ripples by about 3 A RMS at N = 3; 0.02 A would change no label).
+PMSM_TRAIN_PERTURB = 2.0
+
 #: The test split's defaults: the paper's closed-loop test, 12 unit-circle starts × 70 steps = 840 rows.
 TEST_N, TEST_STEPS = PAPER_TEST_PROTOCOL.samples, PAPER_TEST_PROTOCOL.steps
 
@@ -55,6 +61,9 @@ FEATURES = {
     "reference": "output reference r_0..r_N flattened, for tracking scenarios (which have no x_ref, e, v)",
     "prev_label": "label of the move applied at step k-1 (the zero direction at k = 0)",
     "mask": "channels available at step k (held over the horizon by the MPC), when dropout is on",
+    "angle": "the electrical rotor angle θ(k) at the step (rad; pmsm-drive, whose Bd turns with it)",
+    "Bd": "the row's solve model: the input matrices Bd(θ(k) + j ω τ), j = 0..N-1, flattened "
+    "(pmsm-drive; the surrogate feature Bd is the first stage)",
     "x_hat": "a Kalman filter's estimate of x_qs(k) from y = Cm x_qs + v (datasets made with "
     "`measure`); the label is still the MPC's move at the true x_qs(k)",
 }
@@ -97,7 +106,8 @@ class GenerationConfig:
         If > 0, every on-path row is followed by an off-path row: ``x_qs`` pushed by Gaussian noise
         ``N(0, s² I)`` with ``s`` uniform in ``[perturb, 4·perturb]`` and labelled by the solver (the
         trajectory itself stays on path).
-        Default :data:`DEFAULT_TRAIN_PERTURB` for the train split, 0 for the test split.
+        Default :data:`DEFAULT_TRAIN_PERTURB` for the train split (:data:`PMSM_TRAIN_PERTURB` A for
+        ``pmsm-drive``), 0 for the test split.
     dropout : int
         Channels dropped at random at every step (the mask is recorded).
     time_limit : float or None
@@ -134,11 +144,15 @@ class GenerationConfig:
     def __post_init__(self) -> None:
         if self.split not in ("train", "test"):
             raise MpcqInputError(f"`split` must be train or test, got '{self.split}'")
+        if not self.scenario_data:
+            sc = load_scenario(self.scenario)
+            object.__setattr__(self, "scenario_data", sc.to_dict())
         test = self.split == "test"
+        moving = is_pmsm_drive(self.scenario_object())
         for key, train_default, test_default in (
             ("n", TRAIN_N, TEST_N),
             ("steps", TRAIN_STEPS, TEST_STEPS),
-            ("perturb", DEFAULT_TRAIN_PERTURB, 0.0),
+            ("perturb", PMSM_TRAIN_PERTURB if moving else DEFAULT_TRAIN_PERTURB, 0.0),
         ):
             if getattr(self, key) is None:
                 object.__setattr__(self, key, test_default if test else train_default)
@@ -150,9 +164,6 @@ class GenerationConfig:
             raise MpcqInputError(f"`perturb` must be a standard deviation >= 0, got {self.perturb}")
         if self.dropout < 0:
             raise MpcqInputError(f"`dropout` must be >= 0, got {self.dropout}")
-        if not self.scenario_data:
-            sc = load_scenario(self.scenario)
-            object.__setattr__(self, "scenario_data", sc.to_dict())
         m = len((self.scenario_data.get("B") or self.scenario_data["Bd"])[0])
         if self.dropout >= m:
             raise MpcqInputError(f"cannot drop {self.dropout} of {m} channels every step")
@@ -213,5 +224,8 @@ def test_split_config(scenario: str = "paper", horizon: int = 3, **fields: Any) 
 def tracking_reference(sc: Scenario, horizon: int) -> np.ndarray:
     """The reference ``r_0..r_N`` (N+1, p) of a tracking scenario's dataset rows: zero, the output
     origin (npc-drive's output is the current error ``i_s − i_ref``: its reference oscillator lives
-    in the state). Other references are a scenario's own affair (``mpc.solve(reference=...)``)."""
+    in the state), and ``pmsm-drive``'s dq current references. Other references are a scenario's
+    own affair (``mpc.solve(reference=...)``)."""
+    if is_pmsm_drive(sc):
+        return np.tile([PMSM.i_d_ref, PMSM.i_q_ref], (horizon + 1, 1))
     return np.zeros((horizon + 1, sc.p))

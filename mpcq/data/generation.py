@@ -11,6 +11,7 @@ import numpy as np
 from mpcq.common.version import __version__
 from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios.npc_drive import is_drive, operating_points
+from mpcq.core.scenarios.pmsm_drive import PMSM, is_pmsm_drive, pmsm_model
 from mpcq.data.config import (
     CHUNK_TRAJECTORIES,
     FEATURES,
@@ -28,10 +29,12 @@ from mpcq.solvers.status import OPTIMAL
 
 __all__ = [
     "PERTURB_SPREAD",
+    "PMSM_START_SPREAD",
     "alphabet_record",
     "generate_chunk",
     "initial_points",
     "metadata",
+    "rotor_angles",
 ]
 
 # ---------------------------------------------------------------------- generation
@@ -56,8 +59,16 @@ def _trajectory_rng(config: GenerationConfig, trajectory: int, stream: int) -> n
 
 def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.ndarray:
     """Initial points of the given trajectories (see ``GenerationConfig.split``); for
-    ``npc-drive``, its steady state at electrical angles spread like the unit-circle starts."""
+    ``npc-drive``, its steady state at electrical angles spread like the unit-circle starts; for
+    ``pmsm-drive``, the reference currents (test) or within about :data:`PMSM_START_SPREAD` A of
+    them (train)."""
     n = len(config.scenario_data.get("A") or config.scenario_data["Ad"])
+    if is_pmsm_drive(config.scenario_object()):
+        target = np.array([PMSM.i_d_ref, PMSM.i_q_ref])
+        if config.split == "test":
+            return np.tile(target, (len(trajectories), 1))
+        return np.array([target + PMSM_START_SPREAD * _trajectory_rng(config, int(t), 0).normal(size=2)
+                         for t in trajectories])  # fmt: skip
     if config.split == "test" and (n == 2 or is_drive(config.scenario_object())):
         phase = np.random.default_rng([config.seed, 1]).uniform(0, 2 * np.pi)
         angles = phase + 2 * np.pi * np.asarray(trajectories) / config.trajectories
@@ -74,6 +85,19 @@ def initial_points(config: GenerationConfig, trajectories: np.ndarray) -> np.nda
         d /= np.linalg.norm(d)  # uniform on the sphere: the test split in n > 2
         out[i] = d if config.split == "test" else d * rng.random() ** (1.0 / n)  # uniform in the ball
     return out
+
+
+#: Spread (A, standard deviation per axis) of ``pmsm-drive``'s training starts around its references.
+PMSM_START_SPREAD = 10.0
+
+
+def rotor_angles(config: GenerationConfig, trajectories: np.ndarray) -> np.ndarray:
+    """``pmsm-drive``: each trajectory's electrical angle at its first step, uniform (train) or evenly
+    spaced with a seeded phase (test); the rotor then turns by ``ω τ`` per step."""
+    if config.split == "test":
+        phase = np.random.default_rng([config.seed, 1, 4]).uniform(0, 2 * np.pi)
+        return phase + 2 * np.pi * np.asarray(trajectories) / config.trajectories
+    return np.array([_trajectory_rng(config, int(t), 4).uniform(0, 2 * np.pi) for t in trajectories])
 
 
 #: Off-path rows use noise scales spread uniformly over [σ, PERTURB_SPREAD·σ]: small pushes teach the
@@ -102,6 +126,9 @@ def generate_chunk(config: GenerationConfig, chunk: int):
     # (constant) reference instead
     loop = LoopState(Plant(sc), starts.copy(), None if sc.tracking else starts)
     reference = tracking_reference(sc, config.horizon) if sc.tracking else None
+    # pmsm-drive: each trajectory at its own rotor angle, its solves predicting with their stages
+    angles = rotor_angles(config, ids) if is_pmsm_drive(sc) else None
+    turn = PMSM.omega * PMSM.tau
     # past the alphabet (m > 13) rows have no labels: the pattern column is the target
     zero = sc.alphabet().zero_label if sc.enumerable else -1
     prev = np.full(B, zero, dtype=np.int32)
@@ -127,6 +154,8 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         "solve_time": np.zeros(shape),
         "nodes": np.zeros(shape, np.int64),
         "mask": np.ones((*shape, m), bool),
+        "angle": np.zeros(shape),
+        "Bd": np.zeros((*shape, config.horizon * n * m)),
     }
     for k in range(T):
         masks = None
@@ -146,8 +175,17 @@ def generate_chunk(config: GenerationConfig, chunk: int):
                 cols["x_hat"][k, 1] = x_hat + offsets
         # u_{-1} = 0 (docs/design.md §2's default) before the first move
         u_prev = loop.u_prev if sc.switching else None
+        model = {}
+        if angles is not None:
+            now = angles + turn * k
+            stages = now[:, None] + turn * np.arange(config.horizon)  # (B, N)
+            model["Bd"] = pmsm_model(PMSM, stages.ravel()).reshape(B, config.horizon, n, m)
+            cols["angle"][k] = now
+            cols["Bd"][k] = model["Bd"].reshape(B, -1)
         for v, xq in enumerate(states):
-            sol = mpc.solve_batch(xq, loop.x_ref, available=masks, u_prev=u_prev, reference=reference)
+            sol = mpc.solve_batch(
+                xq, loop.x_ref, available=masks, u_prev=u_prev, reference=reference, **model
+            )
             cols["x_qs"][k, v] = xq
             if loop.x_ref is not None:
                 cols["x_ref"][k, v] = loop.x_ref
@@ -167,7 +205,7 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         if observers:
             for obs, pattern in zip(observers, applied, strict=True):
                 obs.predict(pattern)
-        loop.advance(applied)
+        loop.advance(applied, None if angles is None else (sc.Ad, model["Bd"][:, 0], sc.w))
         if process_rngs:
             scale = np.sqrt(config.process_noise)
             loop.x_qs = loop.x_qs + scale * np.array([rng.standard_normal(n) for rng in process_rngs])
@@ -195,6 +233,7 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         tracking=0 if reference is None else reference.size,
         switching=sc.switching,
         estimate=bool(observers),
+        moving=0 if angles is None else config.horizon * n * m,
     )
     arrays = {
         "trajectory": pa.array(traj[keep]),
@@ -223,6 +262,9 @@ def generate_chunk(config: GenerationConfig, chunk: int):
         "solve_time": pa.array(flat["solve_time"][keep]),
         "nodes": pa.array(flat["nodes"][keep]),
     }
+    if angles is not None:
+        arrays["angle"] = pa.array(flat["angle"][keep])
+        arrays["Bd"] = _fixed(flat["Bd"][keep], schema.field("Bd").type)
     if config.dropout:
         arrays["mask"] = _fixed(flat["mask"][keep], schema.field("mask").type)
     if variants == 2:
@@ -314,6 +356,10 @@ def alphabet_record(sc: Scenario) -> dict:
 
 
 def _initial_points_text(config: GenerationConfig, sc: Scenario) -> str:
+    if is_pmsm_drive(sc):
+        where = "at" if config.split == "test" else f"within N(0, {PMSM_START_SPREAD:g}² A²) of"
+        angle = "evenly spaced with a seeded phase" if config.split == "test" else "uniform"
+        return f"{where} the dq current references, rotor angles {angle}, turning by ω τ per step"
     if is_drive(sc):
         spread = "uniform" if config.split == "train" else "evenly spaced with a seeded phase"
         return f"the drive's steady state at electrical angles {spread}"

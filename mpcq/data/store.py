@@ -48,12 +48,15 @@ def arrow_schema(
     tracking: int = 0,
     switching: bool = False,
     estimate: bool = False,
+    moving: int = 0,
 ):
     """The Arrow schema of a dataset (fixed-size lists for vectors).
 
     ``tracking``: the length ``(N+1)·p`` of the ``reference`` column of a tracking scenario (which
     has no ``x_ref``, ``e`` or ``v``); ``switching``: add the ``u_prev`` column; ``estimate``: add
-    the ``x_hat`` column (an observer's estimate of ``x_qs``, for a dataset made with measurements).
+    the ``x_hat`` column (an observer's estimate of ``x_qs``, for a dataset made with measurements);
+    ``moving``: the length ``N·n·m`` of the ``Bd`` column (each row's solve model, stage by stage)
+    beside the ``angle`` column of a model that moves (``pmsm-drive``).
     """
     import pyarrow as pa
 
@@ -76,6 +79,8 @@ def arrow_schema(
         pa.field("solve_time", pa.float64()),
         pa.field("nodes", pa.int64()),
     ]
+    if moving:
+        fields += [pa.field("angle", pa.float64()), pa.field("Bd", pa.list_(pa.float64(), moving))]
     if dropout:
         fields.append(pa.field("mask", pa.list_(pa.bool_(), m)))
     if perturb:
@@ -218,13 +223,17 @@ def load_dataset(path: str | Path, *, scenario: Scenario | str | None = None, ho
 
 def row_context(table, horizon: int) -> dict[str, np.ndarray]:
     """The general-class keywords of every row: ``u_prev`` (B, m) int8 where the dataset has the
-    column, ``reference`` (B, N+1, p) for a tracking scenario's dataset; empty for the paper's shape."""
+    column, ``reference`` (B, N+1, p) for a tracking scenario's dataset, ``Bd`` (B, N, n, m) for a
+    model that moves; empty for the paper's shape."""
     out: dict[str, np.ndarray] = {}
     if "u_prev" in table.column_names:
         out["u_prev"] = vectors(table, "u_prev").astype(np.int8)
     if "reference" in table.column_names:
         flat = vectors(table, "reference")
         out["reference"] = flat.reshape(len(flat), horizon + 1, -1)
+    if "Bd" in table.column_names:  # a model that moves: each row's stages (B, N, n, m)
+        flat, n = vectors(table, "Bd"), len(table.column("x_qs")[0])
+        out["Bd"] = flat.reshape(len(flat), horizon, n, -1)
     return out
 
 

@@ -304,6 +304,7 @@ def simulate_pmsm_drive(
     time_limit: float | None = None,
     params: PmsmParameters = PMSM,
     progress: Callable[[int, int], None] | None = None,
+    policy: PatternPolicy | None = None,
 ) -> DriveResult:
     """The exact MPC (``solver``) of ``pmsm-drive`` in closed loop over ``settle_periods + periods``
     electrical periods (1000 steps each at the default 2000 rpm), from the reference currents at
@@ -313,10 +314,15 @@ def simulate_pmsm_drive(
     predicts with its stages' ``Bd(θ_k + j ω τ)`` (:func:`~mpcq.core.scenarios.pmsm_drive.pmsm_model`,
     through :func:`~mpcq.loop.rollout.simulate`'s ``model``); ``u_prev`` is the applied pattern. Solve
     times are the decisions' (the model's stages are computed before each, outside its timing).
+
+    ``policy``: a learned policy of ``pmsm-drive`` that decides with the step's model (a surrogate
+    with the ``Bd`` feature, from ``mpcq train-surrogate`` on a ``pmsm-drive`` dataset) drives the
+    loop instead of the MPC, as :func:`simulate_drive`'s does.
     """
     _check_periods(periods, settle_periods)
     sc = pmsm_drive(params)
-    controller = _controller(sc, horizon, solver, time_limit, None)
+    controller = _controller(sc, horizon, solver, time_limit, policy)
+    horizon = controller.horizon
     spp = params.steps_per_period
     steps = (periods + settle_periods) * spp
     angles = params.omega * params.tau * np.arange(steps + horizon + 1)
@@ -331,6 +337,7 @@ def simulate_pmsm_drive(
     to_abc = INV_PARK @ np.swapaxes(park(angles[1 : steps + 1]), 1, 2)  # (T, 3, 2)
     currents = np.einsum("tad,td->ta", to_abc, X)
     refs = to_abc @ target
+    name = solver if policy is None else policy.kind
     return _result(
-        run, horizon, solver, settle_periods * spp, DriveSpec.pmsm(params), currents, refs, X - target
+        run, horizon, name, settle_periods * spp, DriveSpec.pmsm(params), currents, refs, X - target
     )

@@ -102,7 +102,7 @@ class OutputFeedbackReport:
             (line,) = ax.plot(k, first.x_qs[:, i], lw=1.0, label=f"x_{i}")
             ax.plot(k, first.x_hat[:, i], ls="--", lw=1.0, color=line.get_color(), label=f"x̂_{i}")
         ax.set_xlabel("step")
-        ax.set_title(f"{self.title}: true (solid) and estimated (dashed), first start", fontsize=9)
+        ax.set_title(f"{self.title}\ntrue (solid) and estimated (dashed), first start", fontsize=9)
         ax.legend(fontsize=7, ncol=2)
         ax.grid(alpha=0.3)
         for run in self.estimated:
@@ -155,5 +155,9 @@ def output_feedback_report(
             )  # fmt: skip
         )
         full.append(simulate(sc, controller, x0, steps, seed=seed + i, process_noise=process_noise))
-    title = f"{sc.name}: {controller.description}, {observer.kind} observer of {observer.Cm.shape[0]} outputs"
+    outputs = observer.Cm.shape[0]
+    title = (
+        f"{sc.name}: {controller.description}, {observer.kind} observer of {outputs} "
+        f"output{'s' if outputs > 1 else ''}"
+    )
     return OutputFeedbackReport(sc.name, title, estimated, full, measurement_noise, process_noise)

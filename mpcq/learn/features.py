@@ -21,6 +21,7 @@ from mpcq.core.scenario import Scenario
 __all__ = [
     "EMULATION_FEATURES",
     "FEATURE_DEFINITIONS",
+    "MODEL_FEATURES",
     "FeatureMap",
     "compute_features",
     "default_features",
@@ -36,14 +37,20 @@ FEATURE_DEFINITIONS = {
     "(Phi x_ref - Ad x_qs), divided by h (the quantised direction)",
     "qres": "(Phi x_ref - Ad x_qs) / h - qdir (where that step lies within its direction's cell)",
     "u_prev": "the pattern applied at the previous step (scenarios with switching terms or step limits)",
+    "Bd": "the step's input matrix Bd, flattened (n·m values; a model that moves, docs/design.md §7): "
+    "what pmsm-drive's rotor angle turns",
 }
+#: Features of the step's own model (a scenario whose model moves): given at decision time as the
+#: solve keyword ``Bd`` (its first stage), from the dataset's ``Bd`` column when training.
+MODEL_FEATURES = ("Bd",)
 #: Features that need the system to emulate (``H``): not defined for a tracking scenario.
 EMULATION_FEATURES = ("e", "v", "x_ref", "qdir", "qres")
 
 
 def default_features(sc: Scenario) -> list[str]:
-    """``[e, v, qdir, qres]``, plus ``x_qs`` unless ``Ad = I``; ``[x_qs]`` for a tracking scenario;
-    plus ``u_prev`` when switching terms or step limits make the decision depend on it.
+    """``[e, v, qdir, qres]``, plus ``x_qs`` unless ``Ad = I``; ``[x_qs]`` for a tracking scenario
+    (``[x_qs, Bd]`` where its model moves, ``time_varying``); plus ``u_prev`` when switching terms
+    or step limits make the decision depend on it.
 
     With ``Ad = I`` the error obeys ``e_{j+1} = e_j − h Φ^j v − d_j``: the MPC's decision is a
     function of ``(e, v)`` alone; otherwise the drift ``(Ad − Φ) Φ^j x_ref`` needs a state too. The
@@ -54,6 +61,8 @@ def default_features(sc: Scenario) -> list[str]:
     direction grid: ``[e, v, x_qs]``.
     """
     previous = ["u_prev"] if sc.switching else []
+    if sc.tracking and sc.time_varying:
+        return ["x_qs", *previous, "Bd"]  # the moving input matrix decides the move too
     if sc.tracking:
         # the reference a dataset of a tracking scenario holds is constant (its oscillator lives in
         # the state, as npc-drive's does), so the state and the previous pattern decide the move
@@ -88,6 +97,10 @@ class FeatureMap:
                 f"features qdir/qres need the direction alphabet, and scenario '{sc.name}' has too many "
                 "patterns to enumerate: use e, v, x_qs"
             )
+        if "Bd" in names and not sc.time_varying:
+            raise MpcqInputError(
+                f"feature 'Bd' is for scenarios whose model moves (time_varying); '{sc.name}' has one model"
+            )
         if "u_prev" in names and not sc.switching:
             raise MpcqInputError(
                 f"feature 'u_prev' is for scenarios with switching terms or step limits; '{sc.name}' has none"
@@ -105,6 +118,8 @@ class FeatureMap:
         self._sc = sc
         self._n = n
         self.uses_u_prev = "u_prev" in names
+        #: whether the map needs the step's ``Bd`` (a model feature)
+        self.uses_model = "Bd" in names
         self.uses_x_ref = any(name in EMULATION_FEATURES for name in names)
         self._grid = any(name in ("qdir", "qres") for name in names)
         rows = [linear[name] for name in names if name in linear]
@@ -118,8 +133,7 @@ class FeatureMap:
     def linear_part(self) -> tuple[np.ndarray, np.ndarray]:
         """``(matrix, columns)``: the features linear in ``z = [x_qs, x_ref]`` are
         ``(z @ matrix)`` (2n, L), and sit at ``columns`` (L,) of this map's output."""
-        n, m = self._n, self._sc.m
-        widths = [m if name == "u_prev" else n for name in self.names]
+        n, widths = self._n, self.widths()
         starts = np.concatenate([[0], np.cumsum(widths)[:-1]])
         columns = [
             np.arange(starts[self.names.index(name)], starts[self.names.index(name)] + n)
@@ -128,6 +142,11 @@ class FeatureMap:
         matrix = self._matrix[:, : n * len(self._order)]
         return matrix, (np.concatenate(columns) if columns else np.zeros(0, np.int64))
 
+    def widths(self) -> list[int]:
+        """Columns of each feature, in order (``u_prev``: m, ``Bd``: n·m, the others n)."""
+        n, m = self._n, self._sc.m
+        return [m if name == "u_prev" else n * m if name == "Bd" else n for name in self.names]
+
     def _nearest(self, step: np.ndarray) -> np.ndarray:
         if len(self._dirs) > 256 or len(step) > 4096:
             return self._dirs[self._sc.alphabet().nearest(step)]
@@ -135,16 +154,21 @@ class FeatureMap:
         return self._dirs[np.argmin(dist, axis=1)]
 
     def __call__(
-        self, x_qs: np.ndarray, x_ref: np.ndarray | None, u_prev: np.ndarray | None = None
+        self,
+        x_qs: np.ndarray,
+        x_ref: np.ndarray | None,
+        u_prev: np.ndarray | None = None,
+        Bd: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Features (B, F) of states (B, n); ``x_ref`` may be None when no feature uses it, and
-        ``u_prev`` (B, m) (default: zero patterns) feeds the ``u_prev`` feature."""
+        """Features (B, F) of states (B, n); ``x_ref`` may be None when no feature uses it,
+        ``u_prev`` (B, m) (default: zero patterns) feeds the ``u_prev`` feature and ``Bd``
+        (B, n, m), each row's input matrix, the ``Bd`` feature."""
         if x_ref is None:
             if self.uses_x_ref:
                 raise MpcqInputError("these features need x_ref (the state of the system to emulate)")
             x_ref = np.zeros_like(x_qs)
         lin = np.concatenate([x_qs, x_ref], axis=1) @ self._matrix
-        if not (self._grid or self.uses_u_prev):
+        if not (self._grid or self.uses_u_prev or self.uses_model):
             return lin
         n = self._n
         blocks = {name: lin[:, i * n : (i + 1) * n] for i, name in enumerate(self._order)}
@@ -157,6 +181,13 @@ class FeatureMap:
             blocks["u_prev"] = (
                 np.zeros((len(x_qs), self._sc.m)) if u_prev is None else np.asarray(u_prev, float)
             )
+        if self.uses_model:
+            if Bd is None:
+                raise MpcqInputError(
+                    "this policy's features include the step's Bd (a model that moves): pass `Bd`, "
+                    "as MPC.solve takes it"
+                )
+            blocks["Bd"] = np.asarray(Bd, float).reshape(len(x_qs), n * self._sc.m)
         return np.concatenate([blocks[name] for name in self.names], axis=1)
 
 
@@ -166,6 +197,8 @@ def compute_features(
     x_qs: np.ndarray,
     x_ref: np.ndarray | None,
     u_prev: np.ndarray | None = None,
+    Bd: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The feature matrix (B, F) for states (B, n) (and previous patterns (B, m))."""
-    return FeatureMap(names, sc)(x_qs, x_ref, u_prev)
+    """The feature matrix (B, F) for states (B, n) (and previous patterns (B, m), input matrices
+    (B, n, m))."""
+    return FeatureMap(names, sc)(x_qs, x_ref, u_prev, Bd)

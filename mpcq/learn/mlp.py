@@ -69,6 +69,9 @@ class MLPPolicy:
         self.has_labels = True
         self._masks: dict[bytes, np.ndarray] = {}
         self._features = FeatureMap(self.features, scenario)
+        #: whether its decisions need the step's model (a ``Bd`` feature: docs/design.md §7); such a
+        #: policy drives the loops whose model moves (:class:`~mpcq.core.policy.ModelAware`)
+        self.takes_model = self._features.uses_model
         self._n = scenario.n
         self._step_limited = scenario.max_step is not None
         self._checked_prev: dict[tuple, np.ndarray] = {}
@@ -94,16 +97,18 @@ class MLPPolicy:
         self.out_of_support = 0
         self._warned = False
 
-    def in_support(self, x_qs: Any, x_ref: Any = None, u_prev: Any = None) -> np.ndarray:
+    def in_support(self, x_qs: Any, x_ref: Any = None, u_prev: Any = None, Bd: Any = None) -> np.ndarray:
         """Whether states (B, n) (or one (n,)) lie inside the support of the training inputs: every
         feature within its training ``[low, high]`` widened by :data:`SUPPORT_MARGIN` of its range
-        (the checkpoint's ``support``; True everywhere for a checkpoint without one)."""
+        (the checkpoint's ``support``; True everywhere for a checkpoint without one). ``Bd``: the
+        steps' input matrices, for a policy with the ``Bd`` feature."""
         xq = np.atleast_2d(np.asarray(x_qs, float))
         xr = None if x_ref is None else np.atleast_2d(np.asarray(x_ref, float))
         if self._box is None:
             return np.ones(len(xq), bool)
         up = None if u_prev is None else np.atleast_2d(np.asarray(u_prev, float))
-        return self._inside(self._features(xq, xr, up))
+        model = self._model_rows(Bd, len(xq)) if self.takes_model else None
+        return self._inside(self._features(xq, xr, up, model))
 
     def _inside(self, F: np.ndarray) -> np.ndarray:
         low, high = self._box
@@ -153,10 +158,15 @@ class MLPPolicy:
         return [W.shape[0] for W, _ in self.layers[:-1]]
 
     def logits(
-        self, x_qs: np.ndarray, x_ref: np.ndarray | None, u_prev: np.ndarray | None = None
+        self,
+        x_qs: np.ndarray,
+        x_ref: np.ndarray | None,
+        u_prev: np.ndarray | None = None,
+        Bd: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Raw scores (B, K) for states (B, n) (and previous patterns (B, m) where used)."""
-        return self.scores(self._features(x_qs, x_ref, u_prev))
+        """Raw scores (B, K) for states (B, n) (and previous patterns (B, m), input matrices
+        (B, n, m) where used)."""
+        return self.scores(self._features(x_qs, x_ref, u_prev, Bd))
 
     def scores(self, F: np.ndarray) -> np.ndarray:
         """The network's outputs (B, K) for features ``F`` (B, F): the numpy forward pass (the
@@ -166,6 +176,33 @@ class MLPPolicy:
         for Wt, b in self._rest:
             h = np.maximum(h, 0.0) @ Wt + b
         return h
+
+    def _model_rows(self, Bd: Any, count: int) -> np.ndarray:
+        """Each decision's input matrix (count, n, m), the first stage of the solve keyword ``Bd``:
+        one decision takes (n, m) or per stage (N, n, m); a batch those shared, or (count, N, n, m)."""
+        sc = self.scenario
+        shape = (sc.n, sc.m)
+        if Bd is None:
+            raise MpcqInputError(
+                f"{self!r} decides with the step's model: pass `Bd` ({sc.n}, {sc.m}) or per stage, as "
+                "MPC.solve takes it"
+            )
+        try:
+            arr = np.asarray(Bd, dtype=float)
+        except (TypeError, ValueError):
+            raise MpcqInputError("`Bd` must be an array of numbers") from None
+        if arr.shape == shape or (arr.ndim == 3 and arr.shape[1:] == shape):
+            rows = np.broadcast_to(arr.reshape(-1, *shape)[0], (count, *shape))
+        elif arr.ndim == 4 and arr.shape[0] == count and arr.shape[2:] == shape:
+            rows = arr[:, 0]
+        else:
+            raise MpcqInputError(
+                f"`Bd` must be ({sc.n}, {sc.m}), per stage (N, {sc.n}, {sc.m}) or one per decision "
+                f"({count}, N, {sc.n}, {sc.m}), got {arr.shape}"
+            )
+        if not np.all(np.isfinite(rows)):
+            raise MpcqInputError("`Bd` contains NaN or infinite entries")
+        return rows
 
     def _unavailable(self, mask: np.ndarray | None, u_prev: np.ndarray | None = None) -> np.ndarray | None:
         if mask is None and (u_prev is None or not self._step_limited):
@@ -230,23 +267,25 @@ class MLPPolicy:
         """The label of the best *available* move for one state (pair); ``general`` may hold
         ``u_prev`` (m,), the pattern applied before, for scenarios with switching terms or step
         limits."""
+        model = self._model_rows(general.pop("Bd", None), 1) if self.takes_model else None
         # (the previous pattern matters to a switching scenario only; nothing else to check without general)
         up = self._context(1, **general) if general or self.scenario.switching else None
-        # one compiled call (mpcq.learn.forward: the support box checked inside), the same labels as
-        # the numpy path below
-        label = compiled_act(self, x_qs, x_ref, available, None if up is None else up[0])
-        if label is not None:
-            return label
+        if model is None:
+            # one compiled call (mpcq.learn.forward: the support box checked inside), the same
+            # labels as the numpy path below (which a policy with a model feature takes)
+            label = compiled_act(self, x_qs, x_ref, available, None if up is None else up[0])
+            if label is not None:
+                return label
         xq = as_state(x_qs, self._n, "x_qs")[None]
         xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
-        scores = self.logits(xq, xr, up)[0]
+        scores = self.logits(xq, xr, up, model)[0]
         mask = None if available is None else normalise_mask(available, self.scenario.m)
         blocked = self._unavailable(mask, None if up is None else up[0])
         if blocked is not None:
             scores[blocked] = -np.inf
         label = int(np.argmax(scores))
         if self._box is not None:  # after the act: its inputs are checked by then
-            self._note_support(self._features(xq, xr, up))
+            self._note_support(self._features(xq, xr, up, model))
         return label
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
@@ -260,14 +299,16 @@ class MLPPolicy:
 
     def act_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """Labels (B,) for states (B, n); ``available`` is (m,) for all or (B, m) per row;
-        ``general`` may hold ``u_prev`` (B, m), the previous patterns where the scenario needs them."""
+        ``general`` may hold ``u_prev`` (B, m), the previous patterns where the scenario needs them,
+        and ``Bd`` (shared, or (B, N, n, m)) for a policy with the ``Bd`` feature."""
         n, m = self.scenario.n, self.scenario.m
         X = as_states(Xqs, n, "Xqs")
         Xr = None if Xref is None else as_states(Xref, n, "Xref")
+        model = self._model_rows(general.pop("Bd", None), len(X)) if self.takes_model else None
         up = self._context(len(X), **general)
         if self._box is not None:
-            self._note_support(self._features(X, Xr, up))
-        scores = self.logits(X, Xr, up)
+            self._note_support(self._features(X, Xr, up, model))
+        scores = self.logits(X, Xr, up, model)
         masks = batch_masks(available, len(X), m)
         if up is not None and self._step_limited:
             all_on = np.ones(m, bool)

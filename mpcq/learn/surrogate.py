@@ -247,8 +247,16 @@ def train_surrogate(
         )
     x_qs = vectors(table, "x_hat" if cfg["state"] == "estimate" else "x_qs")[keep]
     x_ref = vectors(table, "x_ref")[keep] if "x_ref" in table.column_names else None
-    u_prev = row_context(table, dmeta["horizon"]).get("u_prev")
-    u_prev = None if u_prev is None else u_prev[keep]
+    context = row_context(table, dmeta["horizon"])
+    u_prev = None if context.get("u_prev") is None else context["u_prev"][keep]
+    # a model that moves: the feature is each row's first-stage input matrix
+    model = None if context.get("Bd") is None else context["Bd"][keep][:, 0]
+    if "Bd" in features and (model is None or channels):
+        raise MpcqInputError(
+            f"feature 'Bd' needs a dataset whose rows carry their model (the Bd column: `mpcq generate "
+            f"--scenario pmsm-drive`) and head='classes'; {data} has "
+            + ("per-channel heads asked" if model is not None else "no Bd column")
+        )
     if not channels:
         labels = labels[keep]
     if "mask" in table.column_names:
@@ -257,7 +265,7 @@ def train_surrogate(
         )
     traj = table.column("trajectory").to_numpy()[keep]
     val = split_by_trajectory(traj, cfg["val_fraction"], cfg["seed"])
-    X = compute_features(features, sc, x_qs, x_ref, u_prev)
+    X = compute_features(features, sc, x_qs, x_ref, u_prev, model)
     if channels:
         # -u is as good for the mirrored state as u is for the state when w = 0 and the level sets
         # are symmetric; the grid is then symmetric too, so level index g mirrors to G - 1 - g
@@ -273,6 +281,7 @@ def train_surrogate(
             -x_qs,
             None if x_ref is None else -x_ref,
             None if u_prev is None else -u_prev,
+            model,
         )
         ym = mirror[labels]
     mean = X[~val].mean(axis=0)

@@ -58,9 +58,14 @@ class Plant:
     def step(self, x: np.ndarray, u: np.ndarray, model: StepModel | None = None) -> np.ndarray:
         """``Ad x + Bd u + w`` for one state ``x`` (n,) and pattern ``u`` (m,), or a batch (B, n),
         (B, m); ``model``: this step's ``(Ad, Bd, w)`` (validated, see :class:`ModelSchedule`) in
-        place of the scenario's."""
+        place of the scenario's, for a batch ``Bd`` may be one per loop (B, n, m)."""
         Ad, Bd, w = (self.Ad, self.Bd, self.w) if model is None else model
-        nxt = Ad @ x + Bd @ u if x.ndim == 1 else x @ Ad.T + u @ Bd.T
+        if x.ndim == 1:
+            nxt = Ad @ x + Bd @ u
+        elif Bd.ndim == 3:  # each loop its own input matrix (loops at other rotor angles)
+            nxt = x @ Ad.T + np.einsum("bij,bj->bi", Bd, u)
+        else:
+            nxt = x @ Ad.T + u @ Bd.T
         return nxt if w is None else nxt + w
 
     def reference_step(self, x_ref: np.ndarray) -> np.ndarray:

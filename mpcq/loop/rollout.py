@@ -157,9 +157,12 @@ class LoopState:
         if self.schedule is not None:
             self.prediction = self.schedule.stages(self.k)
 
-    def advance(self, pattern: np.ndarray) -> None:
-        """Apply ``pattern`` (m,) (or (B, m)): one plant step of both systems."""
-        model: StepModel | None = None if self.schedule is None else self.schedule.at(self.k)
+    def advance(self, pattern: np.ndarray, model: StepModel | None = None) -> None:
+        """Apply ``pattern`` (m,) (or (B, m)): one plant step of both systems, with the schedule's
+        model of the step, or ``model`` (loops in lockstep whose models each move their own way,
+        ``Bd`` (B, n, m): a dataset's trajectories at other rotor angles)."""
+        if model is None and self.schedule is not None:
+            model = self.schedule.at(self.k)
         self.x_qs = self.plant.step(self.x_qs, pattern, model)
         if self.x_ref is not None:
             self.x_ref = self.plant.reference_step(self.x_ref)

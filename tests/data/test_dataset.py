@@ -285,3 +285,33 @@ def test_bad_measurements_are_refused_in_one_line(fields, words):
         ds.GenerationConfig(n=10, scenario="chain3", **fields)
     with pytest.raises(MpcqInputError, match="not observable"):
         ds.GenerationConfig(n=10, measure=[[1.0, 0.0]], measurement_noise=1e-4)  # paper: Ad = I
+
+
+def test_a_pmsm_drive_dataset_carries_its_rotor_angle_and_model(tmp_path):
+    """pmsm-drive rows: each trajectory at its own rotor angle, turning by ω τ per step; ``Bd`` the
+    row's solve stages Bd(θ + j ω τ); the plant steps with the first; labels the MPC's with them."""
+    from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model
+
+    sc = mpcq.load_scenario("pmsm-drive")
+    out = tmp_path / "pmsm.parquet"
+    ds.generate(ds.GenerationConfig(n=400, scenario="pmsm-drive", steps=20), out, workers=1)
+    table, meta = ds.load_dataset(out)
+    assert meta["perturb"] == ds.PMSM_TRAIN_PERTURB and "rotor angles uniform" in meta["initial_points"]
+    angle, traj = table.column("angle").to_numpy(), table.column("trajectory").to_numpy()
+    context = ds.row_context(table, 3)
+    turn = PMSM.omega * PMSM.tau
+    stages = pmsm_model(PMSM, (angle[:, None] + turn * np.arange(3)).ravel()).reshape(-1, 3, 2, 3)
+    np.testing.assert_allclose(context["Bd"], stages, rtol=1e-12, atol=1e-9)
+    onpath = ~table.column("perturbed").to_numpy()
+    x, u, a = ds.vectors(table, "x_qs")[onpath], ds.vectors(table, "pattern")[onpath], angle[onpath]
+    same = traj[onpath][1:] == traj[onpath][:-1]
+    np.testing.assert_allclose(np.diff(a)[same], turn, rtol=1e-9)
+    first = pmsm_model(PMSM, a)
+    stepped = x[:-1] @ sc.Ad.T + np.einsum("bij,bj->bi", first[:-1], u[:-1]) + sc.w
+    np.testing.assert_allclose(x[1:][same], stepped[same], rtol=1e-12, atol=1e-9)
+    mpc = mpcq.MPC(sc, 3)
+    labels, X = table.column("label").to_numpy(), ds.vectors(table, "x_qs")
+    for i in range(0, table.num_rows, 37):
+        row = {key: value[i] for key, value in context.items()}  # reference, u_prev, Bd
+        sol = mpc.solve(X[i], **row)
+        assert sol.first == labels[i]

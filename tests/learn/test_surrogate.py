@@ -154,3 +154,33 @@ def test_a_surrogate_trains_on_estimates_and_refuses_a_dataset_without_them(tmp_
         train_surrogate(plain, TrainConfig(**small, state="estimate"))
     with pytest.raises(MpcqInputError, match="unknown state"):
         TrainConfig(state="measured")
+
+
+def test_a_pmsm_drive_surrogate_decides_with_the_turning_model(tmp_path):
+    """On pmsm-drive the default features include the step's Bd (the rotor angle's model): the
+    policy takes it as MPC.solve does, refuses to decide without it, and drives the drive's loop."""
+    from mpcq.evaluate.drives import simulate_pmsm_drive
+
+    data = tmp_path / "pmsm.parquet"
+    ds.generate(ds.GenerationConfig(n=800, scenario="pmsm-drive", steps=40), data, workers=1)
+    policy, _ = train_surrogate(data, TrainConfig(hidden=(32,), epochs=5, seed=0))
+    assert policy.features == ["x_qs", "u_prev", "Bd"] and policy.takes_model
+    table, _ = ds.load_dataset(data)
+    context = ds.row_context(table, 3)
+    X = ds.vectors(table, "x_qs")[:20]
+    batch = policy.act_batch(X, u_prev=context["u_prev"][:20], Bd=context["Bd"][:20])
+    rows = zip(X, context["u_prev"][:20], context["Bd"][:20], strict=True)
+    single = [policy.act(x, u_prev=up, Bd=bd) for x, up, bd in rows]
+    assert list(batch) == single
+    with pytest.raises(MpcqInputError, match="pass `Bd`"):
+        policy.act(X[0], u_prev=context["u_prev"][0])
+    with pytest.raises(MpcqInputError, match=r"`Bd` must be \(2, 3\)"):
+        policy.act(X[0], u_prev=context["u_prev"][0], Bd=np.zeros((3, 3)))
+    with pytest.raises(MpcqInputError, match="`Bd` contains NaN"):
+        policy.act(X[0], u_prev=context["u_prev"][0], Bd=np.full((2, 3), np.nan))
+    with pytest.raises(MpcqInputError, match="one per decision"):
+        policy.act_batch(X, u_prev=context["u_prev"][:20], Bd=context["Bd"][:19])
+    result = simulate_pmsm_drive(3, periods=1, settle_periods=0, policy=policy)
+    assert set(result.statuses) == {"policy"} and np.isfinite(result.summary()["thd_percent"])
+    with pytest.raises(MpcqInputError, match="feature 'Bd'"):
+        train_surrogate(data, TrainConfig(hidden=(8,), epochs=1, head="channels"))
