@@ -192,7 +192,8 @@ class MLPPolicy:
         except (TypeError, ValueError):
             raise MpcqInputError("`Bd` must be an array of numbers") from None
         if arr.shape == shape or (arr.ndim == 3 and arr.shape[1:] == shape):
-            rows = np.broadcast_to(arr.reshape(-1, *shape)[0], (count, *shape))
+            first = arr.reshape(-1, *shape)[:1]
+            rows = first if count == 1 else np.broadcast_to(first, (count, *shape))
         elif arr.ndim == 4 and arr.shape[0] == count and arr.shape[2:] == shape:
             rows = arr[:, 0]
         else:
@@ -278,14 +279,15 @@ class MLPPolicy:
                 return label
         xq = as_state(x_qs, self._n, "x_qs")[None]
         xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
-        scores = self.logits(xq, xr, up, model)[0]
+        F = self._features(xq, xr, up, model)  # once: the network's inputs and the support check's
+        scores = self.scores(F)[0]
         mask = None if available is None else normalise_mask(available, self.scenario.m)
         blocked = self._unavailable(mask, None if up is None else up[0])
         if blocked is not None:
             scores[blocked] = -np.inf
         label = int(np.argmax(scores))
         if self._box is not None:  # after the act: its inputs are checked by then
-            self._note_support(self._features(xq, xr, up, model))
+            self._note_support(F)
         return label
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
@@ -306,9 +308,10 @@ class MLPPolicy:
         Xr = None if Xref is None else as_states(Xref, n, "Xref")
         model = self._model_rows(general.pop("Bd", None), len(X)) if self.takes_model else None
         up = self._context(len(X), **general)
+        F = self._features(X, Xr, up, model)
         if self._box is not None:
-            self._note_support(self._features(X, Xr, up, model))
-        scores = self.logits(X, Xr, up, model)
+            self._note_support(F)
+        scores = self.scores(F)
         masks = batch_masks(available, len(X), m)
         if up is not None and self._step_limited:
             all_on = np.ones(m, bool)
