@@ -104,6 +104,7 @@ nav:
           - Deployment (C code generation, exported surrogate): recorded/codegen.md
           - Exact at scale: recorded/scale.md
           - Models that move (pmsm-drive, gym-electric-motor): recorded/models_that_move.md
+          - A surrogate over the rotor angle (pmsm-drive): recorded/moving_surrogate.md
           - Output feedback (observers): recorded/output_feedback.md
   - CLI reference: cli.md
   - API reference:

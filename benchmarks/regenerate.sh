@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH"
-all=(exact_solvers surrogate_targets dqn_targets bench bench-overcomplete bench-N3 evaluate reproduce npc_drive codegen scale models_that_move output_feedback)
+all=(exact_solvers surrogate_targets dqn_targets bench bench-overcomplete bench-N3 evaluate reproduce npc_drive codegen scale models_that_move moving_surrogate output_feedback)
 targets=("${@:-${all[@]}}")
 for target in "${targets[@]}"; do
     echo "== $target"
@@ -18,6 +18,7 @@ for target in "${targets[@]}"; do
         codegen) python benchmarks/codegen.py ;;
         scale) python benchmarks/scale.py ;;
         models_that_move) python benchmarks/models_that_move.py ;;
+        moving_surrogate) python benchmarks/moving_surrogate.py ;;
         output_feedback) python benchmarks/output_feedback.py ;;
         # trains surrogates/paper-N<h>-default (and its datasets) where missing, for each horizon
         bench) mpcq bench --horizon 1,2,3,5,8,10,12,15,20 --train --out benchmarks/results/bench ;;
