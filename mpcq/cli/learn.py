@@ -9,9 +9,10 @@ import typer
 
 from mpcq.apps.paths import dataset_path, dqn_path, surrogate_path
 from mpcq.apps.pipeline import evaluate_model, fit_dqn, fit_surrogate
-from mpcq.cli.common import HorizonOpt, ScenarioOpt, console, parse_ints, print_markdown, progress
+from mpcq.cli.common import ScenarioOpt, console, parse_ints, print_markdown, progress
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
+from mpcq.data.store import read_metadata
 from mpcq.learn.rl.dqn import DQNConfig
 from mpcq.learn.surrogate import ARCHITECTURES, TrainConfig
 
@@ -45,7 +46,10 @@ def train_surrogate(
         typer.Option(help="Test dataset (default datasets/<scenario>-N<h>-test.parquet if present)."),
     ] = None,
     scenario: ScenarioOpt = "paper",
-    horizon: HorizonOpt = 3,
+    horizon: Annotated[
+        int | None,
+        typer.Option("--horizon", "-N", help="Horizon N of the labels (default: the --data set's, else 3)."),
+    ] = None,
     arch: Annotated[
         str, typer.Option(help=f"{' or '.join(ARCHITECTURES)}: default 128x128 MLP, paper 3x1200, 20 epochs.")
     ] = SURROGATE.arch,
@@ -84,6 +88,8 @@ def train_surrogate(
     """Train a surrogate of the MPC's optimal first move on a generated dataset (a classifier over
     directions, or per-channel level heads past the alphabet)."""
     name = load_scenario(scenario).name
+    if horizon is None:  # a dataset knows the horizon of its labels
+        horizon = int(read_metadata(data)["horizon"]) if data is not None else 3
     config = TrainConfig(
         arch=arch,
         hidden=None if hidden is None else tuple(parse_ints(hidden, "--hidden")),

@@ -282,3 +282,16 @@ def test_generate_measured_and_train_on_estimates(tmp_path):
                "--epochs", "2", "--state", "estimate", "--out", str(out))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert json.loads((out / "model.json").read_text())["training"]["state"] == "estimate"
+
+
+def test_train_surrogate_takes_the_horizon_of_its_dataset(tmp_path):
+    """``--data`` on an N = 2 dataset trains an N = 2 surrogate without repeating ``--horizon``; a
+    contradicting ``--horizon`` is refused in one line."""
+    data = tmp_path / "n2.parquet"
+    assert run("generate", "--n", "200", "--horizon", "2", "--steps", "10", "--out", str(data)).returncode == 0
+    out = tmp_path / "sur"
+    proc = run("train-surrogate", "--data", str(data), "--hidden", "8", "--epochs", "1", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((out / "model.json").read_text())["horizon"] == 2
+    proc = run("train-surrogate", "--data", str(data), "--horizon", "3", "--out", str(tmp_path / "other"))
+    assert_clean_failure(proc, "labels for horizon N=2, not N=3")
