@@ -38,9 +38,10 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from mpcq.core.labels import label_pattern
 from mpcq.core.scenario import Scenario
 
-__all__ = ["ModelAware", "PatternPolicy", "Policy", "SequencePolicy", "SupportAware"]
+__all__ = ["LabelPolicy", "ModelAware", "PatternPolicy", "Policy", "SequencePolicy", "SupportAware"]
 
 
 @runtime_checkable
@@ -110,6 +111,24 @@ class Policy(PatternPolicy, Protocol):
         """Labels (B,) for states (B, n); ``available`` is (m,) for all rows or (B, m) per row,
         ``u_prev`` (m,) or (B, m)."""
         ...
+
+
+class LabelPolicy:
+    """What every policy whose outputs are direction labels shares: the pattern it applies is the
+    cheapest available pattern of the label :meth:`act` picks (surrogates and DQNs, policies mapped
+    to another system, ONNX graphs, Stable-Baselines3 agents derive from it)."""
+
+    scenario: Scenario
+    #: its outputs are the scenario's labels
+    has_labels = True
+
+    def act(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> int:
+        raise NotImplementedError  # pragma: no cover - each policy decides its own way
+
+    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """The pattern (m,) int8 of the move :meth:`act` picks (the cheapest available pattern of
+        its direction); ``general`` holds the keywords :meth:`act` takes."""
+        return label_pattern(self.scenario, self.act(x_qs, x_ref, available, **general), available)
 
 
 @runtime_checkable

@@ -67,9 +67,9 @@ from mpcq.common.checks import as_state, as_states, batch_masks, normalise_mask
 from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import atomic_path
 from mpcq.core.alphabet import all_patterns
-from mpcq.core.labels import label_pattern, previous_patterns
+from mpcq.core.labels import previous_patterns
 from mpcq.core.loading import load_scenario
-from mpcq.core.policy import PatternPolicy, Policy
+from mpcq.core.policy import LabelPolicy, PatternPolicy, Policy
 from mpcq.core.scenario import Scenario
 from mpcq.learn.checkpoint import register_policy_format
 from mpcq.learn.forward import ForwardPlan, forward_plan
@@ -254,7 +254,7 @@ def _plan_of(policy: PatternPolicy, what: str) -> ForwardPlan:
             "mapped ones export to ONNX (the exact MPC: `mpcq codegen`)"
         )
     plan = forward_plan(policy)
-    if plan is None:
+    if plan is None or plan.Wb is not None:  # the graph has no input for the step's model yet
         raise MpcqInputError(f"the features {policy.features} of {what} have no ONNX form in this mpcq")
     return plan
 
@@ -455,7 +455,7 @@ def export_onnx(
 
 
 # ---------------------------------------------------------------------- ONNX files as policies
-class OnnxPolicy:
+class OnnxPolicy(LabelPolicy):
     """An exported ONNX file used as a :class:`~mpcq.core.policy.Policy`, run by onnxruntime.
 
     Attributes
@@ -559,10 +559,6 @@ class OnnxPolicy:
         if up is not None:
             general["u_prev"] = np.asarray(up)[None] if np.ndim(up) == 1 else up
         return int(self.act_batch(xq, xr, mask, **general)[0])
-
-    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
-        """The pattern (m,) int8 of the move :meth:`act` picks (its cheapest available one)."""
-        return label_pattern(self.scenario, self.act(x_qs, x_ref, available, **general), available)
 
     def logits(self, x_qs: np.ndarray, x_ref: np.ndarray | None = None, **general: Any) -> np.ndarray:
         """Raw scores (B, K) float32 for states (B, n) (``u_prev`` (B, m) where the file takes it)."""

@@ -4,9 +4,10 @@ Every feature of :mod:`mpcq.learn.features` but the quantised direction is linea
 and ``qdir``/``qres`` are linear in ``z`` and the nearest alphabet direction ``d*``. With the
 standardisation folded in as well, the first layer's pre-activation is
 
-    a1 = z @ Wz + Dq[k*] + u_prev @ Wu + b1,    k* = argmin_k ‖z @ S − d_k‖²
+    a1 = z @ Wz + Dq[k*] + u_prev @ Wu + vec(Bd) @ Wb + b1,    k* = argmin_k ‖z @ S − d_k‖²
 
-(the ``u_prev`` term only where the policy uses the previous pattern), so the whole feature map
+(the ``u_prev`` term only where the policy uses the previous pattern, the ``Bd`` term only where
+it uses the step's model), so the whole feature map
 becomes a few small matrices and a table with one row per direction (:class:`ForwardPlan`). The
 same plan drives the numba kernel behind ``MLPPolicy.act`` (features, network and masked argmax in
 one call) and the ONNX graph of :mod:`mpcq.deploy.onnx`; its network (:func:`network`) is also
@@ -61,6 +62,8 @@ class ForwardPlan:
         The later layers, weights transposed; ReLU before each.
     Wu : ndarray (m, H1) or None
         The previous pattern's contribution, for a policy with the ``u_prev`` feature.
+    Wb : ndarray (n·m, H1) or None
+        The step's input matrix's contribution (row-major), for a policy with the ``Bd`` feature.
     """
 
     Wz: np.ndarray
@@ -70,6 +73,7 @@ class ForwardPlan:
     b1: np.ndarray
     rest: list
     Wu: np.ndarray | None = None
+    Wb: np.ndarray | None = None
 
     @property
     def grid(self) -> bool:
@@ -77,14 +81,21 @@ class ForwardPlan:
         return len(self.dirs) > 0
 
     def first_layer(
-        self, x_qs: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None
+        self,
+        x_qs: np.ndarray,
+        x_ref: np.ndarray,
+        u_prev: np.ndarray | None = None,
+        Bd: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The first pre-activation (B, H1) for states (B, n) (and previous patterns (B, m) where
-        used), numpy: the part of the network the plan folds (the later layers are the policy's)."""
+        """The first pre-activation (B, H1) for states (B, n) (and previous patterns (B, m), input
+        matrices (B, n, m) where used), numpy: the part of the network the plan folds (the later
+        layers are the policy's)."""
         z = np.concatenate([x_qs, x_ref], axis=1)
         h = z @ self.Wz + self.b1
         if self.Wu is not None:
             h = h + (np.zeros((len(z), len(self.Wu))) if u_prev is None else u_prev) @ self.Wu
+        if self.Wb is not None:
+            h = h + np.asarray(Bd, float).reshape(len(z), -1) @ self.Wb
         if self.grid:
             step = z @ self.S
             dist = ((step[:, None, :] - self.dirs[None, :, :]) ** 2).sum(axis=2)
@@ -93,7 +104,7 @@ class ForwardPlan:
 
     def transformed(self, T: np.ndarray) -> ForwardPlan:
         """The plan of ``z -> policy(z @ T)``: a linear change of the input coordinates, absorbed."""
-        return ForwardPlan(T @ self.Wz, T @ self.S, self.dirs, self.Dq, self.b1, self.rest, self.Wu)
+        return ForwardPlan(T @ self.Wz, T @ self.S, self.dirs, self.Dq, self.b1, self.rest, self.Wu, self.Wb)
 
 
 def forward_plan(policy: MLPPolicy) -> ForwardPlan | None:
@@ -105,19 +116,22 @@ def forward_plan(policy: MLPPolicy) -> ForwardPlan | None:
     """
     fmap, sc = policy._features, policy.scenario
     n, m = sc.n, sc.m
-    known = {"qdir", "qres", "u_prev", *getattr(fmap, "_order", [])}
+    known = {"qdir", "qres", "u_prev", "Bd", *getattr(fmap, "_order", [])}
     if any(name not in known for name in fmap.names) or not hasattr(fmap, "_matrix"):
         return None
     matrix, order, h = fmap._matrix, fmap._order, sc.h
-    widths = [m if name == "u_prev" else n for name in fmap.names]
+    widths = fmap.widths()
     starts = np.concatenate([[0], np.cumsum(widths)]).astype(int)
     G, Q, U = np.zeros((2 * n, starts[-1])), np.zeros((n, starts[-1])), np.zeros((m, starts[-1]))
+    M = np.zeros((n * m, starts[-1]))
     step = matrix[:, -n:] if fmap._grid else np.zeros((2 * n, n))
     eye = np.eye(n)
     for p, name in enumerate(fmap.names):
         cols = slice(starts[p], starts[p + 1])
         if name == "u_prev":
             U[:, cols] = np.eye(m)
+        elif name == "Bd":
+            M[:, cols] = np.eye(n * m)
         elif name == "qdir":
             Q[:, cols] = eye / h
         elif name == "qres":
@@ -135,13 +149,15 @@ def forward_plan(policy: MLPPolicy) -> ForwardPlan | None:
         b1=np.asarray(b1, float),
         rest=[(np.ascontiguousarray(W), np.asarray(b, float)) for W, b in policy._rest],
         Wu=U @ W1t if "u_prev" in fmap.names else None,
+        Wb=M @ W1t if "Bd" in fmap.names else None,
     )
     rng = np.random.default_rng(0)
     X = rng.uniform(-1, 1, (64, n))
     Xr = X + rng.normal(scale=0.1, size=(64, n))
     up = rng.integers(-1, 2, (64, m)).astype(float) if plan.Wu is not None else None
-    want = policy._features(X, Xr, up) @ W1t + b1
-    got = plan.first_layer(X, Xr, up)
+    bd = rng.normal(size=(64, n, m)) if plan.Wb is not None else None
+    want = policy._features(X, Xr, up, bd) @ W1t + b1
+    got = plan.first_layer(X, Xr, up, bd)
     if not np.allclose(got, want, rtol=PLAN_RTOL, atol=PLAN_RTOL * (1 + np.abs(want).max())):
         return None
     return plan
@@ -292,8 +308,10 @@ class CompiledForward:
         _kernel()  # compiled (or loaded from the cache) now, not at the first decision
         n = plan.Wz.shape[0] // 2
         self._first = np.vstack([plan.Wz, plan.Dq, plan.b1[None, :]])
-        # a previous pattern enters layer one linearly: folded into the bias row, per pattern
+        # a previous pattern enters layer one linearly: folded into the bias row, per pattern; the
+        # step's input matrix too, per decision (it moves continuously)
         self._Wu = plan.Wu
+        self._Wb = plan.Wb
         self._with_prev: dict[bytes, np.ndarray] = {}
         self.zero_state = np.zeros(n)  #: x_ref for policies whose features do not use it
         self.shape = (n,)  #: the shape of a state
@@ -323,12 +341,21 @@ class CompiledForward:
         return first
 
     def __call__(
-        self, xq: np.ndarray, xr: np.ndarray, blocked: np.ndarray, u_prev: np.ndarray | None = None
+        self,
+        xq: np.ndarray,
+        xr: np.ndarray,
+        blocked: np.ndarray,
+        u_prev: np.ndarray | None = None,
+        Bd: np.ndarray | None = None,
     ) -> int:
-        """The label (``-1`` when an input is not finite)."""
+        """The label (``-1`` when an input is not finite); ``Bd`` the step's checked input matrix
+        for a plan with the ``Bd`` term."""
         # the kernel is looked up, not kept, so a policy that has decided still pickles
         kernel = _KERNEL[0] if _KERNEL else _kernel()
         first = self._first if self._Wu is None else self._first_for(u_prev)
+        if self._Wb is not None:
+            first = first.copy()
+            first[-1] += Bd.reshape(-1) @ self._Wb
         return kernel(xq, xr, first, self._grid, self._layers, self._dims, blocked, self.box)
 
 
@@ -349,12 +376,17 @@ _UNSET = object()
 
 
 def compiled_act(
-    policy: MLPPolicy, x_qs: Any, x_ref: Any, available: Any = None, u_prev: np.ndarray | None = None
+    policy: MLPPolicy,
+    x_qs: Any,
+    x_ref: Any,
+    available: Any = None,
+    u_prev: np.ndarray | None = None,
+    Bd: np.ndarray | None = None,
 ) -> int | None:
     """``MLPPolicy.act`` in one compiled call: features, network and masked argmax; ``None`` when the
     policy has no compiled form. ``u_prev`` (m,) is the checked previous pattern of a switching
-    scenario (its step limits block labels). Bad input raises the same one-line errors as the numpy
-    path."""
+    scenario (its step limits block labels), ``Bd`` (n, m) the step's checked input matrix for a
+    policy with that feature. Bad input raises the same one-line errors as the numpy path."""
     fast = policy.__dict__.get("_compiled_forward", _UNSET)
     if fast is _UNSET:
         fast = compiled_forward(policy)
@@ -371,7 +403,7 @@ def compiled_act(
         found = policy._unavailable(mask, u_prev)
         if found is not None:
             blocked = found
-    label = fast(xq, xr, blocked, u_prev)
+    label = fast(xq, xr, blocked, u_prev, Bd)
     if label < 0:  # a NaN or infinite entry: as_state says which
         as_state(x_qs, policy._n, "x_qs")
         if x_ref is not None:

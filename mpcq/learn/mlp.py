@@ -18,7 +18,8 @@ import numpy as np
 
 from mpcq.common.checks import as_state, as_states, batch_masks, mask_groups, normalise_mask
 from mpcq.common.errors import MpcqInputError, OutOfSupportWarning
-from mpcq.core.labels import blocked_labels, label_pattern, previous_patterns
+from mpcq.core.labels import blocked_labels, previous_patterns
+from mpcq.core.policy import LabelPolicy
 from mpcq.core.scenario import Scenario
 from mpcq.data.config import tracking_reference
 from mpcq.learn.checkpoint import CHECKPOINT_KINDS, Checkpoint, register_network, write_checkpoint
@@ -29,7 +30,7 @@ from mpcq.learn.network import build_network
 __all__ = ["MLPPolicy"]
 
 
-class MLPPolicy:
+class MLPPolicy(LabelPolicy):
     """A trained ReLU network used as a policy (numpy inference, masked to available directions).
 
     The policy of both surrogates and DQNs; :attr:`kind` comes from the checkpoint.
@@ -65,8 +66,6 @@ class MLPPolicy:
         self.meta = meta
         self.kind = CHECKPOINT_KINDS[meta["kind"]]
         self.horizon = int(meta.get("horizon", 0))
-        #: a classifier's outputs are the scenario's labels
-        self.has_labels = True
         self._masks: dict[bytes, np.ndarray] = {}
         self._features = FeatureMap(self.features, scenario)
         #: whether its decisions need the step's model (a ``Bd`` feature: docs/design.md §7); such a
@@ -271,12 +270,13 @@ class MLPPolicy:
         model = self._model_rows(general.pop("Bd", None), 1) if self.takes_model else None
         # (the previous pattern matters to a switching scenario only; nothing else to check without general)
         up = self._context(1, **general) if general or self.scenario.switching else None
-        if model is None:
-            # one compiled call (mpcq.learn.forward: the support box checked inside), the same
-            # labels as the numpy path below (which a policy with a model feature takes)
-            label = compiled_act(self, x_qs, x_ref, available, None if up is None else up[0])
-            if label is not None:
-                return label
+        # one compiled call (mpcq.learn.forward: the support box of the state's features checked
+        # inside), the same labels as the numpy path below
+        label = compiled_act(
+            self, x_qs, x_ref, available, None if up is None else up[0], None if model is None else model[0]
+        )
+        if label is not None:
+            return label
         xq = as_state(x_qs, self._n, "x_qs")[None]
         xr = None if x_ref is None else as_state(x_ref, self._n, "x_ref")[None]
         F = self._features(xq, xr, up, model)  # once: the network's inputs and the support check's
@@ -289,15 +289,6 @@ class MLPPolicy:
         if self._box is not None:  # after the act: its inputs are checked by then
             self._note_support(F)
         return label
-
-    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
-        """The pattern (m,) int8 of the move :meth:`act` picks (the cheapest available pattern of
-        its direction); ``general`` may hold ``u_prev`` (``reference``/``disturbance`` are the
-        constant ones the policy was trained on)."""
-        label = self.act(x_qs, x_ref, available, **general)
-        if available is None:  # the full alphabet's row of a label is the label
-            return self.scenario.alphabet().patterns[label].copy()
-        return label_pattern(self.scenario, label, available)
 
     def act_batch(self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """Labels (B,) for states (B, n); ``available`` is (m,) for all or (B, m) per row;

@@ -41,9 +41,8 @@ import numpy as np
 
 from mpcq.common.checks import as_state, as_states, batch_masks, mask_groups, normalise_mask
 from mpcq.common.errors import MpcqInputError
-from mpcq.core.labels import label_pattern
 from mpcq.core.loading import load_scenario
-from mpcq.core.policy import Policy
+from mpcq.core.policy import LabelPolicy, Policy
 from mpcq.core.scenario import Scenario
 from mpcq.learn.checkpoint import checkpoint_header
 from mpcq.learn.mlp import MLPPolicy
@@ -286,7 +285,7 @@ class NearestDirection:
 
 
 # ---------------------------------------------------------------------- zero-shot transfer (Lemma 1)
-class MappedPolicy:
+class MappedPolicy(LabelPolicy):
     """A source policy used on a target system through ``O`` (Lemma 1); see :func:`map_policy`."""
 
     #: a mapped policy picks target directions
@@ -352,19 +351,6 @@ class MappedPolicy:
             self.O_inv @ z_qs, self.O_inv @ z_ref, available=self._source_mask(mask), **general
         )
         return int(self.nearest(self.O @ self._source_dirs[label], mask)[0])
-
-    def act_pattern(
-        self,
-        x_qs: Any,
-        x_ref: Any = None,
-        available: Any = None,
-        *,
-        u_prev: Any = None,
-        reference: Any = None,
-    ) -> np.ndarray:
-        """The cheapest available target pattern (m,) int8 of the direction :meth:`act` picks."""
-        label = self.act(x_qs, x_ref, available, u_prev=u_prev, reference=reference)
-        return label_pattern(self.scenario, label, available)
 
     def act_batch(
         self, Xqs: Any, Xref: Any = None, available: Any = None, *, u_prev: Any = None, reference: Any = None

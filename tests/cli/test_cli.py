@@ -288,7 +288,8 @@ def test_train_surrogate_takes_the_horizon_of_its_dataset(tmp_path):
     """``--data`` on an N = 2 dataset trains an N = 2 surrogate without repeating ``--horizon``; a
     contradicting ``--horizon`` is refused in one line."""
     data = tmp_path / "n2.parquet"
-    assert run("generate", "--n", "200", "--horizon", "2", "--steps", "10", "--out", str(data)).returncode == 0
+    proc = run("generate", "--n", "200", "--horizon", "2", "--steps", "10", "--out", str(data))
+    assert proc.returncode == 0, proc.stderr
     out = tmp_path / "sur"
     proc = run("train-surrogate", "--data", str(data), "--hidden", "8", "--epochs", "1", "--out", str(out))
     assert proc.returncode == 0, proc.stderr

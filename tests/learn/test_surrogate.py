@@ -160,11 +160,13 @@ def test_a_pmsm_drive_surrogate_decides_with_the_turning_model(tmp_path):
     """On pmsm-drive the default features include the step's Bd (the rotor angle's model): the
     policy takes it as MPC.solve does, refuses to decide without it, and drives the drive's loop."""
     from mpcq.evaluate.drives import simulate_pmsm_drive
+    from mpcq.learn.forward import compiled_forward
 
     data = tmp_path / "pmsm.parquet"
     ds.generate(ds.GenerationConfig(n=800, scenario="pmsm-drive", steps=40), data, workers=1)
     policy, _ = train_surrogate(data, TrainConfig(hidden=(32,), epochs=5, seed=0))
     assert policy.features == ["x_qs", "u_prev", "Bd"] and policy.takes_model
+    assert compiled_forward(policy).__class__.__name__ == "CompiledForward"  # the Bd term folded in
     table, _ = ds.load_dataset(data)
     context = ds.row_context(table, 3)
     X = ds.vectors(table, "x_qs")[:20]
@@ -184,3 +186,8 @@ def test_a_pmsm_drive_surrogate_decides_with_the_turning_model(tmp_path):
     assert set(result.statuses) == {"policy"} and np.isfinite(result.summary()["thd_percent"])
     with pytest.raises(MpcqInputError, match="feature 'Bd'"):
         train_surrogate(data, TrainConfig(hidden=(8,), epochs=1, head="channels"))
+    pytest.importorskip("onnx")
+    from mpcq.deploy.onnx import export_onnx
+
+    with pytest.raises(MpcqInputError, match="no ONNX form"):  # the graph takes no model input yet
+        export_onnx(policy, tmp_path / "pmsm.onnx")

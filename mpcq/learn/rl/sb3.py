@@ -41,8 +41,8 @@ import numpy as np
 from mpcq.common.checks import as_state, as_states, batch_masks
 from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import atomic_path
-from mpcq.core.labels import label_pattern
 from mpcq.core.loading import load_scenario
+from mpcq.core.policy import LabelPolicy
 from mpcq.core.scenario import Scenario
 from mpcq.learn.checkpoint import register_policy_format
 from mpcq.learn.rl.dqn import DQNConfig
@@ -108,7 +108,7 @@ def _architecture(model: Any, inputs: int, outputs: int, algorithm: str) -> dict
     }
 
 
-class SB3Policy:
+class SB3Policy(LabelPolicy):
     """A trained SB3 model as a :class:`~mpcq.core.policy.Policy` (see the module docs).
 
     Attributes
@@ -226,19 +226,6 @@ class SB3Policy:
         if not masks.any(axis=1).all():
             raise MpcqInputError("no direction is available under this channel mask")
         return self._decide(observation(sc, X, Xr, last), masks)
-
-    def act_pattern(
-        self,
-        x_qs: Any,
-        x_ref: Any = None,
-        available: Any = None,
-        *,
-        u_prev: Any = None,
-        reference: Any = None,
-    ) -> np.ndarray:
-        """The cheapest available pattern (m,) int8 of the direction :meth:`act` picks."""
-        label = self.act(x_qs, x_ref, available, u_prev=u_prev, reference=reference)
-        return label_pattern(self.scenario, label, available)
 
     def _reference(self, x_ref: Any) -> Any:
         if x_ref is None:
