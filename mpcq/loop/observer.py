@@ -33,11 +33,12 @@ mpcq.common.errors.MpcqInputError: (Ad, Cm) is not observable from these 1 measu
 
 from __future__ import annotations
 
+import importlib
+from functools import cache
 from typing import Any
 
 import numpy as np
 import scipy.linalg
-from numba import njit
 
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.horizon import stage_model
@@ -146,6 +147,8 @@ class Observer:
         self._states = np.zeros((2, len(A)))
         self._estimate = self._states[1, : self._n]  # a view: the corrected state estimate
         self._sizes = (Cm.shape[0], scenario.m)  # (p_m, m), checked on every call
+        kernels = _kernels()
+        self._correct, self._predict = kernels.correct, kernels.predict
         self._corrected = False
         self._x0 = None if x0 is None else _matrix(x0, (1, self._n), "x0")[0]
         self.reset()
@@ -269,11 +272,11 @@ class Observer:
         if type(y) is not np.ndarray or y.ndim != 1 or y.dtype.kind != "f":
             y = _matrix(y, (1, self._sizes[0]), "y")[0]
         # one compiled call, which checks the size and finiteness too (a refused y changes nothing)
-        refused = _correct_kernel(self._measure, self._states, y)
+        refused = self._correct(self._measure, self._states, y)
         if refused:
             raise MpcqInputError(
                 f"`y` must be {self._sizes[0]} measurements, got shape {y.shape}"
-                if refused == _WRONG_SIZE
+                if refused == _kernels().WRONG_SIZE
                 else "`y` contains NaN or infinite entries"
             )
         self._corrected = True
@@ -288,7 +291,7 @@ class Observer:
         if type(u) is not np.ndarray or u.ndim != 1:
             u = np.asarray(u, dtype=float).reshape(-1)
         # from the posterior, or (two predictions in a row) from the last prior
-        if _predict_kernel(step, self._states, u, self._corrected):
+        if self._predict(step, self._states, u, self._corrected):
             m = self._sizes[1]
             raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {np.shape(u)}")
         self._corrected = False
@@ -307,50 +310,11 @@ class Observer:
         return step
 
 
-#: What the compiled updates return when they refuse their input (0: done).
-_NOT_FINITE, _WRONG_SIZE = 1, 2
-
-
-@njit(cache=True)
-def _correct_kernel(measure, states, y):  # pragma: no cover - compiled
-    """``states[1] = states[0] + L (y − Cm states[0])`` with ``measure = [Cm; Lᵀ]``; 0, or
-    ``_WRONG_SIZE`` / ``_NOT_FINITE`` (then nothing is written)."""
-    p, size = measure.shape[1], measure.shape[2]
-    if y.shape[0] != p:
-        return 2
-    for r in range(p):
-        if not np.isfinite(y[r]):
-            return 1
-    for i in range(size):
-        states[1, i] = states[0, i]
-    for r in range(p):
-        innovation = y[r]
-        for c in range(size):
-            innovation -= measure[0, r, c] * states[0, c]
-        for i in range(size):
-            states[1, i] += measure[1, r, i] * innovation
-    return 0
-
-
-@njit(cache=True)
-def _predict_kernel(step, states, u, corrected):  # pragma: no cover - compiled
-    """The prior ``states[0] = A x + B u + g`` from the posterior ``x = states[1]`` (or, not
-    ``corrected``, the last prior), ``step = [A | B | g]``; 0, or ``_WRONG_SIZE`` (nothing written)."""
-    size = step.shape[0]
-    m = step.shape[1] - size - 1
-    if u.shape[0] != m:
-        return 2
-    source = 1 if corrected else 0
-    out = np.empty(size)
-    for i in range(size):
-        acc = step[i, size + m]
-        for c in range(size):
-            acc += step[i, c] * states[source, c]
-        for j in range(m):
-            acc += step[i, size + j] * u[j]
-        out[i] = acc
-    states[0, :] = out
-    return 0
+@cache
+def _kernels():
+    """The compiled updates (:mod:`mpcq.loop.observer_kernels`), imported with numba when the first
+    observer is built, so ``import mpcq`` stays light."""
+    return importlib.import_module("mpcq.loop.observer_kernels")
 
 
 def _measurement(scenario: Scenario, Cm: Any) -> np.ndarray:
