@@ -143,9 +143,8 @@ def test_bad_scenario_files_exit_2(bad_files, key, words):
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--available", "1,0"], "channel mask"),
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--solver", "magic"], "unknown solver"),
         (["solve", "--x-qs", "0,0", "--x-ref", "1,0", "--time-limit", "-1"], "--time-limit must be"),
-        (["generate", "--n", "10", "--measure", "1,0", "--measurement-noise", "1e-4"], "not observable"),
+        # the library's `measurement_noise` said as the flag (the other refusals: tests/data)
         (["generate", "--n", "10", "--scenario", "chain3", "--measure", "1,0,0"], "--measurement-noise > 0"),
-        (["train-surrogate", "--state", "guess"], "unknown state 'guess'"),
     ],
 )
 def test_bad_arguments_exit_2(args, words):
@@ -270,29 +269,20 @@ def test_reproduce_quick_writes_every_figure_and_the_report(tmp_path):
     assert "90.7 %" in text and "94.1 %" in text and "mean nothing" in text
 
 
-def test_generate_measured_and_train_on_estimates(tmp_path):
-    """``mpcq generate --measure`` writes ``x_hat``; ``train-surrogate --state estimate`` trains on it."""
+def test_generate_measured_and_train_on_estimates_at_the_datasets_horizon(tmp_path):
+    """``mpcq generate --measure`` writes ``x_hat``; ``train-surrogate --state estimate`` trains on it,
+    at the dataset's horizon (N = 2, not repeated); a contradicting ``--horizon`` is refused."""
     data = tmp_path / "measured.parquet"
-    proc = run("generate", "--n", "300", "--scenario", "chain3", "--steps", "15", "--measure", "1,0,0",
-               "--measurement-noise", "4e-4", "--process-noise", "1e-4", "--out", str(data))  # fmt: skip
+    proc = run("generate", "--n", "300", "--scenario", "chain3", "--horizon", "2", "--steps", "15",
+               "--measure", "1,0,0", "--measurement-noise", "4e-4", "--process-noise", "1e-4",
+               "--out", str(data))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "x_hat" in pd.read_parquet(data).columns
     out = tmp_path / "sur"
     proc = run("train-surrogate", "--data", str(data), "--scenario", "chain3", "--hidden", "16",
                "--epochs", "2", "--state", "estimate", "--out", str(out))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    assert json.loads((out / "model.json").read_text())["training"]["state"] == "estimate"
-
-
-def test_train_surrogate_takes_the_horizon_of_its_dataset(tmp_path):
-    """``--data`` on an N = 2 dataset trains an N = 2 surrogate without repeating ``--horizon``; a
-    contradicting ``--horizon`` is refused in one line."""
-    data = tmp_path / "n2.parquet"
-    proc = run("generate", "--n", "200", "--horizon", "2", "--steps", "10", "--out", str(data))
-    assert proc.returncode == 0, proc.stderr
-    out = tmp_path / "sur"
-    proc = run("train-surrogate", "--data", str(data), "--hidden", "8", "--epochs", "1", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads((out / "model.json").read_text())["horizon"] == 2
-    proc = run("train-surrogate", "--data", str(data), "--horizon", "3", "--out", str(tmp_path / "other"))
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["training"]["state"] == "estimate" and meta["horizon"] == 2
+    proc = run("train-surrogate", "--data", str(data), "--scenario", "chain3", "--horizon", "3")
     assert_clean_failure(proc, "labels for horizon N=2, not N=3")
