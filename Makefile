@@ -14,7 +14,7 @@ STAMP := $(VENV)/.installed
 
 help:
 	@echo "make quickstart  set up $(VENV) if needed, then generate, train and bench on 'paper' (N = 3)"
-	@echo "make test        set up $(VENV) if needed, then ruff check ., lint-imports (the layers) and python -m pytest -q"
+	@echo "make test        set up $(VENV) if needed, then ruff check ., lint-imports (the layers) and python -m pytest -q -n auto --dist loadfile"
 	@echo "make venv        only set up $(VENV) (python3 -m venv, pip install -e '.[all]')"
 
 venv: $(STAMP)
@@ -36,4 +36,4 @@ quickstart: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
