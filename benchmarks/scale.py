@@ -48,7 +48,7 @@ from mpcq.apps.bench.runner import machine  # noqa: E402
 from mpcq.apps.bench.timing import time_each  # noqa: E402
 from mpcq.core.optimality import agrees, tie_tolerance  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
-from mpcq.learn.heads_kernel import channel_kernels  # noqa: E402
+from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
 from mpcq.solvers.base import Deadline  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
@@ -181,32 +181,6 @@ def closed_loop(policy, sc: Scenario, starts: np.ndarray, steps: int) -> tuple[f
     return total, states
 
 
-class ZeroStartSearch:
-    """The channel policy's level search started from ``u = 0`` instead of the heads' pattern (no
-    network at all): the baseline that shows what the learned heads add to the search."""
-
-    kind, has_labels, description = "surrogate", False, "level search from u = 0"
-
-    def __init__(self, policy) -> None:
-        self.policy = policy
-        self.scenario, self.horizon = policy.scenario, policy.horizon
-        grid = policy.grid.astype(float)
-        self._scores = np.zeros((1, policy.scenario.m * len(grid)))
-        self._scores[0, int(np.flatnonzero(grid == 0)[0]) :: len(grid)] = 1.0  # level 0 wins everywhere
-        self._grid = grid
-
-    def act_pattern(self, x_qs, x_ref=None, available=None, *, u_prev=None, reference=None):
-
-        p, m = self.policy, self.policy.scenario.m
-        At, offset, diag = p._search_arrays()
-        out = np.zeros((1, At.shape[0]))
-        mask = np.ones((1, m), bool) if available is None else np.asarray(available, bool)[None]
-        xq = np.asarray(x_qs, float)[None]
-        xr = np.zeros_like(xq) if x_ref is None else np.asarray(x_ref, float)[None]
-        channel_kernels()[1](self._scores, xq, xr, self._grid, p.allowed, mask, True, At, offset, diag, out)
-        return out[0, :m].astype(np.int8)
-
-
 def _trained_policy(name: str, N: int, args, log, tmp: Path) -> tuple:
     """``mpcq generate`` + ``train-surrogate`` defaults in-process: (policy, generation, training)."""
     import mpcq.data as ds
@@ -309,7 +283,7 @@ def learned_block(args, log) -> dict:
             policy.decode = "argmax"  # the heads alone, for comparison
             cost_argmax, _ = closed_loop(policy, sc, radius * starts, 40)
             policy.decode = decode
-            cost_zero, _ = closed_loop(ZeroStartSearch(policy), sc, radius * starts, 40)
+            cost_zero, _ = closed_loop(LevelSearchPolicy(sc, policy.horizon, policy.decode), sc, radius * starts, 40)
         cost_exact, states = closed_loop(exact, sc, radius * starts, 40)
         out[key] = {
             "starts": 8, "steps": 40, "radius": radius, "policy_cost": cost_policy, "exact_cost": cost_exact,

@@ -45,7 +45,15 @@ def train_surrogate(
         Path | None,
         typer.Option(help="Test dataset (default datasets/<scenario>-N<h>-test.parquet if present)."),
     ] = None,
-    scenario: ScenarioOpt = "paper",
+    scenario: Annotated[
+        str | None,
+        typer.Option(
+            "--scenario",
+            "-s",
+            help="Built-in scenario name or a TOML file (default: the --data set's, else paper); "
+            "a --data set made for another scenario is refused.",
+        ),
+    ] = None,
     horizon: Annotated[
         int | None,
         typer.Option("--horizon", "-N", help="Horizon N of the labels (default: the --data set's, else 3)."),
@@ -73,8 +81,9 @@ def train_surrogate(
     decode: Annotated[
         str | None,
         typer.Option(
-            help="How channel heads decode: argmax (per channel) or search (a level search on the MPC's "
-            "cost from the argmax; default for the standard class)."
+            help="How channel heads decode: argmax (per channel), search (a level search on the MPC's "
+            "cost from the argmax) or pairs (that search, then two-variable moves); default for the "
+            "standard class: pairs from N = 4 on, else search."
         ),
     ] = None,
     state: Annotated[
@@ -87,9 +96,14 @@ def train_surrogate(
 ) -> None:
     """Train a surrogate of the MPC's optimal first move on a generated dataset (a classifier over
     directions, or per-channel level heads past the alphabet)."""
-    name = load_scenario(scenario).name
-    if horizon is None:  # a dataset knows the horizon of its labels
-        horizon = int(read_metadata(data)["horizon"]) if data is not None else 3
+    # a dataset knows its scenario and the horizon of its labels
+    meta = read_metadata(data) if data is not None else None
+    if horizon is None:
+        horizon = int(meta["horizon"]) if meta is not None else 3
+    if scenario is not None:
+        name = load_scenario(scenario).name
+    else:
+        name = meta["scenario"]["name"] if meta is not None else "paper"
     config = TrainConfig(
         arch=arch,
         hidden=None if hidden is None else tuple(parse_ints(hidden, "--hidden")),
@@ -103,7 +117,7 @@ def train_surrogate(
     if not data.exists():
         raise MpcqInputError(
             f"no dataset at {data}: make it with `mpcq generate --n 10000"
-            f" --scenario {scenario} --horizon {horizon}` or pass --data"
+            f" --scenario {scenario or name} --horizon {horizon}` or pass --data"
         )
     if test is None and dataset_path(name, horizon, "test").exists():
         test = dataset_path(name, horizon, "test")

@@ -12,14 +12,19 @@ A decision is decoded from the heads' scores in one of two ways (:data:`DECODES`
 ``architecture.decode``, :attr:`ChannelPolicy.decode`):
 
 * ``"argmax"``: each channel's best-scored level (dropped channels 0);
-* ``"search"`` (the default for new checkpoints): that pattern, with the tail of the horizon at 0,
-  is the start of a single-variable level search on the MPC's own cost ``J`` over the whole
-  sequence (:mod:`mpcq.learn.heads_kernel`, in the least-squares form of
-  :func:`mpcq.solvers.least_squares.least_squares_form`); the first pattern of the local minimum it ends
-  in is the decision. A per-channel argmax gets almost every channel right and few whole patterns
+* ``"search"`` (the default for new checkpoints below :data:`PAIRS_FROM_HORIZON`): that pattern,
+  with the tail of the horizon at 0, is the start of a single-variable level search on the MPC's
+  own cost ``J`` over the whole sequence (:mod:`mpcq.learn.heads_kernel`, in the least-squares form
+  of :func:`mpcq.solvers.least_squares.least_squares_form`); the first pattern of the local minimum
+  it ends in is the decision. A per-channel argmax gets almost every channel right and few whole patterns
   (one wrong channel is a wrong pattern), and the closed loop pays for the wrong ones; the search
   repairs them against the cost the MPC minimises, in a few passes of ``O(N m N n)`` each. It needs
   the standard class (no switching terms, no step limits: ``J`` is then the condensed quadratic).
+* ``"pairs"`` (the default from :data:`PAIRS_FROM_HORIZON` on): the same search, then two-variable
+  moves, in turn (:func:`mpcq.solvers.kernels.local_search.descend_pairs`: a channel in use
+  exchanged for another, or a channel's move shifted to another step). At long horizons the
+  optimum is sparse and single-variable minima are often one exchange away from it
+  (``benchmarks/results/learning_at_scale.md``).
 
 :meth:`ChannelPolicy.act_sequence` returns the searched sequence (N, m) itself: the incumbent the
 ``guided`` solver (:mod:`mpcq.solvers.guided`) hands the exact search, in one call.
@@ -48,25 +53,34 @@ import numpy as np
 
 from mpcq.common.checks import as_state, as_states, batch_masks
 from mpcq.common.errors import MpcqInputError
-from mpcq.core.horizon import HorizonModel
 from mpcq.core.scenario import Scenario
 from mpcq.learn.checkpoint import Checkpoint, register_network
 from mpcq.learn.forward import pack_layers
-from mpcq.learn.heads_kernel import OUTSIDE_FLAG, channel_kernels
+from mpcq.learn.heads_kernel import NO_SEARCH, OUTSIDE_FLAG, PAIR_SEARCH, SINGLE_SEARCH, channel_kernels
+from mpcq.learn.level_search import NO_GRAM, SearchArrays, channel_grid, check_searchable, search_arrays
 from mpcq.learn.mlp import MLPPolicy
-from mpcq.solvers.least_squares import least_squares_form
 
 __all__ = [
     "DECODES",
+    "PAIRS_FROM_HORIZON",
     "ChannelPolicy",
-    "channel_grid",
     "checkpoint_decode",
     "decode_channels",
+    "default_decode",
     "level_targets",
 ]
 
 #: How a :class:`ChannelPolicy` turns its scores into a pattern (see the module docs).
-DECODES = ("argmax", "search")
+DECODES = ("argmax", "search", "pairs")
+#: The kernels' search setting of each decode.
+_SEARCH = {"argmax": NO_SEARCH, "search": SINGLE_SEARCH, "pairs": PAIR_SEARCH}
+#: New checkpoints of the standard class decode by ``"pairs"`` from this horizon on, ``"search"`` below.
+PAIRS_FROM_HORIZON = 4
+
+
+def default_decode(horizon: int) -> str:
+    """The decode a new channel-head checkpoint of the standard class gets at ``horizon``."""
+    return "pairs" if horizon >= PAIRS_FROM_HORIZON else "search"
 
 
 def checkpoint_decode(architecture: dict) -> str:
@@ -74,20 +88,6 @@ def checkpoint_decode(architecture: dict) -> str:
     checkpoint written before the setting existed, whose ``decode`` was a description)."""
     decode = architecture.get("decode")
     return decode if decode in DECODES else "argmax"
-
-
-def channel_grid(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """``(grid, allowed)``: the union of the channels' levels (G,) ascending, and ``allowed``
-    (m, G) — whether channel ``i`` has level ``grid[g]``.
-
-    >>> import mpcq
-    >>> grid, allowed = channel_grid(mpcq.load_scenario("paper"))
-    >>> grid.tolist(), allowed.shape
-    ([-1, 0, 1], (4, 3))
-    """
-    grid = np.array(sorted({v for lv in sc.levels for v in lv}), dtype=np.int64)
-    allowed = np.array([[v in lv for v in grid] for lv in sc.levels], dtype=bool)
-    return grid, allowed
 
 
 def level_targets(patterns: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -122,7 +122,7 @@ class ChannelPolicy(MLPPolicy):
     Attributes
     ----------
     decode : str
-        ``"argmax"`` or ``"search"`` (:data:`DECODES`); from the checkpoint, settable, and saved
+        ``"argmax"``, ``"search"`` or ``"pairs"`` (:data:`DECODES`); from the checkpoint, settable, and saved
         by :meth:`save`.
     """
 
@@ -142,7 +142,7 @@ class ChannelPolicy(MLPPolicy):
         self.has_labels = scenario.enumerable
         self._G = len(self.grid)
         self._kernel_args: tuple | None = None
-        self._search_form: tuple | None = None
+        self._search_form: SearchArrays | None = None
         self.decode = checkpoint_decode(meta["architecture"])
         # single decisions on features all linear in z = [x_qs, x_ref] (the default e, v, x_qs) fold
         # the feature map into the first layer: one product from z, as the compiled classifier does
@@ -163,32 +163,30 @@ class ChannelPolicy(MLPPolicy):
     def decode(self, value: str) -> None:
         if value not in DECODES:
             raise MpcqInputError(f"unknown decode '{value}'; choose {' or '.join(DECODES)}")
-        if value == "search":
+        if value != "argmax":
             self._check_searchable()
         self._decode = value
         # kept in the metadata, so a saved policy decodes as it did when saved
         self.meta["architecture"] = {**self.meta["architecture"], "decode": value}
 
     def _check_searchable(self) -> None:
-        if not self.scenario.standard:
-            raise MpcqInputError(
-                f"scenario '{self.scenario.name}' has switching terms or step limits: the level search "
-                "decodes the standard class only; use decode='argmax'"
-            )
-        if self.horizon < 1:
-            raise MpcqInputError("this checkpoint names no MPC horizon for the level search; retrain it")
+        check_searchable(self.scenario, self.horizon)
 
-    def _search_arrays(self) -> tuple:
-        """``(At, offset, diag)`` of the level search for the policy's horizon (built once)."""
-        if self._search_form is None:
-            form = least_squares_form(HorizonModel(self.scenario, self.horizon))
-            self._search_form = (
-                form.At,
-                np.ascontiguousarray(form.offset),
-                np.ascontiguousarray(np.vstack([form.norms, form.d])),
-            )
-            L, p = form.At.shape
-            self._search_work = (np.zeros(L), np.zeros(p), np.zeros(L), np.zeros(L))
+    @property
+    def _search_level(self) -> int:
+        """The kernels' search setting for the sequences of :meth:`act_sequence` (single-variable
+        moves unless the policy decodes by pairs)."""
+        return PAIR_SEARCH if self.decode == "pairs" else SINGLE_SEARCH
+
+    def _search_arrays(self) -> SearchArrays:
+        """The level search's arrays for the policy's horizon (built once per move set: the Gram
+        matrix of pair moves only for a policy that decodes by pairs)."""
+        pairs = self.decode == "pairs"
+        if self._search_form is None or (pairs and self._search_form.G is NO_GRAM):
+            self._search_form = search_arrays(self.scenario, self.horizon, pairs)
+            L, p = self._search_form.At.shape
+            pair_work = np.zeros((len(self.grid) + 1, L))
+            self._search_work = (np.zeros(L), np.zeros(p), np.zeros(L), np.zeros(L), pair_work)
         return self._search_form
 
     def act_pattern_batch(
@@ -209,13 +207,13 @@ class ChannelPolicy(MLPPolicy):
         m = self.scenario.m
         if self.decode == "argmax" and not sequences:
             return decode_channels(h.reshape(len(X), m, self._G), self.grid, self.allowed, masks)
-        At, offset, diag = self._search_arrays()
+        At, offset, diag, G = self._search_arrays()
         out = np.zeros((len(X), At.shape[0]))
         full = np.ones((len(X), m), bool) if masks is None else np.ascontiguousarray(masks, dtype=bool)
         Xr = np.zeros_like(X) if Xr is None else np.ascontiguousarray(Xr)
         channel_kernels()[1](
             np.ascontiguousarray(h), np.ascontiguousarray(X), Xr, self.grid.astype(float), self.allowed, full,
-            True, At, offset, diag, out,
+            self._search_level, At, offset, diag, G, out,
         )  # fmt: skip
         U = out.astype(np.int8).reshape(len(X), -1, m)
         return U if sequences else U[:, 0]
@@ -231,15 +229,15 @@ class ChannelPolicy(MLPPolicy):
             mask = np.asarray(available, dtype=bool)
             if mask.shape != (m,):
                 raise MpcqInputError(f"available must be a bool array of shape ({m},), got {mask.shape}")
-        if self.decode == "search" or (self._fold is not None and up is None):
-            return self._searched(xq, xr, up, mask, self.decode == "search")[:m].astype(np.int8)
+        if self.decode != "argmax" or (self._fold is not None and up is None):
+            return self._searched(xq, xr, up, mask, _SEARCH[self.decode])[:m].astype(np.int8)
         return self._decide(xq, xr, up, mask)[0]
 
     def act_sequence(self, x_qs: Any, x_ref: Any = None, available: Any = None) -> np.ndarray:
-        """The level search's whole sequence (N, m) int8 for one state pair, whatever
-        :attr:`decode` says: the heads' first pattern, the tail at 0, searched on ``J`` (its first
-        pattern is :meth:`act_pattern`'s with ``decode="search"``). ``available`` (m,) masks the
-        first step only.
+        """The level search's whole sequence (N, m) int8 for one state pair: the heads' first
+        pattern, the tail at 0, searched on ``J`` by pairs where :attr:`decode` is ``"pairs"``, else by
+        single-variable moves (its first pattern is :meth:`act_pattern`'s with those decodes).
+        ``available`` (m,) masks the first step only.
 
         It is a feasible sequence of a cost no higher than the start's, not a proven optimum: the
         ``guided`` solver hands it to the exact search as its incumbent.
@@ -253,14 +251,15 @@ class ChannelPolicy(MLPPolicy):
             mask = np.asarray(available, dtype=bool)
             if mask.shape != (m,):
                 raise MpcqInputError(f"available must be a bool array of shape ({m},), got {mask.shape}")
-        return self._searched(xq, xr, None, mask).reshape(self.horizon, m).astype(np.int8)
+        searched = self._searched(xq, xr, None, mask, self._search_level)
+        return searched.reshape(self.horizon, m).astype(np.int8)
 
     def _searched(
-        self, xq: np.ndarray, xr: np.ndarray | None, up, mask: np.ndarray | None, search: bool = True
+        self, xq: np.ndarray, xr: np.ndarray | None, up, mask: np.ndarray | None, search: int
     ) -> np.ndarray:
         """The searched sequence (N·m,) float for one state pair (1, n) (the heads' pattern alone,
-        (m,), when not ``search``): one compiled call where the features fold into the first layer,
-        else the numpy network and the compiled search."""
+        (m,), for ``search`` = ``NO_SEARCH``): one compiled call where the features fold into the
+        first layer, else the numpy network and the compiled search."""
         if self._fold is None or up is not None:
             return self._decide(xq, xr, up, None if mask is None else mask[None], sequences=True)[0].ravel()
         if self._kernel_args is None:
@@ -276,18 +275,19 @@ class ChannelPolicy(MLPPolicy):
                 self.grid.astype(float), np.ascontiguousarray(self.allowed), np.ones(m, bool), np.zeros(n),
                 # no search: its arrays are not built (nor needed outside the standard class)
                 (np.zeros((m, 1)), np.zeros((1, 2 * n)), np.zeros((2, m)), np.zeros(m), np.zeros(1),
-                 np.zeros(m), np.zeros(m)),
+                 np.zeros(m), np.zeros(m), NO_GRAM, np.zeros((1, m))),
             )  # fmt: skip
         first, quantised, layers, dims, box, grid, allowed, free, zero, plain = self._kernel_args
-        At, offset, diag, U, r, lo, hi = plain
-        if search:
-            At, offset, diag = self._search_arrays()
-            U, r, lo, hi = self._search_work
+        At, offset, diag, U, r, lo, hi, G, work = plain
+        if search != NO_SEARCH:
+            At, offset, diag, G = self._search_arrays()
+            U, r, lo, hi, work = self._search_work
         # the work arrays are the policy's: copy the result out
         flag = channel_kernels()[0](
             np.ascontiguousarray(xq[0]), zero if xr is None else np.ascontiguousarray(xr[0]), first,
             quantised, layers, dims, box, grid, allowed,
             free if mask is None else np.ascontiguousarray(mask), search, At, offset, diag, U, r, lo, hi,
+            G, work,
         )  # fmt: skip
         if flag & OUTSIDE_FLAG:
             self._note_outside()

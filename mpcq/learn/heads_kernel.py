@@ -1,5 +1,5 @@
 """Compiled decisions of :class:`~mpcq.learn.heads.ChannelPolicy`: network, per-channel argmax and the
-level search of its ``decode="search"`` setting, in one numba call.
+level search of its ``decode="search"`` and ``"pairs"`` settings, in one numba call.
 
 The network is the one compiled forward pass of :func:`mpcq.learn.forward.network`; the search is
 the one level search of :func:`mpcq.solvers.kernels.local_search.descend`, minimising the MPC's own
@@ -13,8 +13,10 @@ nothing), started from the heads' first pattern with the tail at 0. Each change 
 ``O(p)`` with the residual ``r = b + AU`` kept up to date (``p = N·n`` rows, 12 for ``n = 4``,
 ``N = 3``), so a pass over the ``N·m`` variables costs about what one layer of the network does.
 It ends in a local minimum of ``J`` (no single level change lowers it), or after
-:data:`MAX_PASSES` passes, a bound that keeps the decision's time bounded. The kernels are compiled
-on a policy's first decision and cached on disk.
+:data:`MAX_PASSES` passes, a bound that keeps the decision's time bounded. ``"pairs"`` goes on with
+the two-variable moves of :func:`~mpcq.solvers.kernels.local_search.descend_pairs` (an exchange of
+channels, or a channel's move shifted to another step), at most :data:`MAX_PAIR_MOVES` of them.
+The kernels are compiled on a policy's first decision and cached on disk.
 """
 
 from __future__ import annotations
@@ -23,14 +25,26 @@ import numpy as np
 from numba import njit
 
 from mpcq.learn.forward import network, screen_state
-from mpcq.solvers.kernels.local_search import descend, offset_term, residual
+from mpcq.solvers.kernels.local_search import descend, descend_pairs, offset_term, residual
 
-__all__ = ["MAX_PASSES", "OUTSIDE_FLAG", "channel_kernels"]
+__all__ = [
+    "MAX_PAIR_MOVES",
+    "MAX_PASSES",
+    "NO_SEARCH",
+    "OUTSIDE_FLAG",
+    "PAIR_SEARCH",
+    "SINGLE_SEARCH",
+    "channel_kernels",
+]
 
 #: the bit the single-decision kernel sets when the state leaves the support box
 OUTSIDE_FLAG = 2
 #: passes of the level search at most (it stops at a local minimum, in a few passes in practice)
 MAX_PASSES = 32
+#: two-variable moves of the ``"pairs"`` search at most (each lowers ``J``; a handful in practice)
+MAX_PAIR_MOVES = 32
+#: the ``search`` argument of the kernels: the heads' pattern alone, single-variable moves, then pairs
+NO_SEARCH, SINGLE_SEARCH, PAIR_SEARCH = 0, 1, 2
 
 
 @njit(cache=True)
@@ -51,10 +65,13 @@ def _argmax_levels(scores, grid, allowed, mask, U):
 
 
 @njit(cache=True)
-def _search(xq, xr, At, offset, norms, d, grid, allowed, mask, U, r, lo, hi):  # pragma: no cover
-    """The level search on ``J`` from ``U`` (in place; :func:`~mpcq.solvers.kernels.local_search.descend`):
-    each variable over its channel's levels, the first step's channels that ``mask`` drops held at
-    0. Returns the passes made."""
+def _search(
+    xq, xr, At, offset, norms, d, grid, allowed, mask, U, r, lo, hi, search, pairs, work
+):  # pragma: no cover
+    """The level search on ``J`` from ``U`` (in place; :func:`~mpcq.solvers.kernels.local_search.descend`,
+    then :func:`~mpcq.solvers.kernels.local_search.descend_pairs` when ``search`` is
+    :data:`PAIR_SEARCH`, with ``pairs`` its pair table and ``work`` its work space): each
+    variable over its channel's levels, the first step's channels that ``mask`` drops held at 0."""
     m = allowed.shape[0]
     for i in range(U.shape[0]):
         held = i < m and not mask[i]
@@ -62,42 +79,48 @@ def _search(xq, xr, At, offset, norms, d, grid, allowed, mask, U, r, lo, hi):  #
         hi[i] = 0.0 if held else np.inf
     offset_term(offset, xq, xr, r)
     residual(At, r, U, r)
-    return descend(At, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
+    if search == PAIR_SEARCH:
+        descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES)
+    else:
+        descend(At, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
 
 
 def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, offset, diag, U, r,
-            lo, hi):  # fmt: skip
-    """One decision into ``U`` (N·m,): the heads' first pattern, then the level search when
-    ``search``; returns -1 for a non-finite input, else :data:`OUTSIDE_FLAG` when the state leaves
-    the support box (``box``: the linear features' matrix (2n rows), their low and high rows).
-    ``first``, ``plain`` (no quantised features: 2n zero rows), ``layers`` and ``dims`` are the
-    network of :func:`mpcq.learn.forward.network`."""
+            lo, hi, pairs, work):  # fmt: skip
+    """One decision into ``U`` (N·m,): the heads' first pattern, then the level search that ``search``
+    names (:data:`NO_SEARCH`, :data:`SINGLE_SEARCH` or :data:`PAIR_SEARCH`); returns -1 for a
+    non-finite input, else :data:`OUTSIDE_FLAG` when the state leaves the support box (``box``: the
+    linear features' matrix (2n rows), their low and high rows). ``first``, ``plain`` (no quantised
+    features: 2n zero rows), ``layers`` and ``dims`` are the network of :func:`mpcq.learn.forward.network`."""
     screen = screen_state(xq, xr, box)
     if screen < 0:
         return -1
     flag = OUTSIDE_FLAG if screen else 0
     scores = network(xq, xr, first, plain, layers, dims)
     _argmax_levels(scores, grid, allowed, mask, U)
-    if search:
-        _search(xq, xr, At, offset, diag[0], diag[1], grid, allowed, mask, U, r, lo, hi)
+    if search != NO_SEARCH:
+        _search(xq, xr, At, offset, diag[0], diag[1], grid, allowed, mask, U, r, lo, hi, search, pairs, work)
     return flag
 
 
 @njit(cache=True)
-def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, offset, diag, out):
+def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, offset, diag, pairs, out):
     """:func:`_decide`'s decoding for precomputed scores (B, m·G): sequences into ``out`` (B, N·m)."""
     r = np.zeros(At.shape[1])
     lo, hi = np.zeros(At.shape[0]), np.zeros(At.shape[0])
+    work = np.zeros((allowed.shape[1] + 1, At.shape[0]))
     for b in range(scores.shape[0]):
         _argmax_levels(scores[b], grid, allowed, masks[b], out[b])
-        if search:
-            _search(Xq[b], Xr[b], At, offset, diag[0], diag[1], grid, allowed, masks[b], out[b], r, lo, hi)
+        if search != NO_SEARCH:
+            _search(Xq[b], Xr[b], At, offset, diag[0], diag[1], grid, allowed, masks[b], out[b], r, lo, hi,
+                    search, pairs, work)  # fmt: skip
 
 
 _SIG_DECIDE = (
     "int64(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, :, ::1], int64[::1], "
-    "float64[:, ::1], float64[::1], boolean[:, ::1], boolean[::1], boolean, float64[:, ::1], "
-    "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1])"
+    "float64[:, ::1], float64[::1], boolean[:, ::1], boolean[::1], int64, float64[:, ::1], "
+    "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1], "
+    "float64[:, ::1], float64[:, ::1])"
 )
 _KERNELS: list = []
 

@@ -28,7 +28,8 @@ from mpcq.core.scenario import Scenario
 from mpcq.data.store import load_dataset, row_context, vectors
 from mpcq.learn.checkpoint import checkpoint_header, load_policy
 from mpcq.learn.features import FEATURE_DEFINITIONS, compute_features, default_features
-from mpcq.learn.heads import DECODES, ChannelPolicy, channel_grid, level_targets
+from mpcq.learn.heads import DECODES, ChannelPolicy, default_decode, level_targets
+from mpcq.learn.level_search import channel_grid
 from mpcq.learn.mlp import MLPPolicy
 from mpcq.learn.network import build_network, network_layers
 from mpcq.learn.support import support_box
@@ -87,9 +88,10 @@ class TrainConfig:
     #: ``classes`` or ``channels`` (see :data:`HEADS`); default: ``classes`` where the scenario's
     #: alphabet can be enumerated, else ``channels``
     head: str | None = None
-    #: how a ``channels`` head decodes (:data:`mpcq.learn.heads.DECODES`): ``argmax`` per channel, or
-    #: ``search`` (a level search on the MPC's cost from it); default: ``search`` where the
-    #: scenario is of the standard class, else ``argmax``
+    #: how a ``channels`` head decodes (:data:`mpcq.learn.heads.DECODES`): ``argmax`` per channel,
+    #: ``search`` (a level search on the MPC's cost from it) or ``pairs`` (that search, then
+    #: two-variable moves); default for the standard class: ``pairs`` from N = 4 on, else ``search``
+    #: (:func:`mpcq.learn.heads.default_decode`); ``argmax`` outside it
     decode: str | None = None
     #: the state the features see: ``true`` (the ``x_qs`` column) or ``estimate`` (``x_hat``, in a
     #: dataset generated with ``measure``: the policy learns the move best for the state behind
@@ -224,8 +226,8 @@ def train_surrogate(
             "use `head='classes'`"
         )
     if channels:
-        cfg["decode"] = cfg["decode"] or ("search" if sc.standard else "argmax")
-        if cfg["decode"] == "search" and not sc.standard:
+        cfg["decode"] = cfg["decode"] or (default_decode(int(dmeta["horizon"])) if sc.standard else "argmax")
+        if cfg["decode"] != "argmax" and not sc.standard:
             raise MpcqInputError(
                 f"scenario '{sc.name}' has switching terms: the level search decodes the standard class "
                 "only, use `decode='argmax'`"

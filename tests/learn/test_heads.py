@@ -130,6 +130,74 @@ def test_search_decode_is_a_local_minimum_of_the_mpc_cost(pipeline):
     assert all(np.array_equal(batch[k], policy.act_pattern(X[k], Xr[k], mask)) for k in range(6))
 
 
+def _pair_neighbours(U: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Every sequence one or two level changes from ``U`` in the pairs decode's neighbourhood: any
+    single change; two changes where the first variable is in use, or both are one channel."""
+    N, m = U.shape
+    free = [(j, i) for j in range(N) for i in range(m) if j > 0 or mask[i]]
+    out = []
+    for a, (j, i) in enumerate(free):
+        for v in (-1, 0, 1):
+            if v == U[j, i]:
+                continue
+            V = U.copy()
+            V[j, i] = v
+            out.append(V)
+            for jj, ii in free[a + 1 :]:
+                if not (U[j, i] or U[jj, ii] or ii == i):
+                    continue
+                for w in (-1, 0, 1):
+                    if w != U[jj, ii]:
+                        W = V.copy()
+                        W[jj, ii] = w
+                        out.append(W)
+    return np.array(out)
+
+
+def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
+    """decode="pairs": no single change and no pair move of its neighbourhood lowers J, J is no
+    higher than the single-variable search's; the no-network search is such a minimum too."""
+    from mpcq.learn.level_search import LevelSearchPolicy
+
+    data, policy = pipeline
+    model = mpcq.MPC(SC, 3)
+    table, _ = ds.load_dataset(data)
+    X, Xr = ds.vectors(table, "x_qs")[:4], ds.vectors(table, "x_ref")[:4]
+    mask = np.ones(M, bool)
+    mask[[5]] = False
+    search = LevelSearchPolicy(SC, 3, "pairs")
+    try:
+        for x, xr in zip(X, Xr, strict=True):
+            policy.decode = "search"
+            single = model.cost(x, xr, policy.act_sequence(x, xr, mask))
+            policy.decode = "pairs"
+            U = policy.act_sequence(x, xr, mask)
+            assert np.array_equal(policy.act_pattern(x, xr, mask), U[0]) and not U[0, 5]
+            J = model.cost(x, xr, U)
+            assert J <= single + 1e-12 * (1 + J)
+            assert model.model.cost(x, xr, _pair_neighbours(U, mask)).min() >= J - 1e-12 * (1 + J)
+        batch = policy.act_pattern_batch(X, Xr, mask)
+        assert all(np.array_equal(batch[k], policy.act_pattern(X[k], Xr[k], mask)) for k in range(4))
+    finally:
+        policy.decode = "search"
+    patterns = search.act_pattern_batch(X, Xr, mask)
+    assert patterns.shape == (4, M) and patterns.dtype == np.int8 and not patterns[:, 5].any()
+    assert np.array_equal(search.act_pattern(X[0], Xr[0], mask), patterns[0])
+    assert search.kind == "search" and "u = 0" in search.description
+
+
+def test_level_search_refuses_what_it_cannot_search():
+    from mpcq.learn.level_search import LevelSearchPolicy
+
+    with pytest.raises(MpcqInputError, match="unknown moves"):
+        LevelSearchPolicy(SC, 3, "beam")
+    switching = mpcq.Scenario.from_matrices(
+        Ad=[[1.0]], Bd=[[0.1, -0.1]], h=0.1, P=[[1.0]], Q=[[1.0]], R=np.eye(2), levels=[0, 1], S1=0.1
+    )
+    with pytest.raises(MpcqInputError, match="standard class only"):
+        LevelSearchPolicy(switching, 2)
+
+
 def test_decode_setting_is_checked_and_kept_in_the_checkpoint(pipeline, tmp_path):
     from mpcq.learn.heads import checkpoint_decode
 

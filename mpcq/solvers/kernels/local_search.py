@@ -6,17 +6,27 @@ With :func:`~mpcq.solvers.least_squares.least_squares_form`,
 
 :func:`descend` changes one variable at a time to its best level (each change priced exactly in
 ``O(p)`` with the residual ``r`` kept up to date), pass after pass, until a pass changes nothing:
-a local minimum of ``J`` (no single level change lowers it), or ``max_passes``. Two users share it:
+a local minimum of ``J`` (no single level change lowers it), or ``max_passes``.
+:func:`descend_pairs` goes on from there with two-variable moves (below). Two users share them:
 ``box-bnb`` polishes its rounded incumbents with it (ternary levels inside a node's box) and the
 per-channel policies of :mod:`mpcq.learn.heads` decode their heads' pattern with it (each channel's
 levels, the first step's dropped channels held at 0).
+
+Why pairs: at long horizons the MPC's optimum is sparse (on ``overcomplete-m64`` at N = 5 about one
+channel per step, the last step idle) and a single-variable local minimum is often one *exchange*
+away from it: a channel in use replaced by another, or one channel's move shifted to another step.
+Neither is one level change (each half alone raises ``J``). :func:`descend_pairs` prices every
+move of two variables ``i, j`` exactly, ``ΔJ = Δ_i + Δ_j + 2 s_i s_j a_iᵀa_j`` with the Gram matrix
+of ``A``'s columns, over the pairs where ``i`` is in use (any ``j``) or ``j`` is ``i``'s channel at
+another step, and takes the best: ``O(|support|·L + L·N)`` per move, a few microseconds.
 """
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
-__all__ = ["descend", "least_squares_value", "offset_term", "residual"]
+__all__ = ["descend", "descend_pairs", "pair_table", "least_squares_value", "offset_term", "residual"]
 
 
 @njit(cache=True)
@@ -100,3 +110,104 @@ def least_squares_value(At, offset, d, xq, xr, U):  # pragma: no cover - compile
     for i in range(L):
         total += d[i] * U[i] * U[i]
     return total
+
+
+@njit(cache=True)
+def descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves):  # pragma: no cover
+    """:func:`descend`, then the best two-variable move (see the module docs), in turn, until neither
+    lowers ``J`` by more than 1e-15 or ``max_moves`` pair moves were made; returns the pair moves.
+
+    ``pairs`` is :func:`pair_table` (L, L + N): row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the Gram
+    matrix of ``At``'s rows), then for ``i``'s channel at each step ``t`` (``j = i % m + t m``), so
+    the partners of a variable not in use are read from one short run of its row. ``work``
+    (K + 1, L) is work space (``K`` the grid's levels: the gradient ``A r`` and each
+    variable's single-change prices). Levels and bounds as in :func:`descend`; ties go to the first
+    pair found (in variable order, then level order).
+    """
+    L, p = At.shape
+    m, K = allowed.shape
+    N = L // m
+    g = work[0]
+    moves = 0
+    while True:
+        descend(At, norms, d, grid, allowed, lo, hi, U, r, 64)
+        if moves >= max_moves:
+            return moves
+        # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij
+        for i in range(L):
+            s = 0.0
+            for a in range(p):
+                s += At[i, a] * r[a]
+            g[i] = s
+            u = U[i]
+            c = i % m
+            for k in range(K):
+                v = grid[k]
+                if not allowed[c, k] or v == u or v < lo[i] or v > hi[i]:
+                    work[k + 1, i] = np.inf
+                else:
+                    step = v - u
+                    work[k + 1, i] = 2.0 * s * step + norms[i] * step * step + d[i] * (v * v - u * u)
+        # a pair can beat `best` only if di + (the lowest single price) - |the largest cross term| does
+        floor = np.inf
+        for k in range(K):
+            for i in range(L):
+                floor = min(floor, work[k + 1, i])
+        span = grid[K - 1] - grid[0]
+        best, bi, bj, bsi, bsj = -1e-15, -1, -1, 0.0, 0.0
+        for i in range(L):
+            ui = U[i]
+            c, stage = i % m, i // m
+            if ui != 0.0:  # a variable in use: every partner (an exchange of channels)
+                reach = 0.0
+                for j in range(L):
+                    reach = max(reach, abs(pairs[i, j]))
+                for ki in range(K):
+                    di = work[ki + 1, i]
+                    si = grid[ki] - ui
+                    if di == np.inf or di + floor - 2.0 * abs(si) * span * reach >= best:
+                        continue
+                    for kj in range(K):
+                        row = work[kj + 1]
+                        coef = 2.0 * si
+                        vj = grid[kj]
+                        for j in range(L):
+                            total = di + row[j] + coef * (vj - U[j]) * pairs[i, j]
+                            if total < best and j != i:
+                                best, bi, bj, bsi, bsj = total, i, j, si, vj - U[j]
+                continue
+            # one not in use: its channel at the other steps (a move shifted in time)
+            for t in range(N):
+                if t == stage:
+                    continue
+                j = c + t * m
+                gij, uj = pairs[i, L + t], U[j]
+                for ki in range(K):
+                    di = work[ki + 1, i]
+                    if di == np.inf:
+                        continue
+                    coef = 2.0 * (grid[ki] - ui) * gij
+                    for kj in range(K):
+                        dj = work[kj + 1, j]
+                        if dj == np.inf:
+                            continue
+                        total = di + dj + coef * (grid[kj] - uj)
+                        if total < best:
+                            best, bi, bj, bsi, bsj = total, i, j, grid[ki] - ui, grid[kj] - uj
+        if bi < 0:
+            return moves
+        U[bi] += bsi
+        U[bj] += bsj
+        for a in range(p):
+            r[a] += At[bi, a] * bsi + At[bj, a] * bsj
+        moves += 1
+
+
+def pair_table(At: np.ndarray, m: int) -> np.ndarray:
+    """The ``pairs`` argument (L, L + N) of :func:`descend_pairs` for ``At`` (L, p) of ``m`` channels:
+    the Gram matrix of ``At``'s rows, then each row's entries of its own channel at every step."""
+    G = At @ At.T
+    L = G.shape[0]
+    rows = np.arange(L)[:, None]
+    same = G[rows, rows % m + m * np.arange(L // m)[None, :]]
+    return np.ascontiguousarray(np.hstack([G, same]))

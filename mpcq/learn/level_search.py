@@ -1,0 +1,148 @@
+"""The level search alone: the per-channel policies' decoder started from ``u = 0``, with no network.
+
+:class:`~mpcq.learn.heads.ChannelPolicy` decodes its heads' pattern by a local search on the MPC's
+own cost ``J`` (single-variable level changes, then, with ``decode="pairs"``, two-variable moves;
+:mod:`mpcq.learn.heads_kernel`). How much of a learned policy's quality is the network's and how much
+the search's is only known against the same search started from nothing: :class:`LevelSearchPolicy`
+is that baseline, a controller in its own right (``kind = "search"``: judged, like a surrogate,
+against the exact MPC of its horizon). Every report on learned channel policies shows it
+(``benchmarks/results/learning_at_scale.md``).
+
+:func:`search_arrays` builds the search's arrays for a scenario and horizon; both users share it.
+
+Examples
+--------
+>>> import mpcq
+>>> search = LevelSearchPolicy("overcomplete-m32", 3)
+>>> search.act_pattern([0.3, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]).shape
+(32,)
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from mpcq.common.checks import as_state, as_states, batch_masks
+from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import HorizonModel
+from mpcq.core.loading import load_scenario
+from mpcq.core.scenario import Scenario
+from mpcq.learn.heads_kernel import PAIR_SEARCH, SINGLE_SEARCH, channel_kernels
+from mpcq.solvers.kernels.local_search import pair_table
+from mpcq.solvers.least_squares import least_squares_form
+
+__all__ = ["MOVES", "LevelSearchPolicy", "SearchArrays", "channel_grid", "check_searchable", "search_arrays"]
+
+#: The move sets of the search: ``"search"`` single-variable level changes, ``"pairs"`` then
+#: two-variable moves (the names of :data:`mpcq.learn.heads.DECODES`).
+MOVES = {"search": SINGLE_SEARCH, "pairs": PAIR_SEARCH}
+
+#: The Gram argument of a search that makes no pair moves (never read).
+NO_GRAM = np.zeros((1, 1))
+
+
+class SearchArrays(NamedTuple):
+    """What the compiled search takes for one scenario and horizon (see :func:`search_arrays`)."""
+
+    At: np.ndarray  #: ``Aᵀ`` (L, p) of :func:`~mpcq.solvers.least_squares.least_squares_form`
+    offset: np.ndarray  #: ``[x_qs, x_ref]`` to ``b`` (p, 2n)
+    diag: np.ndarray  #: the column norms of ``A`` and the diagonal weights, (2, L)
+    #: the pair moves' table (:func:`~mpcq.solvers.kernels.local_search.pair_table`), else :data:`NO_GRAM`
+    G: np.ndarray
+
+
+def channel_grid(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(grid, allowed)``: the union of the channels' levels (G,) ascending, and ``allowed``
+    (m, G) — whether channel ``i`` has level ``grid[g]``.
+
+    >>> import mpcq
+    >>> grid, allowed = channel_grid(mpcq.load_scenario("paper"))
+    >>> grid.tolist(), allowed.shape
+    ([-1, 0, 1], (4, 3))
+    """
+    grid = np.array(sorted({v for lv in sc.levels for v in lv}), dtype=np.int64)
+    allowed = np.array([[v in lv for v in grid] for lv in sc.levels], dtype=bool)
+    return grid, allowed
+
+
+def check_searchable(sc: Scenario, horizon: int) -> None:
+    """Refuse, in one line, what the level search cannot decode: switching terms or step limits
+    (``J`` is then not the condensed quadratic), or no horizon."""
+    if not sc.standard:
+        raise MpcqInputError(
+            f"scenario '{sc.name}' has switching terms or step limits: the level search decodes the "
+            "standard class only; use decode='argmax'"
+        )
+    if horizon < 1:
+        raise MpcqInputError("this checkpoint names no MPC horizon for the level search; retrain it")
+
+
+def search_arrays(sc: Scenario, horizon: int, pairs: bool) -> SearchArrays:
+    """The compiled search's arrays for ``sc`` over ``horizon`` steps (the pair table only when
+    ``pairs``: about (N·m)² floats, 3.3 MB for m = 128 at N = 5)."""
+    form = least_squares_form(HorizonModel(sc, horizon))
+    G = pair_table(form.At, sc.m) if pairs else NO_GRAM
+    diag = np.ascontiguousarray(np.vstack([form.norms, form.d]))
+    return SearchArrays(form.At, np.ascontiguousarray(form.offset), diag, G)
+
+
+class LevelSearchPolicy:
+    """The level search on the MPC's cost from ``u = 0``: no network (the baseline above).
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        A scenario of the standard class (no switching terms or step limits).
+    horizon : int
+        The horizon of the cost searched.
+    moves : str
+        ``"search"`` (single-variable level changes) or ``"pairs"`` (then two-variable moves).
+    """
+
+    kind = "search"
+    has_labels = False
+
+    def __init__(self, scenario: Scenario | str, horizon: int, moves: str = "pairs") -> None:
+        sc = load_scenario(scenario)
+        if moves not in MOVES:
+            raise MpcqInputError(f"unknown moves '{moves}'; choose {' or '.join(MOVES)}")
+        check_searchable(sc, horizon)
+        self.scenario, self.horizon, self.moves = sc, int(horizon), moves
+        self.description = f"level search from u = 0 ({moves}, N={self.horizon})"
+        grid, self._allowed = channel_grid(sc)
+        self._grid = grid.astype(float)
+        # scores under which level 0 wins every channel: the heads' decoder then starts from u = 0
+        self._zero = np.zeros(sc.m * len(grid))
+        self._zero[int(np.flatnonzero(grid == 0)[0]) :: len(grid)] = 1.0
+        self._arrays = search_arrays(sc, self.horizon, moves == "pairs")
+
+    def __repr__(self) -> str:
+        return f"LevelSearchPolicy({self.scenario.name!r}, N={self.horizon}, moves={self.moves!r})"
+
+    def act_pattern_batch(
+        self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any
+    ) -> np.ndarray:
+        """Patterns (B, m) int8 for states (B, n); ``available`` (m,) or (B, m) masks the first step
+        (``general`` keywords are accepted and unused: the standard class needs none)."""
+        n, m = self.scenario.n, self.scenario.m
+        X = as_states(Xqs, n, "Xqs")
+        Xr = np.zeros_like(X) if Xref is None else as_states(Xref, n, "Xref")
+        masks = batch_masks(available, len(X), m)
+        masks = np.ones((len(X), m), bool) if masks is None else np.ascontiguousarray(masks, dtype=bool)
+        a = self._arrays
+        out = np.zeros((len(X), a.At.shape[0]))
+        scores = np.ascontiguousarray(np.broadcast_to(self._zero, (len(X), len(self._zero))))
+        channel_kernels()[1](
+            scores, np.ascontiguousarray(X), np.ascontiguousarray(Xr), self._grid, self._allowed, masks,
+            MOVES[self.moves], a.At, a.offset, a.diag, a.G, out,
+        )  # fmt: skip
+        return out[:, :m].astype(np.int8)
+
+    def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
+        """The pattern (m,) int8 for one state pair (see :meth:`act_pattern_batch`)."""
+        n = self.scenario.n
+        xq = as_state(x_qs, n, "x_qs")[None]
+        xr = None if x_ref is None else as_state(x_ref, n, "x_ref")[None]
+        return self.act_pattern_batch(xq, xr, None if available is None else np.asarray(available, bool))[0]
