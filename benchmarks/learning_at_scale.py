@@ -1,0 +1,391 @@
+"""Learning where exact is slow: per-channel policies against the exact MPC at N = 5 on many channels.
+
+    python benchmarks/learning_at_scale.py                 # about 40 minutes on the 2-core machine
+    python benchmarks/learning_at_scale.py --seeds 2 --skip-unseen   # quicker
+
+For ``overcomplete-m64`` and ``-m128`` at N = 5 (issue 24's targets): one training set (``mpcq
+generate --n 10000`` defaults, in-process), the exact MPC's closed loop (8 unit-sphere starts × 40
+steps, ``SPHERE_TEST_PROTOCOL``) and, side by side on the same loop,
+
+* the level search from ``u = 0`` with no network (:class:`mpcq.learn.level_search.LevelSearchPolicy`),
+  by single-variable moves and by pairs;
+* for each of ``--seeds`` training seeds (``train-surrogate`` defaults, one torch thread): the heads
+  alone (``decode="argmax"``), the heads + single-variable search (``"search"``, the default below
+  N = 4) and the heads + pair search (``"pairs"``, the default from N = 4);
+
+the closed-loop cost Σ‖e‖² over the exact MPC's (median and worst over seeds) and the decision
+latency on the exact loop's states (single calls, median and p95), against ``MPC.solve`` on the same
+states, in this run.
+
+Then an unseen member of the family with a coupled ``R`` (``overcomplete(48, seed=1,
+coupling=0.05)``: neighbouring channels' effort coupled, written to a TOML file) through the CLI as
+a user runs it: ``mpcq generate --scenario it.toml --horizon 5 --n 1500``, ``mpcq train-surrogate
+--data …`` with defaults, and the same comparison (one seed, as a user gets it).
+
+Writes ``benchmarks/results/learning_at_scale.{json,md,png}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+import mpcq  # noqa: E402
+import mpcq.data as ds  # noqa: E402
+from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.apps.bench.timing import time_each  # noqa: E402
+from mpcq.core.scenario import Scenario  # noqa: E402
+from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
+from mpcq.learn.checkpoint import load_policy  # noqa: E402
+from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
+from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
+from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL  # noqa: E402
+from mpcq.loop.rollout import total_cost  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+SCHEMA = "mpcq-learning-at-scale/1"
+HORIZON = 5
+DECODES = ("argmax", "search", "pairs")
+#: the unseen member: another seed of the family, neighbouring channels' effort coupled
+UNSEEN = {"m": 48, "seed": 1, "coupling": 0.05}
+#: issue 24's targets
+TARGET_RATIO, TARGET_WORST, TARGET_US, TARGET_SPEEDUP = 1.05, 1.10, 100.0, 50.0
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
+
+
+def latency(policy, states: list) -> dict:
+    """Single-call decision times (µs) on ``states``, after three untimed calls."""
+    timing, _ = time_each(lambda i: policy.act_pattern(*states[i]), len(states), warmup=3)
+    return {"median_us": timing.median_us, "p95_us": timing.p95_us, "calls": len(states)}
+
+
+def exact_reference(sc: Scenario, timed: int) -> tuple[float, list, dict]:
+    """The exact MPC's closed-loop cost, the states it visited, and ``MPC.solve`` times on ``timed``
+    of them (evenly spaced)."""
+    mpc = mpcq.MPC(sc, HORIZON)
+    runs = SPHERE_TEST_PROTOCOL.run(mpc, sc)
+    states = [(t.x_qs[k], t.x_ref[k]) for t in runs for k in range(len(t.x_qs) - 1)]
+    picked = [states[i] for i in np.linspace(0, len(states) - 1, timed).astype(int)]
+    timing, solutions = time_each(lambda i: mpc.solve(*picked[i]), len(picked))
+    statuses = sorted({s.status for s in solutions})
+    return (
+        total_cost(runs),
+        states,
+        {"median_us": timing.median_us, "p95_us": timing.p95_us, "calls": len(picked), "statuses": statuses},
+    )
+
+
+def judge(policy, sc: Scenario, exact_cost: float, states: list) -> dict:
+    cost = total_cost(SPHERE_TEST_PROTOCOL.run(policy, sc))
+    return {"cost": cost, "ratio": cost / exact_cost, **latency(policy, states)}
+
+
+def baselines(sc: Scenario, exact_cost: float, states: list) -> dict:
+    return {
+        moves: judge(LevelSearchPolicy(sc, HORIZON, moves), sc, exact_cost, states)
+        for moves in ("search", "pairs")
+    }
+
+
+def decodes(policy, sc: Scenario, exact_cost: float, states: list) -> dict:
+    out = {}
+    default = policy.decode
+    for decode in DECODES:
+        policy.decode = decode
+        out[decode] = judge(policy, sc, exact_cost, states)
+    policy.decode = default
+    return out
+
+
+def family_block(name: str, args, tmp: Path) -> dict:
+    sc = mpcq.load_scenario(name)
+    log(f"{name}: the exact MPC's closed loop at N = {HORIZON}")
+    exact_cost, states, exact_timing = exact_reference(sc, args.timed)
+    log(f"{name}: exact Σ‖e‖² {exact_cost:.4f}, MPC.solve median {exact_timing['median_us'] / 1e3:.2f} ms")
+    base = baselines(sc, exact_cost, states)
+    data = tmp / f"{name}.parquet"
+    t0 = time.perf_counter()
+    gen = ds.generate(ds.train_split_config(name, HORIZON, n=args.rows), data)
+    generation = {"rows": gen.rows, "seconds": time.perf_counter() - t0}
+    log(f"{name}: {gen.rows} rows in {generation['seconds']:.0f} s")
+    seeds = []
+    for seed in range(args.seeds):
+        policy, history = train_surrogate(data, TrainConfig(seed=seed, threads=1))
+        entry = {
+            "seed": seed,
+            "train_s": history.seconds,
+            "epochs": len(history.loss),
+            "val_pattern_match": policy.meta["metrics"]["val_pattern_match"],
+            "default_decode": policy.decode,
+            **decodes(policy, sc, exact_cost, states),
+        }
+        log(f"{name} seed {seed}: " + ", ".join(f"{d} {entry[d]['ratio']:.3f}" for d in DECODES))
+        seeds.append(entry)
+    return {
+        "scenario": name,
+        "m": sc.m,
+        "exact": {"cost": exact_cost, **exact_timing},
+        "no_network": base,
+        "generation": generation,
+        "seeds": seeds,
+    }
+
+
+def unseen_block(args, tmp: Path) -> dict:
+    """The coupled-R member through the CLI, as a user runs it."""
+    sc = overcomplete(**UNSEEN)
+    toml = tmp / "unseen.toml"
+    toml.write_text(sc.to_toml())
+    data, model = tmp / "unseen.parquet", tmp / "unseen-model"
+    commands = [
+        [
+            "generate",
+            "--scenario",
+            str(toml),
+            "--horizon",
+            str(HORIZON),
+            "--n",
+            str(args.unseen_rows),
+            "--out",
+            str(data),
+        ],
+        ["train-surrogate", "--data", str(data), "--out", str(model)],
+    ]
+    seconds = []
+    for command in commands:
+        log("mpcq " + " ".join(command[:3]) + " …")
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "mpcq", *command], check=True, capture_output=True, cwd=tmp)
+        seconds.append(time.perf_counter() - t0)
+    rows = ds.read_metadata(data)["rows"]
+    policy = load_policy(model)
+    log(f"{sc.name}: the exact MPC's closed loop at N = {HORIZON}")
+    exact_cost, states, exact_timing = exact_reference(sc, args.unseen_timed)
+    return {
+        "scenario": sc.name,
+        "m": sc.m,
+        "construction": UNSEEN,
+        "exact": {"cost": exact_cost, **exact_timing},
+        "commands": ["mpcq " + " ".join(c).replace(str(tmp) + "/", "") for c in commands],
+        "generate_s": seconds[0],
+        "train_s": seconds[1],
+        "rows": rows,
+        "default_decode": policy.decode,
+        "no_network": baselines(sc, exact_cost, states),
+        **decodes(policy, sc, exact_cost, states),
+    }
+
+
+def _ratios(block: dict, decode: str) -> list[float]:
+    return [s[decode]["ratio"] for s in block["seeds"]]
+
+
+def render(report: dict) -> str:
+    lines = [
+        "# Learning where exact is slow: per-channel policies at N = 5",
+        "",
+        f"Command: `{report['command']}` · {report['created']} · {report['machine']['cpu']}, "
+        f"{report['machine']['cores']} cores (shared), one thread.",
+        "",
+        "Closed loop: 8 unit-sphere starts × 40 steps (`SPHERE_TEST_PROTOCOL`), Σ‖e‖² over the exact "
+        "MPC's (N = 5) in the same run. Latency: single calls on the exact loop's 320 states (median, "
+        "p95); `MPC.solve` timed on a subset of them. Policies: `train-surrogate` defaults, one per "
+        "training seed, on one `mpcq generate --n 10000` set; decoded by the heads alone (`argmax`), the "
+        "heads + single-variable level search (`search`), or the heads + pair moves (`pairs`, the default "
+        "from N = 4); beside them the same searches from u = 0 with no network.",
+        "",
+    ]
+    for block in report["families"]:
+        ex = block["exact"]
+        lines += [
+            f"## {block['scenario']}, N = 5",
+            "",
+            f"Exact: Σ‖e‖² {ex['cost']:.4f}; `MPC.solve` median {ex['median_us'] / 1e3:.2f} ms, "
+            f"p95 {ex['p95_us'] / 1e3:.2f} ms ({ex['calls']} states, {', '.join(ex['statuses'])}). "
+            f"Training set: {block['generation']['rows']} rows in {block['generation']['seconds']:.0f} s.",
+            "",
+            "| policy | closed loop / exact: median over seeds | worst | decision median µs | p95 µs | "
+            "exact / policy (median latency) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for moves, b in block["no_network"].items():
+            lines.append(
+                f"| no network, {moves} from u = 0 | {b['ratio']:.3f} | (no training) | "
+                f"{b['median_us']:.0f} | {b['p95_us']:.0f} | {ex['median_us'] / b['median_us']:.0f}× |"
+            )
+        for decode in DECODES:
+            r = _ratios(block, decode)
+            med_us = float(np.median([s[decode]["median_us"] for s in block["seeds"]]))
+            p95_us = float(np.median([s[decode]["p95_us"] for s in block["seeds"]]))
+            lines.append(
+                f"| network + {decode} | {np.median(r):.3f} | {max(r):.3f} | {med_us:.0f} | {p95_us:.0f} | "
+                f"{ex['median_us'] / med_us:.0f}× |"
+            )
+        lines += [
+            "",
+            "Per seed (closed loop / exact):",
+            "",
+            "| seed | epochs | train s | val whole patterns | argmax | search | pairs |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for s in block["seeds"]:
+            lines.append(
+                f"| {s['seed']} | {s['epochs']} | {s['train_s']:.0f} | {s['val_pattern_match']:.1%} | "
+                + " | ".join(f"{s[d]['ratio']:.3f}" for d in DECODES)
+                + " |"
+            )
+        lines.append("")
+    unseen = report.get("unseen")
+    if unseen:
+        ex = unseen["exact"]
+        lines += [
+            f"## Unseen: {unseen['scenario']} (coupled R), N = 5",
+            "",
+            "`overcomplete(48, seed=1, coupling=0.05)`: another seeded member, "
+            "R = 0.02 (I + 0.05 (S + Sᵀ)) (neighbouring channels coupled), written to a TOML file and "
+            "run as a user would: "
+            + "; ".join(f"`{c}`" for c in unseen["commands"])
+            + f" ({unseen['rows']} rows in {unseen['generate_s']:.0f} s; training {unseen['train_s']:.0f} s "
+            f"with start-up). Exact: Σ‖e‖² {ex['cost']:.4f}; `MPC.solve` median "
+            f"{ex['median_us'] / 1e3:.0f} ms, "
+            f"p95 {ex['p95_us'] / 1e3:.0f} ms ({ex['calls']} states).",
+            "",
+            "| policy | closed loop / exact | decision median µs | p95 µs | exact / policy |",
+            "|---|---|---|---|---|",
+        ]
+        for moves, b in unseen["no_network"].items():
+            lines.append(
+                f"| no network, {moves} from u = 0 | {b['ratio']:.3f} | {b['median_us']:.0f} | "
+                f"{b['p95_us']:.0f} | {ex['median_us'] / b['median_us']:.0f}× |"
+            )
+        for decode in DECODES:
+            b = unseen[decode]
+            mark = " (default)" if decode == unseen["default_decode"] else ""
+            lines.append(
+                f"| network + {decode}{mark} | {b['ratio']:.3f} | {b['median_us']:.0f} | {b['p95_us']:.0f} | "
+                f"{ex['median_us'] / b['median_us']:.0f}× |"
+            )
+        lines.append("")
+    lines += ["## Targets (issue 24)", ""] + [f"* {t}" for t in report["targets"]]
+    return "\n".join(lines) + "\n"
+
+
+def targets(report: dict) -> list[str]:
+    out = []
+    for block in report["families"]:
+        r = _ratios(block, "pairs")
+        us = float(np.median([s["pairs"]["median_us"] for s in block["seeds"]]))
+        speedup = block["exact"]["median_us"] / us
+        zero = block["no_network"]["pairs"]["ratio"]
+        met = lambda ok: "met" if ok else "not met"  # noqa: E731
+        out += [
+            f"{block['scenario']}: learned closed loop (pairs) median {np.median(r):.3f} (target <= "
+            f"{TARGET_RATIO}): {met(np.median(r) <= TARGET_RATIO)}; worst of {len(r)} seeds {max(r):.3f} "
+            f"(<= {TARGET_WORST}): {met(max(r) <= TARGET_WORST)}",
+            f"{block['scenario']}: decision median {us:.0f} µs (<= {TARGET_US:.0f}): {met(us <= TARGET_US)}; "
+            f"{speedup:.0f}× faster than exact (>= {TARGET_SPEEDUP:.0f}×): {met(speedup >= TARGET_SPEEDUP)}",
+            f"{block['scenario']}: the search alone (pairs from u = 0) is at {zero:.3f}"
+            + (
+                ", within 5 % of exact: the network need not beat it"
+                if zero <= 1.05
+                else f"; the network's closed loop is {1 - np.median(r) / zero:.0%} better "
+                f"(target >= 20 %): {met(np.median(r) <= 0.8 * zero)}"
+            ),
+        ]
+    unseen = report.get("unseen")
+    if unseen:
+        b = unseen[unseen["default_decode"]]
+        speedup = unseen["exact"]["median_us"] / b["median_us"]
+        out.append(
+            f"{unseen['scenario']}: closed loop {b['ratio']:.3f} (target <= 1.05), {b['median_us']:.0f} µs "
+            f"(<= 100), {speedup:.0f}× faster than exact (>= 100×)"
+        )
+    return out
+
+
+def figure(report: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    blocks = report["families"]
+    fig, axes = plt.subplots(1, len(blocks), figsize=(5 * len(blocks), 3.6), squeeze=False)
+    for ax, block in zip(axes[0], blocks, strict=True):
+        for k, decode in enumerate(DECODES):
+            r = _ratios(block, decode)
+            ax.scatter(np.full(len(r), k), r, label=f"network + {decode}", zorder=3)
+        for moves, style in (("search", ":"), ("pairs", "--")):
+            ax.axhline(
+                block["no_network"][moves]["ratio"], ls=style, color="grey", label=f"no network, {moves}"
+            )
+        ax.axhline(1.0, color="black", lw=0.8)
+        ax.axhline(TARGET_RATIO, color="tab:red", lw=0.8, label="target 1.05")
+        ax.set_xticks(range(len(DECODES)), DECODES)
+        ax.set_yscale("log")
+        ax.set_ylabel("closed loop Σ‖e‖² / exact MPC (N = 5)")
+        ax.set_title(block["scenario"])
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    from mpcq.common.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--rows", type=int, default=10000)
+    parser.add_argument("--timed", type=int, default=80, help="States on which MPC.solve is timed.")
+    parser.add_argument("--scenarios", default="overcomplete-m64,overcomplete-m128")
+    parser.add_argument("--skip-unseen", action="store_true")
+    parser.add_argument("--unseen-rows", type=int, default=1500)
+    parser.add_argument("--unseen-timed", type=int, default=40)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--render-only", action="store_true", help="Redraw the Markdown and figure from the JSON."
+    )
+    args = parser.parse_args()
+    from mpcq.common.io import atomic_path, read_report, write_json
+
+    if args.render_only:
+        report = read_report(args.out / "learning_at_scale.json", SCHEMA, "learning-at-scale report")
+    else:
+        report = {
+            "schema": SCHEMA,
+            "command": "python benchmarks/learning_at_scale.py " + " ".join(sys.argv[1:]),
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "machine": machine(),
+            "package_version": mpcq.__version__,
+            "horizon": HORIZON,
+        }
+        with tempfile.TemporaryDirectory() as tmp:
+            report["families"] = [family_block(name, args, Path(tmp)) for name in args.scenarios.split(",")]
+            if not args.skip_unseen:
+                report["unseen"] = unseen_block(args, Path(tmp))
+        report["targets"] = targets(report)
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_json(args.out / "learning_at_scale.json", report)
+    with atomic_path(args.out / "learning_at_scale.md") as tmp_md:
+        tmp_md.write_text(render(report))
+    figure(report, args.out / "learning_at_scale.png")
+    print(render(report))
+
+
+if __name__ == "__main__":
+    main()
