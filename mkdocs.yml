@@ -106,6 +106,7 @@ nav:
           - Models that move (pmsm-drive, gym-electric-motor): recorded/models_that_move.md
           - A surrogate over the rotor angle (pmsm-drive): recorded/moving_surrogate.md
           - Output feedback (observers): recorded/output_feedback.md
+          - Learning where exact is slow (N = 5, many channels): recorded/learning_at_scale.md
   - CLI reference: cli.md
   - API reference:
       - api/index.md

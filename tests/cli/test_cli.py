@@ -271,7 +271,8 @@ def test_reproduce_quick_writes_every_figure_and_the_report(tmp_path):
 
 def test_generate_measured_and_train_on_estimates_at_the_datasets_horizon(tmp_path):
     """``mpcq generate --measure`` writes ``x_hat``; ``train-surrogate --state estimate`` trains on it,
-    at the dataset's horizon (N = 2, not repeated); a contradicting ``--horizon`` is refused."""
+    on the dataset's scenario and at its horizon (N = 2; neither repeated); a contradicting
+    ``--horizon`` is refused."""
     data = tmp_path / "measured.parquet"
     proc = run("generate", "--n", "300", "--scenario", "chain3", "--horizon", "2", "--steps", "15",
                "--measure", "1,0,0", "--measurement-noise", "4e-4", "--process-noise", "1e-4",
@@ -279,10 +280,11 @@ def test_generate_measured_and_train_on_estimates_at_the_datasets_horizon(tmp_pa
     assert proc.returncode == 0, proc.stderr
     assert "x_hat" in pd.read_parquet(data).columns
     out = tmp_path / "sur"
-    proc = run("train-surrogate", "--data", str(data), "--scenario", "chain3", "--hidden", "16",
+    proc = run("train-surrogate", "--data", str(data), "--hidden", "16",
                "--epochs", "2", "--state", "estimate", "--out", str(out))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     meta = json.loads((out / "model.json").read_text())
     assert meta["training"]["state"] == "estimate" and meta["horizon"] == 2
+    assert meta["scenario"]["name"] == "chain3"
     proc = run("train-surrogate", "--data", str(data), "--scenario", "chain3", "--horizon", "3")
     assert_clean_failure(proc, "labels for horizon N=2, not N=3")
