@@ -283,7 +283,8 @@ def learned_block(args, log) -> dict:
             policy.decode = "argmax"  # the heads alone, for comparison
             cost_argmax, _ = closed_loop(policy, sc, radius * starts, 40)
             policy.decode = decode
-            cost_zero, _ = closed_loop(LevelSearchPolicy(sc, policy.horizon, policy.decode), sc, radius * starts, 40)
+            zero_start = LevelSearchPolicy(sc, policy.horizon, policy.decode)
+            cost_zero, _ = closed_loop(zero_start, sc, radius * starts, 40)
         cost_exact, states = closed_loop(exact, sc, radius * starts, 40)
         out[key] = {
             "starts": 8, "steps": 40, "radius": radius, "policy_cost": cost_policy, "exact_cost": cost_exact,

@@ -29,6 +29,7 @@ from mpcq.evaluate.decisions import labelled_states, states_quality
 from mpcq.evaluate.evaluation import evaluate_policy
 from mpcq.evaluate.transfer import zero_shot_report
 from mpcq.learn.checkpoint import load_policy
+from mpcq.learn.dagger import DaggerConfig, train_dagger
 from mpcq.learn.rl.dqn import train_dqn
 from mpcq.learn.rl.sb3 import load_sb3_policy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
@@ -109,6 +110,12 @@ class SurrogateFit:
         ]
         if "val_pattern_match" in m:
             lines.append(f"| val whole-pattern match | {m['val_pattern_match']:.2%} |")
+        dagger = self.policy.meta["training"].get("dagger")
+        if dagger:
+            lines.append(
+                f"| DAgger | {dagger['rounds']} rounds of {dagger['rows_per_round']} rows of its own loops; "
+                f"rows trained on: {' → '.join(str(r) for r in dagger['rows_trained'])} |"
+            )
         if "test" in m:
             t = m["test"]
             lines += [
@@ -133,16 +140,27 @@ def fit_surrogate(
     scenario: Scenario | str | None = None,
     horizon: int | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
+    dagger: DaggerConfig | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> SurrogateFit:
     """Train a surrogate on ``data``, score it on ``test`` (if given), time it, save it to ``out``.
 
     The dataset is checked against ``scenario`` and ``horizon`` (when given) before any training.
+    With ``dagger`` (rounds > 0) the training is :func:`~mpcq.learn.dagger.train_dagger`'s, its
+    rounds' datasets kept in ``out/dagger``; ``log`` gets a line per round.
     """
     data = Path(data)
     if not data.exists():
         raise MpcqInputError(f"no dataset at {data}: make it with `mpcq generate --n 10000` or pass `data`")
     load_dataset(data, scenario=scenario, horizon=horizon)  # refuse a mismatched dataset before training
-    policy, history = train_surrogate(data, config or TrainConfig(), progress=progress)
+    if dagger is not None and dagger.rounds > 0:
+        work = Path(out) / "dagger"
+        policy, rounds = train_dagger(
+            data, config or TrainConfig(), dagger, work=work, progress=progress, log=log
+        )
+        history = rounds.trainings[-1]
+    else:
+        policy, history = train_surrogate(data, config or TrainConfig(), progress=progress)
     if test is not None:  # past the alphabet the split's optimal patterns are the labels
         policy.meta["metrics"]["test"] = score_test_split(policy, test)
     policy.meta["metrics"]["latency"] = policy_latency(policy)

@@ -13,6 +13,7 @@ from mpcq.cli.common import ScenarioOpt, console, parse_ints, print_markdown, pr
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
 from mpcq.data.store import read_metadata
+from mpcq.learn.dagger import DaggerConfig
 from mpcq.learn.rl.dqn import DQNConfig
 from mpcq.learn.surrogate import ARCHITECTURES, TrainConfig
 
@@ -28,6 +29,7 @@ __all__ = [
 
 DQN = DQNConfig()
 SURROGATE = TrainConfig()
+DAGGER = DaggerConfig()
 
 
 def register(app: typer.Typer) -> None:
@@ -93,9 +95,18 @@ def train_surrogate(
             "mpcq generate --measure)."
         ),
     ] = SURROGATE.state,
+    dagger_rounds: Annotated[
+        int,
+        typer.Option(
+            help="DAgger rounds after the first training: each lets the policy drive fresh trajectories, "
+            "labels their states with the exact MPC and trains again on all rows (0: none)."
+        ),
+    ] = 0,
+    dagger_rows: Annotated[int, typer.Option(help="Rows per DAgger round.")] = DAGGER.rows,
 ) -> None:
     """Train a surrogate of the MPC's optimal first move on a generated dataset (a classifier over
-    directions, or per-channel level heads past the alphabet)."""
+    directions, or per-channel level heads past the alphabet); with --dagger-rounds, then on the
+    states its own closed loop visits (DAgger, the rounds' datasets kept under the model folder)."""
     # a dataset knows its scenario and the horizon of its labels
     meta = read_metadata(data) if data is not None else None
     if horizon is None:
@@ -140,6 +151,8 @@ def train_surrogate(
             scenario=scenario,
             horizon=horizon,
             progress=show,
+            dagger=DaggerConfig(rounds=dagger_rounds, rows=dagger_rows),
+            log=console.print,
         )
     print_markdown(fit.to_markdown())
 

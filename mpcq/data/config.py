@@ -123,6 +123,11 @@ class GenerationConfig:
         Variance of each measurement's noise ``v`` (> 0 with ``measure``; the filter's ``V``).
     process_noise : float
         Variance of the noise added to each state after each step (the filter's ``W``).
+    driver : str, optional
+        Who moves the trajectories (DAgger, :mod:`mpcq.learn.dagger`): a policy's identity (its
+        description and checkpoint fingerprint), recorded and fingerprinted; the policy itself is
+        handed to :func:`~mpcq.data.runners.generate`. Every row is still labelled by the MPC; only
+        the move applied to the trajectory is the driver's. None: the MPC drives.
     """
 
     n: int | None = None
@@ -139,6 +144,7 @@ class GenerationConfig:
     measure: tuple[tuple[float, ...], ...] | None = None
     measurement_noise: float = 0.0
     process_noise: float = 0.0
+    driver: str | None = None
     scenario_data: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:

@@ -8,7 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from mpcq.common.errors import MpcqInputError
 from mpcq.common.version import __version__
+from mpcq.core.policy import PatternPolicy
 from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios.npc_drive import is_drive, operating_points
 from mpcq.core.scenarios.pmsm_drive import PMSM, is_pmsm_drive, pmsm_model
@@ -110,10 +112,31 @@ def _offset(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.normal(size=n) * rng.uniform(1.0, PERTURB_SPREAD)
 
 
-def generate_chunk(config: GenerationConfig, chunk: int):
-    """The rows of one chunk of trajectories as a pyarrow Table, plus the count of dropped rows."""
+def _driven(driver: PatternPolicy, loop: LoopState, masks, reference, switching: bool) -> np.ndarray:
+    """The driver's patterns (B, m) for the loops' states, each decided alone (as in a closed loop)."""
+    out = np.zeros_like(loop.u_prev)
+    for b in range(len(out)):
+        out[b] = driver.act_pattern(
+            loop.x_qs[b],
+            None if loop.x_ref is None else loop.x_ref[b],
+            None if masks is None else masks[b],
+            u_prev=loop.u_prev[b] if switching else None,
+            reference=reference,
+        )
+    return out
+
+
+def generate_chunk(config: GenerationConfig, chunk: int, driver: PatternPolicy | None = None):
+    """The rows of one chunk of trajectories as a pyarrow Table, plus the count of dropped rows.
+
+    ``driver`` (with ``config.driver`` naming it) moves the trajectories instead of the MPC; the rows
+    keep the MPC's labels."""
     import pyarrow as pa
 
+    if (driver is None) != (config.driver is None):
+        raise MpcqInputError(
+            "a driven dataset needs both `driver` (the policy) and config.driver (its identity)"
+        )
     mpc = _mpc_for(config)
     sc = mpc.scenario
     n, m = sc.n, sc.m
@@ -128,6 +151,8 @@ def generate_chunk(config: GenerationConfig, chunk: int):
     reference = tracking_reference(sc, config.horizon) if sc.tracking else None
     # pmsm-drive: each trajectory at its own rotor angle, its solves predicting with their stages
     angles = rotor_angles(config, ids) if is_pmsm_drive(sc) else None
+    if driver is not None and angles is not None:
+        raise MpcqInputError("a driver policy cannot move pmsm-drive's trajectories yet (its model turns)")
     turn = PMSM.omega * PMSM.tau
     # past the alphabet (m > 13) rows have no labels: the pattern column is the target
     zero = sc.alphabet().zero_label if sc.enumerable else -1
@@ -202,6 +227,9 @@ def generate_chunk(config: GenerationConfig, chunk: int):
             if v == 0:
                 applied = sol.u[:, 0]
                 prev = sol.first.astype(np.int32)
+        if driver is not None:
+            applied = _driven(driver, loop, masks, reference, sc.switching)
+            prev = np.asarray(sc.alphabet().label_of_pattern(applied) if sc.enumerable else prev, np.int32)
         if observers:
             for obs, pattern in zip(observers, applied, strict=True):
                 obs.predict(pattern)
@@ -321,6 +349,7 @@ def metadata(
         "keep_unsolved": config.keep_unsolved,
         "measurement": _measurement_record(config),
         "process_noise": config.process_noise,
+        "driver": config.driver,
         "config_fingerprint": config.fingerprint(),
     }
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from mpcq.common.errors import MpcqInputError
 from mpcq.common.io import atomic_path
+from mpcq.core.policy import PatternPolicy
 from mpcq.data.config import GenerationConfig
 from mpcq.data.generation import generate_chunk, metadata
 from mpcq.data.store import (
@@ -34,9 +35,9 @@ __all__ = [
 ]
 
 
-def _chunk_task(config: GenerationConfig, chunk: int, parts: str) -> tuple[int, int, int]:
+def _chunk_task(config: GenerationConfig, chunk: int, parts: str, driver=None) -> tuple[int, int, int]:
     """Make one chunk and write it as its own part file (runs in a worker process or on Dask)."""
-    table, dropped = generate_chunk(config, chunk)
+    table, dropped = generate_chunk(config, chunk, driver)
     _write_table(_with_meta(table, metadata(config)), Path(parts) / _part_name(chunk))
     return chunk, table.num_rows, dropped
 
@@ -61,6 +62,7 @@ def generate(
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
     command: str | None = None,
+    driver: PatternPolicy | None = None,
 ) -> GenerationReport:
     """Generate the dataset of ``config`` into ``out`` (one Parquet file, or a directory of parts).
 
@@ -77,7 +79,16 @@ def generate(
         A Dask scheduler address (``"tcp://host:8786"``), or ``"local"`` for a LocalCluster: each
         chunk becomes a Dask task that writes its own part file (workers need the shared folder).
     progress : callable(rows_done, rows_total), optional
+    driver : PatternPolicy, optional
+        The policy ``config.driver`` names, whose moves the trajectories follow (DAgger); such a
+        run is in-process (the policy is not shipped to workers).
     """
+    if (driver is None) != (config.driver is None):
+        raise MpcqInputError(
+            "a driven dataset needs both `driver` (the policy) and config.driver (its identity)"
+        )
+    if driver is not None and (scheduler is not None or (workers or 1) > 1):
+        raise MpcqInputError("a driven dataset is generated in-process: leave out `workers` and `scheduler`")
     out = Path(out)
     start = time.perf_counter()
     parts = parts_dir(out)
@@ -139,8 +150,8 @@ def generate(
         if scheduler is not None:
             dropped += _run_dask(config, todo, parts, scheduler, done, advance)
         else:
-            workers = workers or auto_workers(config)
-            dropped += _run_local(config, todo, parts, min(workers, len(todo)), done, advance)
+            workers = 1 if driver is not None else workers or auto_workers(config)
+            dropped += _run_local(config, todo, parts, min(workers, len(todo)), done, advance, driver)
     rows = sum(_num_rows(parts / _part_name(c)) for c in range(config.chunks))
     meta = metadata(config, rows=rows, dropped=dropped if not reused else None, command=command)
     _finalise(config, parts, out, meta, rows)
@@ -161,11 +172,11 @@ def auto_workers(config: GenerationConfig) -> int:
     return os.cpu_count() or 1
 
 
-def _run_local(config, todo, parts, workers, done, advance) -> int:
+def _run_local(config, todo, parts, workers, done, advance, driver=None) -> int:
     dropped = 0
     if workers <= 1:
         for chunk in todo:
-            _, rows, d = _chunk_task(config, chunk, str(parts))
+            _, rows, d = _chunk_task(config, chunk, str(parts), driver)
             done[chunk] = (rows, d)
             dropped += d
             advance()

@@ -3,6 +3,7 @@ files, and reading back with the checks that refuse a dataset made for another p
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -22,6 +23,7 @@ __all__ = [
     "arrow_schema",
     "info",
     "load_dataset",
+    "merge_datasets",
     "parts_dir",
     "read_metadata",
     "row_context",
@@ -219,6 +221,54 @@ def load_dataset(path: str | Path, *, scenario: Scenario | str | None = None, ho
     if missing:
         raise MpcqInputError(f"{path} lacks the columns {sorted(missing)}; regenerate it")
     return table, meta
+
+
+def merge_datasets(paths: list[str | Path], out: str | Path) -> int:
+    """Write the rows of several datasets of one problem into one Parquet file ``out`` (write, then
+    rename); returns its rows.
+
+    The first dataset's provenance is kept, with ``rows``, a ``sources`` list (each input's
+    command, seed, driver, rows and config fingerprint) and a ``config_fingerprint`` of them all.
+    Trajectory ids are renumbered so that no two inputs share one (a validation split by
+    trajectory then never splits one). Inputs of another scenario, horizon or set of columns are
+    refused in one line.
+    """
+    import pyarrow as pa
+
+    if not paths:
+        raise MpcqInputError("merge_datasets needs at least one dataset")
+    tables, metas = [], []
+    for path in paths:
+        table, meta = load_dataset(path)
+        if metas and (
+            meta["scenario_fingerprint"] != metas[0]["scenario_fingerprint"]
+            or meta["horizon"] != metas[0]["horizon"]
+            or table.column_names != tables[0].column_names
+        ):
+            raise MpcqInputError(
+                f"{path} cannot join {paths[0]}: another scenario, horizon or set of columns"
+            )
+        tables.append(table)
+        metas.append(meta)
+    offset, renumbered = 0, []
+    for table in tables:
+        ids = table.column("trajectory").to_numpy() + offset
+        offset = int(ids.max()) + 1 if len(ids) else offset
+        index = table.column_names.index("trajectory")
+        renumbered.append(table.set_column(index, "trajectory", pa.array(ids)).replace_schema_metadata(None))
+    merged = pa.concat_tables(renumbered)
+    keys = ("command", "seed", "driver", "rows", "config_fingerprint")
+    sources = [{key: meta.get(key) for key in keys} for meta in metas]
+    fingerprint = hashlib.sha256(json.dumps([s["config_fingerprint"] for s in sources]).encode())
+    meta = {
+        **metas[0],
+        "rows": merged.num_rows,
+        "sources": sources,
+        "config_fingerprint": fingerprint.hexdigest()[:16],
+    }
+    schema_meta = {k: v for k, v in (tables[0].schema.metadata or {}).items() if k != META_KEY}
+    _write_table(_with_meta(merged.replace_schema_metadata(schema_meta), meta), Path(out))
+    return merged.num_rows
 
 
 def row_context(table, horizon: int) -> dict[str, np.ndarray]:

@@ -5,12 +5,13 @@ forward pass :mod:`~mpcq.learn.forward`), the label classifier (:mod:`~mpcq.lear
 per-channel heads (:mod:`~mpcq.learn.heads`) and their level search alone as a baseline
 (:mod:`~mpcq.learn.level_search`), the training support (:mod:`~mpcq.learn.support`),
 checkpoints and :func:`~mpcq.learn.checkpoint.load_policy` (:mod:`~mpcq.learn.checkpoint`),
-surrogate training (:mod:`~mpcq.learn.surrogate`), reinforcement learning (:mod:`mpcq.learn.rl`) and
+surrogate training (:mod:`~mpcq.learn.surrogate`) and DAgger on its own closed loop
+(:mod:`~mpcq.learn.dagger`), reinforcement learning (:mod:`mpcq.learn.rl`) and
 the transfer map of Section IV (:mod:`~mpcq.learn.transfer`). Importing this package registers the
 policy formats its modules know (classifier and heads folders, Stable-Baselines3 zips).
 """
 
-from mpcq.learn import heads, mlp, rl, transfer
+from mpcq.learn import dagger, heads, mlp, rl, transfer
 from mpcq.learn.checkpoint import load_policy
 from mpcq.learn.heads import ChannelPolicy
 from mpcq.learn.level_search import LevelSearchPolicy
@@ -18,6 +19,6 @@ from mpcq.learn.mlp import MLPPolicy
 from mpcq.learn.rl import sb3
 from mpcq.learn.surrogate import TrainConfig, load_surrogate, train_surrogate
 
-__all__ = ["ChannelPolicy", "LevelSearchPolicy", "MLPPolicy", "TrainConfig", "heads", "load_policy",
+__all__ = ["ChannelPolicy", "LevelSearchPolicy", "MLPPolicy", "TrainConfig", "dagger", "heads", "load_policy",
            "load_surrogate", "mlp",
            "rl", "sb3", "train_surrogate", "transfer"]  # fmt: skip

@@ -22,9 +22,10 @@ A decision is decoded from the heads' scores in one of two ways (:data:`DECODES`
   the standard class (no switching terms, no step limits: ``J`` is then the condensed quadratic).
 * ``"pairs"`` (the default from :data:`PAIRS_FROM_HORIZON` on): the same search, then two-variable
   moves, in turn (:func:`mpcq.solvers.kernels.local_search.descend_pairs`: a channel in use
-  exchanged for another, or a channel's move shifted to another step). At long horizons the
-  optimum is sparse and single-variable minima are often one exchange away from it
-  (``benchmarks/results/learning_at_scale.md``).
+  exchanged for another, or a channel's move shifted to another step), from the heads' pattern and
+  from ``u = 0``, keeping the sequence of lower ``J``. At long horizons the optimum is sparse and
+  single-variable minima are often one exchange away from it; minima from the two starts differ
+  often enough that keeping the better pays (``benchmarks/results/learning_at_scale.md``).
 
 :meth:`ChannelPolicy.act_sequence` returns the searched sequence (N, m) itself: the incumbent the
 ``guided`` solver (:mod:`mpcq.solvers.guided`) hands the exact search, in one call.

@@ -15,7 +15,8 @@ nothing), started from the heads' first pattern with the tail at 0. Each change 
 It ends in a local minimum of ``J`` (no single level change lowers it), or after
 :data:`MAX_PASSES` passes, a bound that keeps the decision's time bounded. ``"pairs"`` goes on with
 the two-variable moves of :func:`~mpcq.solvers.kernels.local_search.descend_pairs` (an exchange of
-channels, or a channel's move shifted to another step), at most :data:`MAX_PAIR_MOVES` of them.
+channels, or a channel's move shifted to another step), at most :data:`MAX_PAIR_MOVES` of them, and
+runs the same search from ``u = 0`` too, keeping whichever ends at the lower ``J``.
 The kernels are compiled on a policy's first decision and cached on disk.
 """
 
@@ -70,19 +71,45 @@ def _search(
 ):  # pragma: no cover
     """The level search on ``J`` from ``U`` (in place; :func:`~mpcq.solvers.kernels.local_search.descend`,
     then :func:`~mpcq.solvers.kernels.local_search.descend_pairs` when ``search`` is
-    :data:`PAIR_SEARCH`, with ``pairs`` its pair table and ``work`` its work space): each
-    variable over its channel's levels, the first step's channels that ``mask`` drops held at 0."""
+    :data:`PAIR_SEARCH`, with ``pairs`` its pair table and ``work`` its work space, from ``U`` and
+    from ``u = 0``, keeping the lower): each variable over its channel's levels, the first step's
+    channels that ``mask`` drops held at 0."""
     m = allowed.shape[0]
     for i in range(U.shape[0]):
         held = i < m and not mask[i]
         lo[i] = 0.0 if held else -np.inf
         hi[i] = 0.0 if held else np.inf
     offset_term(offset, xq, xr, r)
+    from_zero = True
+    for i in range(U.shape[0]):
+        from_zero = from_zero and U[i] == 0.0
     residual(At, r, U, r)
-    if search == PAIR_SEARCH:
-        descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES)
-    else:
+    if search != PAIR_SEARCH:
         descend(At, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
+        return
+    descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES)
+    if from_zero:
+        return
+    # the same search from u = 0 as well: pair minima from different starts differ, and the heads'
+    # start is kept only where it ends lower (benchmarks/results/learning_at_scale.md)
+    V = np.zeros(U.shape[0])
+    s = np.empty(r.shape[0])
+    offset_term(offset, xq, xr, s)
+    descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, V, s, work, MAX_PAIR_MOVES)
+    if _objective(s, d, V) < _objective(r, d, U) - 1e-15:
+        U[:] = V
+        r[:] = s
+
+
+@njit(cache=True)
+def _objective(r, d, U):  # pragma: no cover - compiled
+    """``‖r‖² + Σ d_i U_i²``: ``J`` less its constant ``e_0ᵀQe_0`` for a sequence and its residual."""
+    total = 0.0
+    for a in range(r.shape[0]):
+        total += r[a] * r[a]
+    for i in range(U.shape[0]):
+        total += d[i] * U[i] * U[i]
+    return total
 
 
 def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, offset, diag, U, r,

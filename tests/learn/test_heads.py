@@ -174,7 +174,7 @@ def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
             U = policy.act_sequence(x, xr, mask)
             assert np.array_equal(policy.act_pattern(x, xr, mask), U[0]) and not U[0, 5]
             J = model.cost(x, xr, U)
-            assert J <= single + 1e-12 * (1 + J)
+            assert single >= J - 1e-12 * (1 + J)
             assert model.model.cost(x, xr, _pair_neighbours(U, mask)).min() >= J - 1e-12 * (1 + J)
         batch = policy.act_pattern_batch(X, Xr, mask)
         assert all(np.array_equal(batch[k], policy.act_pattern(X[k], Xr[k], mask)) for k in range(4))
@@ -340,8 +340,13 @@ def test_cli_generate_and_train_past_the_alphabet(tmp_path):
     assert "--head channels" in refused.stderr
     bad = run(*common, "--decode", "beam", "--out", str(model))
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "unknown decode" in bad.stderr
-    trained = run(*common, "--decode", "argmax", "--out", str(model))
+    # one DAgger round: the policy drives 100 rows' worth of trajectories, labelled by exact
+    trained = run(
+        *common, "--decode", "argmax", "--dagger-rounds", "1", "--dagger-rows", "100", "--out", str(model)
+    )
     assert trained.returncode == 0, trained.stderr
-    assert "per channel" in trained.stdout
+    assert "per channel" in trained.stdout and "DAgger" in trained.stdout
     policy = load_policy(model, "overcomplete-m32")
     assert isinstance(policy, ChannelPolicy) and policy.decode == "argmax"
+    assert policy.meta["training"]["dagger"]["rows_trained"] == [200, 300]
+    assert ds.read_metadata(model / "dagger" / "round-1.parquet")["driver"].startswith("surrogate")
