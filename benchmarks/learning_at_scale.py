@@ -15,7 +15,9 @@ steps, ``SPHERE_TEST_PROTOCOL``) and, side by side on the same loop,
 
 the closed-loop cost Σ‖e‖² over the exact MPC's (median and worst over seeds) and the decision
 latency on the exact loop's states (single calls, median and p95), against ``MPC.solve`` on the same
-states, in this run.
+states, in this run. For the first ``--dagger-seeds`` seeds also DAgger (:mod:`mpcq.learn.dagger`:
+two rounds of 4000 rows of the policy's own closed loops, labelled by the exact MPC), decoded by
+pairs.
 
 Then an unseen member of the family with a coupled ``R`` (``overcomplete(48, seed=1,
 coupling=0.05)``: neighbouring channels' effort coupled, written to a TOML file) through the CLI as
@@ -47,6 +49,7 @@ from mpcq.apps.bench.timing import time_each  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
 from mpcq.learn.checkpoint import load_policy  # noqa: E402
+from mpcq.learn.dagger import DaggerConfig, train_dagger  # noqa: E402
 from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
 from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL  # noqa: E402
@@ -133,6 +136,19 @@ def family_block(name: str, args, tmp: Path) -> dict:
             **decodes(policy, sc, exact_cost, states),
         }
         log(f"{name} seed {seed}: " + ", ".join(f"{d} {entry[d]['ratio']:.3f}" for d in DECODES))
+        if seed < args.dagger_seeds:
+            schedule = DaggerConfig(rounds=2, rows=4000, seed=100 + seed)
+            work = tmp / f"{name}-dagger-{seed}"
+            policy, rounds = train_dagger(data, TrainConfig(seed=seed, threads=1), schedule, work=work)
+            entry["dagger"] = {
+                "rounds": schedule.rounds,
+                "rows_per_round": schedule.rows,
+                "rows_trained": rounds.rows,
+                "generation_s": rounds.seconds,
+                "train_s": sum(h.seconds for h in rounds.trainings),
+                "pairs": judge(policy, sc, exact_cost, states),
+            }
+            log(f"{name} seed {seed}: DAgger + pairs {entry['dagger']['pairs']['ratio']:.3f}")
         seeds.append(entry)
     return {
         "scenario": name,
@@ -234,18 +250,28 @@ def render(report: dict) -> str:
                 f"| network + {decode} | {np.median(r):.3f} | {max(r):.3f} | {med_us:.0f} | {p95_us:.0f} | "
                 f"{ex['median_us'] / med_us:.0f}× |"
             )
+        dagger = [s["dagger"] for s in block["seeds"] if "dagger" in s]
+        if dagger:
+            r = [d["pairs"]["ratio"] for d in dagger]
+            med_us = float(np.median([d["pairs"]["median_us"] for d in dagger]))
+            p95_us = float(np.median([d["pairs"]["p95_us"] for d in dagger]))
+            lines.append(
+                f"| network after DAgger ({dagger[0]['rounds']} rounds × {dagger[0]['rows_per_round']} "
+                f"rows) + pairs, {len(r)} seeds | {np.median(r):.3f} | {max(r):.3f} | {med_us:.0f} | "
+                f"{p95_us:.0f} | {ex['median_us'] / med_us:.0f}× |"
+            )
         lines += [
             "",
             "Per seed (closed loop / exact):",
             "",
-            "| seed | epochs | train s | val whole patterns | argmax | search | pairs |",
-            "|---|---|---|---|---|---|---|",
+            "| seed | epochs | train s | val whole patterns | argmax | search | pairs | DAgger + pairs |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for s in block["seeds"]:
             lines.append(
                 f"| {s['seed']} | {s['epochs']} | {s['train_s']:.0f} | {s['val_pattern_match']:.1%} | "
                 + " | ".join(f"{s[d]['ratio']:.3f}" for d in DECODES)
-                + " |"
+                + (f" | {s['dagger']['pairs']['ratio']:.3f} |" if "dagger" in s else " | |")
             )
         lines.append("")
     unseen = report.get("unseen")
@@ -353,6 +379,7 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=10000)
     parser.add_argument("--timed", type=int, default=80, help="States on which MPC.solve is timed.")
     parser.add_argument("--scenarios", default="overcomplete-m64,overcomplete-m128")
+    parser.add_argument("--dagger-seeds", type=int, default=3, help="Seeds also trained by DAgger.")
     parser.add_argument("--skip-unseen", action="store_true")
     parser.add_argument("--unseen-rows", type=int, default=1500)
     parser.add_argument("--unseen-timed", type=int, default=40)
