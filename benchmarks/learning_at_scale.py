@@ -309,6 +309,10 @@ def render(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def met(ok: bool) -> str:
+    return "met" if ok else "not met"
+
+
 def targets(report: dict) -> list[str]:
     out = []
     for block in report["families"]:
@@ -316,7 +320,6 @@ def targets(report: dict) -> list[str]:
         us = float(np.median([s["pairs"]["median_us"] for s in block["seeds"]]))
         speedup = block["exact"]["median_us"] / us
         zero = block["no_network"]["pairs"]["ratio"]
-        met = lambda ok: "met" if ok else "not met"  # noqa: E731
         out += [
             f"{block['scenario']}: learned closed loop (pairs) median {np.median(r):.3f} (target <= "
             f"{TARGET_RATIO}): {met(np.median(r) <= TARGET_RATIO)}; worst of {len(r)} seeds {max(r):.3f} "
@@ -336,8 +339,10 @@ def targets(report: dict) -> list[str]:
         b = unseen[unseen["default_decode"]]
         speedup = unseen["exact"]["median_us"] / b["median_us"]
         out.append(
-            f"{unseen['scenario']}: closed loop {b['ratio']:.3f} (target <= 1.05), {b['median_us']:.0f} µs "
-            f"(<= 100), {speedup:.0f}× faster than exact (>= 100×)"
+            f"{unseen['scenario']}: closed loop {b['ratio']:.3f} (target <= 1.05): "
+            f"{met(b['ratio'] <= 1.05)}; "
+            f"{b['median_us']:.0f} µs (<= 100): {met(b['median_us'] <= 100)}; {speedup:.0f}× faster than "
+            f"exact (>= 100×): {met(speedup >= 100)}"
         )
     return out
 
@@ -354,6 +359,9 @@ def figure(report: dict, path: Path) -> None:
         for k, decode in enumerate(DECODES):
             r = _ratios(block, decode)
             ax.scatter(np.full(len(r), k), r, label=f"network + {decode}", zorder=3)
+        dagger = [s["dagger"]["pairs"]["ratio"] for s in block["seeds"] if "dagger" in s]
+        if dagger:
+            ax.scatter(np.full(len(dagger), len(DECODES) - 0.8), dagger, marker="x", label="DAgger + pairs")
         for moves, style in (("search", ":"), ("pairs", "--")):
             ax.axhline(
                 block["no_network"][moves]["ratio"], ls=style, color="grey", label=f"no network, {moves}"
@@ -392,10 +400,11 @@ def main() -> None:
 
     if args.render_only:
         report = read_report(args.out / "learning_at_scale.json", SCHEMA, "learning-at-scale report")
+        report["targets"] = targets(report)  # derived from the figures: redrawn with the tables
     else:
         report = {
             "schema": SCHEMA,
-            "command": "python benchmarks/learning_at_scale.py " + " ".join(sys.argv[1:]),
+            "command": " ".join(["python benchmarks/learning_at_scale.py", *sys.argv[1:]]),
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
             "machine": machine(),
             "package_version": mpcq.__version__,
