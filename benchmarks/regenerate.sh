@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate every recorded result under benchmarks/results/ with the current code, in order (about
-# 105 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
+# 155 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
 # Run from the repository root with the venv set up (`make venv`); pass names to run only some:
 #   bash benchmarks/regenerate.sh bench bench-N3 evaluate
 set -euo pipefail
