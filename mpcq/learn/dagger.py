@@ -118,7 +118,7 @@ def train_dagger(
     history = DaggerHistory(datasets=[Path(data)])
     policy, fit = train_surrogate(data, train, progress=progress)
     history.trainings.append(fit)
-    history.rows.append(int(read_metadata(data)["rows"]))
+    history.rows.append(int(policy.meta["dataset"]["rows"]))
     say(f"trained on {history.rows[-1]} rows")
     for r in range(1, dagger.rounds + 1):
         config = replace(base, n=dagger.rows, seed=dagger.seed + r - 1, driver=policy_identity(policy))

@@ -57,8 +57,15 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenario import Scenario
 from mpcq.learn.checkpoint import Checkpoint, register_network
 from mpcq.learn.forward import pack_layers
-from mpcq.learn.heads_kernel import NO_SEARCH, OUTSIDE_FLAG, PAIR_SEARCH, SINGLE_SEARCH, channel_kernels
-from mpcq.learn.level_search import NO_GRAM, SearchArrays, channel_grid, check_searchable, search_arrays
+from mpcq.learn.heads_kernel import NO_SEARCH, OUTSIDE_FLAG, SINGLE_SEARCH, channel_kernels
+from mpcq.learn.level_search import (
+    MOVES,
+    NO_GRAM,
+    SearchArrays,
+    channel_grid,
+    check_searchable,
+    search_arrays,
+)
 from mpcq.learn.mlp import MLPPolicy
 
 __all__ = [
@@ -73,8 +80,8 @@ __all__ = [
 
 #: How a :class:`ChannelPolicy` turns its scores into a pattern (see the module docs).
 DECODES = ("argmax", "search", "pairs")
-#: The kernels' search setting of each decode.
-_SEARCH = {"argmax": NO_SEARCH, "search": SINGLE_SEARCH, "pairs": PAIR_SEARCH}
+#: The kernels' search setting of each decode (the searches' own from :data:`~mpcq.learn.level_search.MOVES`).
+_SEARCH = {"argmax": NO_SEARCH, **MOVES}
 #: New checkpoints of the standard class decode by ``"pairs"`` from this horizon on, ``"search"`` below.
 PAIRS_FROM_HORIZON = 4
 
@@ -177,7 +184,7 @@ class ChannelPolicy(MLPPolicy):
     def _search_level(self) -> int:
         """The kernels' search setting for the sequences of :meth:`act_sequence` (single-variable
         moves unless the policy decodes by pairs)."""
-        return PAIR_SEARCH if self.decode == "pairs" else SINGLE_SEARCH
+        return MOVES.get(self.decode, SINGLE_SEARCH)
 
     def _search_arrays(self) -> SearchArrays:
         """The level search's arrays for the policy's horizon (built once per move set: the Gram
@@ -186,7 +193,7 @@ class ChannelPolicy(MLPPolicy):
         if self._search_form is None or (pairs and self._search_form.G is NO_GRAM):
             self._search_form = search_arrays(self.scenario, self.horizon, pairs)
             L, p = self._search_form.At.shape
-            pair_work = np.zeros((len(self.grid) + 1, L))
+            pair_work = np.zeros((len(self.grid), L))
             self._search_work = (np.zeros(L), np.zeros(p), np.zeros(L), np.zeros(L), pair_work)
         return self._search_form
 

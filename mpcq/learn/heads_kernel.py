@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from mpcq.learn.forward import network, screen_state
-from mpcq.solvers.kernels.local_search import descend, descend_pairs, offset_term, residual
+from mpcq.solvers.kernels.local_search import descend, descend_pairs, offset_term, residual, residual_value
 
 __all__ = [
     "MAX_PAIR_MOVES",
@@ -96,20 +96,9 @@ def _search(
     s = np.empty(r.shape[0])
     offset_term(offset, xq, xr, s)
     descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, V, s, work, MAX_PAIR_MOVES)
-    if _objective(s, d, V) < _objective(r, d, U) - 1e-15:
+    if residual_value(s, d, V) < residual_value(r, d, U) - 1e-15:
         U[:] = V
         r[:] = s
-
-
-@njit(cache=True)
-def _objective(r, d, U):  # pragma: no cover - compiled
-    """``‖r‖² + Σ d_i U_i²``: ``J`` less its constant ``e_0ᵀQe_0`` for a sequence and its residual."""
-    total = 0.0
-    for a in range(r.shape[0]):
-        total += r[a] * r[a]
-    for i in range(U.shape[0]):
-        total += d[i] * U[i] * U[i]
-    return total
 
 
 def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, offset, diag, U, r,
@@ -135,7 +124,7 @@ def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, offset, diag
     """:func:`_decide`'s decoding for precomputed scores (B, m·G): sequences into ``out`` (B, N·m)."""
     r = np.zeros(At.shape[1])
     lo, hi = np.zeros(At.shape[0]), np.zeros(At.shape[0])
-    work = np.zeros((allowed.shape[1] + 1, At.shape[0]))
+    work = np.zeros((allowed.shape[1], At.shape[0]))
     for b in range(scores.shape[0]):
         _argmax_levels(scores[b], grid, allowed, masks[b], out[b])
         if search != NO_SEARCH:

@@ -18,7 +18,8 @@ away from it: a channel in use replaced by another, or one channel's move shifte
 Neither is one level change (each half alone raises ``J``). :func:`descend_pairs` prices every
 move of two variables ``i, j`` exactly, ``ΔJ = Δ_i + Δ_j + 2 s_i s_j a_iᵀa_j`` with the Gram matrix
 of ``A``'s columns, over the pairs where ``i`` is in use (any ``j``) or ``j`` is ``i``'s channel at
-another step, and takes the best: ``O(|support|·L + L·N)`` per move, a few microseconds.
+another step, and takes the best: ``O(|support|·L + L·N)`` prices per move (about 15 000 at
+``L = N·m = 320``, tens of microseconds on the 2-core machine).
 """
 
 from __future__ import annotations
@@ -26,7 +27,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["descend", "descend_pairs", "pair_table", "least_squares_value", "offset_term", "residual"]
+__all__ = [
+    "descend",
+    "descend_pairs",
+    "least_squares_value",
+    "offset_term",
+    "pair_table",
+    "residual",
+    "residual_value",
+]
 
 
 @njit(cache=True)
@@ -113,21 +122,32 @@ def least_squares_value(At, offset, d, xq, xr, U):  # pragma: no cover - compile
 
 
 @njit(cache=True)
+def residual_value(r, d, U):  # pragma: no cover - compiled
+    """``‖r‖² + Σ_i d_i U_i²`` for a sequence ``U`` and its residual ``r``: :func:`least_squares_value`
+    without recomputing ``r``."""
+    total = 0.0
+    for a in range(r.shape[0]):
+        total += r[a] * r[a]
+    for i in range(U.shape[0]):
+        total += d[i] * U[i] * U[i]
+    return total
+
+
+@njit(cache=True)
 def descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves):  # pragma: no cover
     """:func:`descend`, then the best two-variable move (see the module docs), in turn, until neither
     lowers ``J`` by more than 1e-15 or ``max_moves`` pair moves were made; returns the pair moves.
 
     ``pairs`` is :func:`pair_table` (L, L + N): row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the Gram
     matrix of ``At``'s rows), then for ``i``'s channel at each step ``t`` (``j = i % m + t m``), so
-    the partners of a variable not in use are read from one short run of its row. ``work``
-    (K + 1, L) is work space (``K`` the grid's levels: the gradient ``A r`` and each
-    variable's single-change prices). Levels and bounds as in :func:`descend`; ties go to the first
-    pair found (in variable order, then level order).
+    the partners of a variable not in use are read from one short run of its row. ``work`` (K, L)
+    is work space (``K`` the grid's levels: each variable's price of each level alone). Levels and
+    bounds as in :func:`descend`; ties go to the first pair found (in variable order, then level
+    order).
     """
     L, p = At.shape
     m, K = allowed.shape
     N = L // m
-    g = work[0]
     moves = 0
     while True:
         descend(At, norms, d, grid, allowed, lo, hi, U, r, 64)
@@ -135,41 +155,31 @@ def descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_mo
             return moves
         # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij
         for i in range(L):
-            s = 0.0
+            s = 0.0  # the gradient's entry a_iᵀr
             for a in range(p):
                 s += At[i, a] * r[a]
-            g[i] = s
             u = U[i]
             c = i % m
             for k in range(K):
                 v = grid[k]
                 if not allowed[c, k] or v == u or v < lo[i] or v > hi[i]:
-                    work[k + 1, i] = np.inf
+                    work[k, i] = np.inf
                 else:
                     step = v - u
-                    work[k + 1, i] = 2.0 * s * step + norms[i] * step * step + d[i] * (v * v - u * u)
-        # a pair can beat `best` only if di + (the lowest single price) - |the largest cross term| does
-        floor = np.inf
-        for k in range(K):
-            for i in range(L):
-                floor = min(floor, work[k + 1, i])
-        span = grid[K - 1] - grid[0]
+                    work[k, i] = 2.0 * s * step + norms[i] * step * step + d[i] * (v * v - u * u)
         best, bi, bj, bsi, bsj = -1e-15, -1, -1, 0.0, 0.0
         for i in range(L):
             ui = U[i]
             c, stage = i % m, i // m
             if ui != 0.0:  # a variable in use: every partner (an exchange of channels)
-                reach = 0.0
-                for j in range(L):
-                    reach = max(reach, abs(pairs[i, j]))
                 for ki in range(K):
-                    di = work[ki + 1, i]
-                    si = grid[ki] - ui
-                    if di == np.inf or di + floor - 2.0 * abs(si) * span * reach >= best:
+                    di = work[ki, i]
+                    if di == np.inf:
                         continue
+                    si = grid[ki] - ui
+                    coef = 2.0 * si
                     for kj in range(K):
-                        row = work[kj + 1]
-                        coef = 2.0 * si
+                        row = work[kj]
                         vj = grid[kj]
                         for j in range(L):
                             total = di + row[j] + coef * (vj - U[j]) * pairs[i, j]
@@ -183,12 +193,12 @@ def descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_mo
                 j = c + t * m
                 gij, uj = pairs[i, L + t], U[j]
                 for ki in range(K):
-                    di = work[ki + 1, i]
+                    di = work[ki, i]
                     if di == np.inf:
                         continue
                     coef = 2.0 * (grid[ki] - ui) * gij
                     for kj in range(K):
-                        dj = work[kj + 1, j]
+                        dj = work[kj, j]
                         if dj == np.inf:
                             continue
                         total = di + dj + coef * (grid[kj] - uj)
