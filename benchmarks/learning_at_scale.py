@@ -209,6 +209,17 @@ def _ratios(block: dict, decode: str) -> list[float]:
     return [s[decode]["ratio"] for s in block["seeds"]]
 
 
+def _seeds_row(name: str, judged: list[dict], exact: dict) -> str:
+    """A table row over seeds: the closed-loop ratio's median and worst, the latencies' medians."""
+    ratios = [j["ratio"] for j in judged]
+    med_us = float(np.median([j["median_us"] for j in judged]))
+    p95_us = float(np.median([j["p95_us"] for j in judged]))
+    return (
+        f"| {name} | {np.median(ratios):.3f} | {max(ratios):.3f} | {med_us:.0f} | {p95_us:.0f} | "
+        f"{exact['median_us'] / med_us:.0f}× |"
+    )
+
+
 def render(report: dict) -> str:
     lines = [
         "# Learning where exact is slow: per-channel policies at N = 5",
@@ -243,23 +254,14 @@ def render(report: dict) -> str:
                 f"{b['median_us']:.0f} | {b['p95_us']:.0f} | {ex['median_us'] / b['median_us']:.0f}× |"
             )
         for decode in DECODES:
-            r = _ratios(block, decode)
-            med_us = float(np.median([s[decode]["median_us"] for s in block["seeds"]]))
-            p95_us = float(np.median([s[decode]["p95_us"] for s in block["seeds"]]))
-            lines.append(
-                f"| network + {decode} | {np.median(r):.3f} | {max(r):.3f} | {med_us:.0f} | {p95_us:.0f} | "
-                f"{ex['median_us'] / med_us:.0f}× |"
-            )
+            lines.append(_seeds_row(f"network + {decode}", [s[decode] for s in block["seeds"]], ex))
         dagger = [s["dagger"] for s in block["seeds"] if "dagger" in s]
         if dagger:
-            r = [d["pairs"]["ratio"] for d in dagger]
-            med_us = float(np.median([d["pairs"]["median_us"] for d in dagger]))
-            p95_us = float(np.median([d["pairs"]["p95_us"] for d in dagger]))
-            lines.append(
-                f"| network after DAgger ({dagger[0]['rounds']} rounds × {dagger[0]['rows_per_round']} "
-                f"rows) + pairs, {len(r)} seeds | {np.median(r):.3f} | {max(r):.3f} | {med_us:.0f} | "
-                f"{p95_us:.0f} | {ex['median_us'] / med_us:.0f}× |"
+            name = (
+                f"network after DAgger ({dagger[0]['rounds']} rounds × {dagger[0]['rows_per_round']} rows) "
+                f"+ pairs, {len(dagger)} seeds"
             )
+            lines.append(_seeds_row(name, [d["pairs"] for d in dagger], ex))
         lines += [
             "",
             "Per seed (closed loop / exact):",
@@ -417,10 +419,11 @@ def main() -> None:
         report["targets"] = targets(report)
         args.out.mkdir(parents=True, exist_ok=True)
         write_json(args.out / "learning_at_scale.json", report)
+    text = render(report)
     with atomic_path(args.out / "learning_at_scale.md") as tmp_md:
-        tmp_md.write_text(render(report))
+        tmp_md.write_text(text)
     figure(report, args.out / "learning_at_scale.png")
-    print(render(report))
+    print(text)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from mpcq.common.errors import MpcqInputError, OutOfSupportWarning
 from mpcq.core.scenarios.overcomplete import overcomplete
 from mpcq.learn.checkpoint import load_policy
 from mpcq.learn.heads import ChannelPolicy
+from mpcq.learn.level_search import LevelSearchPolicy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
 M = 20
@@ -109,17 +110,7 @@ def test_search_decode_is_a_local_minimum_of_the_mpc_cost(pipeline):
         assert np.array_equal(policy.act_pattern(x, xr, mask), U[0])
         assert np.array_equal(policy.act_pattern(np.repeat(x, 2)[::2], xr, mask), U[0])  # a strided view
         J = model.cost(x, xr, U)
-        moves = []
-        for j in range(3):
-            for i in range(M):
-                if j == 0 and not mask[i]:
-                    continue
-                for v in (-1, 0, 1):
-                    if v != U[j, i]:
-                        V = U.copy()
-                        V[j, i] = v
-                        moves.append(V)
-        assert model.model.cost(x, xr, np.array(moves)).min() >= J - 1e-12 * (1 + J)
+        assert model.model.cost(x, xr, _neighbours(U, mask, pairs=False)).min() >= J - 1e-12 * (1 + J)
         policy.decode = "argmax"
         start = np.zeros((3, M), np.int8)
         start[0] = policy.act_pattern(x, xr, mask)
@@ -130,9 +121,10 @@ def test_search_decode_is_a_local_minimum_of_the_mpc_cost(pipeline):
     assert all(np.array_equal(batch[k], policy.act_pattern(X[k], Xr[k], mask)) for k in range(6))
 
 
-def _pair_neighbours(U: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Every sequence one or two level changes from ``U`` in the pairs decode's neighbourhood: any
-    single change; two changes where the first variable is in use, or both are one channel."""
+def _neighbours(U: np.ndarray, mask: np.ndarray, pairs: bool) -> np.ndarray:
+    """Every sequence one level change from ``U`` (the first step's channels ``mask`` drops held),
+    and with ``pairs`` every one two changes away in the pairs decode's neighbourhood: where the
+    first variable is in use, or both are one channel."""
     N, m = U.shape
     free = [(j, i) for j in range(N) for i in range(m) if j > 0 or mask[i]]
     out = []
@@ -143,7 +135,7 @@ def _pair_neighbours(U: np.ndarray, mask: np.ndarray) -> np.ndarray:
             V = U.copy()
             V[j, i] = v
             out.append(V)
-            for jj, ii in free[a + 1 :]:
+            for jj, ii in free[a + 1 :] if pairs else ():
                 if not (U[j, i] or U[jj, ii] or ii == i):
                     continue
                 for w in (-1, 0, 1):
@@ -157,8 +149,6 @@ def _pair_neighbours(U: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
     """decode="pairs": no single change and no pair move of its neighbourhood lowers J, J is no
     higher than the single-variable search's; the no-network search is such a minimum too."""
-    from mpcq.learn.level_search import LevelSearchPolicy
-
     data, policy = pipeline
     model = mpcq.MPC(SC, 3)
     table, _ = ds.load_dataset(data)
@@ -175,7 +165,7 @@ def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
             assert np.array_equal(policy.act_pattern(x, xr, mask), U[0]) and not U[0, 5]
             J = model.cost(x, xr, U)
             assert single >= J - 1e-12 * (1 + J)
-            assert model.model.cost(x, xr, _pair_neighbours(U, mask)).min() >= J - 1e-12 * (1 + J)
+            assert model.model.cost(x, xr, _neighbours(U, mask, pairs=True)).min() >= J - 1e-12 * (1 + J)
         batch = policy.act_pattern_batch(X, Xr, mask)
         assert all(np.array_equal(batch[k], policy.act_pattern(X[k], Xr[k], mask)) for k in range(4))
     finally:
@@ -187,8 +177,6 @@ def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
 
 
 def test_level_search_refuses_what_it_cannot_search():
-    from mpcq.learn.level_search import LevelSearchPolicy
-
     with pytest.raises(MpcqInputError, match="unknown moves"):
         LevelSearchPolicy(SC, 3, "beam")
     switching = mpcq.Scenario.from_matrices(
