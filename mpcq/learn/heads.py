@@ -192,7 +192,7 @@ class ChannelPolicy(MLPPolicy):
         pairs = self.decode == "pairs"
         if self._search_form is None or (pairs and self._search_form.G is NO_GRAM):
             self._search_form = search_arrays(self.scenario, self.horizon, pairs)
-            L, p = self._search_form.At.shape
+            L, p = self._search_form.At.shape[0], self._search_form.offset.shape[0]
             pair_work = np.zeros((len(self.grid), L))
             self._search_work = (np.zeros(L), np.zeros(p), np.zeros(L), np.zeros(L), pair_work)
         return self._search_form
@@ -215,13 +215,13 @@ class ChannelPolicy(MLPPolicy):
         m = self.scenario.m
         if self.decode == "argmax" and not sequences:
             return decode_channels(h.reshape(len(X), m, self._G), self.grid, self.allowed, masks)
-        At, offset, diag, G = self._search_arrays()
-        out = np.zeros((len(X), At.shape[0]))
+        a = self._search_arrays()
+        out = np.zeros((len(X), a.At.shape[0]))
         full = np.ones((len(X), m), bool) if masks is None else np.ascontiguousarray(masks, dtype=bool)
         Xr = np.zeros_like(X) if Xr is None else np.ascontiguousarray(Xr)
         channel_kernels()[1](
             np.ascontiguousarray(h), np.ascontiguousarray(X), Xr, self.grid.astype(float), self.allowed, full,
-            self._search_level, At, offset, diag, G, out,
+            self._search_level, a.At, a.root_index, a.root_value, a.offset, a.diag, a.G, out,
         )  # fmt: skip
         U = out.astype(np.int8).reshape(len(X), -1, m)
         return U if sequences else U[:, 0]
@@ -282,20 +282,21 @@ class ChannelPolicy(MLPPolicy):
                 np.ascontiguousarray(np.vstack([Wz, b1[None, :]])), np.zeros((2 * n, n)), layers, dims, box,
                 self.grid.astype(float), np.ascontiguousarray(self.allowed), np.ones(m, bool), np.zeros(n),
                 # no search: its arrays are not built (nor needed outside the standard class)
-                (np.zeros((m, 1)), np.zeros((1, 2 * n)), np.zeros((2, m)), np.zeros(m), np.zeros(1),
-                 np.zeros(m), np.zeros(m), NO_GRAM, np.zeros((1, m))),
+                (np.zeros((m, 1)), np.zeros((m, 0), np.int64), np.zeros((m, 0)), np.zeros((1, 2 * n)),
+                 np.zeros((2, m)), np.zeros(m), np.zeros(1), np.zeros(m), np.zeros(m), NO_GRAM,
+                 np.zeros((1, m))),
             )  # fmt: skip
         first, quantised, layers, dims, box, grid, allowed, free, zero, plain = self._kernel_args
-        At, offset, diag, U, r, lo, hi, G, work = plain
+        At, root_index, root_value, offset, diag, U, r, lo, hi, G, work = plain
         if search != NO_SEARCH:
-            At, offset, diag, G = self._search_arrays()
+            At, root_index, root_value, offset, diag, G = self._search_arrays()
             U, r, lo, hi, work = self._search_work
         # the work arrays are the policy's: copy the result out
         flag = channel_kernels()[0](
             np.ascontiguousarray(xq[0]), zero if xr is None else np.ascontiguousarray(xr[0]), first,
             quantised, layers, dims, box, grid, allowed,
-            free if mask is None else np.ascontiguousarray(mask), search, At, offset, diag, U, r, lo, hi,
-            G, work,
+            free if mask is None else np.ascontiguousarray(mask), search, At, root_index, root_value, offset,
+            diag, U, r, lo, hi, G, work,
         )  # fmt: skip
         if flag & OUTSIDE_FLAG:
             self._note_outside()

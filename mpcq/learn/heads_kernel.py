@@ -67,7 +67,7 @@ def _argmax_levels(scores, grid, allowed, mask, U):
 
 @njit(cache=True)
 def _search(
-    xq, xr, At, offset, norms, d, grid, allowed, mask, U, r, lo, hi, search, pairs, work
+    xq, xr, At, Ci, Cv, offset, norms, d, grid, allowed, mask, U, r, lo, hi, search, pairs, work
 ):  # pragma: no cover
     """The level search on ``J`` from ``U`` (in place; :func:`~mpcq.solvers.kernels.local_search.descend`,
     then :func:`~mpcq.solvers.kernels.local_search.descend_pairs` when ``search`` is
@@ -83,11 +83,11 @@ def _search(
     from_zero = True
     for i in range(U.shape[0]):
         from_zero = from_zero and U[i] == 0.0
-    residual(At, r, U, r)
+    residual(At, Ci, Cv, r, U, r)
     if search != PAIR_SEARCH:
-        descend(At, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
+        descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
         return
-    descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES)
+    descend_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES)
     if from_zero:
         return
     # the same search from u = 0 as well: pair minima from different starts differ, and the heads'
@@ -95,14 +95,14 @@ def _search(
     V = np.zeros(U.shape[0])
     s = np.empty(r.shape[0])
     offset_term(offset, xq, xr, s)
-    descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, V, s, work, MAX_PAIR_MOVES)
+    descend_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, V, s, work, MAX_PAIR_MOVES)
     if residual_value(s, d, V) < residual_value(r, d, U) - 1e-15:
         U[:] = V
         r[:] = s
 
 
-def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, offset, diag, U, r,
-            lo, hi, pairs, work):  # fmt: skip
+def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, Ci, Cv,
+            offset, diag, U, r, lo, hi, pairs, work):  # fmt: skip
     """One decision into ``U`` (N·m,): the heads' first pattern, then the level search that ``search``
     names (:data:`NO_SEARCH`, :data:`SINGLE_SEARCH` or :data:`PAIR_SEARCH`); returns -1 for a
     non-finite input, else :data:`OUTSIDE_FLAG` when the state leaves the support box (``box``: the
@@ -115,28 +115,30 @@ def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search
     scores = network(xq, xr, first, plain, layers, dims)
     _argmax_levels(scores, grid, allowed, mask, U)
     if search != NO_SEARCH:
-        _search(xq, xr, At, offset, diag[0], diag[1], grid, allowed, mask, U, r, lo, hi, search, pairs, work)
+        _search(xq, xr, At, Ci, Cv, offset, diag[0], diag[1], grid, allowed, mask, U, r, lo, hi,
+                search, pairs, work)  # fmt: skip
     return flag
 
 
 @njit(cache=True)
-def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, offset, diag, pairs, out):
+def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, Ci, Cv, offset, diag, pairs,
+                  out):  # fmt: skip
     """:func:`_decide`'s decoding for precomputed scores (B, m·G): sequences into ``out`` (B, N·m)."""
-    r = np.zeros(At.shape[1])
+    r = np.zeros(offset.shape[0])
     lo, hi = np.zeros(At.shape[0]), np.zeros(At.shape[0])
     work = np.zeros((allowed.shape[1], At.shape[0]))
     for b in range(scores.shape[0]):
         _argmax_levels(scores[b], grid, allowed, masks[b], out[b])
         if search != NO_SEARCH:
-            _search(Xq[b], Xr[b], At, offset, diag[0], diag[1], grid, allowed, masks[b], out[b], r, lo, hi,
-                    search, pairs, work)  # fmt: skip
+            _search(Xq[b], Xr[b], At, Ci, Cv, offset, diag[0], diag[1], grid, allowed, masks[b],
+                    out[b], r, lo, hi, search, pairs, work)  # fmt: skip
 
 
 _SIG_DECIDE = (
     "int64(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, :, ::1], int64[::1], "
     "float64[:, ::1], float64[::1], boolean[:, ::1], boolean[::1], int64, float64[:, ::1], "
-    "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1], "
-    "float64[:, ::1], float64[:, ::1])"
+    "int64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], "
+    "float64[::1], float64[::1], float64[:, ::1], float64[:, ::1])"
 )
 _KERNELS: list = []
 

@@ -46,8 +46,11 @@ NO_GRAM = np.zeros((1, 1))
 class SearchArrays(NamedTuple):
     """What the compiled search takes for one scenario and horizon (see :func:`search_arrays`)."""
 
-    At: np.ndarray  #: ``Aᵀ`` (L, p) of :func:`~mpcq.solvers.least_squares.least_squares_form`
-    offset: np.ndarray  #: ``[x_qs, x_ref]`` to ``b`` (p, 2n)
+    At: np.ndarray  #: the dense rows' ``Aᵀ`` (L, p) of :func:`~mpcq.solvers.least_squares.least_squares_form`
+    #: its sparse root rows of a coupled ``R``: each column's rows and values (L, w), ``w = 0`` if none
+    root_index: np.ndarray
+    root_value: np.ndarray
+    offset: np.ndarray  #: ``[x_qs, x_ref]`` to ``b`` (all rows, 2n)
     diag: np.ndarray  #: the column norms of ``A`` and the diagonal weights, (2, L)
     #: the pair moves' table (:func:`~mpcq.solvers.kernels.local_search.pair_table`), else :data:`NO_GRAM`
     G: np.ndarray
@@ -83,9 +86,9 @@ def search_arrays(sc: Scenario, horizon: int, pairs: bool) -> SearchArrays:
     """The compiled search's arrays for ``sc`` over ``horizon`` steps (the pair table only when
     ``pairs``: about (N·m)² floats, 3.3 MB for m = 128 at N = 5)."""
     form = least_squares_form(HorizonModel(sc, horizon))
-    G = pair_table(form.At, sc.m) if pairs else NO_GRAM
+    G = pair_table(form.At, form.root_index, form.root_value, sc.m) if pairs else NO_GRAM
     diag = np.ascontiguousarray(np.vstack([form.norms, form.d]))
-    return SearchArrays(form.At, np.ascontiguousarray(form.offset), diag, G)
+    return SearchArrays(form.At, form.root_index, form.root_value, np.ascontiguousarray(form.offset), diag, G)
 
 
 class LevelSearchPolicy:
@@ -121,11 +124,10 @@ class LevelSearchPolicy:
     def __repr__(self) -> str:
         return f"LevelSearchPolicy({self.scenario.name!r}, N={self.horizon}, moves={self.moves!r})"
 
-    def act_pattern_batch(
-        self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any
-    ) -> np.ndarray:
-        """Patterns (B, m) int8 for states (B, n); ``available`` (m,) or (B, m) masks the first step
-        (``general`` keywords are accepted and unused: the standard class needs none)."""
+    def act_sequence_batch(self, Xqs: Any, Xref: Any = None, available: Any = None) -> np.ndarray:
+        """The searched sequences (B, N, m) int8 for states (B, n); ``available`` (m,) or (B, m)
+        masks the first step. Each is a local minimum of ``J`` in the search's moves, not a proven
+        optimum."""
         n, m = self.scenario.n, self.scenario.m
         X = as_states(Xqs, n, "Xqs")
         Xr = np.zeros_like(X) if Xref is None else as_states(Xref, n, "Xref")
@@ -136,9 +138,23 @@ class LevelSearchPolicy:
         scores = np.ascontiguousarray(np.broadcast_to(self._zero, (len(X), len(self._zero))))
         channel_kernels()[1](
             scores, np.ascontiguousarray(X), np.ascontiguousarray(Xr), self._grid, self._allowed, masks,
-            MOVES[self.moves], a.At, a.offset, a.diag, a.G, out,
+            MOVES[self.moves], a.At, a.root_index, a.root_value, a.offset, a.diag, a.G, out,
         )  # fmt: skip
-        return out[:, :m].astype(np.int8)
+        return out.astype(np.int8).reshape(len(X), self.horizon, m)
+
+    def act_pattern_batch(
+        self, Xqs: Any, Xref: Any = None, available: Any = None, **general: Any
+    ) -> np.ndarray:
+        """Patterns (B, m) int8 for states (B, n): the searched sequences' first steps (``general``
+        keywords are accepted and unused: the standard class needs none)."""
+        return self.act_sequence_batch(Xqs, Xref, available)[:, 0]
+
+    def act_sequence(self, x_qs: Any, x_ref: Any = None, available: Any = None) -> np.ndarray:
+        """The searched sequence (N, m) int8 for one state pair (see :meth:`act_sequence_batch`)."""
+        n = self.scenario.n
+        xq = as_state(x_qs, n, "x_qs")[None]
+        xr = None if x_ref is None else as_state(x_ref, n, "x_ref")[None]
+        return self.act_sequence_batch(xq, xr, None if available is None else np.asarray(available, bool))[0]
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The pattern (m,) int8 for one state pair (see :meth:`act_pattern_batch`)."""

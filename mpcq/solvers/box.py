@@ -23,11 +23,12 @@ class BoxBranchAndBound(Solver):
     """Exact branch and bound in u-space with the box/L1 relaxation as its bound (``box-bnb``).
 
     For ternary ``u`` each ``d_i u_i²`` equals ``d_i |u_i|``, so with ``R = diag(d) + R'`` (``d``
-    the diagonal of a diagonal ``R``, else ``λ_min(R)``; ``R' ⪰ 0``)
+    the diagonal of a diagonal ``R``, else just below ``λ_min(R)``; ``R' ⪰ 0``)
 
         J(U) = c₀ + ‖b + AU‖² + Σ_i d_i |U_i|,
 
-    with ``A, b`` the weighted prediction of the errors ``e_1..e_N`` (and ``R'``'s square root),
+    with ``A, b`` the weighted prediction of the errors ``e_1..e_N`` (and ``R'``'s sparse Cholesky
+    root: its rows cost each column its band, so a coupled ``R`` costs about what a diagonal one does),
     ``c₀ = e_0ᵀQe_0``. Over the box ``[-1, 1]^{Nm}`` this is a convex (LASSO-like) relaxation, far
     tighter than the unconstrained quadratic of sphere decoding when ``m ≫ n``: its dual lives in the
     ``N n`` dimensions of the errors and *any* dual point gives a lower bound (see
@@ -50,7 +51,9 @@ class BoxBranchAndBound(Solver):
         self._Cw = form.Cw
         self._p_err = form.Cw.shape[0]
         self._At, self._norms, self._d = form.At, form.norms, form.d
-        self._L, self._p = form.At.shape
+        self._form = form
+        self._root = (form.root_index, form.root_value)
+        self._L, self._p = form.At.shape[0], form.rows
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
@@ -67,7 +70,7 @@ class BoxBranchAndBound(Solver):
         if warm_start is not None:
             cand = np.asarray(warm_start, dtype=float).ravel() * upper
             r2 = np.zeros(p)
-            residual(self._At, b, cand, r2)
+            residual(self._At, *self._root, b, cand, r2)
             fval[0] = self._k._value(r2, self._d, cand)
             best[:] = cand
         x = np.zeros(L)
@@ -77,8 +80,8 @@ class BoxBranchAndBound(Solver):
                  np.zeros(3 * depth, np.int64))  # fmt: skip
         trail = (np.zeros(depth, np.int64), np.zeros(depth), np.zeros(depth))
         budget = 1 << 62 if deadline.unlimited else self.SLICE
-        args = (self._At, self._norms, b, self._d, lo, hi, budget, self.SWEEPS, self.ROOT_SWEEPS, ival, fval,
-                *work, *stack, *trail)  # fmt: skip
+        args = (self._At, *self._root, self._norms, b, self._d, lo, hi, budget, self.SWEEPS, self.ROOT_SWEEPS,
+                ival, fval, *work, *stack, *trail)  # fmt: skip
         timed_out = False
         while not self._k.box_search(*args):
             if deadline.expired():
@@ -90,7 +93,7 @@ class BoxBranchAndBound(Solver):
         u = np.rint(best).reshape(N, m).astype(np.int8)
         # J of the answer from a fresh residual (ternary: d u² = d |u|), so MPC need not roll it out
         r2 = np.zeros(p)
-        residual(self._At, b, best, r2)
+        residual(self._At, *self._root, b, best, r2)
         e0 = np.asarray(x_qs, float) - np.asarray(x_ref, float)
         cost = float(e0 @ model.scenario.Q @ e0 + self._k._value(r2, self._d, best))
         return RawSolution(u=u, status=TIME_LIMIT if timed_out else OPTIMAL, nodes=nodes, cost=cost)

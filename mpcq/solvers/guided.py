@@ -127,11 +127,13 @@ class GuidedSolver(Solver):
         if self._form is None:
             return float(self.model.cost(x_qs, x_ref, U))
 
-        At, _, d, _, offset = self._form
+        form = self._form
         xq, xr = np.asarray(x_qs, float), np.asarray(x_ref, float)
         e0 = xq - xr
         flat = np.ascontiguousarray(U, dtype=float).ravel()
-        return float(e0 @ self.model.scenario.Q @ e0 + least_squares_value(At, offset, d, xq, xr, flat))
+        root = (form.root_index, form.root_value)
+        value = least_squares_value(form.At, *root, form.offset, form.d, xq, xr, flat)
+        return float(e0 @ self.model.scenario.Q @ e0 + value)
 
     def _defer(self, x_qs, x_ref, masks, deadline: Deadline, warm_start) -> RawSolution:
         self.stats["deferred"] += 1

@@ -176,6 +176,24 @@ def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
     assert search.kind == "search" and "u = 0" in search.description
 
 
+def test_search_with_a_coupled_R_is_a_pair_local_minimum_of_the_mpc_cost():
+    """A coupled R (its root as sparse rows of the least-squares form): the search's J is the MPC's
+    cost, no neighbour of its pair neighbourhood lowers it, and the batch decides as the single."""
+    sc = overcomplete(10, seed=2, coupling=0.3)
+    model = mpcq.MPC(sc, 2)
+    search = LevelSearchPolicy(sc, 2, "pairs")
+    rng = np.random.default_rng(4)
+    X, Xr = rng.normal(scale=0.5, size=(5, 4)), rng.normal(scale=0.3, size=(5, 4))
+    mask = np.ones(10, bool)
+    mask[3] = False
+    batch = search.act_sequence_batch(X, Xr, mask)
+    for k in range(5):
+        U = search.act_sequence(X[k], Xr[k], mask)
+        assert np.array_equal(U, batch[k]) and not U[0, 3]
+        J = model.cost(X[k], Xr[k], U)
+        assert model.model.cost(X[k], Xr[k], _neighbours(U, mask, pairs=True)).min() >= J - 1e-12 * (1 + J)
+
+
 def test_level_search_refuses_what_it_cannot_search():
     with pytest.raises(MpcqInputError, match="unknown moves"):
         LevelSearchPolicy(SC, 3, "beam")

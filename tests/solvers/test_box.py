@@ -6,10 +6,14 @@ import itertools
 import numpy as np
 import pytest
 
+import mpcq
 import mpcq.solvers.kernels.sphere as sphere_kernel
 from mpcq.core.horizon import HorizonModel
+from mpcq.core.scenarios import overcomplete
 from mpcq.solvers.base import Deadline
 from mpcq.solvers.box import BoxBranchAndBound
+from mpcq.solvers.kernels.local_search import pair_table
+from mpcq.solvers.least_squares import least_squares_form
 
 from ..helpers import brute_force, draw, random_scenario
 
@@ -48,12 +52,34 @@ def test_box_relaxation_and_its_dual_bound_are_admissible():
     b[: solver._p_err] = solver._Cw @ z[2:]
     c0 = z[:2] @ sc.Q @ z[:2]
     points = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=6)))
-    values = np.array([np.sum((b + solver._At.T @ u) ** 2) + solver._d @ np.abs(u) for u in points])
+    A = solver._form.matrix()
+    values = np.array([np.sum((b + A @ u) ** 2) + solver._d @ np.abs(u) for u in points])
     np.testing.assert_allclose(values + c0, model.cost(x_qs, x_ref, points.reshape(-1, 2, 3)), rtol=1e-10)
     for _ in range(60):
         lo = rng.integers(-1, 1, 6).astype(float)
         hi = np.maximum(lo, rng.integers(-1, 2, 6)).astype(float)
         inside = np.all((points >= lo) & (points <= hi), axis=1)
-        nu = b + solver._At.T @ rng.uniform(lo, hi) + rng.normal(scale=0.1, size=b.shape)
-        bound = sphere_kernel._dual_bound(solver._At, b, solver._d, lo, hi, nu)
+        nu = b + A @ rng.uniform(lo, hi) + rng.normal(scale=0.1, size=b.shape)
+        bound = sphere_kernel._dual_bound(solver._At, *solver._root, b, solver._d, lo, hi, nu)
         assert bound <= values[inside].min() + 1e-12
+
+
+def test_coupled_R_form_is_the_stacked_one_and_box_bnb_agrees_with_sphere_decoding():
+    """A tridiagonal R: its root costs each column two sparse rows (not N·m dense ones), the form's
+    pair table is the Gram matrix of the whole A, and box-bnb's optimum is sphere decoding's."""
+    sc = overcomplete(12, seed=3, coupling=0.3)
+    model = HorizonModel(sc, 2)
+    form = least_squares_form(model)
+    assert form.root_index.shape == (24, 2) and form.rows == form.At.shape[1] + 24
+    A = form.matrix()
+    R_stacked = A[form.At.shape[1] :].T @ A[form.At.shape[1] :] + np.diag(form.d)
+    np.testing.assert_allclose(R_stacked, np.kron(np.eye(2), sc.R), atol=1e-15)
+    np.testing.assert_allclose(pair_table(form.At, form.root_index, form.root_value, 12)[:, :24], A.T @ A)
+    box, sphere = mpcq.MPC(sc, 2, solver="box-bnb"), mpcq.MPC(sc, 2, solver="sphere")
+    rng = np.random.default_rng(3)
+    X, Xr = draw(rng, 8, 4, spread=0.5)
+    for x, xr in zip(X, Xr, strict=True):
+        a, b = box.solve(x, xr), sphere.solve(x, xr)
+        assert a.status == b.status == "optimal"
+        assert a.cost == pytest.approx(b.cost, rel=1e-10, abs=1e-12)
+        assert model.cost(x, xr, a.u) == pytest.approx(a.cost, rel=1e-12)

@@ -4,8 +4,14 @@ With :func:`~mpcq.solvers.least_squares.least_squares_form`,
 
     J(U) = e_0ᵀQe_0 + ‖r‖² + Σ_i d_i U_i²,    r = b + AU,   b = offset @ [x_qs, x_ref],
 
+where ``A``'s rows are the ``p`` dense rows of the weighted errors (``At``, (L, p)) and, for a
+coupled ``R``, the sparse rows of its coupled part's root ``C`` below them (``Ci``, ``Cv`` (L, w):
+column ``i``'s nonzeros in ``C``, their rows counted from ``p``, and their values, zero-padded;
+``w = 0`` for a diagonal ``R``). :func:`column_dot` and :func:`add_column` are the two operations every kernel
+here and in ``box-bnb`` needs of a column, ``O(p + w)`` each.
+
 :func:`descend` changes one variable at a time to its best level (each change priced exactly in
-``O(p)`` with the residual ``r`` kept up to date), pass after pass, until a pass changes nothing:
+``O(p + w)`` with the residual ``r`` kept up to date), pass after pass, until a pass changes nothing:
 a local minimum of ``J`` (no single level change lowers it), or ``max_passes``.
 :func:`descend_pairs` goes on from there with two-variable moves (below). Two users share them:
 ``box-bnb`` polishes its rounded incumbents with it (ternary levels inside a node's box) and the
@@ -28,6 +34,8 @@ import numpy as np
 from numba import njit
 
 __all__ = [
+    "add_column",
+    "column_dot",
     "descend",
     "descend_pairs",
     "least_squares_value",
@@ -50,26 +58,47 @@ def offset_term(offset, xq, xr, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def residual(At, b, U, r):  # pragma: no cover - compiled
-    """``r = b + A U`` (``At`` is ``Aᵀ``, (L, p)); zero entries of ``U`` are skipped."""
-    L, p = At.shape
+def column_dot(At, Ci, Cv, i, r):  # pragma: no cover - compiled
+    """``a_iᵀr``: column ``i`` of ``A`` (its dense rows, then its sparse root rows) against ``r``."""
+    p = At.shape[1]
+    g = 0.0
     for a in range(p):
-        r[a] = b[a]
-    for i in range(L):
-        if U[i] != 0.0:
-            for a in range(p):
-                r[a] += At[i, a] * U[i]
+        g += At[i, a] * r[a]
+    for k in range(Ci.shape[1]):
+        g += Cv[i, k] * r[p + Ci[i, k]]
+    return g
 
 
 @njit(cache=True)
-def descend(At, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # pragma: no cover - compiled
+def add_column(At, Ci, Cv, i, step, r):  # pragma: no cover - compiled
+    """``r += step · a_i``: the residual after variable ``i`` moves by ``step``."""
+    p = At.shape[1]
+    for a in range(p):
+        r[a] += At[i, a] * step
+    for k in range(Ci.shape[1]):
+        r[p + Ci[i, k]] += Cv[i, k] * step
+
+
+@njit(cache=True)
+def residual(At, Ci, Cv, b, U, r):  # pragma: no cover - compiled
+    """``r = b + A U`` (``At`` is the dense rows' ``Aᵀ``, (L, p); ``r`` and ``b`` hold the root rows
+    too); zero entries of ``U`` are skipped."""
+    for a in range(r.shape[0]):
+        r[a] = b[a]
+    for i in range(At.shape[0]):
+        if U[i] != 0.0:
+            add_column(At, Ci, Cv, i, U[i], r)
+
+
+@njit(cache=True)
+def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # pragma: no cover
     """Single-variable level changes on ``U`` (L,) in place, ``r`` its residual; returns the passes.
 
     Variable ``i`` takes the levels ``grid[k]`` that ``allowed[i % m, k]`` permits (``m`` the rows
     of ``allowed``) within ``[lo[i], hi[i]]``; a change is taken when it lowers ``J`` by more than
     1e-15 (the first of equally good levels, in grid order, wins).
     """
-    L, p = At.shape
+    L = At.shape[0]
     m, G = allowed.shape
     passes = 0
     changed = True
@@ -81,9 +110,7 @@ def descend(At, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # pragma: n
                 continue
             c = i % m
             u = U[i]
-            g = 0.0
-            for a in range(p):
-                g += At[i, a] * r[a]
+            g = column_dot(At, Ci, Cv, i, r)
             best, level = 0.0, u
             for k in range(G):
                 v = grid[k]
@@ -95,30 +122,19 @@ def descend(At, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # pragma: n
                 if change < best - 1e-15:
                     best, level = change, v
             if level != u:
-                step = level - u
-                for a in range(p):
-                    r[a] += At[i, a] * step
+                add_column(At, Ci, Cv, i, level - u, r)
                 U[i] = level
                 changed = True
     return passes
 
 
 @njit(cache=True)
-def least_squares_value(At, offset, d, xq, xr, U):  # pragma: no cover - compiled
+def least_squares_value(At, Ci, Cv, offset, d, xq, xr, U):  # pragma: no cover - compiled
     """``‖b + AU‖² + Σ_i d_i U_i²`` for one sequence ``U`` (N·m,) (``J`` less ``e_0ᵀQe_0``)."""
-    L, p = At.shape
-    n = xq.shape[0]
-    total = 0.0
-    for a in range(p):
-        s = 0.0
-        for i in range(n):
-            s += offset[a, i] * xq[i] + offset[a, n + i] * xr[i]
-        for i in range(L):
-            s += At[i, a] * U[i]
-        total += s * s
-    for i in range(L):
-        total += d[i] * U[i] * U[i]
-    return total
+    r = np.empty(offset.shape[0])
+    offset_term(offset, xq, xr, r)
+    residual(At, Ci, Cv, r, U, r)
+    return residual_value(r, d, U)
 
 
 @njit(cache=True)
@@ -134,7 +150,9 @@ def residual_value(r, d, U):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves):  # pragma: no cover
+def descend_pairs(
+    At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves
+):  # pragma: no cover - compiled
     """:func:`descend`, then the best two-variable move (see the module docs), in turn, until neither
     lowers ``J`` by more than 1e-15 or ``max_moves`` pair moves were made; returns the pair moves.
 
@@ -145,19 +163,17 @@ def descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_mo
     bounds as in :func:`descend`; ties go to the first pair found (in variable order, then level
     order).
     """
-    L, p = At.shape
+    L = At.shape[0]
     m, K = allowed.shape
     N = L // m
     moves = 0
     while True:
-        descend(At, norms, d, grid, allowed, lo, hi, U, r, 64)
+        descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, 64)
         if moves >= max_moves:
             return moves
         # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij
         for i in range(L):
-            s = 0.0  # the gradient's entry a_iᵀr
-            for a in range(p):
-                s += At[i, a] * r[a]
+            s = column_dot(At, Ci, Cv, i, r)  # the gradient's entry
             u = U[i]
             c = i % m
             for k in range(K):
@@ -208,16 +224,22 @@ def descend_pairs(At, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_mo
             return moves
         U[bi] += bsi
         U[bj] += bsj
-        for a in range(p):
-            r[a] += At[bi, a] * bsi + At[bj, a] * bsj
+        add_column(At, Ci, Cv, bi, bsi, r)
+        add_column(At, Ci, Cv, bj, bsj, r)
         moves += 1
 
 
-def pair_table(At: np.ndarray, m: int) -> np.ndarray:
-    """The ``pairs`` argument (L, L + N) of :func:`descend_pairs` for ``At`` (L, p) of ``m`` channels:
-    the Gram matrix of ``At``'s rows, then each row's entries of its own channel at every step."""
+def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.ndarray:
+    """The ``pairs`` argument (L, L + N) of :func:`descend_pairs` for the columns of ``A`` (``At``
+    (L, p) and the root rows) of ``m`` channels: their Gram matrix, then each row's entries of its
+    own channel at every step."""
+    L = At.shape[0]
     G = At @ At.T
-    L = G.shape[0]
+    if Ci.shape[1]:
+        root = np.zeros((L, L))  # the root rows' Aᵀ (L rows of them: one per variable)
+        for k in range(Ci.shape[1]):
+            np.add.at(root, (np.arange(L), Ci[:, k]), Cv[:, k])
+        G += root @ root.T
     rows = np.arange(L)[:, None]
     same = G[rows, rows % m + m * np.arange(L // m)[None, :]]
     return np.ascontiguousarray(np.hstack([G, same]))

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mpcq.solvers.kernels.local_search import descend, residual
+from mpcq.solvers.kernels.local_search import add_column, column_dot, descend, residual
 
 __all__ = [
     "BOX_NODES",
@@ -172,17 +172,14 @@ def _box_term(g, lo, hi, d):
 
 
 @njit(cache=True)
-def _dual_bound(At, b, d, lo, hi, r):
+def _dual_bound(At, Ci, Cv, b, d, lo, hi, r):
     """The Lagrangian bound ``2νᵀb − ‖ν‖² + Σ_i min_{x_i ∈ [lo_i, hi_i]} (2 (Aᵀν)_i x_i + d_i |x_i|)``
     at ``ν = r``: a lower bound of ``‖b + Ax‖² + Σ d_i |x_i|`` over the box, for *any* ``ν``."""
-    L, p = At.shape
     total = 0.0
-    for a in range(p):
+    for a in range(r.shape[0]):
         total += 2.0 * r[a] * b[a] - r[a] * r[a]
-    for i in range(L):
-        g = 0.0
-        for a in range(p):
-            g += At[i, a] * r[a]
+    for i in range(At.shape[0]):
+        g = column_dot(At, Ci, Cv, i, r)
         total += _box_term(g, lo[i], hi[i], d[i])
     return total
 
@@ -198,18 +195,14 @@ def _value(r, d, x):
 
 
 @njit(cache=True)
-def _sweep(At, norms, d, lo, hi, x, r):
+def _sweep(At, Ci, Cv, norms, d, lo, hi, x, r):
     """One pass of exact coordinate descent on ``‖r‖² + Σ d_i |x_i|`` over the box (``r = b + Ax``)."""
-    L, p = At.shape
-    for i in range(L):
+    for i in range(At.shape[0]):
         if lo[i] == hi[i]:
             continue
         old = x[i]
         nrm = norms[i]
-        g = 0.0
-        for a in range(p):
-            g += At[i, a] * r[a]
-        g -= nrm * old
+        g = column_dot(At, Ci, Cv, i, r) - nrm * old
         # minimise nrm t² + 2 g t + d |t| on [lo, hi]: soft threshold, then clip (convex in t)
         if nrm > 0.0:
             t = 0.0
@@ -224,14 +217,12 @@ def _sweep(At, norms, d, lo, hi, x, r):
         elif t > hi[i]:
             t = hi[i]
         if t != old:
-            delta = t - old
-            for a in range(p):
-                r[a] += At[i, a] * delta
+            add_column(At, Ci, Cv, i, t - old, r)
             x[i] = t
 
 
 @njit(cache=True)
-def _round_cost(At, b, d, lo, hi, x, u, r2):
+def _round_cost(At, Ci, Cv, b, d, lo, hi, x, u, r2):
     """Round ``x`` into the box's integers as ``u`` and return its exact value ``‖b + Au‖² + Σ d|u|``."""
     for i in range(x.shape[0]):
         v = np.rint(x[i])
@@ -240,7 +231,7 @@ def _round_cost(At, b, d, lo, hi, x, u, r2):
         elif v > hi[i]:
             v = hi[i]
         u[i] = v
-    residual(At, b, u, r2)
+    residual(At, Ci, Cv, b, u, r2)
     return _value(r2, d, u)
 
 
@@ -252,10 +243,10 @@ _UNBOUNDED = 1 << 62
 
 
 @njit(cache=True)
-def _polish(At, norms, d, lo, hi, u, r2):
+def _polish(At, Ci, Cv, norms, d, lo, hi, u, r2):
     """Greedy one-variable moves on the integer point ``u`` until none improves (the shared level
     search, :func:`mpcq.solvers.kernels.local_search.descend`); returns its value."""
-    descend(At, norms, d, _TERNARY, _ANY_LEVEL, lo, hi, u, r2, _UNBOUNDED)
+    descend(At, Ci, Cv, norms, d, _TERNARY, _ANY_LEVEL, lo, hi, u, r2, _UNBOUNDED)
     return _value(r2, d, u)
 
 
@@ -264,8 +255,8 @@ BOX_TOP, BOX_TRAIL, BOX_NODES, BOX_STARTED = 0, 1, 2, 3
 
 
 @njit(cache=True)
-def box_search(At, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval, x, r, best_u, u, r2,
-               st_var, st_lo, st_hi, st_trail, tr_var, tr_lo, tr_hi):  # fmt: skip
+def box_search(At, Ci, Cv, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval, x,
+               r, best_u, u, r2, st_var, st_lo, st_hi, st_trail, tr_var, tr_lo, tr_hi):  # fmt: skip
     """Depth-first branch and bound on ``min ‖b + AU‖² + Σ d_i U_i²`` over integer ``U`` in the box
     ``[lo, hi]`` (ternary: ``U_i² = |U_i|``); resumable in slices of ``budget`` nodes, True when done.
 
@@ -277,7 +268,7 @@ def box_search(At, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval,
     point is integral and the bound still open, on the free variable of largest column norm, nearer
     side first. ``lo/hi`` are the current domains, restored from the trail when a node is left.
     """
-    L, p = At.shape
+    L = At.shape[0]
     stop = ival[BOX_NODES] + budget
     if ival[BOX_STARTED] == 0:
         ival[BOX_STARTED] = 1
@@ -311,15 +302,15 @@ def box_search(At, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval,
                 x[i] = lo[i]
             elif x[i] > hi[i]:
                 x[i] = hi[i]
-        residual(At, b, x, r)
+        residual(At, Ci, Cv, b, x, r)
         limit = fval[0] - 1e-11 * (1.0 + abs(fval[0]))
         cut = False
         bound = -np.inf
         count = root_sweeps if var < 0 else sweeps
         for it in range(count):
-            _sweep(At, norms, d, lo, hi, x, r)
+            _sweep(At, Ci, Cv, norms, d, lo, hi, x, r)
             if it % 2 == 1 or it == count - 1:
-                bound = _dual_bound(At, b, d, lo, hi, r)
+                bound = _dual_bound(At, Ci, Cv, b, d, lo, hi, r)
                 if bound >= limit:
                     cut = True
                     break
@@ -329,9 +320,9 @@ def box_search(At, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval,
                     break
         if cut:
             continue
-        value = _round_cost(At, b, d, lo, hi, x, u, r2)
+        value = _round_cost(At, Ci, Cv, b, d, lo, hi, x, u, r2)
         if var < 0:
-            value = _polish(At, norms, d, lo, hi, u, r2)
+            value = _polish(At, Ci, Cv, norms, d, lo, hi, u, r2)
         if value < fval[0]:
             fval[0] = value
             best_u[:] = u
