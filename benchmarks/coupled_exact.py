@@ -8,7 +8,8 @@ effort is coupled, against the same member with a diagonal ``R`` and against the
 ``S`` the shift: neighbouring channels coupled) for ρ in ``--couplings``, ``ρ = 0`` the diagonal
 member. States: the exact N = 3 closed loop's (``SPHERE_TEST_PROTOCOL``, 8 unit-sphere starts × 40
 steps), ``--timed`` of them evenly spaced; on each, ``MPC.solve`` at N = 3 and N = 5 (one thread,
-single calls: median, p95, max, nodes; every status must be optimal).
+single calls: median, p95, max, nodes; every status must be optimal). Above ρ = 0.1 the N = 5
+solves run on ``--strong-states`` states with a ``--strong-limit`` each, and say when they hit it.
 
 ``box-bnb`` writes a coupled ``R`` as ``λ I + CᵀC`` with ``C`` the Cholesky root of the rest
 (:func:`mpcq.solvers.least_squares.coupled_root`), ``C``'s rows sparse rows of the least-squares form:
@@ -47,8 +48,12 @@ RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-coupled-exact/1"
 MEMBER = {"m": 48, "seed": 1}
 HORIZONS = (3, 5)
-#: issue 24's targets: exact, coupled-R m = 48, median per solve (ms), all proven
-TARGET_MS = {3: 5.0, 5: 50.0}
+#: issue 24's targets: exact, coupled-R m = 48 (its unseen member's ρ), median per solve (ms), all proven
+TARGET_COUPLING, TARGET_MS = 0.05, {3: 5.0, 5: 50.0}
+#: couplings above this are solved at N = 5 on ``--strong-states`` states only, with a time limit each:
+#: λ_min(R) = 0.02 (1 − 2ρ cos(π/(m+1))) leaves less of R to the |u| term, the relaxation weakens
+#: and the search grows (ρ = 0.3 unlimited, 8 states: median 1.1 s, the worst 187 s)
+STRONG = 0.1
 
 
 class StackedRows(BoxBranchAndBound):
@@ -98,19 +103,24 @@ def timed_solves(solve, states: list) -> dict:
     }
 
 
-def member_block(coupling: float, states_count: int) -> dict:
+def member_block(coupling: float, args) -> dict:
     sc = overcomplete(MEMBER["m"], seed=MEMBER["seed"], coupling=coupling)
-    states = loop_states(sc, states_count)
+    states = loop_states(sc, args.timed)
     block = {"scenario": sc.name, "coupling": coupling, "horizons": {}}
     for N in HORIZONS:
-        mpc = mpcq.MPC(sc, N)
+        strong = coupling > STRONG and N > 3
+        mpc = mpcq.MPC(sc, N, time_limit=args.strong_limit if strong else None)
 
         def solve(x, xr, mpc=mpc):
             s = mpc.solve(x, xr)
             return s.cost, s.status, s.nodes
 
-        block["horizons"][str(N)] = {"solver": mpc.solve(*states[0]).solver, **timed_solves(solve, states)}
-        h = block["horizons"][str(N)]
+        picked = states[: args.strong_states] if strong else states
+        block["horizons"][str(N)] = h = {
+            "solver": mpc.solve(*states[0]).solver,
+            "time_limit_s": mpc.time_limit,
+            **timed_solves(solve, picked),
+        }
         log(f"{sc.name} N={N}: median {h['median_ms']:.2f} ms, p95 {h['p95_ms']:.1f} ms")
     return block, sc, states
 
@@ -152,13 +162,20 @@ def render(report: dict) -> str:
         "| ρ | N | median | p95 | max | nodes (median) | / diagonal (median) | statuses |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    diagonal = {N: b["median_ms"] for N, b in report["members"][0]["horizons"].items()}
+    diagonal = {
+        N: b["median_ms"] for m in report["members"] if m["coupling"] == 0 for N, b in m["horizons"].items()
+    }
     for member in report["members"]:
         for N, h in member["horizons"].items():
+            ratio = f"{h['median_ms'] / diagonal[N]:.2f}x" if N in diagonal else "—"
+            limited = ""
+            if h.get("time_limit_s"):
+                hit = sum(t >= 1e3 * h["time_limit_s"] for t in h["times_ms"])
+                limited = f" ({hit} of {h['instances']} states at the {h['time_limit_s']:g} s limit)"
             lines.append(
                 f"| {member['coupling']:g} | {N} | {h['median_ms']:.2f} ms | {h['p95_ms']:.1f} ms | "
-                f"{h['max_ms']:.0f} ms | {h['nodes_median']:.0f} | {h['median_ms'] / diagonal[N]:.2f}x | "
-                f"{', '.join(h['statuses'])} |"
+                f"{h['max_ms']:.0f} ms | {h['nodes_median']:.0f} | {ratio} | "
+                f"{', '.join(h['statuses'])}{limited} |"
             )
     stacked = report.get("stacked")
     if stacked:
@@ -179,7 +196,7 @@ def render(report: dict) -> str:
                 f"{h['median_ms'] / sparse:.1f}x | "
                 f"{h['agree_with_sparse']}/{h['instances']} | {', '.join(h['statuses'])} |"
             )
-    lines += ["", "Targets (issue 24: coupled-R m = 48, median, all proven):"]
+    lines += ["", f"Targets (issue 24: its unseen member, ρ = {TARGET_COUPLING:g}, median, all proven):"]
     lines += [f"- {t}" for t in report["targets"]]
     lines += ["", "Medians from a shared, noisy machine; the max is dominated by the hardest instances."]
     return "\n".join(lines) + "\n"
@@ -188,7 +205,7 @@ def render(report: dict) -> str:
 def targets(report: dict) -> list[str]:
     out = []
     for member in report["members"]:
-        if member["coupling"] == 0:
+        if member["coupling"] != TARGET_COUPLING:
             continue
         for N, h in member["horizons"].items():
             target = TARGET_MS[int(N)]
@@ -214,7 +231,7 @@ def figure(report: dict, path: Path) -> None:
         if stacked:
             data.append(stacked["horizons"][str(N)]["times_ms"])
             labels.append(f"ρ={stacked['coupling']:g}\nstacked rows")
-        ax.boxplot(data, labels=labels, whis=(5, 95), showfliers=True)
+        ax.boxplot(data, tick_labels=labels, whis=(5, 95), showfliers=True)
         ax.axhline(TARGET_MS[N], color="tab:red", ls="--", lw=1, label=f"target {TARGET_MS[N]:g} ms")
         ax.set_yscale("log")
         ax.set_title(f"box-bnb, m = 48, N = {N}")
@@ -233,12 +250,16 @@ def main() -> None:
     parser.add_argument("--stacked", type=int, default=20, help="States the previous form solves.")
     parser.add_argument("--stacked-coupling", type=float, default=0.05)
     parser.add_argument("--stacked-limit", type=float, default=10.0, help="Seconds per stacked solve.")
+    parser.add_argument("--strong-states", type=int, default=12, help=f"States at N = 5 for ρ > {STRONG}.")
+    parser.add_argument(
+        "--strong-limit", type=float, default=10.0, help=f"Seconds per solve at ρ > {STRONG}."
+    )
     parser.add_argument("--quick", action="store_true", help="A smoke run: 8 states, N = 3 and 5.")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--render-only", action="store_true", help="Redraw from the JSON.")
     args = parser.parse_args()
     if args.quick:
-        args.timed, args.stacked = 8, 4
+        args.timed, args.stacked, args.strong_states, args.strong_limit = 8, 4, 2, 2.0
     if args.render_only:
         report = read_report(args.out / "coupled_exact.json", SCHEMA, "coupled-exact report")
     else:
@@ -251,7 +272,7 @@ def main() -> None:
             "members": [],
         }
         for coupling in (float(c) for c in args.couplings.split(",")):
-            block, sc, states = member_block(coupling, args.timed)
+            block, sc, states = member_block(coupling, args)
             report["members"].append(block)
             if coupling == args.stacked_coupling and args.stacked:
                 report["stacked"] = {

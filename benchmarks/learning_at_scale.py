@@ -288,8 +288,13 @@ def render(report: dict) -> str:
             + "; ".join(f"`{c}`" for c in unseen["commands"])
             + f" ({unseen['rows']} rows in {unseen['generate_s']:.0f} s; training {unseen['train_s']:.0f} s "
             f"with start-up). Exact: Σ‖e‖² {ex['cost']:.4f}; `MPC.solve` median "
-            f"{ex['median_us'] / 1e3:.0f} ms, "
-            f"p95 {ex['p95_us'] / 1e3:.0f} ms ({ex['calls']} states).",
+            f"{ex['median_us'] / 1e3:.1f} ms, "
+            f"p95 {ex['p95_us'] / 1e3:.0f} ms ({ex['calls']} states)."
+            + (
+                f" Measured apart from the families above: `{unseen['command']}` · {unseen['created']}."
+                if "command" in unseen
+                else ""
+            ),
             "",
             "| policy | closed loop / exact | decision median µs | p95 µs | exact / policy |",
             "|---|---|---|---|---|",
@@ -383,6 +388,10 @@ def figure(report: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
@@ -391,6 +400,11 @@ def main() -> None:
     parser.add_argument("--scenarios", default="overcomplete-m64,overcomplete-m128")
     parser.add_argument("--dagger-seeds", type=int, default=3, help="Seeds also trained by DAgger.")
     parser.add_argument("--skip-unseen", action="store_true")
+    parser.add_argument(
+        "--unseen-only",
+        action="store_true",
+        help="Re-measure the unseen member only, keeping the recorded families (its own command and date).",
+    )
     parser.add_argument("--unseen-rows", type=int, default=1500)
     parser.add_argument("--unseen-timed", type=int, default=40)
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -400,14 +414,26 @@ def main() -> None:
     args = parser.parse_args()
     from mpcq.common.io import atomic_path, read_report, write_json
 
-    if args.render_only:
+    command = " ".join(["python benchmarks/learning_at_scale.py", *sys.argv[1:]])
+    if args.render_only or args.unseen_only:
         report = read_report(args.out / "learning_at_scale.json", SCHEMA, "learning-at-scale report")
+        if args.unseen_only:
+            with tempfile.TemporaryDirectory() as tmp:
+                unseen = unseen_block(args, Path(tmp))
+            report["unseen"] = {
+                "command": command,
+                "created": _now(),
+                "package_version": mpcq.__version__,
+                **unseen,
+            }
         report["targets"] = targets(report)  # derived from the figures: redrawn with the tables
+        if args.unseen_only:
+            write_json(args.out / "learning_at_scale.json", report)
     else:
         report = {
             "schema": SCHEMA,
-            "command": " ".join(["python benchmarks/learning_at_scale.py", *sys.argv[1:]]),
-            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "command": command,
+            "created": _now(),
             "machine": machine(),
             "package_version": mpcq.__version__,
             "horizon": HORIZON,
