@@ -193,7 +193,7 @@ class ChannelPolicy(MLPPolicy):
         if self._search_form is None or (pairs and self._search_form.G is NO_GRAM):
             self._search_form = search_arrays(self.scenario, self.horizon, pairs)
             L, p = self._search_form.At.shape[0], self._search_form.offset.shape[0]
-            pair_work = np.zeros((len(self.grid), L))
+            pair_work = np.zeros((len(self.grid) + 1, L))  # descend_pairs' prices and gradient
             self._search_work = (np.zeros(L), np.zeros(p), np.zeros(L), np.zeros(L), pair_work)
         return self._search_form
 

@@ -126,7 +126,7 @@ def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, Ci, Cv, offs
     """:func:`_decide`'s decoding for precomputed scores (B, m·G): sequences into ``out`` (B, N·m)."""
     r = np.zeros(offset.shape[0])
     lo, hi = np.zeros(At.shape[0]), np.zeros(At.shape[0])
-    work = np.zeros((allowed.shape[1], At.shape[0]))
+    work = np.zeros((allowed.shape[1] + 1, At.shape[0]))
     for b in range(scores.shape[0]):
         _argmax_levels(scores[b], grid, allowed, masks[b], out[b])
         if search != NO_SEARCH:

@@ -24,8 +24,12 @@ away from it: a channel in use replaced by another, or one channel's move shifte
 Neither is one level change (each half alone raises ``J``). :func:`descend_pairs` prices every
 move of two variables ``i, j`` exactly, ``ΔJ = Δ_i + Δ_j + 2 s_i s_j a_iᵀa_j`` with the Gram matrix
 of ``A``'s columns, over the pairs where ``i`` is in use (any ``j``) or ``j`` is ``i``'s channel at
-another step, and takes the best: ``O(|support|·L + L·N)`` prices per move (about 15 000 at
-``L = N·m = 320``, tens of microseconds on the 2-core machine).
+another step, and takes the best: ``O(|support|·L + L·N)`` prices per move. Three things keep that
+near 10 µs a move at ``L = N·m = 320`` on the 2-core machine (measured with the same decisions on
+``overcomplete-m64`` at N = 5: a search from u = 0 in 48 µs instead of 64): the gradient ``Aᵀr`` is
+kept up to date from the Gram rows rather than recomputed, each in-use variable's partners are
+screened by a vectorised minimum before the exact scan, and a pair of variables not in use is
+priced once (from its earlier step; a partner in use prices its pairs itself).
 """
 
 from __future__ import annotations
@@ -91,6 +95,23 @@ def residual(At, Ci, Cv, b, U, r):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _best_level(g, nrm, di, u, c, low, high, grid, allowed):  # pragma: no cover - compiled
+    """The level of one variable (channel ``c``, now at ``u``, gradient entry ``g``) that lowers ``J``
+    most by more than 1e-15, else ``u``; the first of equally good levels, in grid order, wins."""
+    best, level = 0.0, u
+    for k in range(grid.shape[0]):
+        v = grid[k]
+        if not allowed[c, k] or v == u or v < low or v > high:
+            continue
+        step = v - u
+        # J(U + step e_i) - J(U), exactly
+        change = 2.0 * g * step + nrm * step * step + di * (v * v - u * u)
+        if change < best - 1e-15:
+            best, level = change, v
+    return level
+
+
+@njit(cache=True)
 def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # pragma: no cover
     """Single-variable level changes on ``U`` (L,) in place, ``r`` its residual; returns the passes.
 
@@ -99,7 +120,7 @@ def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # p
     1e-15 (the first of equally good levels, in grid order, wins).
     """
     L = At.shape[0]
-    m, G = allowed.shape
+    m = allowed.shape[0]
     passes = 0
     changed = True
     while changed and passes < max_passes:
@@ -108,19 +129,8 @@ def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # p
         for i in range(L):
             if lo[i] == hi[i]:
                 continue
-            c = i % m
-            u = U[i]
-            g = column_dot(At, Ci, Cv, i, r)
-            best, level = 0.0, u
-            for k in range(G):
-                v = grid[k]
-                if not allowed[c, k] or v == u or v < lo[i] or v > hi[i]:
-                    continue
-                step = v - u
-                # J(U + step e_i) - J(U), exactly
-                change = 2.0 * g * step + norms[i] * step * step + d[i] * (v * v - u * u)
-                if change < best - 1e-15:
-                    best, level = change, v
+            u, g = U[i], column_dot(At, Ci, Cv, i, r)
+            level = _best_level(g, norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
             if level != u:
                 add_column(At, Ci, Cv, i, level - u, r)
                 U[i] = level
@@ -158,22 +168,26 @@ def descend_pairs(
 
     ``pairs`` is :func:`pair_table` (L, L + N): row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the Gram
     matrix of ``At``'s rows), then for ``i``'s channel at each step ``t`` (``j = i % m + t m``), so
-    the partners of a variable not in use are read from one short run of its row. ``work`` (K, L)
-    is work space (``K`` the grid's levels: each variable's price of each level alone). Levels and
-    bounds as in :func:`descend`; ties go to the first pair found (in variable order, then level
-    order).
+    the partners of a variable not in use are read from one short run of its row. ``work`` (K + 1, L)
+    is work space (``K`` the grid's levels: each variable's price of each level alone, then the
+    gradient ``Aᵀr``, kept up to date from the Gram rows: ``O(L)`` per change instead of ``O(L p)``
+    per pass). Levels and bounds as in :func:`descend`, and its single-variable moves first; ties go
+    to the first pair found (in variable order, then level order).
     """
     L = At.shape[0]
     m, K = allowed.shape
     N = L // m
+    grad = work[K]
+    for i in range(L):
+        grad[i] = column_dot(At, Ci, Cv, i, r)
     moves = 0
     while True:
-        descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, 64)
+        _descend_by_gradient(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, 64)
         if moves >= max_moves:
             return moves
         # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij
         for i in range(L):
-            s = column_dot(At, Ci, Cv, i, r)  # the gradient's entry
+            s = grad[i]
             u = U[i]
             c = i % m
             for k in range(K):
@@ -197,16 +211,22 @@ def descend_pairs(
                     for kj in range(K):
                         row = work[kj]
                         vj = grid[kj]
+                        # most partners cannot beat the best: find the lowest first (vectorised), then
+                        # search for it only where it might
+                        low = _lowest_partner(row, U, pairs[i], coef, vj)
+                        if di + low - 1e-12 * (1.0 + abs(low)) >= best:
+                            continue
                         for j in range(L):
                             total = di + row[j] + coef * (vj - U[j]) * pairs[i, j]
                             if total < best and j != i:
                                 best, bi, bj, bsi, bsj = total, i, j, si, vj - U[j]
                 continue
-            # one not in use: its channel at the other steps (a move shifted in time)
-            for t in range(N):
-                if t == stage:
-                    continue
+            # one not in use: its channel at the later steps, also not in use (a move of the channel
+            # at two steps; a partner in use, or an earlier one, has priced the pair already)
+            for t in range(stage + 1, N):
                 j = c + t * m
+                if U[j] != 0.0:
+                    continue
                 gij, uj = pairs[i, L + t], U[j]
                 for ki in range(K):
                     di = work[ki, i]
@@ -222,11 +242,51 @@ def descend_pairs(
                             best, bi, bj, bsi, bsj = total, i, j, grid[ki] - ui, grid[kj] - uj
         if bi < 0:
             return moves
-        U[bi] += bsi
-        U[bj] += bsj
-        add_column(At, Ci, Cv, bi, bsi, r)
-        add_column(At, Ci, Cv, bj, bsj, r)
+        _move(At, Ci, Cv, pairs, bi, bsi, U, r, grad)
+        _move(At, Ci, Cv, pairs, bj, bsj, U, r, grad)
         moves += 1
+
+
+@njit(cache=True, fastmath={"nnan", "nsz", "reassoc"})
+def _lowest_partner(row, U, gram, coef, vj):  # pragma: no cover - compiled
+    """``min_j row_j + coef (vj − U_j) gram_j``: a lower bound on the best partner's price (the
+    minimum of exact terms, in any order: the flags let it vectorise; no term is NaN)."""
+    low = np.inf
+    for j in range(row.shape[0]):
+        low = min(low, row[j] + coef * (vj - U[j]) * gram[j])
+    return low
+
+
+@njit(cache=True)
+def _move(At, Ci, Cv, pairs, i, step, U, r, grad):  # pragma: no cover - compiled
+    """``U_i += step`` with its residual and gradient (``grad_j += step a_iᵀa_j``, a Gram row)."""
+    U[i] += step
+    add_column(At, Ci, Cv, i, step, r)
+    for j in range(U.shape[0]):
+        grad[j] += step * pairs[i, j]
+
+
+@njit(cache=True)
+def _descend_by_gradient(
+    At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, max_passes
+):  # pragma: no cover - compiled
+    """:func:`descend`'s moves, each variable priced from the kept gradient ``grad`` (``O(K)``)."""
+    L = U.shape[0]
+    m = allowed.shape[0]
+    passes = 0
+    changed = True
+    while changed and passes < max_passes:
+        changed = False
+        passes += 1
+        for i in range(L):
+            if lo[i] == hi[i]:
+                continue
+            u = U[i]
+            level = _best_level(grad[i], norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
+            if level != u:
+                _move(At, Ci, Cv, pairs, i, level - u, U, r, grad)
+                changed = True
+    return passes
 
 
 def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.ndarray:
