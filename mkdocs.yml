@@ -107,6 +107,7 @@ nav:
           - A surrogate over the rotor angle (pmsm-drive): recorded/moving_surrogate.md
           - Output feedback (observers): recorded/output_feedback.md
           - Learning where exact is slow (N = 5, many channels): recorded/learning_at_scale.md
+          - Learning curve (N = 5, m64): recorded/learning_curve.md
           - Exact with a coupled R (box-bnb): recorded/coupled_exact.md
   - CLI reference: cli.md
   - API reference:

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Regenerate every recorded result under benchmarks/results/ with the current code, in order (about
-# 155 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
+# 175 minutes on the 2-core machine). One command per result; benchmarks/README.md lists them.
 # Run from the repository root with the venv set up (`make venv`); pass names to run only some:
 #   bash benchmarks/regenerate.sh bench bench-N3 evaluate
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH"
-all=(exact_solvers surrogate_targets dqn_targets bench bench-overcomplete bench-N3 evaluate reproduce npc_drive codegen scale models_that_move moving_surrogate output_feedback learning_at_scale coupled_exact)
+all=(exact_solvers surrogate_targets dqn_targets bench bench-overcomplete bench-N3 evaluate reproduce npc_drive codegen scale models_that_move moving_surrogate output_feedback learning_at_scale learning_curve coupled_exact)
 targets=("${@:-${all[@]}}")
 for target in "${targets[@]}"; do
     echo "== $target"
@@ -21,6 +21,7 @@ for target in "${targets[@]}"; do
         moving_surrogate) python benchmarks/moving_surrogate.py ;;
         output_feedback) python benchmarks/output_feedback.py ;;
         learning_at_scale) python benchmarks/learning_at_scale.py ;;
+        learning_curve) python benchmarks/learning_curve.py ;;
         coupled_exact) python benchmarks/coupled_exact.py ;;
         # trains surrogates/paper-N<h>-default (and its datasets) where missing, for each horizon
         bench) mpcq bench --horizon 1,2,3,5,8,10,12,15,20 --train --out benchmarks/results/bench ;;
