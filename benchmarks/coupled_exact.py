@@ -66,6 +66,7 @@ class StackedRows(BoxBranchAndBound):
         L = self._L
         self._At = np.ascontiguousarray(self._form.matrix().T)
         self._root = (np.zeros((L, 0), np.int64), np.zeros((L, 0)))
+        self._problem = (self._At, *self._root, self._norms, self._d)
 
 
 def log(message: str) -> None:

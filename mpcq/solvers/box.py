@@ -32,7 +32,7 @@ class BoxBranchAndBound(Solver):
     ``c₀ = e_0ᵀQe_0``. Over the box ``[-1, 1]^{Nm}`` this is a convex (LASSO-like) relaxation, far
     tighter than the unconstrained quadratic of sphere decoding when ``m ≫ n``: its dual lives in the
     ``N n`` dimensions of the errors and *any* dual point gives a lower bound (see
-    :func:`mpcq.solvers._sphere.box_search`), so the proof never depends on how well a relaxation
+    :func:`mpcq.solvers.kernels.sphere.box_search`), so the proof never depends on how well a relaxation
     was solved. Branching is dynamic (most fractional variable), incumbents come from rounding every
     relaxed point (polished by one-variable moves at the root) and from ``warm_start``. Returns an
     optimal sequence (within ``1e-11 (1 + J)`` of ``J*``, inside the tie tolerance); no tie rule.
@@ -53,6 +53,8 @@ class BoxBranchAndBound(Solver):
         self._At, self._norms, self._d = form.At, form.norms, form.d
         self._form = form
         self._root = (form.root_index, form.root_value)
+        #: box_search's packed problem: the form's columns, their squared norms, the |u| weights
+        self._problem = (form.At, *self._root, form.norms, form.d)
         self._L, self._p = form.At.shape[0], form.rows
 
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
@@ -80,8 +82,8 @@ class BoxBranchAndBound(Solver):
                  np.zeros(3 * depth, np.int64))  # fmt: skip
         trail = (np.zeros(depth, np.int64), np.zeros(depth), np.zeros(depth))
         budget = 1 << 62 if deadline.unlimited else self.SLICE
-        args = (self._At, *self._root, self._norms, b, self._d, lo, hi, budget, self.SWEEPS, self.ROOT_SWEEPS,
-                ival, fval, *work, *stack, *trail)  # fmt: skip
+        sweeps = (self.SWEEPS, self.ROOT_SWEEPS)
+        args = (self._problem, b, lo, hi, budget, *sweeps, ival, fval, work, stack, trail)
         timed_out = False
         while not self._k.box_search(*args):
             if deadline.expired():

@@ -60,7 +60,7 @@ def test_box_relaxation_and_its_dual_bound_are_admissible():
         hi = np.maximum(lo, rng.integers(-1, 2, 6)).astype(float)
         inside = np.all((points >= lo) & (points <= hi), axis=1)
         nu = b + A @ rng.uniform(lo, hi) + rng.normal(scale=0.1, size=b.shape)
-        bound = sphere_kernel._dual_bound(solver._At, *solver._root, b, solver._d, lo, hi, nu)
+        bound = sphere_kernel._dual_bound(solver._problem, b, lo, hi, nu)
         assert bound <= values[inside].min() + 1e-12
 
 

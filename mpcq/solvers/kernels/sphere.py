@@ -172,9 +172,10 @@ def _box_term(g, lo, hi, d):
 
 
 @njit(cache=True)
-def _dual_bound(At, Ci, Cv, b, d, lo, hi, r):
+def _dual_bound(problem, b, lo, hi, r):
     """The Lagrangian bound ``2νᵀb − ‖ν‖² + Σ_i min_{x_i ∈ [lo_i, hi_i]} (2 (Aᵀν)_i x_i + d_i |x_i|)``
     at ``ν = r``: a lower bound of ``‖b + Ax‖² + Σ d_i |x_i|`` over the box, for *any* ``ν``."""
+    At, Ci, Cv, _, d = problem
     total = 0.0
     for a in range(r.shape[0]):
         total += 2.0 * r[a] * b[a] - r[a] * r[a]
@@ -195,8 +196,9 @@ def _value(r, d, x):
 
 
 @njit(cache=True)
-def _sweep(At, Ci, Cv, norms, d, lo, hi, x, r):
+def _sweep(problem, lo, hi, x, r):
     """One pass of exact coordinate descent on ``‖r‖² + Σ d_i |x_i|`` over the box (``r = b + Ax``)."""
+    At, Ci, Cv, norms, d = problem
     for i in range(At.shape[0]):
         if lo[i] == hi[i]:
             continue
@@ -222,8 +224,9 @@ def _sweep(At, Ci, Cv, norms, d, lo, hi, x, r):
 
 
 @njit(cache=True)
-def _round_cost(At, Ci, Cv, b, d, lo, hi, x, u, r2):
+def _round_cost(problem, b, lo, hi, x, u, r2):
     """Round ``x`` into the box's integers as ``u`` and return its exact value ``‖b + Au‖² + Σ d|u|``."""
+    At, Ci, Cv, _, d = problem
     for i in range(x.shape[0]):
         v = np.rint(x[i])
         if v < lo[i]:
@@ -243,9 +246,10 @@ _UNBOUNDED = 1 << 62
 
 
 @njit(cache=True)
-def _polish(At, Ci, Cv, norms, d, lo, hi, u, r2):
+def _polish(problem, lo, hi, u, r2):
     """Greedy one-variable moves on the integer point ``u`` until none improves (the shared level
     search, :func:`mpcq.solvers.kernels.local_search.descend`); returns its value."""
+    At, Ci, Cv, norms, d = problem
     descend(At, Ci, Cv, norms, d, _TERNARY, _ANY_LEVEL, lo, hi, u, r2, _UNBOUNDED)
     return _value(r2, d, u)
 
@@ -255,10 +259,17 @@ BOX_TOP, BOX_TRAIL, BOX_NODES, BOX_STARTED = 0, 1, 2, 3
 
 
 @njit(cache=True)
-def box_search(At, Ci, Cv, norms, b, d, lo, hi, budget, sweeps, root_sweeps, ival, fval, x,
-               r, best_u, u, r2, st_var, st_lo, st_hi, st_trail, tr_var, tr_lo, tr_hi):  # fmt: skip
+def box_search(problem, b, lo, hi, budget, sweeps, root_sweeps, ival, fval, work, stack, trail):
     """Depth-first branch and bound on ``min ‖b + AU‖² + Σ d_i U_i²`` over integer ``U`` in the box
     ``[lo, hi]`` (ternary: ``U_i² = |U_i|``); resumable in slices of ``budget`` nodes, True when done.
+
+    The arrays come packed: ``problem`` is the least-squares form ``(At, Ci, Cv, norms, d)``
+    (:func:`mpcq.solvers.kernels.local_search.residual`'s columns, their squared norms, the ``|u|``
+    weights); ``work`` the relaxed point, its residual, the incumbent, the rounded point and its
+    residual ``(x, r, best_u, u, r2)``; ``stack`` the open nodes ``(var, lo, hi, trail mark)``;
+    ``trail`` the domain changes to undo ``(var, lo, hi)``. ``ival`` (:data:`BOX_TOP`, …) and
+    ``fval`` (the incumbent's value) carry the search between slices. Unpacking is free in compiled
+    code, and the call's dispatch is per slice of ``budget`` nodes.
 
     Each node's bound is the Lagrangian (dual) bound of its box/L1 relaxation at the residual of a
     few coordinate-descent sweeps (:func:`_dual_bound`): a lower bound for any multiplier, so the cut
@@ -268,6 +279,10 @@ def box_search(At, Ci, Cv, norms, b, d, lo, hi, budget, sweeps, root_sweeps, iva
     point is integral and the bound still open, on the free variable of largest column norm, nearer
     side first. ``lo/hi`` are the current domains, restored from the trail when a node is left.
     """
+    At, Ci, Cv, norms, d = problem
+    x, r, best_u, u, r2 = work
+    st_var, st_lo, st_hi, st_trail = stack
+    tr_var, tr_lo, tr_hi = trail
     L = At.shape[0]
     stop = ival[BOX_NODES] + budget
     if ival[BOX_STARTED] == 0:
@@ -308,9 +323,9 @@ def box_search(At, Ci, Cv, norms, b, d, lo, hi, budget, sweeps, root_sweeps, iva
         bound = -np.inf
         count = root_sweeps if var < 0 else sweeps
         for it in range(count):
-            _sweep(At, Ci, Cv, norms, d, lo, hi, x, r)
+            _sweep(problem, lo, hi, x, r)
             if it % 2 == 1 or it == count - 1:
-                bound = _dual_bound(At, Ci, Cv, b, d, lo, hi, r)
+                bound = _dual_bound(problem, b, lo, hi, r)
                 if bound >= limit:
                     cut = True
                     break
@@ -320,9 +335,9 @@ def box_search(At, Ci, Cv, norms, b, d, lo, hi, budget, sweeps, root_sweeps, iva
                     break
         if cut:
             continue
-        value = _round_cost(At, Ci, Cv, b, d, lo, hi, x, u, r2)
+        value = _round_cost(problem, b, lo, hi, x, u, r2)
         if var < 0:
-            value = _polish(At, Ci, Cv, norms, d, lo, hi, u, r2)
+            value = _polish(problem, lo, hi, u, r2)
         if value < fval[0]:
             fval[0] = value
             best_u[:] = u
