@@ -140,15 +140,29 @@ _SIG_DECIDE = (
     "int64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], "
     "float64[::1], float64[::1], float64[:, ::1], float64[:, ::1])"
 )
+_SIG_SEARCH = (
+    "void(float64[::1], float64[::1], float64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], "
+    "float64[::1], float64[::1], float64[::1], boolean[:, ::1], boolean[::1], float64[::1], float64[::1], "
+    "float64[::1], float64[::1], int64, float64[:, ::1], float64[:, ::1])"
+)
 _KERNELS: list = []
 
 
+def _entry_point(function, signature: str):
+    """``function`` compiled for one signature, called through its entry point: that skips numba's
+    type dispatch (microseconds of a decision of tens), so its arguments must be exactly of that type."""
+    compiled = njit(signature, cache=True)(function)
+    overload = compiled.overloads.get(compiled.signatures[0])
+    return getattr(overload, "entry_point", compiled)
+
+
 def channel_kernels() -> tuple:
-    """``(decide, decode_batch)``, compiled on first use. ``decide`` has one fixed signature and is
-    called through its entry point, which skips numba's type dispatch (microseconds of a decision
-    of about twenty), so its arguments must be exactly of that type."""
+    """``(decide, decode_batch, search)``, compiled on first use: one decision (:func:`_decide`), a
+    batch's decoding of precomputed scores, and one state's level search alone (:func:`_search`,
+    for :class:`~mpcq.learn.level_search.LevelSearchPolicy`). ``decide`` and ``search`` have one
+    fixed signature each and are called through their entry points (:func:`_entry_point`)."""
     if not _KERNELS:
-        decide = njit(_SIG_DECIDE, cache=True)(_decide)
-        overload = decide.overloads.get(decide.signatures[0])
-        _KERNELS.extend([getattr(overload, "entry_point", decide), _decode_batch])
+        _KERNELS.extend(
+            [_entry_point(_decide, _SIG_DECIDE), _decode_batch, _entry_point(_search.py_func, _SIG_SEARCH)]
+        )
     return tuple(_KERNELS)

@@ -120,6 +120,11 @@ class LevelSearchPolicy:
         self._zero = np.zeros(sc.m * len(grid))
         self._zero[int(np.flatnonzero(grid == 0)[0]) :: len(grid)] = 1.0
         self._arrays = search_arrays(sc, self.horizon, moves == "pairs")
+        L = self._arrays.At.shape[0]
+        # one state's search works in these (the sequence, residual, bounds, pair work space)
+        self._work = (np.zeros(L), np.zeros(self._arrays.offset.shape[0]), np.zeros(L), np.zeros(L),
+                      np.zeros((len(grid) + 1, L)))  # fmt: skip
+        self._free = np.ones(sc.m, bool)
 
     def __repr__(self) -> str:
         return f"LevelSearchPolicy({self.scenario.name!r}, N={self.horizon}, moves={self.moves!r})"
@@ -151,14 +156,28 @@ class LevelSearchPolicy:
 
     def act_sequence(self, x_qs: Any, x_ref: Any = None, available: Any = None) -> np.ndarray:
         """The searched sequence (N, m) int8 for one state pair (see :meth:`act_sequence_batch`)."""
-        n = self.scenario.n
-        xq = as_state(x_qs, n, "x_qs")[None]
-        xr = None if x_ref is None else as_state(x_ref, n, "x_ref")[None]
-        return self.act_sequence_batch(xq, xr, None if available is None else np.asarray(available, bool))[0]
+        return self._searched(x_qs, x_ref, available).astype(np.int8).reshape(self.horizon, self.scenario.m)
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The pattern (m,) int8 for one state pair (see :meth:`act_pattern_batch`)."""
-        n = self.scenario.n
-        xq = as_state(x_qs, n, "x_qs")[None]
-        xr = None if x_ref is None else as_state(x_ref, n, "x_ref")[None]
-        return self.act_pattern_batch(xq, xr, None if available is None else np.asarray(available, bool))[0]
+        return self._searched(x_qs, x_ref, available)[: self.scenario.m].astype(np.int8)
+
+    def _searched(self, x_qs: Any, x_ref: Any, available: Any) -> np.ndarray:
+        """One state's searched sequence (N·m,) float: the compiled search alone, in the policy's work
+        arrays (the batch path's setup costs more than the search at these sizes)."""
+        n, m = self.scenario.n, self.scenario.m
+        xq = np.ascontiguousarray(as_state(x_qs, n, "x_qs"))
+        xr = np.zeros(n) if x_ref is None else np.ascontiguousarray(as_state(x_ref, n, "x_ref"))
+        mask = self._free
+        if available is not None:
+            mask = np.ascontiguousarray(available, dtype=bool)
+            if mask.shape != (m,):
+                raise MpcqInputError(f"available must be a bool array of shape ({m},), got {mask.shape}")
+        a = self._arrays
+        U, r, lo, hi, work = self._work
+        U[:] = 0.0
+        channel_kernels()[2](
+            xq, xr, a.At, a.root_index, a.root_value, a.offset, a.diag[0], a.diag[1], self._grid,
+            self._allowed, mask, U, r, lo, hi, MOVES[self.moves], a.G, work,
+        )  # fmt: skip
+        return U.copy()
