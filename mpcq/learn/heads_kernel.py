@@ -10,8 +10,9 @@ cost over the whole sequence in the least-squares form of
 
 by single-variable level changes (the best level of each variable in turn, until a pass changes
 nothing), started from the heads' first pattern with the tail at 0. Each change is priced in
-``O(p)`` with the residual ``r = b + AU`` kept up to date (``p = N·n`` rows, 12 for ``n = 4``,
-``N = 3``), so a pass over the ``N·m`` variables costs about what one layer of the network does.
+``O(p + w)`` with the residual ``r = b + AU`` kept up to date (``p = N·n`` dense rows, 12 for
+``n = 4``, ``N = 3``; ``w`` the band of a coupled ``R``'s sparse root rows, 0 for a diagonal one),
+so a pass over the ``N·m`` variables costs about what one layer of the network does.
 It ends in a local minimum of ``J`` (no single level change lowers it), or after
 :data:`MAX_PASSES` passes, a bound that keeps the decision's time bounded. ``"pairs"`` goes on with
 the two-variable moves of :func:`~mpcq.solvers.kernels.local_search.descend_pairs` (an exchange of
