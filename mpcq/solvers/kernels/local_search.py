@@ -119,8 +119,19 @@ def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # p
     of ``allowed``) within ``[lo[i], hi[i]]``; a change is taken when it lowers ``J`` by more than
     1e-15 (the first of equally good levels, in grid order, wins).
     """
+    return _descend(
+        At, Ci, Cv, np.empty((0, 0)), norms, d, grid, allowed, lo, hi, U, r, np.empty(0), max_passes
+    )
+
+
+@njit(cache=True)
+def _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, max_passes):  # pragma: no cover
+    """:func:`descend`'s passes. With an empty ``grad`` each variable's gradient entry is its column
+    against ``r`` (``O(p + w)``); else ``grad`` is ``Aᵀr``, read in ``O(1)`` and kept up to date from
+    the Gram rows ``pairs`` (:func:`_move`)."""
     L = At.shape[0]
     m = allowed.shape[0]
+    kept = grad.shape[0] > 0
     passes = 0
     changed = True
     while changed and passes < max_passes:
@@ -129,12 +140,17 @@ def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # p
         for i in range(L):
             if lo[i] == hi[i]:
                 continue
-            u, g = U[i], column_dot(At, Ci, Cv, i, r)
+            u = U[i]
+            g = grad[i] if kept else column_dot(At, Ci, Cv, i, r)
             level = _best_level(g, norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
-            if level != u:
+            if level == u:
+                continue
+            if kept:
+                _move(At, Ci, Cv, pairs, i, level - u, U, r, grad)
+            else:
                 add_column(At, Ci, Cv, i, level - u, r)
                 U[i] = level
-                changed = True
+            changed = True
     return passes
 
 
@@ -182,7 +198,7 @@ def descend_pairs(
         grad[i] = column_dot(At, Ci, Cv, i, r)
     moves = 0
     while True:
-        _descend_by_gradient(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, 64)
+        _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, 64)
         if moves >= max_moves:
             return moves
         # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij
@@ -264,29 +280,6 @@ def _move(At, Ci, Cv, pairs, i, step, U, r, grad):  # pragma: no cover - compile
     add_column(At, Ci, Cv, i, step, r)
     for j in range(U.shape[0]):
         grad[j] += step * pairs[i, j]
-
-
-@njit(cache=True)
-def _descend_by_gradient(
-    At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, max_passes
-):  # pragma: no cover - compiled
-    """:func:`descend`'s moves, each variable priced from the kept gradient ``grad`` (``O(K)``)."""
-    L = U.shape[0]
-    m = allowed.shape[0]
-    passes = 0
-    changed = True
-    while changed and passes < max_passes:
-        changed = False
-        passes += 1
-        for i in range(L):
-            if lo[i] == hi[i]:
-                continue
-            u = U[i]
-            level = _best_level(grad[i], norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
-            if level != u:
-                _move(At, Ci, Cv, pairs, i, level - u, U, r, grad)
-                changed = True
-    return passes
 
 
 def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.ndarray:
