@@ -319,15 +319,19 @@ def speed(steps: int) -> dict:
     U = np.ascontiguousarray(np.tile(run.patterns, (reps, 1))[:steps])
     Y = X @ obs.Cm.T + SIGMA_V * rng.standard_normal((steps, 1))
     obs.reset(np.zeros(sc.n))
-    python_estimates = []
+    # each step's measurement and pattern are arrays of their own, as a sensor and the solve hand
+    # them over; the harness's own cost (a call that does nothing) is timed alongside
+    ys, us = list(Y), list(U)
 
-    def pair(k: int) -> None:
-        python_estimates.append(obs.correct(Y[k]))
-        obs.predict(U[k])
+    def pair(k: int) -> np.ndarray:
+        x_hat = obs.correct(ys[k])
+        obs.predict(us[k])
+        return x_hat
 
     obs.correct(Y[0]), obs.predict(U[0])  # compile
     obs.reset(np.zeros(sc.n))
-    python, _ = time_each(pair, steps)
+    python, python_estimates = time_each(pair, steps)
+    harness, _ = time_each(lambda k: None, steps)
     with tempfile.TemporaryDirectory() as tmp:
         generate_c(sc, 3, Path(tmp) / "solver", observer=obs)
         cs = CSolver(compile_shared(Path(tmp) / "solver", flags=STRICT_FLAGS), sc)
@@ -339,6 +343,7 @@ def speed(steps: int) -> dict:
     return {
         "steps": steps,
         "python_us": python.summary(),
+        "harness_us": harness.summary(),
         "c_us": Timing(ns / 1e9).summary(),
         "c_loop_mean_us": loop_mean_ns / 1e3,
         "c_vs_python_max_abs": float(np.max(np.abs(estimates - np.array(python_estimates)))),
@@ -478,7 +483,9 @@ def render(report: dict) -> str:
         f"{c['max_us']:.2f} µs |",
         "",
         f"C loop mean without the clock: {sp['c_loop_mean_us'] * 1e3:.1f} ns per step; C estimates against "
-        f"Python's: max |Δ| {sp['c_vs_python_max_abs']:.2g}. Targets: ≤ 2 µs in Python, ≤ 0.2 µs in C.",
+        f"Python's: max |Δ| {sp['c_vs_python_max_abs']:.2g}. Targets: ≤ 2 µs in Python, ≤ 0.2 µs in C. "
+        f"The Python timing includes the harness's call, {sp['harness_us']['median_us']:.2f} µs median "
+        "for a call that does nothing.",
         "",
     ]
     return "\n".join(lines)

@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from mpcq.common.checks import as_state, normalise_mask, state_vector, unit_vector
+from mpcq.common.compiled import compile_entry
 
 if TYPE_CHECKING:  # the policy class is built on this module
     from mpcq.learn.mlp import MLPPolicy
@@ -281,9 +282,7 @@ def _kernel():
     """The compiled kernel's entry point: with one fixed signature the call can skip numba's
     type dispatch (a microsecond here), so every argument must be exactly of that type."""
     if not _KERNEL:
-        dispatcher = njit(SIGNATURE, cache=True)(_decide)
-        overload = dispatcher.overloads.get(dispatcher.signatures[0])
-        _KERNEL.append(getattr(overload, "entry_point", dispatcher))
+        _KERNEL.append(compile_entry(_decide, SIGNATURE))
     return _KERNEL[0]
 
 

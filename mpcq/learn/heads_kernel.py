@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mpcq.common.compiled import compile_entry
 from mpcq.learn.forward import network, screen_state
 from mpcq.solvers.kernels.local_search import descend, descend_pairs, offset_term, residual, residual_value
 
@@ -149,21 +150,14 @@ _SIG_SEARCH = (
 _KERNELS: list = []
 
 
-def _entry_point(function, signature: str):
-    """``function`` compiled for one signature, called through its entry point: that skips numba's
-    type dispatch (microseconds of a decision of tens), so its arguments must be exactly of that type."""
-    compiled = njit(signature, cache=True)(function)
-    overload = compiled.overloads.get(compiled.signatures[0])
-    return getattr(overload, "entry_point", compiled)
-
-
 def channel_kernels() -> tuple:
     """``(decide, decode_batch, search)``, compiled on first use: one decision (:func:`_decide`), a
     batch's decoding of precomputed scores, and one state's level search alone (:func:`_search`,
     for :class:`~mpcq.learn.level_search.LevelSearchPolicy`). ``decide`` and ``search`` have one
-    fixed signature each and are called through their entry points (:func:`_entry_point`)."""
+    fixed signature each and are called through their entry points
+    (:func:`mpcq.common.compiled.compile_entry`)."""
     if not _KERNELS:
         _KERNELS.extend(
-            [_entry_point(_decide, _SIG_DECIDE), _decode_batch, _entry_point(_search.py_func, _SIG_SEARCH)]
+            [compile_entry(_decide, _SIG_DECIDE), _decode_batch, compile_entry(_search.py_func, _SIG_SEARCH)]
         )
     return tuple(_KERNELS)

@@ -46,6 +46,11 @@ from mpcq.core.scenario import Scenario
 
 __all__ = ["Observer", "covariance", "observable"]
 
+#: what the compiled updates read y and u as (the checks on every call, as module names: cheaper)
+_ARRAY, _FLOAT, _LEVELS = np.ndarray, np.dtype(np.float64), np.dtype(np.int8)
+#: the estimates correct returns are rows of blocks of this many (one allocation per block)
+_ROWS = 256
+
 
 def _matrix(value: Any, shape: tuple[int, ...] | None, name: str) -> np.ndarray:
     try:
@@ -139,17 +144,18 @@ class Observer:
         self.covariance = covariance
         self._n = scenario.n
         A, Cmeas = _augmented(scenario.Ad, Cm, disturbance)
-        # packed for the compiled updates (each numba call pays per array it is given): the time
-        # update x̂⁻ ← A x̂ + B u + g as one matrix [A | B | g], the measurement update's
-        # [Cm; Lᵀ], and the prior (row 0) and posterior (row 1) in one array
-        self._step = _time_update(A, scenario.Bd, scenario.wvec)
-        self._measure = np.ascontiguousarray(np.stack([Cmeas, self.gain.T]))
-        self._states = np.zeros((2, len(A)))
-        self._estimate = self._states[1, : self._n]  # a view: the corrected state estimate
-        self._sizes = (Cm.shape[0], scenario.m)  # (p_m, m), checked on every call
+        self._step = _time_update(A, scenario.Bd, scenario.wvec)  # [A | B | g]
         kernels = _kernels()
-        self._correct, self._predict = kernels.correct, kernels.predict
-        self._corrected = False
+        # the model, the gain, the prior and the posterior in one vector, so that an update is one
+        # compiled call (mpcq.loop.observer_kernels); the views below read the estimates from it
+        self._work = kernels.pack(Cmeas, self.gain, self._step)
+        size, start = len(A), kernels.HEADER
+        self._prior = self._work[start : start + size]
+        self._posterior = self._work[start + size : start + 2 * size]
+        self._rows = np.empty((_ROWS, self._n))  # where correct writes the estimates it returns
+        self._sizes = (Cm.shape[0], scenario.m)  # (p_m, m), checked on every call
+        self._correct, self._predict_with = kernels.correct, kernels.predict_with
+        self._predict, self._predict_levels = kernels.predict, kernels.predict_levels
         self._x0 = None if x0 is None else _matrix(x0, (1, self._n), "x0")[0]
         self.reset()
 
@@ -239,14 +245,14 @@ class Observer:
     @property
     def x_hat(self) -> np.ndarray:
         """The state estimate (n,): the corrected one after :meth:`correct`, else the prior."""
-        return self._states[int(self._corrected), : self._n].copy()
+        return self._current()[: self._n].copy()
 
     @property
     def d_hat(self) -> np.ndarray | None:
         """The estimated disturbance ``d`` (n_d,) (None without a disturbance model)."""
         if self.disturbance is None:
             return None
-        return self._states[int(self._corrected), self._n :].copy()
+        return self._current()[self._n :].copy()
 
     def preview(self, horizon: int) -> np.ndarray | None:
         """The solve's ``disturbance`` preview (N, n): ``G d̂`` held over the horizon (None without a
@@ -261,40 +267,52 @@ class Observer:
     def reset(self, x0: Any = None) -> None:
         """Start again from the prior ``x0`` (n,) (default: the one it was built with, else 0; the
         disturbance estimate from 0)."""
-        self._states[:] = 0.0
+        self._prior[:] = self._posterior[:] = 0.0
         start = self._x0 if x0 is None else _matrix(x0, (1, self._n), "x0")[0]
         if start is not None:
-            self._states[:, : self._n] = start
-        self._corrected = False
+            self._prior[: self._n] = self._posterior[: self._n] = start
+        self._work[_kernels().CORRECTED] = 0.0  # holding a prior
+
+    def _current(self) -> np.ndarray:
+        """The posterior after :meth:`correct`, else the prior (a view)."""
+        return self._posterior if self._work[_kernels().CORRECTED] else self._prior
 
     def correct(self, y: Any) -> np.ndarray:
         """The measurement update with ``y`` (p_m,); returns the estimate (n,) for the next solve."""
-        if type(y) is not np.ndarray or y.ndim != 1 or y.dtype.kind != "f":
+        # the compiled call reads y as float64 1-D without looking (any other array is converted)
+        if type(y) is not _ARRAY or y.dtype is not _FLOAT or y.ndim != 1:
             y = _matrix(y, (1, self._sizes[0]), "y")[0]
         # one compiled call, which checks the size and finiteness too (a refused y changes nothing)
-        refused = self._correct(self._measure, self._states, y)
-        if refused:
+        rows = self._rows
+        row = self._correct(self._work, y, rows)
+        if row < 0:
             raise MpcqInputError(
                 f"`y` must be {self._sizes[0]} measurements, got shape {y.shape}"
-                if refused == _kernels().WRONG_SIZE
+                if row == _kernels().WRONG_SIZE
                 else "`y` contains NaN or infinite entries"
             )
-        self._corrected = True
-        return self._estimate.copy()
+        if row == _ROWS - 1:  # the block is used up: the estimates returned keep it alive
+            self._rows = np.empty((_ROWS, self._n))
+        return rows[row]
 
     def predict(self, u: Any, Ad: Any = None, Bd: Any = None, w: Any = None) -> None:
         """The time update with the applied pattern ``u`` (m,) and, where the model moves, this step's
         ``Ad`` (n, n), ``Bd`` (n, m), ``w`` (n,) (docs/design.md §7; None: the scenario's)."""
-        step = self._step
-        if Ad is not None or Bd is not None or w is not None:
-            step = self._moved(Ad, Bd, w)
-        if type(u) is not np.ndarray or u.ndim != 1:
-            u = np.asarray(u, dtype=float).reshape(-1)
         # from the posterior, or (two predictions in a row) from the last prior
-        if self._predict(step, self._states, u, self._corrected):
+        if Ad is None and Bd is None and w is None and type(u) is _ARRAY and u.ndim == 1:
+            if u.dtype is _LEVELS:  # a pattern as the solvers return it
+                refused = self._predict_levels(self._work, u)
+            elif u.dtype is _FLOAT:
+                refused = self._predict(self._work, u)
+            else:
+                refused = self._predict(self._work, u.astype(float))
+        else:
+            u = np.asarray(u, dtype=float).reshape(-1)
+            step = self._step if Ad is None and Bd is None and w is None else self._moved(Ad, Bd, w)
+            refused = self._predict_with(self._work, step, u)
+        if refused:
             m = self._sizes[1]
             raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {np.shape(u)}")
-        self._corrected = False
 
     def _moved(self, Ad: Any, Bd: Any, w: Any) -> np.ndarray:
         """``[A | B | g]`` with this step's ``Ad``, ``Bd``, ``w`` where given."""

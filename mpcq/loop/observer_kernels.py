@@ -1,55 +1,124 @@
-"""The compiled updates of :class:`mpcq.loop.observer.Observer` (docs/design.md §9): one numba call
-per measurement update and per time update, on the arrays the observer packs once (each numba call
-pays per array it is given). Imported when the first observer is built."""
+"""The compiled updates of :class:`mpcq.loop.observer.Observer` (docs/design.md §9).
+
+An update is a few dozen multiply-adds; what it costs from Python is the call. So the observer
+keeps everything it needs in one float vector, ``work`` (laid out by :func:`pack`), and each update
+is one call through its entry point (:mod:`mpcq.common.compiled`): no type dispatch, few arrays to
+unbox. The estimate :func:`correct` returns is written into the next row of a block the observer
+allocates once per many rows: a fresh numpy array costs about as much as the update itself. The
+Python side guarantees the exact types (float64 1-D ``y`` and ``u``); the kernels check the sizes
+and finiteness themselves. Imported when the first observer is built.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-__all__ = ["NOT_FINITE", "WRONG_SIZE", "correct", "predict"]
+from mpcq.common.compiled import compile_entry
 
-#: What the compiled updates return when they refuse their input (0: done).
-NOT_FINITE, WRONG_SIZE = 1, 2
+__all__ = [
+    "CORRECTED",
+    "HEADER",
+    "NEXT_ROW",
+    "NOT_FINITE",
+    "WRONG_SIZE",
+    "correct",
+    "pack",
+    "predict",
+    "predict_levels",
+    "predict_with",
+]
+
+#: What the compiled updates return when they refuse their input (negative; else the row written or 0).
+NOT_FINITE, WRONG_SIZE = -1, -2
+#: ``work[:HEADER]``: the estimated size, p_m, m, then ``work[CORRECTED]`` 1.0 once corrected (0.0:
+#: holding a prior) and ``work[NEXT_ROW]`` the row of the estimates' block :func:`correct` writes next.
+HEADER, CORRECTED, NEXT_ROW = 5, 3, 4
 
 
-@njit(cache=True)
-def correct(measure, states, y):  # pragma: no cover - compiled
-    """``states[1] = states[0] + L (y − Cm states[0])`` with ``measure = [Cm; Lᵀ]``; 0, or
+def pack(measure: np.ndarray, gain: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """The work vector: the header, the prior and the posterior (``size`` each), ``Cm`` (p_m ×
+    size), ``Lᵀ`` (p_m × size) and the time update ``[A | B | g]`` (size × (size + m + 1)),
+    row-major."""
+    size, p = gain.shape
+    m = step.shape[1] - size - 1
+    header = np.array([size, p, m, 0.0, 0.0])
+    return np.concatenate([header, np.zeros(2 * size), measure.ravel(), gain.T.ravel(), step.ravel()])
+
+
+@njit(inline="always")
+def _sizes(work):  # pragma: no cover - compiled
+    return int(work[0]), int(work[1]), int(work[2])
+
+
+def _correct(work, y, rows):  # pragma: no cover - compiled
+    """posterior = prior + L (y − Cm prior), its first ``n = rows.shape[1]`` entries also into the
+    next row of ``rows`` (in turn, from 0 again after the last); returns that row, or
     ``WRONG_SIZE`` / ``NOT_FINITE`` (then nothing is written)."""
-    p, size = measure.shape[1], measure.shape[2]
+    size, p, _ = _sizes(work)
     if y.shape[0] != p:
-        return 2
+        return WRONG_SIZE
     for r in range(p):
         if not np.isfinite(y[r]):
-            return 1
+            return NOT_FINITE
+    prior, posterior = HEADER, HEADER + size
+    cm = posterior + size
+    lt = cm + p * size
     for i in range(size):
-        states[1, i] = states[0, i]
+        work[posterior + i] = work[prior + i]
     for r in range(p):
         innovation = y[r]
         for c in range(size):
-            innovation -= measure[0, r, c] * states[0, c]
+            innovation -= work[cm + r * size + c] * work[prior + c]
         for i in range(size):
-            states[1, i] += measure[1, r, i] * innovation
-    return 0
+            work[posterior + i] += work[lt + r * size + i] * innovation
+    work[CORRECTED] = 1.0
+    row = int(work[NEXT_ROW])
+    for i in range(rows.shape[1]):
+        rows[row, i] = work[posterior + i]
+    work[NEXT_ROW] = (row + 1) % rows.shape[0]
+    return row
 
 
-@njit(cache=True)
-def predict(step, states, u, corrected):  # pragma: no cover - compiled
-    """The prior ``states[0] = A x + B u + g`` from the posterior ``x = states[1]`` (or, not
-    ``corrected``, the last prior), ``step = [A | B | g]``; 0, or ``WRONG_SIZE`` (nothing written)."""
-    size = step.shape[0]
-    m = step.shape[1] - size - 1
+@njit(inline="always")
+def _advance(work, step, offset, u):  # pragma: no cover - compiled
+    """prior = A x + B u + g from the posterior (or, two predictions in a row, the last prior),
+    with ``[A | B | g]`` row-major in ``step[offset:]``; 0, or ``WRONG_SIZE`` (nothing written)."""
+    size, _, m = _sizes(work)
     if u.shape[0] != m:
-        return 2
-    source = 1 if corrected else 0
-    out = np.empty(size)
+        return WRONG_SIZE
+    prior, posterior = HEADER, HEADER + size
+    if work[CORRECTED] != 1.0:
+        # from the last prior: it moves to the posterior's place (unused until the next correct),
+        # so the prior can be written in place without a temporary
+        for i in range(size):
+            work[posterior + i] = work[prior + i]
+    width = size + m + 1
     for i in range(size):
-        acc = step[i, size + m]
+        row = offset + i * width
+        acc = step[row + size + m]
         for c in range(size):
-            acc += step[i, c] * states[source, c]
+            acc += step[row + c] * work[posterior + c]
         for j in range(m):
-            acc += step[i, size + j] * u[j]
-        out[i] = acc
-    states[0, :] = out
+            acc += step[row + size + j] * u[j]
+        work[prior + i] = acc
+    work[CORRECTED] = 0.0
     return 0
+
+
+def _predict(work, u):  # pragma: no cover - compiled
+    """The time update with the packed model."""
+    size, p, _ = _sizes(work)
+    return _advance(work, work, HEADER + 2 * size + 2 * p * size, u)
+
+
+def _predict_with(work, step, u):  # pragma: no cover - compiled
+    """The time update with this step's own ``[A | B | g]`` (size, size + m + 1)."""
+    return _advance(work, step.ravel(), 0, u)
+
+
+correct = compile_entry(_correct, "int64(float64[::1], float64[:], float64[:, ::1])")
+predict = compile_entry(_predict, "int64(float64[::1], float64[:])")
+#: the same for an int8 pattern, as the solvers return them (no conversion on the way in)
+predict_levels = compile_entry(_predict, "int64(float64[::1], int8[:])")
+predict_with = compile_entry(_predict_with, "int64(float64[::1], float64[:, ::1], float64[:])")

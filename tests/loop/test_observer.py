@@ -96,6 +96,66 @@ def test_bad_measurements_and_patterns_are_refused_and_change_nothing(paper, cal
     np.testing.assert_allclose(obs.x_hat, paper.Ad @ before)
 
 
+def test_the_compiled_updates_are_the_filter_equations_for_every_kind_of_input(paper):
+    """correct and predict (one compiled call each, reading y and u as float64 1-D without looking)
+    against the equations in numpy: lists, int8 patterns, float32 and strided measurements, two
+    predictions in a row, a step's own model, and the disturbance-augmented state."""
+    Cm = np.array([[1.0, 0.0]])
+    for disturbance in (None, np.array([[1.0], [0.0]])):
+        obs = Observer.kalman(paper, Cm, 1e-4, 4e-4, x0=[0.3, -0.1], disturbance=disturbance)
+        size = obs.gain.shape[0]
+        A = np.eye(size)
+        A[:2, :2] = paper.Ad
+        if disturbance is not None:
+            A[:2, 2:] = disturbance
+        B = np.zeros((size, paper.m))
+        B[:2] = paper.Bd
+        Ca = np.hstack([Cm, np.zeros((1, size - 2))])
+        z = np.r_[0.3, -0.1, np.zeros(size - 2)]
+        measurements = [
+            [0.25],
+            np.array([0.2], np.float32),
+            np.array([0.0, 0.1, 0.0])[1::2],
+            np.array([-0.05]),
+        ]
+        patterns = [[1, 0, -1], np.array([0, 1, 1], np.int8), np.array([-1.0, 0.0, 1.0])]
+        for k, y in enumerate(measurements):
+            z = z + obs.gain @ (np.asarray(y, float) - Ca @ z)
+            np.testing.assert_allclose(obs.correct(y), z[:2], rtol=1e-13, atol=1e-15)
+            u = np.asarray(patterns[k % len(patterns)], float)
+            z = A @ z + B @ u
+            obs.predict(patterns[k % len(patterns)])
+            z = A @ z + B @ u  # and again: the second prediction starts from the last prior
+            obs.predict(u)
+            np.testing.assert_allclose(obs.x_hat, z[:2], rtol=1e-13, atol=1e-15)
+        if disturbance is not None:
+            np.testing.assert_allclose(obs.d_hat, z[2:], rtol=1e-13, atol=1e-15)
+        moved_Ad, moved_Bd, moved_w = 0.9 * paper.Ad, -paper.Bd, np.array([0.01, -0.02])
+        z = z + obs.gain @ (np.array([0.1]) - Ca @ z)
+        obs.correct([0.1])
+        obs.predict(patterns[0], Ad=moved_Ad, Bd=moved_Bd, w=moved_w)
+        A[:2, :2], B[:2] = moved_Ad, moved_Bd
+        z = A @ z + B @ np.asarray(patterns[0], float) + np.r_[moved_w, np.zeros(size - 2)]
+        np.testing.assert_allclose(obs.x_hat, z[:2], rtol=1e-13, atol=1e-15)
+        obs.predict(patterns[1])  # the step's model was that step's only: the scenario's again
+        A[:2, :2], B[:2] = paper.Ad, paper.Bd
+        np.testing.assert_allclose(obs.x_hat, (A @ z + B @ patterns[1])[:2], rtol=1e-13, atol=1e-15)
+
+
+def test_the_estimates_returned_stay_what_they_were(paper):
+    """correct returns rows of blocks it allocates once per many: every estimate returned keeps its
+    value through later updates and across blocks."""
+    obs = Observer.kalman(paper, [[1.0, 0.0]], 1e-4, 4e-4, x0=[0.3, -0.1])
+    rng = np.random.default_rng(0)
+    returned, copies = [], []
+    for _ in range(600):
+        returned.append(obs.correct(rng.normal(size=1)))
+        copies.append(obs.x_hat)
+        obs.predict(rng.integers(-1, 2, size=paper.m).astype(np.int8))
+    np.testing.assert_array_equal(np.array(returned), np.array(copies))
+    assert len({id(x) for x in returned}) == len(returned)
+
+
 def test_the_closed_loop_from_outputs_is_the_hand_written_loop(paper):
     Cm, V, W = np.array([[1.0, 0.0]]), 4e-4, 1e-4
     obs = Observer.kalman(paper, Cm, W, V)

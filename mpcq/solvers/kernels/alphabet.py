@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mpcq.common.compiled import entry_point
 from mpcq.solvers.kernels.lq import affine_cost_to_go
 
 __all__ = [
@@ -519,11 +520,10 @@ _compiled_solve_one = njit(SIGNATURE, cache=True)(_solve_one)
 
 
 def solve_one():
-    """The compiled :func:`_solve_one`'s entry point: with one fixed signature the call skips
-    numba's type dispatch, so every argument must be exactly of that type (C-contiguous, those
-    dtypes; the caller guarantees it)."""
-    overload = _compiled_solve_one.overloads.get(_compiled_solve_one.signatures[0])
-    return getattr(overload, "entry_point", _compiled_solve_one)
+    """The compiled :func:`_solve_one`'s entry point (:func:`mpcq.common.compiled.entry_point`):
+    every argument must be exactly of its signature's type (C-contiguous, those dtypes; the caller
+    guarantees it)."""
+    return entry_point(_compiled_solve_one)
 
 
 @njit(cache=True)

@@ -29,6 +29,7 @@ import functools
 import numpy as np
 from numba import njit
 
+from mpcq.common.compiled import entry_point
 from mpcq.solvers.kernels.lq import affine_cost_to_go, cost_to_go, stage_directions
 
 __all__ = [
@@ -429,19 +430,11 @@ def _compiled_solve_moving():
     return njit(MOVING_SIGNATURE, cache=True)(_solve_moving)
 
 
-def _entry(compiled):
-    """The entry point of a compiled function of one fixed signature: the call skips numba's type
-    dispatch, so every argument must be exactly of that type (C-contiguous, those dtypes; the
-    caller guarantees it)."""
-    overload = compiled.overloads.get(compiled.signatures[0])
-    return getattr(overload, "entry_point", compiled)
-
-
 def solve_one():
-    """The compiled :func:`_solve_one`'s entry point (see :func:`_entry`)."""
-    return _entry(_compiled_solve_one)
+    """The compiled :func:`_solve_one`'s entry point (:func:`mpcq.common.compiled.entry_point`)."""
+    return entry_point(_compiled_solve_one)
 
 
 def solve_moving():
-    """The compiled :func:`_solve_moving`'s entry point (see :func:`_entry`), compiled on first use."""
-    return _entry(_compiled_solve_moving())
+    """The compiled :func:`_solve_moving`'s entry point, compiled on first use."""
+    return entry_point(_compiled_solve_moving())
