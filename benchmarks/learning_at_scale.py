@@ -45,7 +45,7 @@ import numpy as np  # noqa: E402
 import mpcq  # noqa: E402
 import mpcq.data as ds  # noqa: E402
 from mpcq.apps.bench.runner import machine  # noqa: E402
-from mpcq.apps.bench.timing import time_each  # noqa: E402
+from mpcq.apps.bench.timing import Timing, time_each  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
 from mpcq.learn.checkpoint import load_policy  # noqa: E402
@@ -53,12 +53,14 @@ from mpcq.learn.dagger import DaggerConfig, train_dagger  # noqa: E402
 from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
 from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL  # noqa: E402
-from mpcq.loop.rollout import total_cost  # noqa: E402
+from mpcq.loop.rollout import PolicyController, total_cost  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-learning-at-scale/1"
 HORIZON = 5
 DECODES = ("argmax", "search", "pairs")
+#: the pairs decode in closed loop without its plan: each search from the heads' start and u = 0
+UNPLANNED = "pairs_no_plan"
 #: the unseen member: another seed of the family, neighbouring channels' effort coupled
 UNSEEN = {"m": 48, "seed": 1, "coupling": 0.05}
 #: issue 24's targets
@@ -67,12 +69,6 @@ TARGET_RATIO, TARGET_WORST, TARGET_US, TARGET_SPEEDUP = 1.05, 1.10, 100.0, 50.0
 
 def log(message: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
-
-
-def latency(policy, states: list) -> dict:
-    """Single-call decision times (µs) on ``states``, after three untimed calls."""
-    timing, _ = time_each(lambda i: policy.act_pattern(*states[i]), len(states), warmup=3)
-    return {"median_us": timing.median_us, "p95_us": timing.p95_us, "calls": len(states)}
 
 
 def exact_reference(sc: Scenario, timed: int) -> tuple[float, list, dict]:
@@ -91,16 +87,30 @@ def exact_reference(sc: Scenario, timed: int) -> tuple[float, list, dict]:
     )
 
 
-def judge(policy, sc: Scenario, exact_cost: float, states: list) -> dict:
-    cost = total_cost(SPHERE_TEST_PROTOCOL.run(policy, sc))
-    return {"cost": cost, "ratio": cost / exact_cost, **latency(policy, states)}
+def judge(policy, sc: Scenario, exact_cost: float, states: list, plan: bool = True) -> dict:
+    """The closed loop's cost over the exact MPC's and its decisions' times (µs): each decision as
+    the loop makes it, through the policy's controller (a pairs policy's :class:`PlanController`:
+    each search seeded by the previous plan shifted, as well as from u = 0), or with ``plan`` false
+    a :class:`PolicyController` (each search from the heads' pattern, or u = 0, and from u = 0),
+    after three untimed decisions on the exact loop's states."""
+    for i in range(3):
+        policy.act_pattern(*states[i])
+    runs = SPHERE_TEST_PROTOCOL.run(policy if plan else PolicyController(policy), sc, timed=True)
+    cost = total_cost(runs)
+    timing = Timing(np.concatenate([t.decision_times for t in runs]))
+    return {"cost": cost, "ratio": cost / exact_cost, "median_us": timing.median_us,
+            "p95_us": timing.p95_us, "calls": len(timing.seconds)}  # fmt: skip
 
 
 def baselines(sc: Scenario, exact_cost: float, states: list) -> dict:
-    return {
-        moves: judge(LevelSearchPolicy(sc, HORIZON, moves), sc, exact_cost, states)
+    """The searches with no network: from u = 0 alone (``search``, ``pairs``), and the pair search in
+    closed loop seeded by its previous plan too (``pairs_plan``)."""
+    out = {
+        moves: judge(LevelSearchPolicy(sc, HORIZON, moves), sc, exact_cost, states, plan=False)
         for moves in ("search", "pairs")
     }
+    out["pairs_plan"] = judge(LevelSearchPolicy(sc, HORIZON, "pairs"), sc, exact_cost, states)
+    return out
 
 
 def decodes(policy, sc: Scenario, exact_cost: float, states: list) -> dict:
@@ -109,6 +119,8 @@ def decodes(policy, sc: Scenario, exact_cost: float, states: list) -> dict:
     for decode in DECODES:
         policy.decode = decode
         out[decode] = judge(policy, sc, exact_cost, states)
+    policy.decode = "pairs"
+    out[UNPLANNED] = judge(policy, sc, exact_cost, states, plan=False)
     policy.decode = default
     return out
 
@@ -220,6 +232,14 @@ def _seeds_row(name: str, judged: list[dict], exact: dict) -> str:
     )
 
 
+def _baseline_name(moves: str) -> str:
+    return "pairs from its previous plan and u = 0" if moves == "pairs_plan" else f"{moves} from u = 0"
+
+
+def _decode_name(decode: str) -> str:
+    return {"pairs": "pairs (plan)", UNPLANNED: "pairs, no plan"}.get(decode, decode)
+
+
 def render(report: dict) -> str:
     lines = [
         "# Learning where exact is slow: per-channel policies at N = 5",
@@ -228,11 +248,15 @@ def render(report: dict) -> str:
         f"{report['machine']['cores']} cores (shared), one thread.",
         "",
         "Closed loop: 8 unit-sphere starts × 40 steps (`SPHERE_TEST_PROTOCOL`), Σ‖e‖² over the exact "
-        "MPC's (N = 5) in the same run. Latency: single calls on the exact loop's 320 states (median, "
-        "p95); `MPC.solve` timed on a subset of them. Policies: `train-surrogate` defaults, one per "
-        "training seed, on one `mpcq generate --n 10000` set; decoded by the heads alone (`argmax`), the "
-        "heads + single-variable level search (`search`), or the heads + pair moves (`pairs`, the default "
-        "from N = 4); beside them the same searches from u = 0 with no network.",
+        "MPC's (N = 5) in the same run. Latency: each decision of the policy's own closed loop (320), "
+        "as its controller makes it (median, p95); `MPC.solve` timed on a subset of the exact loop's "
+        "states. Policies: `train-surrogate` defaults, one per training seed, on one "
+        "`mpcq generate --n 10000` set; decoded by the heads alone (`argmax`), the heads + "
+        "single-variable level search (`search`), or the heads + pair moves (`pairs`, the default from "
+        "N = 4), each search also run from u = 0 (the lower kept). In closed loop a `pairs` policy plans "
+        "(`PlanController`): the search starts from the heads' pattern followed by the previous plan "
+        "shifted by one step, as the exact MPC's receding horizon warm-starts; `no plan` rows start it "
+        "from the heads' pattern and 0. Beside them the same searches with no network.",
         "",
     ]
     for block in report["families"]:
@@ -250,11 +274,15 @@ def render(report: dict) -> str:
         ]
         for moves, b in block["no_network"].items():
             lines.append(
-                f"| no network, {moves} from u = 0 | {b['ratio']:.3f} | (no training) | "
+                f"| no network, {_baseline_name(moves)} | {b['ratio']:.3f} | (no training) | "
                 f"{b['median_us']:.0f} | {b['p95_us']:.0f} | {ex['median_us'] / b['median_us']:.0f}× |"
             )
         for decode in DECODES:
-            lines.append(_seeds_row(f"network + {decode}", [s[decode] for s in block["seeds"]], ex))
+            lines.append(
+                _seeds_row(f"network + {_decode_name(decode)}", [s[decode] for s in block["seeds"]], ex)
+            )
+        if all(UNPLANNED in s for s in block["seeds"]):
+            lines.append(_seeds_row("network + pairs, no plan", [s[UNPLANNED] for s in block["seeds"]], ex))
         dagger = [s["dagger"] for s in block["seeds"] if "dagger" in s]
         if dagger:
             name = (
@@ -266,13 +294,14 @@ def render(report: dict) -> str:
             "",
             "Per seed (closed loop / exact):",
             "",
-            "| seed | epochs | train s | val whole patterns | argmax | search | pairs | DAgger + pairs |",
-            "|---|---|---|---|---|---|---|---|",
+            "| seed | epochs | train s | val whole patterns | argmax | search | pairs (plan) "
+            "| pairs, no plan | DAgger + pairs (plan) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for s in block["seeds"]:
             lines.append(
                 f"| {s['seed']} | {s['epochs']} | {s['train_s']:.0f} | {s['val_pattern_match']:.1%} | "
-                + " | ".join(f"{s[d]['ratio']:.3f}" for d in DECODES)
+                + " | ".join(f"{s[d]['ratio']:.3f}" if d in s else "" for d in (*DECODES, UNPLANNED))
                 + (f" | {s['dagger']['pairs']['ratio']:.3f} |" if "dagger" in s else " | |")
             )
         lines.append("")
@@ -301,15 +330,17 @@ def render(report: dict) -> str:
         ]
         for moves, b in unseen["no_network"].items():
             lines.append(
-                f"| no network, {moves} from u = 0 | {b['ratio']:.3f} | {b['median_us']:.0f} | "
+                f"| no network, {_baseline_name(moves)} | {b['ratio']:.3f} | {b['median_us']:.0f} | "
                 f"{b['p95_us']:.0f} | {ex['median_us'] / b['median_us']:.0f}× |"
             )
-        for decode in DECODES:
+        for decode in (*DECODES, UNPLANNED):
+            if decode not in unseen:
+                continue
             b = unseen[decode]
             mark = " (default)" if decode == unseen["default_decode"] else ""
             lines.append(
-                f"| network + {decode}{mark} | {b['ratio']:.3f} | {b['median_us']:.0f} | {b['p95_us']:.0f} | "
-                f"{ex['median_us'] / b['median_us']:.0f}× |"
+                f"| network + {_decode_name(decode)}{mark} | {b['ratio']:.3f} | {b['median_us']:.0f} | "
+                f"{b['p95_us']:.0f} | {ex['median_us'] / b['median_us']:.0f}× |"
             )
         lines.append("")
     lines += ["## Targets (issue 24)", ""] + [f"* {t}" for t in report["targets"]]
@@ -326,14 +357,16 @@ def targets(report: dict) -> list[str]:
         r = _ratios(block, "pairs")
         us = float(np.median([s["pairs"]["median_us"] for s in block["seeds"]]))
         speedup = block["exact"]["median_us"] / us
-        zero = block["no_network"]["pairs"]["ratio"]
+        # like with like: the no-network pair search in closed loop plans too (where it was measured)
+        plain = block["no_network"]
+        zero = plain.get("pairs_plan", plain["pairs"])["ratio"]
         out += [
             f"{block['scenario']}: learned closed loop (pairs) median {np.median(r):.3f} (target <= "
             f"{TARGET_RATIO}): {met(np.median(r) <= TARGET_RATIO)}; worst of {len(r)} seeds {max(r):.3f} "
             f"(<= {TARGET_WORST}): {met(max(r) <= TARGET_WORST)}",
             f"{block['scenario']}: decision median {us:.0f} µs (<= {TARGET_US:.0f}): {met(us <= TARGET_US)}; "
             f"{speedup:.0f}× faster than exact (>= {TARGET_SPEEDUP:.0f}×): {met(speedup >= TARGET_SPEEDUP)}",
-            f"{block['scenario']}: the search alone (pairs from u = 0) is at {zero:.3f}"
+            f"{block['scenario']}: the search alone (pairs, planned as the network's) is at {zero:.3f}"
             + (
                 ", within 5 % of exact: the network need not beat it"
                 if zero <= 1.05

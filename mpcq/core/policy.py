@@ -158,10 +158,21 @@ class ModelAware(Protocol):
 @runtime_checkable
 class SequencePolicy(Protocol):
     """A policy that proposes a whole sequence (N, m) for its horizon in one call (the incumbent the
-    ``guided`` solver hands the exact search)."""
+    ``guided`` solver hands the exact search).
+
+    Where :attr:`warm_starts` is true the sequence is a searched plan whose first pattern is the
+    policy's decision, and ``warm_start`` seeds the search: in closed loop the previous plan shifted
+    by one step (:class:`~mpcq.loop.rollout.PlanController`, as the exact MPC's receding horizon
+    does)."""
 
     horizon: int
+    #: whether the first step of :meth:`act_sequence` is the decision and ``warm_start`` seeds it
+    warm_starts: bool
 
-    def act_sequence(self, x_qs: Any, x_ref: Any = None, available: Any = None) -> np.ndarray:
-        """A feasible sequence (N, m) int8 for one state pair; ``available`` masks the first step."""
+    def act_sequence(
+        self, x_qs: Any, x_ref: Any = None, available: Any = None, warm_start: Any = None
+    ) -> np.ndarray:
+        """A feasible sequence (N, m) int8 for one state pair; ``available`` masks the first step;
+        ``warm_start`` (N, m), each entry one of its channel's levels, where a search starts beyond
+        the first step (None: at 0)."""
         ...

@@ -64,6 +64,7 @@ from mpcq.learn.level_search import (
     SearchArrays,
     channel_grid,
     check_searchable,
+    plan_start,
     search_arrays,
 )
 from mpcq.learn.mlp import MLPPolicy
@@ -149,6 +150,7 @@ class ChannelPolicy(MLPPolicy):
         #: whether :meth:`act` can return labels (an enumerable alphabet)
         self.has_labels = scenario.enumerable
         self._G = len(self.grid)
+        self._float_grid = self.grid.astype(float)  # as the compiled kernels take it
         self._kernel_args: tuple | None = None
         self._search_form: SearchArrays | None = None
         self.decode = checkpoint_decode(meta["architecture"])
@@ -208,7 +210,9 @@ class ChannelPolicy(MLPPolicy):
         up = self._context(len(X), **general)
         return self._decide(X, Xr, up, batch_masks(available, len(X), m))
 
-    def _decide(self, X, Xr, up, masks, sequences: bool = False) -> np.ndarray:
+    def _decide(
+        self, X, Xr, up, masks, sequences: bool = False, tails: np.ndarray | None = None
+    ) -> np.ndarray:
         F = self._features(X, Xr, up)
         self._note_support(F)
         h = self.scores(F)
@@ -217,6 +221,8 @@ class ChannelPolicy(MLPPolicy):
             return decode_channels(h.reshape(len(X), m, self._G), self.grid, self.allowed, masks)
         a = self._search_arrays()
         out = np.zeros((len(X), a.At.shape[0]))
+        if tails is not None:  # the searches' starts beyond the first step (the heads set the first)
+            out[:] = tails
         full = np.ones((len(X), m), bool) if masks is None else np.ascontiguousarray(masks, dtype=bool)
         Xr = np.zeros_like(X) if Xr is None else np.ascontiguousarray(Xr)
         channel_kernels()[1](
@@ -241,10 +247,20 @@ class ChannelPolicy(MLPPolicy):
             return self._searched(xq, xr, up, mask, _SEARCH[self.decode])[:m].astype(np.int8)
         return self._decide(xq, xr, up, mask)[0]
 
-    def act_sequence(self, x_qs: Any, x_ref: Any = None, available: Any = None) -> np.ndarray:
+    @property
+    def warm_starts(self) -> bool:
+        """Whether :meth:`act_sequence` is the decision a warm start seeds: with ``decode="pairs"``
+        (the closed loop then hands it the previous plan shifted,
+        :class:`~mpcq.loop.rollout.PlanController`)."""
+        return self.decode == "pairs"
+
+    def act_sequence(
+        self, x_qs: Any, x_ref: Any = None, available: Any = None, warm_start: Any = None
+    ) -> np.ndarray:
         """The level search's whole sequence (N, m) int8 for one state pair: the heads' first
-        pattern, the tail at 0, searched on ``J`` by pairs where :attr:`decode` is ``"pairs"``, else by
-        single-variable moves (its first pattern is :meth:`act_pattern`'s with those decodes).
+        pattern, the later steps from ``warm_start`` (N, m; its first step is not used) or 0,
+        searched on ``J`` by pairs where :attr:`decode` is ``"pairs"``, else by single-variable
+        moves (its first pattern is :meth:`act_pattern`'s with those decodes, without a warm start).
         ``available`` (m,) masks the first step only.
 
         It is a feasible sequence of a cost no higher than the start's, not a proven optimum: the
@@ -252,6 +268,9 @@ class ChannelPolicy(MLPPolicy):
         """
         self._check_searchable()
         n, m = self._n, self.scenario.m
+        tail = None
+        if warm_start is not None:
+            tail = plan_start(self.scenario, self.horizon, warm_start, self._float_grid, self.allowed)
         xq = as_state(x_qs, n, "x_qs")[None]
         xr = None if x_ref is None else as_state(x_ref, n, "x_ref")[None]
         mask = None
@@ -259,17 +278,21 @@ class ChannelPolicy(MLPPolicy):
             mask = np.asarray(available, dtype=bool)
             if mask.shape != (m,):
                 raise MpcqInputError(f"available must be a bool array of shape ({m},), got {mask.shape}")
-        searched = self._searched(xq, xr, None, mask, self._search_level)
+        searched = self._searched(xq, xr, None, mask, self._search_level, tail)
         return searched.reshape(self.horizon, m).astype(np.int8)
 
     def _searched(
-        self, xq: np.ndarray, xr: np.ndarray | None, up, mask: np.ndarray | None, search: int
-    ) -> np.ndarray:
+        self, xq: np.ndarray, xr: np.ndarray | None, up, mask: np.ndarray | None, search: int,
+        tail: np.ndarray | None = None,
+    ) -> np.ndarray:  # fmt: skip
         """The searched sequence (N·m,) float for one state pair (1, n) (the heads' pattern alone,
-        (m,), for ``search`` = ``NO_SEARCH``): one compiled call where the features fold into the
-        first layer, else the numpy network and the compiled search."""
+        (m,), for ``search`` = ``NO_SEARCH``), started beyond the first step from ``tail`` (N·m,)
+        or 0: one compiled call where the features fold into the first layer, else the numpy
+        network and the compiled search."""
         if self._fold is None or up is not None:
-            return self._decide(xq, xr, up, None if mask is None else mask[None], sequences=True)[0].ravel()
+            masks = None if mask is None else mask[None]
+            tails = None if tail is None else tail[None]
+            return self._decide(xq, xr, up, masks, sequences=True, tails=tails)[0].ravel()
         if self._kernel_args is None:
             Wz, b1 = self._fold
             layers, dims = pack_layers(len(b1), self._rest)
@@ -291,6 +314,7 @@ class ChannelPolicy(MLPPolicy):
         if search != NO_SEARCH:
             At, root_index, root_value, offset, diag, G = self._search_arrays()
             U, r, lo, hi, work = self._search_work
+            U[:] = 0.0 if tail is None else tail  # the heads write the first step
         # the work arrays are the policy's: copy the result out
         flag = channel_kernels()[0](
             np.ascontiguousarray(xq[0]), zero if xr is None else np.ascontiguousarray(xr[0]), first,

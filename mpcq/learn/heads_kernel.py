@@ -9,7 +9,9 @@ cost over the whole sequence in the least-squares form of
     J(U) = const + ‖b + AU‖² + Σ_i d_i U_i²,    b = offset @ [x_qs, x_ref],
 
 by single-variable level changes (the best level of each variable in turn, until a pass changes
-nothing), started from the heads' first pattern with the tail at 0. Each change is priced in
+nothing), started from the heads' first pattern with the tail the caller sets (0, or in closed
+loop the previous plan shifted by one step: :class:`~mpcq.loop.rollout.PlanController`). Each
+change is priced in
 ``O(p + w)`` with the residual ``r = b + AU`` kept up to date (``p = N·n`` dense rows, 12 for
 ``n = 4``, ``N = 3``; ``w`` the band of a coupled ``R``'s sparse root rows, 0 for a diagonal one),
 so a pass over the ``N·m`` variables costs about what one layer of the network does.
@@ -52,11 +54,11 @@ NO_SEARCH, SINGLE_SEARCH, PAIR_SEARCH = 0, 1, 2
 
 @njit(cache=True)
 def _argmax_levels(scores, grid, allowed, mask, U):
-    """``U[:m]`` = each channel's best allowed level (0 where ``mask`` drops it); the rest 0."""
+    """``U[:m]`` = each channel's best allowed level (0 where ``mask`` drops it); the rest of ``U``
+    is left as the caller set it (the search's start beyond the first step: 0, or a warm start)."""
     m, G = allowed.shape
-    for i in range(U.shape[0]):
-        U[i] = 0.0
     for c in range(m):
+        U[c] = 0.0
         if not mask[c]:
             continue
         best, arg = -np.inf, -1
@@ -105,7 +107,8 @@ def _search(
 
 def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, Ci, Cv,
             offset, diag, U, r, lo, hi, pairs, work):  # fmt: skip
-    """One decision into ``U`` (N·m,): the heads' first pattern, then the level search that ``search``
+    """One decision into ``U`` (N·m,): the heads' first pattern (the rest of ``U`` as the caller set
+    it), then the level search that ``search``
     names (:data:`NO_SEARCH`, :data:`SINGLE_SEARCH` or :data:`PAIR_SEARCH`); returns -1 for a
     non-finite input, else :data:`OUTSIDE_FLAG` when the state leaves the support box (``box``: the
     linear features' matrix (2n rows), their low and high rows). ``first``, ``plain`` (no quantised
@@ -125,7 +128,8 @@ def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search
 @njit(cache=True)
 def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, Ci, Cv, offset, diag, pairs,
                   out):  # fmt: skip
-    """:func:`_decide`'s decoding for precomputed scores (B, m·G): sequences into ``out`` (B, N·m)."""
+    """:func:`_decide`'s decoding for precomputed scores (B, m·G): sequences into ``out`` (B, N·m),
+    each started from its row's tail as given (beyond the first step)."""
     r = np.zeros(offset.shape[0])
     lo, hi = np.zeros(At.shape[0]), np.zeros(At.shape[0])
     work = np.zeros((allowed.shape[1] + 1, At.shape[0]))
@@ -134,6 +138,22 @@ def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, Ci, Cv, offs
         if search != NO_SEARCH:
             _search(Xq[b], Xr[b], At, Ci, Cv, offset, diag[0], diag[1], grid, allowed, masks[b],
                     out[b], r, lo, hi, search, pairs, work)  # fmt: skip
+
+
+def _off_levels(U, grid, allowed):  # pragma: no cover - compiled
+    """The first entry of ``U`` (N·m,) that is not one of its channel's levels (``grid[g]`` where
+    ``allowed[c, g]``), else -1."""
+    m, G = allowed.shape
+    for i in range(U.shape[0]):
+        c = i % m
+        found = False
+        for g in range(G):
+            if allowed[c, g] and U[i] == grid[g]:
+                found = True
+                break
+        if not found:
+            return i
+    return -1
 
 
 _SIG_DECIDE = (
@@ -151,13 +171,18 @@ _KERNELS: list = []
 
 
 def channel_kernels() -> tuple:
-    """``(decide, decode_batch, search)``, compiled on first use: one decision (:func:`_decide`), a
-    batch's decoding of precomputed scores, and one state's level search alone (:func:`_search`,
-    for :class:`~mpcq.learn.level_search.LevelSearchPolicy`). ``decide`` and ``search`` have one
-    fixed signature each and are called through their entry points
-    (:func:`mpcq.common.compiled.compile_entry`)."""
+    """``(decide, decode_batch, search, off_levels)``, compiled on first use: one decision
+    (:func:`_decide`), a batch's decoding of precomputed scores, one state's level search alone
+    (:func:`_search`, for :class:`~mpcq.learn.level_search.LevelSearchPolicy`), and the check of a
+    warm start's levels (:func:`_off_levels`). All but ``decode_batch`` have one fixed signature and
+    are called through their entry points (:func:`mpcq.common.compiled.compile_entry`)."""
     if not _KERNELS:
         _KERNELS.extend(
-            [compile_entry(_decide, _SIG_DECIDE), _decode_batch, compile_entry(_search.py_func, _SIG_SEARCH)]
+            [
+                compile_entry(_decide, _SIG_DECIDE),
+                _decode_batch,
+                compile_entry(_search.py_func, _SIG_SEARCH),
+                compile_entry(_off_levels, "int64(float64[::1], float64[::1], boolean[:, ::1])"),
+            ]
         )
     return tuple(_KERNELS)

@@ -33,7 +33,15 @@ from mpcq.learn.heads_kernel import PAIR_SEARCH, SINGLE_SEARCH, channel_kernels
 from mpcq.solvers.kernels.local_search import pair_table
 from mpcq.solvers.least_squares import least_squares_form
 
-__all__ = ["MOVES", "LevelSearchPolicy", "SearchArrays", "channel_grid", "check_searchable", "search_arrays"]
+__all__ = [
+    "MOVES",
+    "LevelSearchPolicy",
+    "SearchArrays",
+    "channel_grid",
+    "check_searchable",
+    "plan_start",
+    "search_arrays",
+]
 
 #: The move sets of the search: ``"search"`` single-variable level changes, ``"pairs"`` then
 #: two-variable moves (the names of :data:`mpcq.learn.heads.DECODES`).
@@ -82,6 +90,36 @@ def check_searchable(sc: Scenario, horizon: int) -> None:
         raise MpcqInputError("this checkpoint names no MPC horizon for the level search; retrain it")
 
 
+def plan_start(
+    sc: Scenario, horizon: int, warm_start: Any, grid: np.ndarray, allowed: np.ndarray
+) -> np.ndarray:
+    """``warm_start`` (N, m) checked, as the search's start (N·m,) float: its shape here, each entry
+    one of its channel's levels (``grid`` float and ``allowed`` of :func:`channel_grid`) in one
+    compiled pass, as a numpy check of N·m entries costs a third of a search; one line naming the
+    first bad entry otherwise.
+
+    >>> import mpcq
+    >>> sc = mpcq.load_scenario("paper")
+    >>> grid, allowed = channel_grid(sc)
+    >>> plan_start(sc, 2, [[1, 0, 0, 0], [0, -1, 0, 0]], grid.astype(float), allowed).tolist()
+    [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0]
+    """
+    m = sc.m
+    raw = np.asarray(warm_start)
+    if raw.shape != (horizon, m) or raw.dtype.kind not in "iuf":
+        raise MpcqInputError(
+            f"`warm_start` must be an ({horizon}, {m}) array of each channel's levels, got shape {raw.shape}"
+        )
+    start = np.ascontiguousarray(raw, dtype=float).ravel()
+    bad = channel_kernels()[3](start, grid, allowed)
+    if bad >= 0:
+        raise MpcqInputError(
+            f"`warm_start` must hold each channel's levels: step {bad // m}, channel {bad % m} is "
+            f"{start[bad]:g}, not one of {list(sc.levels[bad % m])}"
+        )
+    return start
+
+
 def search_arrays(sc: Scenario, horizon: int, pairs: bool) -> SearchArrays:
     """The compiled search's arrays for ``sc`` over ``horizon`` steps (the pair table only when
     ``pairs``: about (N·m)² floats, 3.3 MB for m = 128 at N = 5)."""
@@ -106,6 +144,8 @@ class LevelSearchPolicy:
 
     kind = "search"
     has_labels = False
+    #: the searched sequence is the decision and a warm start seeds it (see ``SequencePolicy``)
+    warm_starts = True
 
     def __init__(self, scenario: Scenario | str, horizon: int, moves: str = "pairs") -> None:
         sc = load_scenario(scenario)
@@ -154,17 +194,26 @@ class LevelSearchPolicy:
         keywords are accepted and unused: the standard class needs none)."""
         return self.act_sequence_batch(Xqs, Xref, available)[:, 0]
 
-    def act_sequence(self, x_qs: Any, x_ref: Any = None, available: Any = None) -> np.ndarray:
-        """The searched sequence (N, m) int8 for one state pair (see :meth:`act_sequence_batch`)."""
-        return self._searched(x_qs, x_ref, available).astype(np.int8).reshape(self.horizon, self.scenario.m)
+    def act_sequence(
+        self, x_qs: Any, x_ref: Any = None, available: Any = None, warm_start: Any = None
+    ) -> np.ndarray:
+        """The searched sequence (N, m) int8 for one state pair (see :meth:`act_sequence_batch`),
+        from ``warm_start`` (N, m; the first step's dropped channels at 0) as well as from u = 0
+        where one is given (in closed loop the previous plan shifted by one step)."""
+        start = None
+        if warm_start is not None:
+            start = plan_start(self.scenario, self.horizon, warm_start, self._grid, self._allowed)
+        searched = self._searched(x_qs, x_ref, available, start)
+        return searched.astype(np.int8).reshape(self.horizon, self.scenario.m)
 
     def act_pattern(self, x_qs: Any, x_ref: Any = None, available: Any = None, **general: Any) -> np.ndarray:
         """The pattern (m,) int8 for one state pair (see :meth:`act_pattern_batch`)."""
         return self._searched(x_qs, x_ref, available)[: self.scenario.m].astype(np.int8)
 
-    def _searched(self, x_qs: Any, x_ref: Any, available: Any) -> np.ndarray:
-        """One state's searched sequence (N·m,) float: the compiled search alone, in the policy's work
-        arrays (the batch path's setup costs more than the search at these sizes)."""
+    def _searched(self, x_qs: Any, x_ref: Any, available: Any, start: np.ndarray | None = None) -> np.ndarray:
+        """One state's searched sequence (N·m,) float from ``start`` (and from 0) or 0: the compiled
+        search alone, in the policy's work arrays (the batch path's setup costs more than the search
+        at these sizes)."""
         n, m = self.scenario.n, self.scenario.m
         xq = np.ascontiguousarray(as_state(x_qs, n, "x_qs"))
         xr = np.zeros(n) if x_ref is None else np.ascontiguousarray(as_state(x_ref, n, "x_ref"))
@@ -175,7 +224,9 @@ class LevelSearchPolicy:
                 raise MpcqInputError(f"available must be a bool array of shape ({m},), got {mask.shape}")
         a = self._arrays
         U, r, lo, hi, work = self._work
-        U[:] = 0.0
+        U[:] = 0.0 if start is None else start
+        if start is not None and available is not None:
+            U[:m][~mask] = 0.0  # the first step's dropped channels
         channel_kernels()[2](
             xq, xr, a.At, a.root_index, a.root_value, a.offset, a.diag[0], a.diag[1], self._grid,
             self._allowed, mask, U, r, lo, hi, MOVES[self.moves], a.G, work,

@@ -54,12 +54,17 @@ class ClosedLoopProtocol:
         return self.starts * self.steps
 
     def run(
-        self, controller: PatternPolicy | Controller, scenario: Scenario | str, dropout: Any = 0
+        self,
+        controller: PatternPolicy | Controller,
+        scenario: Scenario | str,
+        dropout: Any = 0,
+        timed: bool = False,
     ) -> list[Trajectory]:
-        """Closed-loop runs of ``controller`` (a policy or an MPC) from the protocol's starts."""
+        """Closed-loop runs of ``controller`` (a policy or an MPC) from the protocol's starts;
+        ``timed``: each decision's wall-clock time in ``Trajectory.decision_times``."""
         sc = load_scenario(scenario)
         return [
-            simulate(sc, controller, x0, self.steps, dropout=dropout, seed=self.seed + i)
+            simulate(sc, controller, x0, self.steps, dropout=dropout, seed=self.seed + i, timed=timed)
             for i, x0 in enumerate(start_points(self.starts, sc.n, self.seed))
         ]
 

@@ -35,7 +35,7 @@ import numpy as np
 from mpcq.common.checks import as_state
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.loading import load_scenario
-from mpcq.core.policy import ModelAware, PatternPolicy
+from mpcq.core.policy import ModelAware, PatternPolicy, SequencePolicy
 from mpcq.core.scenario import Scenario
 from mpcq.loop.dropout import as_dropout
 from mpcq.loop.mpc import MPC
@@ -47,6 +47,7 @@ __all__ = [
     "Controller",
     "Decision",
     "LoopState",
+    "PlanController",
     "PolicyController",
     "RecedingHorizon",
     "Trajectory",
@@ -296,13 +297,46 @@ class PolicyController:
         return Decision(pattern, _label_of(sc, pattern), POLICY)
 
 
+class PlanController(PolicyController):
+    """A policy that decides by searching a whole plan (a :class:`~mpcq.core.policy.SequencePolicy`
+    whose ``warm_starts`` is true) in closed loop: as the exact MPC's :class:`RecedingHorizon`, each
+    search starts from the previous plan shifted by one step (then 0), besides the policy's own
+    start (measured with and without, per training seed, in benchmarks/results/learning_at_scale.md).
+    Steps whose decision needs the general class's keywords (a reference window, a model that
+    moves) are decided as :class:`PolicyController` decides them, without a plan."""
+
+    def __init__(self, policy: SequencePolicy) -> None:
+        super().__init__(policy)
+        self._plan: SequencePolicy = policy
+        self._warm: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._warm = None
+
+    def decide(self, state: LoopState, mask: np.ndarray | None, window: np.ndarray | None) -> Decision:
+        if window is not None or state.prediction or self._switching:
+            self._warm = None
+            return super().decide(state, mask, window)
+        plan = np.asarray(
+            self._plan.act_sequence(state.seen, state.x_ref, mask, warm_start=self._warm), np.int8
+        )
+        pattern = plan[0]
+        if mask is not None and np.any(pattern[~mask] != 0):
+            raise ValueError("the policy used a dropped channel")
+        self._warm = np.vstack([plan[1:], np.zeros((1, plan.shape[1]), np.int8)])
+        return Decision(pattern, _label_of(self.policy.scenario, pattern), POLICY)
+
+
 def controller_for(policy: PatternPolicy | Controller) -> Controller:
     """The engine's :class:`Controller` for ``policy``: the MPC's :class:`RecedingHorizon`, a
-    :class:`PolicyController` for any other policy, a controller as it is."""
+    :class:`PlanController` for a policy whose plans take a warm start, a :class:`PolicyController`
+    for any other policy, a controller as it is."""
     if isinstance(policy, MPC):
         return RecedingHorizon(policy)
     if isinstance(policy, Controller):
         return policy
+    if isinstance(policy, SequencePolicy) and policy.warm_starts and policy.horizon > 1:
+        return PlanController(policy)
     return PolicyController(policy)
 
 

@@ -17,6 +17,7 @@ from mpcq.learn.checkpoint import load_policy
 from mpcq.learn.heads import ChannelPolicy
 from mpcq.learn.level_search import LevelSearchPolicy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
+from mpcq.loop.rollout import PlanController, PolicyController, controller_for
 
 M = 20
 SC = overcomplete(M)
@@ -251,6 +252,53 @@ def test_guided_solves_equal_exact_and_count_proposals(pipeline):
     assert stats["solves"] == 25 and stats["proposed"] + stats["deferred"] == 25
     assert 0 <= stats["proposal_optimal"] <= stats["proposed"]
     assert guided.method == "guided(box-bnb)"
+
+
+def test_a_warm_start_seeds_the_search_and_the_closed_loop_carries_the_plan(pipeline):
+    """act_sequence(warm_start=W): a pair local minimum no higher than W itself (the no-network
+    search) or than W with the heads' first pattern (the policy); bad warm starts are refused in one
+    line. In closed loop a pairs policy runs under a PlanController that hands every search the
+    previous plan shifted by one step: the run is that hand-written loop."""
+    data, policy = pipeline
+    model = mpcq.MPC(SC, 3)
+    table, _ = ds.load_dataset(data)
+    X, Xr = ds.vectors(table, "x_qs")[:3], ds.vectors(table, "x_ref")[:3]
+    mask = np.ones(M, bool)
+    mask[[2]] = False
+    search = LevelSearchPolicy(SC, 3, "pairs")
+    try:
+        policy.decode = "argmax"
+        heads = [policy.act_pattern(x, xr, mask) for x, xr in zip(X, Xr, strict=True)]
+        policy.decode = "pairs"
+        for k, (x, xr) in enumerate(zip(X, Xr, strict=True)):
+            W = model.solve(x, xr, available=mask).u  # a good start: the optimum itself
+            W[0, 2] = 1  # made worse, and using the dropped channel the search must clear
+            for searcher, start in ((search, np.where(np.arange(M) == 2, 0, W)), (policy, W.copy())):
+                if searcher is policy:
+                    start[0] = heads[k]
+                U = searcher.act_sequence(x, xr, mask, warm_start=W)
+                J = model.cost(x, xr, U)
+                start_cost = model.cost(x, xr, start.astype(np.int8))
+                assert not U[0, 2] and start_cost >= J - 1e-12 * (1 + J)
+                assert model.model.cost(x, xr, _neighbours(U, mask, pairs=True)).min() >= J - 1e-12 * (1 + J)
+        for bad, words in (
+            ([[1, 0]], "shape"),
+            (np.full((3, M), 2), "levels"),
+            (np.full((3, M), 0.5), "levels"),
+        ):
+            with pytest.raises(MpcqInputError, match=f"warm_start.*{words}|{words}.*warm_start") as err:
+                policy.act_sequence(X[0], Xr[0], warm_start=bad)
+            assert "\n" not in str(err.value)
+        assert isinstance(controller_for(policy), PlanController)
+        run = mpcq.simulate(SC, policy, X[0], 6)
+        warm = None
+        for k in range(6):
+            plan = policy.act_sequence(run.x_qs[k], run.x_ref[k], warm_start=warm)
+            assert np.array_equal(run.patterns[k], plan[0])
+            warm = np.vstack([plan[1:], np.zeros((1, M), np.int8)])
+    finally:
+        policy.decode = "search"
+    assert isinstance(controller_for(policy), PolicyController)  # one search from the heads alone
 
 
 class _WorstGuide:
