@@ -8,7 +8,7 @@ On ``overcomplete-m64`` at N = 5 (issue 24): ``mpcq generate``'s training split 
 file; the others in-process), the rows per second of each; then ``train-surrogate`` defaults for
 ``--seeds`` seeds on each set, each policy (decoded by pairs, the N = 5 default) in the exact MPC's
 closed loop (8 unit-sphere starts × 40 steps): Σ‖e‖² over the exact MPC's, median and worst over
-seeds, beside the pair search from u = 0 with no network on the same loop.
+seeds, beside the pair search with no network on the same loop (both planned in closed loop).
 
 Writes ``benchmarks/results/learning_curve.{json,md,png}``.
 """
@@ -140,7 +140,8 @@ def render(report: dict) -> str:
         "Training sets from `mpcq generate`'s training split (labels: the exact MPC at N = 5); "
         "`train-surrogate` defaults per seed (one torch thread), decoded by pairs; closed loop: 8 "
         "unit-sphere starts × 40 steps, Σ‖e‖² over the exact MPC's "
-        f"({report['exact_cost']:.4f}) in the same run. The pair search from u = 0 with no network: "
+        f"({report['exact_cost']:.4f}) in the same run, each search seeded by the previous plan "
+        "shifted (`PlanController`) as well as from u = 0. The same pair search with no network: "
         f"{report['no_network_pairs_ratio']:.3f}.",
         "",
         "| rows | generated on | seconds | rows / s | closed loop / exact: median over seeds | worst | "
@@ -177,7 +178,7 @@ def figure(report: dict, path: Path) -> None:
     ax.plot(
         rows, [np.median([s["ratio"] for s in p["seeds"]]) for p in report["points"]], label="network + pairs"
     )
-    ax.axhline(report["no_network_pairs_ratio"], ls="--", color="grey", label="no network, pairs from u = 0")
+    ax.axhline(report["no_network_pairs_ratio"], ls="--", color="grey", label="no network, pairs (planned)")
     ax.axhline(1.0, color="black", lw=0.8)
     ax.axhline(1.05, color="tab:red", lw=0.8, label="target 1.05")
     ax.set_xscale("log")
