@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -35,8 +33,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
-from mpcq.common.io import atomic_path, read_report, write_json  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
+from mpcq.common.io import atomic_path, read_report  # noqa: E402
 from mpcq.core.horizon import HorizonModel  # noqa: E402
 from mpcq.core.optimality import agrees  # noqa: E402
 from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
@@ -264,14 +262,7 @@ def main() -> None:
     if args.render_only:
         report = read_report(args.out / "coupled_exact.json", SCHEMA, "coupled-exact report")
     else:
-        report = {
-            "schema": SCHEMA,
-            "command": " ".join(["python benchmarks/coupled_exact.py", *sys.argv[1:]]),
-            "created": datetime.now(UTC).isoformat(timespec="seconds"),
-            "machine": machine(),
-            "package_version": mpcq.__version__,
-            "members": [],
-        }
+        report = provenance(SCHEMA, "coupled_exact.py") | {"members": []}
         for coupling in (float(c) for c in args.couplings.split(",")):
             block, sc, states = member_block(coupling, args)
             report["members"].append(block)
@@ -282,15 +273,7 @@ def main() -> None:
                     "horizons": stacked_block(sc, states[: args.stacked], block, args.stacked_limit),
                 }
     report["targets"] = targets(report)
-    if not args.quick:
-        args.out.mkdir(parents=True, exist_ok=True)
-        write_json(args.out / "coupled_exact.json", report)
-    text = render(report)
-    if not args.quick:
-        with atomic_path(args.out / "coupled_exact.md") as tmp_md:
-            tmp_md.write_text(text)
-        figure(report, args.out / "coupled_exact.png")
-    print(text)
+    publish(report, args.out, "coupled_exact", render, figure, record=not args.quick)
 
 
 if __name__ == "__main__":

@@ -35,7 +35,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -44,8 +43,9 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 import mpcq.data as ds  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.apps.bench.timing import Timing, time_each  # noqa: E402
+from mpcq.common.io import read_report  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
 from mpcq.learn.checkpoint import load_policy  # noqa: E402
@@ -421,10 +421,6 @@ def figure(report: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _now() -> str:
-    return datetime.now(UTC).isoformat(timespec="seconds")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
@@ -445,44 +441,21 @@ def main() -> None:
         "--render-only", action="store_true", help="Redraw the Markdown and figure from the JSON."
     )
     args = parser.parse_args()
-    from mpcq.common.io import atomic_path, read_report, write_json
-
-    command = " ".join(["python benchmarks/learning_at_scale.py", *sys.argv[1:]])
     if args.render_only or args.unseen_only:
         report = read_report(args.out / "learning_at_scale.json", SCHEMA, "learning-at-scale report")
         if args.unseen_only:
             with tempfile.TemporaryDirectory() as tmp:
                 unseen = unseen_block(args, Path(tmp))
-            report["unseen"] = {
-                "command": command,
-                "created": _now(),
-                "package_version": mpcq.__version__,
-                **unseen,
-            }
-        report["targets"] = targets(report)  # derived from the figures: redrawn with the tables
-        if args.unseen_only:
-            write_json(args.out / "learning_at_scale.json", report)
+            mark = provenance(SCHEMA, "learning_at_scale.py")
+            report["unseen"] = {key: mark[key] for key in ("command", "created", "package_version")} | unseen
     else:
-        report = {
-            "schema": SCHEMA,
-            "command": command,
-            "created": _now(),
-            "machine": machine(),
-            "package_version": mpcq.__version__,
-            "horizon": HORIZON,
-        }
+        report = provenance(SCHEMA, "learning_at_scale.py") | {"horizon": HORIZON}
         with tempfile.TemporaryDirectory() as tmp:
             report["families"] = [family_block(name, args, Path(tmp)) for name in args.scenarios.split(",")]
             if not args.skip_unseen:
                 report["unseen"] = unseen_block(args, Path(tmp))
-        report["targets"] = targets(report)
-        args.out.mkdir(parents=True, exist_ok=True)
-        write_json(args.out / "learning_at_scale.json", report)
-    text = render(report)
-    with atomic_path(args.out / "learning_at_scale.md") as tmp_md:
-        tmp_md.write_text(text)
-    figure(report, args.out / "learning_at_scale.png")
-    print(text)
+    report["targets"] = targets(report)  # derived from the figures: redrawn with the tables
+    publish(report, args.out, "learning_at_scale", render, figure, json=not args.render_only)
 
 
 if __name__ == "__main__":

@@ -17,10 +17,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -29,8 +27,8 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 import mpcq.data as ds  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
-from mpcq.common.io import atomic_path, read_report, write_json  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
+from mpcq.common.io import atomic_path, read_report  # noqa: E402
 from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
 from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL  # noqa: E402
@@ -76,15 +74,8 @@ def main() -> None:
         report = read_report(args.out / "learning_curve.json", SCHEMA, "learning-curve report")
     else:
         report = measure(args)
-        if not args.quick:
-            args.out.mkdir(parents=True, exist_ok=True)
-            write_json(args.out / "learning_curve.json", report)
-    text = render(report)
-    if not args.quick:
-        with atomic_path(args.out / "learning_curve.md") as tmp_md:
-            tmp_md.write_text(text)
-        figure(report, args.out / "learning_curve.png")
-    print(text)
+    measured = not args.render_only
+    publish(report, args.out, "learning_curve", render, figure, record=not args.quick, json=measured)
 
 
 def measure(args) -> dict:
@@ -116,12 +107,7 @@ def measure(args) -> dict:
                 )
                 log(f"{rows} rows, seed {seed}: closed loop {ratio:.3f} ({policy.decode})")
             points.append({"generation": gen, "seeds": seeds})
-    return {
-        "schema": SCHEMA,
-        "command": " ".join(["python benchmarks/learning_curve.py", *sys.argv[1:]]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": machine(),
-        "package_version": mpcq.__version__,
+    return provenance(SCHEMA, "learning_curve.py") | {
         "scenario": sc.name,
         "horizon": HORIZON,
         "exact_cost": exact_cost,
