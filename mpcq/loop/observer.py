@@ -305,9 +305,9 @@ class Observer:
             elif u.dtype is _FLOAT:
                 refused = self._predict(self._work, u)
             else:
-                refused = self._predict(self._work, u.astype(float))
+                refused = self._predict(self._work, _pattern(u))
         else:
-            u = np.asarray(u, dtype=float).reshape(-1)
+            u = _pattern(u)
             step = self._step if Ad is None and Bd is None and w is None else self._moved(Ad, Bd, w)
             refused = self._predict_with(self._work, step, u)
         if refused:
@@ -326,6 +326,14 @@ class Observer:
         if w is not None:
             step[:n, -1] = stage_model(w, (n,), 1, "w")[0]
         return step
+
+
+def _pattern(u: Any) -> np.ndarray:
+    """The applied pattern as the float vector the compiled time update takes."""
+    try:
+        return np.asarray(u, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise MpcqInputError("`u` must be the applied pattern, a vector of levels") from None
 
 
 @cache

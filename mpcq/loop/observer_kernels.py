@@ -5,8 +5,8 @@ keeps everything it needs in one float vector, ``work`` (laid out by :func:`pack
 is one call through its entry point (:mod:`mpcq.common.compiled`): no type dispatch, few arrays to
 unbox. The estimate :func:`correct` returns is written into the next row of a block the observer
 allocates once per many rows: a fresh numpy array costs about as much as the update itself. The
-Python side guarantees the exact types (float64 1-D ``y`` and ``u``); the kernels check the sizes
-and finiteness themselves. Imported when the first observer is built.
+Python side guarantees the exact types (float64 1-D ``y``; float64 or int8 1-D ``u``); the kernels
+check the sizes and finiteness themselves. Imported when the first observer is built.
 """
 
 from __future__ import annotations

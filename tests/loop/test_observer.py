@@ -82,6 +82,7 @@ def test_bad_observers_are_refused_in_one_line(paper, build, words):
         (lambda obs: obs.correct(np.zeros(2)), "`y` must be 1 measurements"),
         (lambda obs: obs.correct(["a"]), "`y` must be a matrix of numbers"),
         (lambda obs: obs.predict(np.zeros(2, np.int8)), "`u` must be the applied pattern, 3 levels"),
+        (lambda obs: obs.predict(np.array(["a", "b", "c"])), "`u` must be the applied pattern"),
         (lambda obs: obs.predict(np.zeros(3), Bd=np.zeros((2, 2))), "Bd"),
     ],
 )
