@@ -11,9 +11,9 @@ cost over the whole sequence in the least-squares form of
 by single-variable level changes (the best level of each variable in turn, until a pass changes
 nothing), started from the heads' first pattern with the tail the caller sets (0, or in closed
 loop the previous plan shifted by one step: :class:`~mpcq.loop.rollout.PlanController`). Each
-change is priced in
-``O(p + w)`` with the residual ``r = b + AU`` kept up to date (``p = N·n`` dense rows, 12 for
-``n = 4``, ``N = 3``; ``w`` the band of a coupled ``R``'s sparse root rows, 0 for a diagonal one),
+change is priced in ``O(p + w)`` with the residual ``r = b + AU`` kept up to date (``p = N·n``
+dense rows, 12 for ``n = 4``, ``N = 3``; ``w`` the band of a coupled ``R``'s sparse root rows, 0
+for a diagonal one),
 so a pass over the ``N·m`` variables costs about what one layer of the network does.
 It ends in a local minimum of ``J`` (no single level change lowers it), or after
 :data:`MAX_PASSES` passes, a bound that keeps the decision's time bounded. ``"pairs"`` goes on with
@@ -108,11 +108,11 @@ def _search(
 def _decide(xq, xr, first, plain, layers, dims, box, grid, allowed, mask, search, At, Ci, Cv,
             offset, diag, U, r, lo, hi, pairs, work):  # fmt: skip
     """One decision into ``U`` (N·m,): the heads' first pattern (the rest of ``U`` as the caller set
-    it), then the level search that ``search``
-    names (:data:`NO_SEARCH`, :data:`SINGLE_SEARCH` or :data:`PAIR_SEARCH`); returns -1 for a
-    non-finite input, else :data:`OUTSIDE_FLAG` when the state leaves the support box (``box``: the
-    linear features' matrix (2n rows), their low and high rows). ``first``, ``plain`` (no quantised
-    features: 2n zero rows), ``layers`` and ``dims`` are the network of :func:`mpcq.learn.forward.network`."""
+    it), then the level search that ``search`` names (:data:`NO_SEARCH`, :data:`SINGLE_SEARCH` or
+    :data:`PAIR_SEARCH`); returns -1 for a non-finite input, else :data:`OUTSIDE_FLAG` when the state
+    leaves the support box (``box``: the linear features' matrix (2n rows), their low and high rows).
+    ``first``, ``plain`` (no quantised features: 2n zero rows), ``layers`` and ``dims`` are the
+    network of :func:`mpcq.learn.forward.network`."""
     screen = screen_state(xq, xr, box)
     if screen < 0:
         return -1

@@ -144,8 +144,6 @@ class LevelSearchPolicy:
 
     kind = "search"
     has_labels = False
-    #: the searched sequence is the decision and a warm start seeds it (see ``SequencePolicy``)
-    warm_starts = True
 
     def __init__(self, scenario: Scenario | str, horizon: int, moves: str = "pairs") -> None:
         sc = load_scenario(scenario)
@@ -165,6 +163,12 @@ class LevelSearchPolicy:
         self._work = (np.zeros(L), np.zeros(self._arrays.offset.shape[0]), np.zeros(L), np.zeros(L),
                       np.zeros((len(grid) + 1, L)))  # fmt: skip
         self._free = np.ones(sc.m, bool)
+
+    @property
+    def warm_starts(self) -> bool:
+        """Whether the closed loop seeds each search with the previous plan (``SequencePolicy``):
+        for the pair moves, as a channel policy decoding by pairs."""
+        return self.moves == "pairs"
 
     def __repr__(self) -> str:
         return f"LevelSearchPolicy({self.scenario.name!r}, N={self.horizon}, moves={self.moves!r})"

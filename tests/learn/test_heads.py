@@ -299,6 +299,8 @@ def test_a_warm_start_seeds_the_search_and_the_closed_loop_carries_the_plan(pipe
     finally:
         policy.decode = "search"
     assert isinstance(controller_for(policy), PolicyController)  # one search from the heads alone
+    assert isinstance(controller_for(search), PlanController)
+    assert isinstance(controller_for(LevelSearchPolicy(SC, 3, "search")), PolicyController)
 
 
 class _WorstGuide:
