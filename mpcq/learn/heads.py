@@ -226,7 +226,7 @@ class ChannelPolicy(MLPPolicy):
         full = np.ones((len(X), m), bool) if masks is None else np.ascontiguousarray(masks, dtype=bool)
         Xr = np.zeros_like(X) if Xr is None else np.ascontiguousarray(Xr)
         channel_kernels()[1](
-            np.ascontiguousarray(h), np.ascontiguousarray(X), Xr, self.grid.astype(float), self.allowed, full,
+            np.ascontiguousarray(h), np.ascontiguousarray(X), Xr, self._float_grid, self.allowed, full,
             self._search_level, a.At, a.root_index, a.root_value, a.offset, a.diag, a.G, out,
         )  # fmt: skip
         U = out.astype(np.int8).reshape(len(X), -1, m)
@@ -303,7 +303,7 @@ class ChannelPolicy(MLPPolicy):
             m, n = self.scenario.m, self._n
             self._kernel_args = (
                 np.ascontiguousarray(np.vstack([Wz, b1[None, :]])), np.zeros((2 * n, n)), layers, dims, box,
-                self.grid.astype(float), np.ascontiguousarray(self.allowed), np.ones(m, bool), np.zeros(n),
+                self._float_grid, np.ascontiguousarray(self.allowed), np.ones(m, bool), np.zeros(n),
                 # no search: its arrays are not built (nor needed outside the standard class)
                 (np.zeros((m, 1)), np.zeros((m, 0), np.int64), np.zeros((m, 0)), np.zeros((1, 2 * n)),
                  np.zeros((2, m)), np.zeros(m), np.zeros(1), np.zeros(m), np.zeros(m), NO_GRAM,

@@ -299,17 +299,16 @@ class Observer:
         """The time update with the applied pattern ``u`` (m,) and, where the model moves, this step's
         ``Ad`` (n, n), ``Bd`` (n, m), ``w`` (n,) (docs/design.md §7; None: the scenario's)."""
         # from the posterior, or (two predictions in a row) from the last prior
-        if Ad is None and Bd is None and w is None and type(u) is _ARRAY and u.ndim == 1:
-            if u.dtype is _LEVELS:  # a pattern as the solvers return it
-                refused = self._predict_levels(self._work, u)
-            elif u.dtype is _FLOAT:
-                refused = self._predict(self._work, u)
-            else:
-                refused = self._predict(self._work, _pattern(u))
+        moved = Ad is not None or Bd is not None or w is not None
+        if not moved and type(u) is _ARRAY and u.dtype is _LEVELS and u.ndim == 1:
+            refused = self._predict_levels(self._work, u)  # a pattern as the solvers return it
         else:
-            u = _pattern(u)
-            step = self._step if Ad is None and Bd is None and w is None else self._moved(Ad, Bd, w)
-            refused = self._predict_with(self._work, step, u)
+            if type(u) is not _ARRAY or u.dtype is not _FLOAT or u.ndim != 1:
+                u = _pattern(u)
+            if moved:
+                refused = self._predict_with(self._work, self._moved(Ad, Bd, w), u)
+            else:
+                refused = self._predict(self._work, u)
         if refused:
             m = self._sizes[1]
             raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {np.shape(u)}")

@@ -54,6 +54,7 @@ __all__ = [
     "controller_for",
     "held_pattern",
     "label_decision",
+    "shifted_plan",
     "simulate",
     "total_cost",
 ]
@@ -218,6 +219,21 @@ class Controller(Protocol):
         ...
 
 
+def shifted_plan(plan: np.ndarray, hold_last: bool = False) -> np.ndarray:
+    """The next step's warm start from this step's plan (N, m): its steps 1.. moved up one, then
+    "do nothing" (0), or with ``hold_last`` the last pattern again (a transition every step limit
+    allows)."""
+    tail = plan[-1:] if hold_last else np.zeros((1, plan.shape[1]), dtype=np.int8)
+    return np.vstack([plan[1:], tail])
+
+
+def _policy_decision(sc: Scenario, pattern: np.ndarray, mask: np.ndarray | None) -> Decision:
+    """A policy's pattern as the step's decision, refused if it uses a channel the mask dropped."""
+    if mask is not None and np.any(pattern[~mask] != 0):
+        raise ValueError("the policy used a dropped channel")
+    return Decision(pattern, _label_of(sc, pattern), POLICY)
+
+
 class RecedingHorizon:
     """The exact MPC in closed loop: solve, apply ``u_0``, and hand the next solve the previous
     sequence shifted by one step as its incumbent (then "do nothing", or, with switching terms,
@@ -256,8 +272,7 @@ class RecedingHorizon:
             pattern = held_pattern(state.u_prev, mask)
             return Decision(pattern, _label_of(sc, pattern), sol.status)
         if self._warm_start:
-            tail = sol.u[-1:] if self._switching else np.zeros((1, sc.m), dtype=np.int8)
-            self._warm = np.vstack([sol.u[1:], tail])
+            self._warm = shifted_plan(sol.u, hold_last=self._switching)
         return Decision(sol.u[0], sol.first, sol.status)
 
 
@@ -292,9 +307,7 @@ class PolicyController:
             label = int(self.policy.act(state.seen, state.x_ref, mask, **general))
             return Decision(label_decision(sc, label, mask), label, POLICY)
         pattern = np.asarray(self.policy.act_pattern(state.seen, state.x_ref, mask, **general), np.int8)
-        if mask is not None and np.any(pattern[~mask] != 0):
-            raise ValueError("the policy used a dropped channel")
-        return Decision(pattern, _label_of(sc, pattern), POLICY)
+        return _policy_decision(sc, pattern, mask)
 
 
 class PlanController(PolicyController):
@@ -320,11 +333,8 @@ class PlanController(PolicyController):
         plan = np.asarray(
             self._plan.act_sequence(state.seen, state.x_ref, mask, warm_start=self._warm), np.int8
         )
-        pattern = plan[0]
-        if mask is not None and np.any(pattern[~mask] != 0):
-            raise ValueError("the policy used a dropped channel")
-        self._warm = np.vstack([plan[1:], np.zeros((1, plan.shape[1]), np.int8)])
-        return Decision(pattern, _label_of(self.policy.scenario, pattern), POLICY)
+        self._warm = shifted_plan(plan)
+        return _policy_decision(self.policy.scenario, plan[0], mask)
 
 
 def controller_for(policy: PatternPolicy | Controller) -> Controller:

@@ -36,6 +36,12 @@ def pipeline(tmp_path_factory):
     return data, load_policy(root / "model", kinds=("surrogate",))
 
 
+def _dataset_states(data, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The first ``count`` rows' ``(x_qs, x_ref)`` of the pipeline's dataset."""
+    table, _ = ds.load_dataset(data)
+    return ds.vectors(table, "x_qs")[:count], ds.vectors(table, "x_ref")[:count]
+
+
 def test_dataset_past_the_alphabet_labels_patterns(pipeline):
     data, _ = pipeline
     table, meta = ds.load_dataset(data, scenario=SC, horizon=3)
@@ -59,8 +65,7 @@ def test_channel_head_checkpoint_and_act_pattern(pipeline):
     assert arch["output"] == "channels" and arch["levels"] == [-1, 0, 1] and arch["outputs"] == 3 * M
     assert policy.features == ["e", "v", "x_qs"]
     assert policy.meta["metrics"]["val_accuracy"] > 0.8  # per channel, after 30 epochs
-    table, _ = ds.load_dataset(data)
-    X, Xr = ds.vectors(table, "x_qs")[:50], ds.vectors(table, "x_ref")[:50]
+    X, Xr = _dataset_states(data, 50)
     batch = policy.act_pattern_batch(X, Xr)
     assert batch.dtype == np.int8 and batch.shape == (50, M)
     assert np.array_equal(policy.act_pattern(X[3], Xr[3]), batch[3])
@@ -101,8 +106,7 @@ def test_search_decode_is_a_local_minimum_of_the_mpc_cost(pipeline):
     data, policy = pipeline
     assert policy.decode == "search" and policy.meta["architecture"]["decode"] == "search"
     model = mpcq.MPC(SC, 3)
-    table, _ = ds.load_dataset(data)
-    X, Xr = ds.vectors(table, "x_qs")[:6], ds.vectors(table, "x_ref")[:6]
+    X, Xr = _dataset_states(data, 6)
     mask = np.ones(M, bool)
     mask[[2, 11]] = False
     for x, xr in zip(X, Xr, strict=True):
@@ -152,8 +156,7 @@ def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
     higher than the single-variable search's; the no-network search is such a minimum too."""
     data, policy = pipeline
     model = mpcq.MPC(SC, 3)
-    table, _ = ds.load_dataset(data)
-    X, Xr = ds.vectors(table, "x_qs")[:4], ds.vectors(table, "x_ref")[:4]
+    X, Xr = _dataset_states(data, 4)
     mask = np.ones(M, bool)
     mask[[5]] = False
     search = LevelSearchPolicy(SC, 3, "pairs")
@@ -261,8 +264,7 @@ def test_a_warm_start_seeds_the_search_and_the_closed_loop_carries_the_plan(pipe
     previous plan shifted by one step: the run is that hand-written loop."""
     data, policy = pipeline
     model = mpcq.MPC(SC, 3)
-    table, _ = ds.load_dataset(data)
-    X, Xr = ds.vectors(table, "x_qs")[:3], ds.vectors(table, "x_ref")[:3]
+    X, Xr = _dataset_states(data, 3)
     mask = np.ones(M, bool)
     mask[[2]] = False
     search = LevelSearchPolicy(SC, 3, "pairs")
