@@ -328,9 +328,14 @@ def speed(steps: int) -> dict:
         obs.predict(us[k])
         return x_hat
 
-    obs.correct(Y[0]), obs.predict(U[0])  # compile
+    def update(k: int) -> np.ndarray:  # the same step as one call: predict the last, correct the new
+        return obs.update(us[k - 1], ys[k]) if k else obs.correct(ys[0])
+
+    obs.correct(Y[0]), obs.predict(U[0]), obs.update(U[0], Y[0])  # compile
     obs.reset(np.zeros(sc.n))
     python, python_estimates = time_each(pair, steps)
+    obs.reset(np.zeros(sc.n))
+    combined, combined_estimates = time_each(update, steps)
     harness, _ = time_each(lambda k: None, steps)
     with tempfile.TemporaryDirectory() as tmp:
         generate_c(sc, 3, Path(tmp) / "solver", observer=obs)
@@ -343,6 +348,10 @@ def speed(steps: int) -> dict:
     return {
         "steps": steps,
         "python_us": python.summary(),
+        "update_us": combined.summary(),
+        "update_vs_pair_max_abs": float(
+            np.max(np.abs(np.array(combined_estimates) - np.array(python_estimates)))
+        ),
         "harness_us": harness.summary(),
         "c_us": Timing(ns / 1e9).summary(),
         "c_loop_mean_us": loop_mean_ns / 1e3,
@@ -470,7 +479,7 @@ def render(report: dict) -> str:
             f"{est['median']:.3f} / {est['worst']:.3f} |"
         )
     sp = report["speed"]
-    py, c = sp["python_us"], sp["c_us"]
+    py, up, c = sp["python_us"], sp["update_us"], sp["c_us"]
     lines += [
         "",
         f"## 7. Speed of correct + predict (chain3, {sp['steps']} steps)",
@@ -479,11 +488,14 @@ def render(report: dict) -> str:
         "|---|---|---|---|",
         f"| Python `correct` + `predict` | {py['median_us']:.2f} µs | {py['p99_us']:.2f} µs | "
         f"{py['max_us']:.1f} µs |",
+        f"| Python `update` (the same step in one call) | {up['median_us']:.2f} µs | {up['p99_us']:.2f} µs | "
+        f"{up['max_us']:.1f} µs |",
         f"| generated C, clock per step | {c['median_us']:.3f} µs | {c['p99_us']:.3f} µs | "
         f"{c['max_us']:.2f} µs |",
         "",
         f"C loop mean without the clock: {sp['c_loop_mean_us'] * 1e3:.1f} ns per step; C estimates against "
-        f"Python's: max |Δ| {sp['c_vs_python_max_abs']:.2g}. Targets: ≤ 2 µs in Python, ≤ 0.2 µs in C. "
+        f"Python's: max |Δ| {sp['c_vs_python_max_abs']:.2g}; `update`'s against `correct` + `predict`: "
+        f"max |Δ| {sp['update_vs_pair_max_abs']:.2g}. Targets: ≤ 2 µs in Python, ≤ 0.2 µs in C. "
         f"The Python timing includes the harness's call, {sp['harness_us']['median_us']:.2f} µs median "
         "for a call that does nothing.",
         "",

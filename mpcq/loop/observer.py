@@ -6,7 +6,9 @@ output ``C``. An :class:`Observer` keeps an estimate in filter form around each 
 * :meth:`Observer.correct` (measurement update) ``x̂ = x̂⁻ + L (y − Cm x̂⁻)``, the estimate the next
   solve uses;
 * :meth:`Observer.predict` (time update) ``x̂⁻ ← A x̂ + B u + w`` with the applied pattern, and the
-  step's own model where it moves (docs/design.md §7).
+  step's own model where it moves (docs/design.md §7);
+* :meth:`Observer.update` both, the time update with the last pattern and then the measurement
+  update with the next ``y``, in one compiled call (the step between two solves).
 
 :meth:`Observer.kalman` takes the steady-state Kalman gain ``L = P⁻ Cmᵀ (Cm P⁻ Cmᵀ + V)⁻¹`` with
 ``P⁻`` the stabilising solution of the discrete algebraic Riccati equation for process noise ``W``
@@ -25,6 +27,8 @@ Examples
 >>> obs.gain.shape, obs.correct([0.1]).shape
 ((3, 1), (3,))
 >>> obs.predict(np.zeros(sc.m, np.int8))
+>>> obs.update(np.zeros(sc.m, np.int8), [0.12]).shape  # the same two in one call
+(3,)
 >>> Observer.kalman(mpcq.load_scenario("paper"), [[1.0, 0.0]], W=1e-4, V=1e-3)
 Traceback (most recent call last):
 ...
@@ -156,6 +160,8 @@ class Observer:
         self._sizes = (Cm.shape[0], scenario.m)  # (p_m, m), checked on every call
         self._correct, self._predict_with = kernels.correct, kernels.predict_with
         self._predict, self._predict_levels = kernels.predict, kernels.predict_levels
+        self._predict_correct = kernels.predict_correct
+        self._predict_levels_correct = kernels.predict_levels_correct
         self._x0 = None if x0 is None else _matrix(x0, (1, self._n), "x0")[0]
         self.reset()
 
@@ -286,14 +292,40 @@ class Observer:
         rows = self._rows
         row = self._correct(self._work, y, rows)
         if row < 0:
-            raise MpcqInputError(
-                f"`y` must be {self._sizes[0]} measurements, got shape {y.shape}"
-                if row == _kernels().WRONG_SIZE
-                else "`y` contains NaN or infinite entries"
-            )
+            self._refuse(row, y, None)
         if row == _ROWS - 1:  # the block is used up: the estimates returned keep it alive
             self._rows = np.empty((_ROWS, self._n))
         return rows[row]
+
+    def update(self, u: Any, y: Any) -> np.ndarray:
+        """:meth:`predict` with the applied pattern ``u`` (m,), then :meth:`correct` with the next
+        measurement ``y`` (p_m,), in one compiled call (the loop's step from one solve to the next,
+        at about the cost of one of them); returns the estimate (n,). A refused ``u`` or ``y``
+        changes nothing. Where the model moves, call :meth:`predict` with it, then :meth:`correct`."""
+        if type(y) is not _ARRAY or y.dtype is not _FLOAT or y.ndim != 1:
+            y = _matrix(y, (1, self._sizes[0]), "y")[0]
+        rows = self._rows
+        if type(u) is _ARRAY and u.dtype is _LEVELS and u.ndim == 1:
+            row = self._predict_levels_correct(self._work, u, y, rows)
+        else:
+            if type(u) is not _ARRAY or u.dtype is not _FLOAT or u.ndim != 1:
+                u = _pattern(u)
+            row = self._predict_correct(self._work, u, y, rows)
+        if row < 0:
+            self._refuse(row, y, u)
+        if row == _ROWS - 1:
+            self._rows = np.empty((_ROWS, self._n))
+        return rows[row]
+
+    def _refuse(self, code: int, y: np.ndarray | None, u: Any) -> None:
+        """The one-line refusal for a compiled update's ``code``."""
+        kernels = _kernels()
+        if code == kernels.WRONG_PATTERN:
+            m = self._sizes[1]
+            raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {np.shape(u)}")
+        if code == kernels.WRONG_SIZE:
+            raise MpcqInputError(f"`y` must be {self._sizes[0]} measurements, got shape {y.shape}")
+        raise MpcqInputError("`y` contains NaN or infinite entries")
 
     def predict(self, u: Any, Ad: Any = None, Bd: Any = None, w: Any = None) -> None:
         """The time update with the applied pattern ``u`` (m,) and, where the model moves, this step's
@@ -310,8 +342,7 @@ class Observer:
             else:
                 refused = self._predict(self._work, u)
         if refused:
-            m = self._sizes[1]
-            raise MpcqInputError(f"`u` must be the applied pattern, {m} levels, got shape {np.shape(u)}")
+            self._refuse(refused, None, u)
 
     def _moved(self, Ad: Any, Bd: Any, w: Any) -> np.ndarray:
         """``[A | B | g]`` with this step's ``Ad``, ``Bd``, ``w`` where given."""

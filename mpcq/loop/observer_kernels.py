@@ -21,16 +21,20 @@ __all__ = [
     "HEADER",
     "NEXT_ROW",
     "NOT_FINITE",
+    "WRONG_PATTERN",
     "WRONG_SIZE",
     "correct",
     "pack",
     "predict",
+    "predict_correct",
     "predict_levels",
+    "predict_levels_correct",
     "predict_with",
 ]
 
-#: What the compiled updates return when they refuse their input (negative; else the row written or 0).
-NOT_FINITE, WRONG_SIZE = -1, -2
+#: What the compiled updates return when they refuse their input (negative; else the row written or
+#: 0): a non-finite or wrong-sized ``y``, a wrong-sized ``u``.
+NOT_FINITE, WRONG_SIZE, WRONG_PATTERN = -1, -2, -3
 #: ``work[:HEADER]``: the estimated size, p_m, m, then ``work[CORRECTED]`` 1.0 once corrected (0.0:
 #: holding a prior) and ``work[NEXT_ROW]`` the row of the estimates' block :func:`correct` writes next.
 HEADER, CORRECTED, NEXT_ROW = 5, 3, 4
@@ -51,16 +55,24 @@ def _sizes(work):  # pragma: no cover - compiled
     return int(work[0]), int(work[1]), int(work[2])
 
 
-def _correct(work, y, rows):  # pragma: no cover - compiled
-    """posterior = prior + L (y − Cm prior), its first ``n = rows.shape[1]`` entries also into the
-    next row of ``rows`` (in turn, from 0 again after the last); returns that row, or
-    ``WRONG_SIZE`` / ``NOT_FINITE`` (then nothing is written)."""
-    size, p, _ = _sizes(work)
+@njit(inline="always")
+def _refused(work, y):  # pragma: no cover - compiled
+    """0 where ``y`` is a measurement of the right size and finite, else ``WRONG_SIZE`` /
+    ``NOT_FINITE``."""
+    p = int(work[1])
     if y.shape[0] != p:
         return WRONG_SIZE
     for r in range(p):
         if not np.isfinite(y[r]):
             return NOT_FINITE
+    return 0
+
+
+@njit(inline="always")
+def _measurement_update(work, y, rows):  # pragma: no cover - compiled
+    """posterior = prior + L (y − Cm prior), its first ``n = rows.shape[1]`` entries also into the
+    next row of ``rows`` (in turn, from 0 again after the last); returns that row. ``y`` checked."""
+    size, p, _ = _sizes(work)
     prior, posterior = HEADER, HEADER + size
     cm = posterior + size
     lt = cm + p * size
@@ -80,13 +92,22 @@ def _correct(work, y, rows):  # pragma: no cover - compiled
     return row
 
 
+def _correct(work, y, rows):  # pragma: no cover - compiled
+    """The measurement update; the row of ``rows`` written, or ``WRONG_SIZE`` / ``NOT_FINITE``
+    (then nothing is written)."""
+    refused = _refused(work, y)
+    if refused:
+        return refused
+    return _measurement_update(work, y, rows)
+
+
 @njit(inline="always")
 def _advance(work, step, offset, u):  # pragma: no cover - compiled
     """prior = A x + B u + g from the posterior (or, two predictions in a row, the last prior),
-    with ``[A | B | g]`` row-major in ``step[offset:]``; 0, or ``WRONG_SIZE`` (nothing written)."""
+    with ``[A | B | g]`` row-major in ``step[offset:]``; 0, or ``WRONG_PATTERN`` (nothing written)."""
     size, _, m = _sizes(work)
     if u.shape[0] != m:
-        return WRONG_SIZE
+        return WRONG_PATTERN
     prior, posterior = HEADER, HEADER + size
     if work[CORRECTED] != 1.0:
         # from the last prior: it moves to the posterior's place (unused until the next correct),
@@ -112,6 +133,19 @@ def _predict(work, u):  # pragma: no cover - compiled
     return _advance(work, work, HEADER + 2 * size + 2 * p * size, u)
 
 
+def _predict_correct(work, u, y, rows):  # pragma: no cover - compiled
+    """The time update with ``u``, then the measurement update with ``y``: the row written, or
+    ``WRONG_PATTERN`` / ``WRONG_SIZE`` / ``NOT_FINITE`` (then nothing is written)."""
+    size, p, m = _sizes(work)
+    if u.shape[0] != m:
+        return WRONG_PATTERN
+    refused = _refused(work, y)
+    if refused:
+        return refused
+    _advance(work, work, HEADER + 2 * size + 2 * p * size, u)
+    return _measurement_update(work, y, rows)
+
+
 def _predict_with(work, step, u):  # pragma: no cover - compiled
     """The time update with this step's own ``[A | B | g]`` (size, size + m + 1)."""
     return _advance(work, step.ravel(), 0, u)
@@ -121,4 +155,11 @@ correct = compile_entry(_correct, "int64(float64[::1], float64[:], float64[:, ::
 predict = compile_entry(_predict, "int64(float64[::1], float64[:])")
 #: the same for an int8 pattern, as the solvers return them (no conversion on the way in)
 predict_levels = compile_entry(_predict, "int64(float64[::1], int8[:])")
+#: predict then correct in one call (float64 or int8 u)
+predict_correct = compile_entry(
+    _predict_correct, "int64(float64[::1], float64[:], float64[:], float64[:, ::1])"
+)
+predict_levels_correct = compile_entry(
+    _predict_correct, "int64(float64[::1], int8[:], float64[:], float64[:, ::1])"
+)
 predict_with = compile_entry(_predict_with, "int64(float64[::1], float64[:, ::1], float64[:])")

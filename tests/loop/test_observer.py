@@ -84,6 +84,9 @@ def test_bad_observers_are_refused_in_one_line(paper, build, words):
         (lambda obs: obs.predict(np.zeros(2, np.int8)), "`u` must be the applied pattern, 3 levels"),
         (lambda obs: obs.predict(np.array(["a", "b", "c"])), "`u` must be the applied pattern"),
         (lambda obs: obs.predict(np.zeros(3), Bd=np.zeros((2, 2))), "Bd"),
+        (lambda obs: obs.update(np.zeros(2, np.int8), [0.1]), "`u` must be the applied pattern, 3 levels"),
+        (lambda obs: obs.update(np.zeros(3), [np.inf]), "`y` contains NaN"),
+        (lambda obs: obs.update([0, 1, 0], np.zeros(3)), "`y` must be 1 measurements"),
     ],
 )
 def test_bad_measurements_and_patterns_are_refused_and_change_nothing(paper, call, words):
@@ -141,6 +144,24 @@ def test_the_compiled_updates_are_the_filter_equations_for_every_kind_of_input(p
         obs.predict(patterns[1])  # the step's model was that step's only: the scenario's again
         A[:2, :2], B[:2] = paper.Ad, paper.Bd
         np.testing.assert_allclose(obs.x_hat, (A @ z + B @ patterns[1])[:2], rtol=1e-13, atol=1e-15)
+
+
+def test_update_is_predict_then_correct_in_one_call(paper):
+    """update(u, y) gives, bit for bit, what predict(u) then correct(y) give, for int8, float and
+    list patterns, with and without a disturbance model."""
+    rng = np.random.default_rng(4)
+    for disturbance in (None, np.array([[1.0], [0.0]])):
+        one = Observer.kalman(paper, [[1.0, 0.0]], 1e-4, 4e-4, x0=[0.3, -0.1], disturbance=disturbance)
+        two = one.with_prior([0.3, -0.1])
+        np.testing.assert_array_equal(one.correct([0.2]), two.correct([0.2]))
+        for k in range(300):
+            u = rng.integers(-1, 2, size=paper.m).astype(np.int8)
+            u = (u, u.astype(float), u.tolist())[k % 3]
+            y = rng.normal(size=1)
+            two.predict(u)
+            np.testing.assert_array_equal(one.update(u, y), two.correct(y))
+        if disturbance is not None:
+            np.testing.assert_array_equal(one.d_hat, two.d_hat)
 
 
 def test_the_estimates_returned_stay_what_they_were(paper):
