@@ -7,7 +7,7 @@ import pytest
 import mpcq
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenario import Scenario
-from mpcq.solvers.kernels.lq import lq_cost_to_go, symmetric_pinv
+from mpcq.solvers.kernels.lq import lq_cost_to_go, symmetric_ginv
 
 
 def _rebuilt(sc: Scenario, Ad, Bd, w=None) -> Scenario:
@@ -116,14 +116,28 @@ def test_solvers_of_the_scenarios_own_model_refuse_one_passed_to_the_solve(drive
         mpcq.MPC(drive, 2, solver="highs").solve(np.zeros(6), reference=np.zeros((3, 2)), Ad=drive.Ad)
 
 
-def test_the_compiled_pseudo_inverse_and_recursion_against_numpy():
+def test_the_compiled_generalised_inverse_and_recursion_against_numpy():
     rng = np.random.default_rng(4)
-    for m, rank in ((3, 3), (3, 2), (4, 1), (6, 4)):
+    for m, rank in ((1, 1), (1, 0), (3, 3), (3, 2), (4, 1), (6, 4), (6, 6), (5, 0)):
         F = rng.normal(size=(m, rank))
         A = F @ F.T
-        out = np.zeros((m, m))
-        symmetric_pinv(A, out)
-        np.testing.assert_allclose(out, np.linalg.pinv(A, hermitian=True), atol=1e-9, rtol=1e-7)
+        out, scratch, perm = np.zeros((m, m)), np.zeros((m, m)), np.zeros(m, np.int64)
+        assert symmetric_ginv(A, out, scratch, perm) == rank
+        np.testing.assert_allclose(out, out.T, atol=0)
+        np.testing.assert_allclose(A @ out @ A, A, atol=1e-10 * max(1.0, np.abs(A).max()))
+        if rank == m:
+            np.testing.assert_allclose(out, np.linalg.inv(A), rtol=1e-8, atol=1e-10)
+        # what the recursion takes from it: bᵀGb for b in A's range, the pseudo-inverse's value
+        b = A @ rng.normal(size=m)
+        np.testing.assert_allclose(
+            b @ out @ b, b @ np.linalg.pinv(A, hermitian=True) @ b, rtol=1e-8, atol=1e-12
+        )
+    # a bridge's three legs with R = 0: the common mode is exactly in the null space
+    B = np.array([[2.0, -1.0, -1.0], [0.0, np.sqrt(3.0), -np.sqrt(3.0)]]) / 3.0
+    A = B.T @ np.diag([4.0, 5.0]) @ B
+    out, scratch, perm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3, np.int64)
+    assert symmetric_ginv(A, out, scratch, perm) == 2
+    np.testing.assert_allclose(B @ out @ B.T, B @ np.linalg.pinv(A, hermitian=True) @ B.T, atol=1e-12)
     # the recursion is the LQ optimum: V_0(x) = min over real inputs of the horizon cost
     n, m, N = 3, 2, 4
     Ad, Bd = rng.normal(size=(N, n, n)) * 0.5, rng.normal(size=(N, n, m))

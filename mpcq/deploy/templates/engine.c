@@ -398,84 +398,81 @@ static int search(mpcq_work *w)
 
 //@if MOVING
 
-/* The pseudo-inverse of the symmetric positive semidefinite A into out: cyclic Jacobi rotations to
- * its eigenvectors, eigenvalues below 1e-12 of the largest dropped (the compiled
- * mpcq.solvers.kernels.lq.symmetric_pinv, step for step). */
-static void pinv_sym(double A[NU][NU], double out[NU][NU])
+/* A symmetric generalised inverse of the symmetric positive semidefinite A into out (A G A = A):
+ * LDL' with diagonal pivoting, stopped once the largest pivot left is below 1e-12 of A's largest
+ * diagonal, and the inverse of the pivoted block it factored (the compiled
+ * mpcq.solvers.kernels.lq.symmetric_ginv, step for step). */
+static void ginv_sym(double A[NU][NU], double out[NU][NU])
 {
-    double V[NU][NU], off, diag, apq, theta, t, c, s, x, y, largest = 0.0, cut, lam, va;
-    int sweep, p, q, k, a, b;
-    for (p = 0; p < NU; p++) {
-        for (q = 0; q < NU; q++) {
-            V[p][q] = p == q ? 1.0 : 0.0;
-        }
-    }
-    for (sweep = 0; sweep < 64; sweep++) {
-        off = 0.0;
-        diag = 0.0;
-        for (p = 0; p < NU; p++) {
-            diag += A[p][p] * A[p][p];
-            for (q = p + 1; q < NU; q++) {
-                off += A[p][q] * A[p][q];
-            }
-        }
-        if (off <= 1e-32 * diag || off == 0.0) {
-            break;
-        }
-        for (p = 0; p < NU - 1; p++) {
-            for (q = p + 1; q < NU; q++) {
-                apq = A[p][q];
-                if (apq == 0.0) {
-                    continue;
-                }
-                theta = (A[q][q] - A[p][p]) / (2.0 * apq);
-                t = 1.0 / (fabs(theta) + sqrt(theta * theta + 1.0));
-                if (theta < 0.0) {
-                    t = -t;
-                }
-                c = 1.0 / sqrt(t * t + 1.0);
-                s = t * c;
-                for (k = 0; k < NU; k++) { /* A <- A J (columns p, q) */
-                    x = A[k][p];
-                    y = A[k][q];
-                    A[k][p] = c * x - s * y;
-                    A[k][q] = s * x + c * y;
-                }
-                for (k = 0; k < NU; k++) { /* A <- J'A (rows p, q) */
-                    x = A[p][k];
-                    y = A[q][k];
-                    A[p][k] = c * x - s * y;
-                    A[q][k] = s * x + c * y;
-                }
-                for (k = 0; k < NU; k++) { /* V <- V J */
-                    x = V[k][p];
-                    y = V[k][q];
-                    V[k][p] = c * x - s * y;
-                    V[k][q] = s * x + c * y;
-                }
-            }
-        }
-    }
-    for (p = 0; p < NU; p++) {
-        if (fabs(A[p][p]) > largest) {
-            largest = fabs(A[p][p]);
-        }
-    }
-    cut = 1e-12 * largest;
+    double W[NU][NU], largest = 0.0, cut, pivot, tmp, acc, ya, yb;
+    int perm[NU], rank = 0, a, b, c, i, k, p, t;
     for (a = 0; a < NU; a++) {
+        perm[a] = a;
+        if (A[a][a] > largest) {
+            largest = A[a][a];
+        }
         for (b = 0; b < NU; b++) {
+            W[a][b] = A[a][b];
             out[a][b] = 0.0;
         }
     }
-    for (p = 0; p < NU; p++) {
-        lam = A[p][p];
-        if (lam > cut) {
-            for (a = 0; a < NU; a++) {
-                va = V[a][p] / lam;
-                for (b = 0; b < NU; b++) {
-                    out[a][b] += va * V[b][p];
-                }
+    cut = 1e-12 * largest;
+    for (k = 0; k < NU; k++) {
+        p = k;
+        for (i = k + 1; i < NU; i++) {
+            if (W[i][i] > W[p][p]) {
+                p = i;
             }
+        }
+        if (!(W[p][p] > cut)) {
+            break;
+        }
+        if (p != k) {
+            t = perm[k];
+            perm[k] = perm[p];
+            perm[p] = t;
+            for (c = 0; c < NU; c++) {
+                tmp = W[k][c];
+                W[k][c] = W[p][c];
+                W[p][c] = tmp;
+            }
+            for (c = 0; c < NU; c++) {
+                tmp = W[c][k];
+                W[c][k] = W[c][p];
+                W[c][p] = tmp;
+            }
+        }
+        pivot = W[k][k];
+        for (i = k + 1; i < NU; i++) {
+            W[i][k] /= pivot;
+        }
+        for (i = k + 1; i < NU; i++) {
+            for (c = k + 1; c <= i; c++) {
+                W[i][c] -= W[i][k] * pivot * W[c][k];
+                W[c][i] = W[i][c];
+            }
+        }
+        rank = k + 1;
+    }
+    for (i = 0; i < rank; i++) { /* Y = L^-1, Y[i][c] kept at W[c][i] */
+        for (c = 0; c < i; c++) {
+            acc = -W[i][c];
+            for (k = c + 1; k < i; k++) {
+                acc -= W[i][k] * W[c][k];
+            }
+            W[c][i] = acc;
+        }
+    }
+    for (a = 0; a < rank; a++) { /* G = P' (Y' D^-1 Y) P */
+        for (b = 0; b <= a; b++) {
+            acc = 0.0;
+            for (k = a; k < rank; k++) {
+                ya = k == a ? 1.0 : W[a][k];
+                yb = k == b ? 1.0 : W[b][k];
+                acc += ya * yb / W[k][k];
+            }
+            out[perm[a]][perm[b]] = acc;
+            out[perm[b]][perm[a]] = acc;
         }
     }
 }
@@ -493,7 +490,7 @@ static void stage_input(const double *bd, int j, double B[NX][NU])
 
 /* The model of one solve (ad N*n*n, bd N*n*m, wv N*n, each row-major per stage, or NULL for the
  * scenario's): its stages, the unconstrained LQ cost-to-go of their stage costs (the compiled
- * mpcq.solvers.kernels.lq.cost_to_go: S_N = C'PC, M = R + B'S B, L = B M+ B', K = I - S L,
+ * mpcq.solvers.kernels.lq.cost_to_go: S_N = C'PC, M = R + B'S B, L = B M- B', K = I - S L,
  * T = S - S L S, S_j = C'QC + A'T A), each label's move B_j u and d'S_{j+1}d. */
 static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const double *wv)
 {
@@ -556,8 +553,8 @@ static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const
                 M[k][i] = mean;
             }
         }
-        pinv_sym(M, Mi);
-        for (a = 0; a < NX; a++) { /* B M+ */
+        ginv_sym(M, Mi);
+        for (a = 0; a < NX; a++) { /* B M- */
             for (i = 0; i < NU; i++) {
                 acc = 0.0;
                 for (k = 0; k < NU; k++) {
@@ -566,7 +563,7 @@ static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const
                 BMi[a][i] = acc;
             }
         }
-        for (a = 0; a < NX; a++) { /* L = B M+ B' */
+        for (a = 0; a < NX; a++) { /* L = B M- B' */
             for (b = a; b < NX; b++) {
                 acc = 0.0;
                 for (i = 0; i < NU; i++) {

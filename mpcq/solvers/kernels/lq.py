@@ -8,11 +8,11 @@ The least cost of steps ``j..N`` from state ``x`` with real-valued inputs, stage
     V_j(x) = xᵀS_j x + 2 s_jᵀx + c_j.
 
 Its quadratic part (:func:`cost_to_go`) depends on the model only: with ``Q_x = CᵀQC``,
-``S_N = CᵀPC``, ``M_j = R + B_jᵀS_{j+1}B_j``, ``L_j = B_j M_j⁺ B_jᵀ`` (a pseudo-inverse: ``R`` may be
-singular), ``T_j = S_{j+1} − S_{j+1} L_j S_{j+1}``, ``K_j = I − S_{j+1} L_j`` and
-``S_j = Q_x + A_jᵀT_jA_j``. A fixed model computes it once; a model passed to a solve (per stage or
-held) computes it per solve, in the same compiled code. With ``u ∈ R^m`` instead of the level sets it
-is an admissible lower bound of the true tail.
+``S_N = CᵀPC``, ``M_j = R + B_jᵀS_{j+1}B_j``, ``L_j = B_j M_j⁻ B_jᵀ`` (a generalised inverse,
+:func:`symmetric_ginv`: ``R`` may be singular), ``T_j = S_{j+1} − S_{j+1} L_j S_{j+1}``,
+``K_j = I − S_{j+1} L_j`` and ``S_j = Q_x + A_jᵀT_jA_j``. A fixed model computes it once; a model
+passed to a solve (per stage or held) computes it per solve, in the same compiled code. With
+``u ∈ R^m`` instead of the level sets it is an admissible lower bound of the true tail.
 
 The affine part (:func:`affine_cost_to_go`) depends on the solve (its drifts, reference and affine
 terms). Completing the square in ``u`` gives, with ``t_j = K_j s_{j+1}``,
@@ -44,11 +44,11 @@ __all__ = [
     "lq_cost_to_go",
     "stage",
     "stage_directions",
-    "symmetric_pinv",
+    "symmetric_ginv",
 ]
 
-#: Eigenvalues of ``M_j`` below this fraction of its largest are taken as zero by the pseudo-inverse
-#: (a bridge's common mode with ``R = 0`` leaves one at rounding level).
+#: Pivots of ``M_j`` below this fraction of its largest diagonal entry are taken as zero by the
+#: generalised inverse (a bridge's common mode with ``R = 0`` leaves one at rounding level).
 PINV_RTOL = 1e-12
 
 
@@ -66,58 +66,68 @@ def _stage(A, j):
 
 
 @njit(cache=True)
-def symmetric_pinv(A, out):
-    """The pseudo-inverse of the symmetric positive semidefinite ``A`` (m, m) into ``out``: cyclic
-    Jacobi rotations to its eigenvectors, eigenvalues below :data:`PINV_RTOL` of the largest
-    dropped. For the few inputs of a finite-control-set plant it costs less than a LAPACK call."""
+def symmetric_ginv(A, out, W, perm):
+    """A symmetric generalised inverse ``G`` of the symmetric positive semidefinite ``A`` (m, m)
+    into ``out`` (``A G A = A``; ``A⁻¹`` when ``A`` is definite): ``LDLᵀ`` with diagonal pivoting,
+    stopped once the largest pivot left is below :data:`PINV_RTOL` of ``A``'s largest diagonal, and
+    the inverse of the pivoted leading block it factored (the rest is ``A``'s rank-deficient part).
+    Scratch: ``W`` (m, m), ``perm`` (m,) int64.
+
+    Every quadratic value the LQ recursion takes from it, ``bᵀGb`` with ``b`` in ``A``'s range, is
+    the same for any generalised inverse (``b = Az`` gives ``zᵀAGAz = zᵀAz``), so this is the
+    pseudo-inverse's value at a fraction of the cost of an eigendecomposition: a few dozen
+    multiply-adds for the three legs of a bridge."""
     m = A.shape[0]
-    W = A.copy()
-    V = np.eye(m)
-    for _ in range(64):
-        off, diag = 0.0, 0.0
-        for p in range(m):
-            diag += W[p, p] * W[p, p]
-            for q in range(p + 1, m):
-                off += W[p, q] * W[p, q]
-        if off <= 1e-32 * diag or off == 0.0:
-            break
-        for p in range(m - 1):
-            for q in range(p + 1, m):
-                apq = W[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (W[q, q] - W[p, p]) / (2.0 * apq)
-                t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                if theta < 0.0:
-                    t = -t
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                s = t * c
-                for k in range(m):  # W <- W J (columns p, q)
-                    wkp, wkq = W[k, p], W[k, q]
-                    W[k, p] = c * wkp - s * wkq
-                    W[k, q] = s * wkp + c * wkq
-                for k in range(m):  # W <- Jᵀ W (rows p, q)
-                    wpk, wqk = W[p, k], W[q, k]
-                    W[p, k] = c * wpk - s * wqk
-                    W[q, k] = s * wpk + c * wqk
-                for k in range(m):  # V <- V J
-                    vkp, vkq = V[k, p], V[k, q]
-                    V[k, p] = c * vkp - s * vkq
-                    V[k, q] = s * vkp + c * vkq
     largest = 0.0
-    for p in range(m):
-        largest = max(largest, abs(W[p, p]))
-    cut = PINV_RTOL * largest
     for a in range(m):
+        perm[a] = a
+        largest = max(largest, A[a, a])
         for b in range(m):
+            W[a, b] = A[a, b]
             out[a, b] = 0.0
-    for p in range(m):
-        lam = W[p, p]
-        if lam > cut:
-            for a in range(m):
-                va = V[a, p] / lam
-                for b in range(m):
-                    out[a, b] += va * V[b, p]
+    cut = PINV_RTOL * largest
+    # factor: W's lower triangle left of the diagonal gathers L's multipliers, its diagonal D, the
+    # block right of column k the Schur complement still to factor
+    rank = 0
+    for k in range(m):
+        p = k
+        for i in range(k + 1, m):
+            if W[i, i] > W[p, p]:
+                p = i
+        if not W[p, p] > cut:
+            break
+        if p != k:  # the symmetric swap of k and p (rows carry the multipliers found so far)
+            perm[k], perm[p] = perm[p], perm[k]
+            for c in range(m):
+                W[k, c], W[p, c] = W[p, c], W[k, c]
+            for c in range(m):
+                W[c, k], W[c, p] = W[c, p], W[c, k]
+        pivot = W[k, k]
+        for i in range(k + 1, m):
+            W[i, k] /= pivot
+        for i in range(k + 1, m):
+            for c in range(k + 1, i + 1):
+                W[i, c] -= W[i, k] * pivot * W[c, k]
+                W[c, i] = W[i, c]
+        rank = k + 1
+    # Y = L⁻¹ of the factored block (unit lower triangular), Y[i, c] kept at W[c, i]
+    for i in range(rank):
+        for c in range(i):
+            acc = -W[i, c]
+            for k in range(c + 1, i):
+                acc -= W[i, k] * W[c, k]
+            W[c, i] = acc
+    # G = Pᵀ (Yᵀ D⁻¹ Y) P on the factored block, zero elsewhere
+    for a in range(rank):
+        for b in range(a + 1):
+            acc = 0.0
+            for k in range(a, rank):
+                ya = 1.0 if k == a else W[a, k]
+                yb = 1.0 if k == b else W[b, k]
+                acc += ya * yb / W[k, k]
+            out[perm[a], perm[b]] = acc
+            out[perm[b], perm[a]] = acc
+    return rank
 
 
 @njit(cache=True)
@@ -131,6 +141,7 @@ def cost_to_go(Ad, Bd, Qx, Px, R, S, T, Kc, Lm):
     SB = np.empty((n, m))
     Mm = np.empty((m, m))
     Mi = np.empty((m, m))
+    scratch, perm = np.empty((m, m)), np.empty(m, dtype=np.int64)
     BMi = np.empty((n, m))
     SL = np.empty((n, n))
     TA = np.empty((n, n))
@@ -158,14 +169,14 @@ def cost_to_go(Ad, Bd, Qx, Px, R, S, T, Kc, Lm):
                 mean = 0.5 * (Mm[i, k] + Mm[k, i])
                 Mm[i, k] = mean
                 Mm[k, i] = mean
-        symmetric_pinv(Mm, Mi)
-        for a in range(n):  # B M⁺
+        symmetric_ginv(Mm, Mi, scratch, perm)
+        for a in range(n):  # B M⁻
             for i in range(m):
                 acc = 0.0
                 for k in range(m):
                     acc += B[a, k] * Mi[k, i]
                 BMi[a, i] = acc
-        for a in range(n):  # L = B M⁺ Bᵀ
+        for a in range(n):  # L = B M⁻ Bᵀ
             for b in range(a, n):
                 acc = 0.0
                 for i in range(m):
