@@ -29,10 +29,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 import warnings
-from datetime import UTC, datetime
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -41,9 +39,8 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.apps.bench.timing import time_each  # noqa: E402
-from mpcq.common.io import atomic_path, write_json  # noqa: E402
 from mpcq.common.plots import pyplot, save_figure  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model  # noqa: E402
@@ -355,10 +352,7 @@ def main() -> None:
     args = parser.parse_args()
     count = 200 if args.quick else 2000
     report = {
-        "schema": SCHEMA,
-        "command": " ".join(["python", *sys.argv]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": machine(),
+        **provenance(SCHEMA, "models_that_move.py"),
         "moving_cost": moving_cost(count, args.quick),
         "small_general": small_general(count),
         "pmsm_drive": pmsm_loops(args.quick),
@@ -366,12 +360,7 @@ def main() -> None:
     table, runs = gem_table(args.quick)
     report |= {"gem": table, "gem_steps": 1200 if args.quick else 4500}
     report["gem_settle"] = 200 if args.quick else 500
-    args.out.mkdir(parents=True, exist_ok=True)
-    plot(runs, table, args.out / "models_that_move.png")
-    write_json(args.out / "models_that_move.json", report)
-    with atomic_path(args.out / "models_that_move.md") as tmp:
-        tmp.write_text(render(report))
-    print((args.out / "models_that_move.md").read_text())
+    publish(report, args.out, "models_that_move", render, lambda _, path: plot(runs, table, path))
 
 
 if __name__ == "__main__":

@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 import warnings
-from datetime import UTC, datetime
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -33,8 +31,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq.data as ds  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
-from mpcq.common.io import atomic_path, write_json  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.common.plots import pyplot, save_figure  # noqa: E402
 from mpcq.evaluate.drives import DriveResult, simulate_pmsm_drive  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
@@ -172,19 +169,11 @@ def main() -> None:
     started = time.perf_counter()
     result, results = run(2000 if quick else 20_000, [0] if quick else [0, 1, 2], 1 if quick else 2, quick)
     report = {
-        "schema": SCHEMA,
-        "command": " ".join(["python", *sys.argv]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": machine(),
+        **provenance(SCHEMA, "moving_surrogate.py"),
         "run": result,
         "wall_s": time.perf_counter() - started,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    plot(results, args.out / "moving_surrogate.png")
-    write_json(args.out / "moving_surrogate.json", report)
-    with atomic_path(args.out / "moving_surrogate.md") as tmp:
-        tmp.write_text(render(report))
-    print((args.out / "moving_surrogate.md").read_text())
+    publish(report, args.out, "moving_surrogate", render, lambda _, path: plot(results, path))
 
 
 if __name__ == "__main__":

@@ -29,18 +29,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 import mpcq  # noqa: E402
 import mpcq.data as ds  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.apps.paths import dataset_path, surrogate_path  # noqa: E402
 from mpcq.apps.pipeline import score_test_split  # noqa: E402
 from mpcq.common.errors import MpcqInputError  # noqa: E402
-from mpcq.common.io import atomic_path, write_json  # noqa: E402
 from mpcq.core.optimality import agrees  # noqa: E402
 from mpcq.evaluate.drives import simulate_drive  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
@@ -184,20 +181,14 @@ def main() -> None:
     print("surrogate of the N = 5 MPC", flush=True)
     learned = surrogate_loop(args.quick)
     report = {
-        "schema": SCHEMA,
-        "command": " ".join(["python", *sys.argv]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": machine(),
+        **provenance(SCHEMA, "npc_drive.py"),
         "instances": len(states),
         "closed_loop": {str(N): s for N, s in loops.items()},
         "peers": {str(N): v for N, v in peers.items()},
         "miosqp_recorded_s": {str(N): v for N, v in MIOSQP_RECORDED.items()},
         "surrogate": learned,
     }
-    write_json(args.out / "npc_drive.json", report)
-    with atomic_path(args.out / "npc_drive.md") as tmp:
-        tmp.write_text(render(report))
-    print((args.out / "npc_drive.md").read_text())
+    publish(report, args.out, "npc_drive", render)
 
 
 def _cell(entry: dict) -> str:

@@ -36,11 +36,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 import warnings
-from datetime import UTC, datetime
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -50,9 +48,8 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 import mpcq.data as ds  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.apps.bench.timing import Timing, time_each  # noqa: E402
-from mpcq.common.io import atomic_path, write_json  # noqa: E402
 from mpcq.common.plots import pyplot, save_figure  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model  # noqa: E402
@@ -512,10 +509,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     report = {
-        "schema": SCHEMA,
-        "command": " ".join(["python", *sys.argv]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": machine(),
+        **provenance(SCHEMA, "output_feedback.py"),
         "gains": gains(),
         "estimate_error": estimate_error(2000 if quick else 20_000),
         "certainty_equivalent": certainty_equivalent(
@@ -535,11 +529,7 @@ def main() -> None:
         "speed": speed(2000 if quick else 20_000),
     }
     report["wall_s"] = time.perf_counter() - started
-    plot(report, args.out / "output_feedback.png")
-    write_json(args.out / "output_feedback.json", report)
-    with atomic_path(args.out / "output_feedback.md") as tmp:
-        tmp.write_text(render(report))
-    print((args.out / "output_feedback.md").read_text())
+    publish(report, args.out, "output_feedback", render, plot)
 
 
 if __name__ == "__main__":
