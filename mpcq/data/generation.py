@@ -26,7 +26,7 @@ from mpcq.data.store import SCHEMA_VERSION, _fixed, arrow_schema
 from mpcq.loop.mpc import MPC
 from mpcq.loop.observer import Observer
 from mpcq.loop.plant import Plant
-from mpcq.loop.rollout import LoopState
+from mpcq.loop.rollout import LoopState, plans_ahead, shifted_plan
 from mpcq.solvers.status import OPTIMAL
 
 __all__ = [
@@ -112,16 +112,24 @@ def _offset(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.normal(size=n) * rng.uniform(1.0, PERTURB_SPREAD)
 
 
-def _driven(driver: PatternPolicy, loop: LoopState, masks, reference, switching: bool) -> np.ndarray:
-    """The driver's patterns (B, m) for the loops' states, each decided alone (as in a closed loop)."""
+def _driven(
+    driver: PatternPolicy, loop: LoopState, masks, reference, switching: bool, plans: list | None
+) -> np.ndarray:
+    """The driver's patterns (B, m) for the loops' states, as each trajectory's closed loop would
+    decide them: a driver that plans searches from its trajectory's previous plan shifted (as
+    :class:`~mpcq.loop.rollout.PlanController` does; ``plans``, one per trajectory, None before the
+    first step, updated in place), any other decides each state alone (``plans`` None)."""
     out = np.zeros_like(loop.u_prev)
     for b in range(len(out)):
+        x_ref = None if loop.x_ref is None else loop.x_ref[b]
+        mask = None if masks is None else masks[b]
+        if plans is not None:
+            plan = np.asarray(driver.act_sequence(loop.x_qs[b], x_ref, mask, warm_start=plans[b]), np.int8)
+            plans[b] = shifted_plan(plan)
+            out[b] = plan[0]
+            continue
         out[b] = driver.act_pattern(
-            loop.x_qs[b],
-            None if loop.x_ref is None else loop.x_ref[b],
-            None if masks is None else masks[b],
-            u_prev=loop.u_prev[b] if switching else None,
-            reference=reference,
+            loop.x_qs[b], x_ref, mask, u_prev=loop.u_prev[b] if switching else None, reference=reference
         )
     return out
 
@@ -153,6 +161,9 @@ def generate_chunk(config: GenerationConfig, chunk: int, driver: PatternPolicy |
     angles = rotor_angles(config, ids) if is_pmsm_drive(sc) else None
     if driver is not None and angles is not None:
         raise MpcqInputError("a driver policy cannot move pmsm-drive's trajectories yet (its model turns)")
+    # as in PlanController: plans only where a step needs none of the general class's keywords
+    planned = driver is not None and plans_ahead(driver) and not sc.switching and reference is None
+    plans: list | None = [None] * B if planned else None
     turn = PMSM.omega * PMSM.tau
     # past the alphabet (m > 13) rows have no labels: the pattern column is the target
     zero = sc.alphabet().zero_label if sc.enumerable else -1
@@ -228,7 +239,7 @@ def generate_chunk(config: GenerationConfig, chunk: int, driver: PatternPolicy |
                 applied = sol.u[:, 0]
                 prev = sol.first.astype(np.int32)
         if driver is not None:
-            applied = _driven(driver, loop, masks, reference, sc.switching)
+            applied = _driven(driver, loop, masks, reference, sc.switching, plans)
             prev = np.asarray(sc.alphabet().label_of_pattern(applied) if sc.enumerable else prev, np.int32)
         if observers:
             for obs, pattern in zip(observers, applied, strict=True):

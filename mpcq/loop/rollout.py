@@ -54,6 +54,7 @@ __all__ = [
     "controller_for",
     "held_pattern",
     "label_decision",
+    "plans_ahead",
     "shifted_plan",
     "simulate",
     "total_cost",
@@ -345,9 +346,17 @@ def controller_for(policy: PatternPolicy | Controller) -> Controller:
         return RecedingHorizon(policy)
     if isinstance(policy, Controller):
         return policy
-    if isinstance(policy, SequencePolicy) and policy.warm_starts and policy.horizon > 1:
+    if plans_ahead(policy):
         return PlanController(policy)
     return PolicyController(policy)
+
+
+def plans_ahead(policy: object) -> bool:
+    """Whether ``policy`` decides in closed loop by plans that the next step's search starts from
+    (a :class:`~mpcq.core.policy.SequencePolicy` whose ``warm_starts`` is true, over more than one
+    step): what :func:`controller_for` gives a :class:`PlanController`, and dataset generation's
+    driven trajectories carry a plan for."""
+    return isinstance(policy, SequencePolicy) and policy.warm_starts and policy.horizon > 1
 
 
 # ---------------------------------------------------------------------- one run

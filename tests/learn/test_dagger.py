@@ -13,7 +13,9 @@ import mpcq.data as ds
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenarios.overcomplete import overcomplete
 from mpcq.learn.dagger import DaggerConfig, base_generation, policy_identity, train_dagger
+from mpcq.learn.level_search import LevelSearchPolicy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
+from mpcq.loop.rollout import shifted_plan
 
 SC = overcomplete(20)
 SMALL = TrainConfig(hidden=(32, 32), epochs=3, threads=1)
@@ -52,6 +54,31 @@ def test_a_driven_dataset_follows_its_driver_and_keeps_the_exact_labels(base):
         # and the row's label is the exact MPC's optimum at the state the policy reached
         assert np.isclose(costs[k], mpc.solve(X[k], Xr[k]).cost, rtol=1e-9)
     assert followed > 0  # the policy is no exact copy: its own states were visited
+
+
+def test_a_driver_that_plans_carries_each_trajectorys_plan_as_its_closed_loop_does(tmp_path):
+    """A driver that plans (here the no-network pair search at N = 5) moves each trajectory as
+    PlanController would in its closed loop: every search starts from that trajectory's previous
+    plan shifted by one step, which is not what deciding each state alone gives."""
+    driver = LevelSearchPolicy(SC, 5, "pairs")
+    config = ds.GenerationConfig(
+        n=96, steps=12, horizon=5, seed=3, scenario=SC.name, scenario_data=SC.to_dict(), driver="pairs"
+    )
+    ds.generate(config, tmp_path / "planned.parquet", driver=driver)
+    table, _ = ds.load_dataset(tmp_path / "planned.parquet", scenario=SC, horizon=5)
+    on_path = ~table.column("perturbed").to_numpy()
+    X, Xr = ds.vectors(table, "x_qs")[on_path], ds.vectors(table, "x_ref")[on_path]
+    traj, step = table.column("trajectory").to_numpy()[on_path], table.column("step").to_numpy()[on_path]
+    checked, differs, warm = 0, 0, None
+    for k in range(len(X) - 1):
+        warm = None if step[k] == 0 else warm
+        plan = driver.act_sequence(X[k], Xr[k], warm_start=warm)
+        differs += int(not np.array_equal(plan[0], driver.act_pattern(X[k], Xr[k])))
+        warm = shifted_plan(plan)
+        if traj[k + 1] == traj[k] and step[k + 1] == step[k] + 1:
+            np.testing.assert_allclose(X[k + 1], SC.Ad @ X[k] + SC.Bd @ plan[0], atol=1e-12)
+            checked += 1
+    assert checked >= len(X) // 2 and differs > 0
 
 
 def test_a_driver_needs_its_identity_and_runs_in_process(base):
