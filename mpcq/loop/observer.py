@@ -300,7 +300,7 @@ class Observer:
     def update(self, u: Any, y: Any) -> np.ndarray:
         """:meth:`predict` with the applied pattern ``u`` (m,), then :meth:`correct` with the next
         measurement ``y`` (p_m,), in one compiled call (the loop's step from one solve to the next,
-        at about the cost of one of them); returns the estimate (n,). A refused ``u`` or ``y``
+        for little more than the cost of one of them); returns the estimate (n,). A refused ``u`` or ``y``
         changes nothing. Where the model moves, call :meth:`predict` with it, then :meth:`correct`."""
         if type(y) is not _ARRAY or y.dtype is not _FLOAT or y.ndim != 1:
             y = _matrix(y, (1, self._sizes[0]), "y")[0]
