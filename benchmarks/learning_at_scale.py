@@ -374,6 +374,13 @@ def targets(report: dict) -> list[str]:
                 f"(target >= 20 %): {met(np.median(r) <= 0.8 * zero)}"
             ),
         ]
+        dagger = [s["dagger"]["pairs"]["ratio"] for s in block["seeds"] if "dagger" in s]
+        if dagger:
+            out.append(
+                f"{block['scenario']}: after DAgger (pairs) median {np.median(dagger):.3f} (target <= "
+                f"{TARGET_RATIO}): {met(np.median(dagger) <= TARGET_RATIO)}; worst of {len(dagger)} seeds "
+                f"{max(dagger):.3f} (<= {TARGET_WORST}): {met(max(dagger) <= TARGET_WORST)}"
+            )
     unseen = report.get("unseen")
     if unseen:
         b = unseen[unseen["default_decode"]]
@@ -427,7 +434,7 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=10000)
     parser.add_argument("--timed", type=int, default=80, help="States on which MPC.solve is timed.")
     parser.add_argument("--scenarios", default="overcomplete-m64,overcomplete-m128")
-    parser.add_argument("--dagger-seeds", type=int, default=3, help="Seeds also trained by DAgger.")
+    parser.add_argument("--dagger-seeds", type=int, default=5, help="Seeds also trained by DAgger.")
     parser.add_argument("--skip-unseen", action="store_true")
     parser.add_argument(
         "--unseen-only",
