@@ -434,7 +434,7 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=10000)
     parser.add_argument("--timed", type=int, default=80, help="States on which MPC.solve is timed.")
     parser.add_argument("--scenarios", default="overcomplete-m64,overcomplete-m128")
-    parser.add_argument("--dagger-seeds", type=int, default=5, help="Seeds also trained by DAgger.")
+    parser.add_argument("--dagger-seeds", type=int, default=3, help="Seeds also trained by DAgger.")
     parser.add_argument("--skip-unseen", action="store_true")
     parser.add_argument(
         "--unseen-only",
