@@ -351,6 +351,15 @@ def met(ok: bool) -> str:
     return "met" if ok else "not met"
 
 
+def _quality(scenario: str, what: str, ratios: list[float]) -> str:
+    """The closed-loop quality targets' line: the median and the worst over the seeds."""
+    median, worst = float(np.median(ratios)), max(ratios)
+    return (
+        f"{scenario}: {what} median {median:.3f} (target <= {TARGET_RATIO}): {met(median <= TARGET_RATIO)}; "
+        f"worst of {len(ratios)} seeds {worst:.3f} (<= {TARGET_WORST}): {met(worst <= TARGET_WORST)}"
+    )
+
+
 def targets(report: dict) -> list[str]:
     out = []
     for block in report["families"]:
@@ -361,9 +370,7 @@ def targets(report: dict) -> list[str]:
         plain = block["no_network"]
         zero = plain.get("pairs_plan", plain["pairs"])["ratio"]
         out += [
-            f"{block['scenario']}: learned closed loop (pairs) median {np.median(r):.3f} (target <= "
-            f"{TARGET_RATIO}): {met(np.median(r) <= TARGET_RATIO)}; worst of {len(r)} seeds {max(r):.3f} "
-            f"(<= {TARGET_WORST}): {met(max(r) <= TARGET_WORST)}",
+            _quality(block["scenario"], "learned closed loop (pairs)", r),
             f"{block['scenario']}: decision median {us:.0f} µs (<= {TARGET_US:.0f}): {met(us <= TARGET_US)}; "
             f"{speedup:.0f}× faster than exact (>= {TARGET_SPEEDUP:.0f}×): {met(speedup >= TARGET_SPEEDUP)}",
             f"{block['scenario']}: the search alone (pairs, planned as the network's) is at {zero:.3f}"
@@ -376,11 +383,7 @@ def targets(report: dict) -> list[str]:
         ]
         dagger = [s["dagger"]["pairs"]["ratio"] for s in block["seeds"] if "dagger" in s]
         if dagger:
-            out.append(
-                f"{block['scenario']}: after DAgger (pairs) median {np.median(dagger):.3f} (target <= "
-                f"{TARGET_RATIO}): {met(np.median(dagger) <= TARGET_RATIO)}; worst of {len(dagger)} seeds "
-                f"{max(dagger):.3f} (<= {TARGET_WORST}): {met(max(dagger) <= TARGET_WORST)}"
-            )
+            out.append(_quality(block["scenario"], "after DAgger (pairs)", dagger))
     unseen = report.get("unseen")
     if unseen:
         b = unseen[unseen["default_decode"]]

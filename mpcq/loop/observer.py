@@ -291,17 +291,15 @@ class Observer:
         # one compiled call, which checks the size and finiteness too (a refused y changes nothing)
         rows = self._rows
         row = self._correct(self._work, y, rows)
-        if row < 0:
-            self._refuse(row, y, None)
-        if row == _ROWS - 1:  # the block is used up: the estimates returned keep it alive
-            self._rows = np.empty((_ROWS, self._n))
+        if row < 0 or row == _ROWS - 1:
+            self._settle(row, y, None)
         return rows[row]
 
     def update(self, u: Any, y: Any) -> np.ndarray:
         """:meth:`predict` with the applied pattern ``u`` (m,), then :meth:`correct` with the next
         measurement ``y`` (p_m,), in one compiled call (the loop's step from one solve to the next,
-        for little more than the cost of one of them); returns the estimate (n,). A refused ``u`` or ``y``
-        changes nothing. Where the model moves, call :meth:`predict` with it, then :meth:`correct`."""
+        for little more than the cost of one of them); returns the estimate (n,). A refused ``u`` or
+        ``y`` changes nothing. Where the model moves, call :meth:`predict` with it, then :meth:`correct`."""
         if type(y) is not _ARRAY or y.dtype is not _FLOAT or y.ndim != 1:
             y = _matrix(y, (1, self._sizes[0]), "y")[0]
         rows = self._rows
@@ -311,11 +309,17 @@ class Observer:
             if type(u) is not _ARRAY or u.dtype is not _FLOAT or u.ndim != 1:
                 u = _pattern(u)
             row = self._predict_correct(self._work, u, y, rows)
+        if row < 0 or row == _ROWS - 1:
+            self._settle(row, y, u)
+        return rows[row]
+
+    def _settle(self, row: int, y: np.ndarray, u: Any) -> None:
+        """After a compiled update that wrote the estimates' block's last row, or none: the refusal
+        for a negative ``row``, else a new block (the estimates returned keep the full one alive).
+        Off the common path, so the common path pays one comparison."""
         if row < 0:
             self._refuse(row, y, u)
-        if row == _ROWS - 1:
-            self._rows = np.empty((_ROWS, self._n))
-        return rows[row]
+        self._rows = np.empty((_ROWS, self._n))
 
     def _refuse(self, code: int, y: np.ndarray | None, u: Any) -> None:
         """The one-line refusal for a compiled update's ``code``."""
