@@ -36,18 +36,27 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from datetime import UTC, datetime
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from exact_solvers import instances  # noqa: E402
 
 import mpcq  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.apps.bench.timing import Timing, time_each  # noqa: E402
+from mpcq.apps.paths import surrogate_path  # noqa: E402
+from mpcq.apps.pipeline import train_default_surrogate  # noqa: E402
+from mpcq.common.io import read_report  # noqa: E402
 from mpcq.core.optimality import agrees  # noqa: E402
+from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model  # noqa: E402
 from mpcq.deploy.codegen import STRICT_FLAGS, CSolver, compile_object, compile_shared, generate_c  # noqa: E402
+from mpcq.deploy.onnx import export_onnx, load_onnx_policy  # noqa: E402
+from mpcq.evaluate.drives import simulate_drive  # noqa: E402
+from mpcq.learn.checkpoint import load_policy  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-codegen/1"
@@ -100,8 +109,6 @@ def agreement(c_cost: np.ndarray, c_u: np.ndarray, costs: np.ndarray, U: np.ndar
 
 
 def paper_section(work: Path, count: int, horizons: tuple[int, ...]) -> dict:
-    from exact_solvers import instances
-
     sc = mpcq.load_scenario("paper")
     X, Xr = instances(sc, count, seed=0)
     out = {"instances": count, "per_horizon_c_loop": {}}
@@ -141,13 +148,6 @@ def timed(decide, X: np.ndarray, Xr: np.ndarray) -> tuple[dict, np.ndarray]:
 
 def surrogate_rows(work: Path, X: np.ndarray, Xr: np.ndarray) -> dict:
     """The N = 3 surrogate per decision: compiled, onnxruntime and torch, with their agreement."""
-    import torch
-
-    from mpcq.apps.paths import surrogate_path
-    from mpcq.apps.pipeline import train_default_surrogate
-    from mpcq.deploy.onnx import export_onnx, load_onnx_policy
-    from mpcq.learn.checkpoint import load_policy
-
     path = surrogate_path("paper", 3)
     if not (path / "model.json").exists():
         train_default_surrogate("paper", 3)
@@ -179,8 +179,6 @@ def surrogate_rows(work: Path, X: np.ndarray, Xr: np.ndarray) -> dict:
 
 
 def drive_section(work: Path, periods: int) -> dict:
-    from mpcq.evaluate.drives import simulate_drive
-
     sc, N = mpcq.load_scenario("npc-drive"), 5
     print(f"npc-drive: exact closed loop N={N}", flush=True)
     loop = simulate_drive(N, periods=periods, settle_periods=1)
@@ -211,8 +209,6 @@ def drive_section(work: Path, periods: int) -> dict:
 
 
 def moving_section(work: Path, count: int, horizons: tuple[int, ...]) -> dict:
-    from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model
-
     sc = mpcq.load_scenario("pmsm-drive")
     rng = np.random.default_rng(0)
     out = {}
@@ -263,10 +259,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--render-only", action="store_true", help="Redraw the Markdown from the JSON.")
     args = parser.parse_args()
-    from mpcq.apps.bench.runner import machine
-    from mpcq.common.io import atomic_path, write_json
-
+    if args.render_only:
+        report = read_report(args.out / "codegen.json", SCHEMA, "codegen report")
+        publish(report, args.out, "codegen", render, json=False)
+        return
     if shutil.which("cc") is None:
         sys.exit("benchmarks/codegen.py: no C compiler 'cc' on PATH")
     count = 1000 if args.quick else 10_000
@@ -275,11 +273,7 @@ def main() -> None:
         paper = paper_section(work, count, (3,) if args.quick else (1, 2, 3, 4, 5))
         drive = drive_section(work, 1 if args.quick else 2)
         moving = moving_section(work, count, (3,) if args.quick else (3, 5))
-    report = {
-        "schema": SCHEMA,
-        "command": " ".join(["python", *sys.argv]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": machine(),
+    report = provenance(SCHEMA, "codegen.py") | {
         "compiler": compiler(),
         "flags": " ".join(STRICT_FLAGS),
         "paper_N3": paper,
@@ -295,10 +289,7 @@ def main() -> None:
             "surrogate_met": paper["surrogate"]["compiled"]["median_us"] <= 5.0,
         },
     }
-    write_json(args.out / "codegen.json", report)
-    with atomic_path(args.out / "codegen.md") as tmp:
-        tmp.write_text(render(report))
-    print((args.out / "codegen.md").read_text())
+    publish(report, args.out, "codegen", render)
 
 
 def _row(name: str, s: dict) -> str:

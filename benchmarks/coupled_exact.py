@@ -34,7 +34,8 @@ import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
 from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
-from mpcq.common.io import atomic_path, read_report  # noqa: E402
+from mpcq.common.io import read_report  # noqa: E402
+from mpcq.common.plots import pyplot, save_figure  # noqa: E402
 from mpcq.core.horizon import HorizonModel  # noqa: E402
 from mpcq.core.optimality import agrees  # noqa: E402
 from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
@@ -217,12 +218,7 @@ def targets(report: dict) -> list[str]:
 
 
 def figure(report: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(HORIZONS), figsize=(10, 4), sharey=False)
+    fig, axes = pyplot().subplots(1, len(HORIZONS), figsize=(10, 4), sharey=False)
     for ax, N in zip(axes, HORIZONS, strict=True):
         data = [m["horizons"][str(N)]["times_ms"] for m in report["members"]]
         labels = [f"ρ={m['coupling']:g}" for m in report["members"]]
@@ -237,9 +233,7 @@ def figure(report: dict, path: Path) -> None:
         ax.set_ylabel("MPC.solve [ms]")
         ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main() -> None:

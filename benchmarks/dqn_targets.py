@@ -18,15 +18,18 @@ environment steps, per seed, and judged through `mpcq.learn.rl.sb3.sb3_policy` b
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import sys
 import time
 from dataclasses import replace
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+
+from mpcq.apps.bench.recording import now, provenance, publish
+from mpcq.common.io import read_report
+from mpcq.common.plots import plot_learning_curves
+from mpcq.evaluate.closed_loop import ClosedLoopReport, closed_loop_report
+from mpcq.learn.rl.dqn import DQNConfig, train_dqn
+from mpcq.learn.rl.sb3 import dqn_like, train_sb3
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-dqn-targets/2"  #: /2 adds "peers"; a /1 file is read for --peers-only
@@ -50,8 +53,6 @@ PEERS = {
 
 def peer_hyperparameters(kind: str, base) -> dict:
     """A peer's constructor keywords (see ``PEERS``)."""
-    from mpcq.learn.rl.sb3 import dqn_like
-
     if kind == "dqn-like":
         return dqn_like(base)
     if kind == "ppo-gamma":
@@ -73,16 +74,10 @@ def main() -> None:
         "--peers-only", action="store_true", help="Keep the recorded DQN runs of the JSON; (re)run the peers."
     )
     args = parser.parse_args()
-    from mpcq.common.io import atomic_path, read_report, write_json
-    from mpcq.evaluate.closed_loop import closed_loop_report
-
     if args.render_only:
         report = read_report(args.out / "dqn_targets.json", SCHEMA, "DQN-targets report")
-        with atomic_path(args.out / "dqn_targets.md") as tmp:
-            tmp.write_text(render(report))
+        publish(report, args.out, "dqn_targets", render, json=False)
         return
-    from mpcq.learn.rl.dqn import DQNConfig, train_dqn
-
     base = DQNConfig() if args.episodes is None else replace(DQNConfig(), episodes=args.episodes)
     peers = [name for name in args.peers.split(",") if name]
     unknown = sorted(set(peers) - set(PEERS))
@@ -101,18 +96,11 @@ def main() -> None:
             report["peers"]["runs"] = [r for r in kept["runs"] if r["peer"] not in peers] + report["peers"][
                 "runs"
             ]
-        report["peers_command"] = " ".join(["python", *sys.argv])
-        report["peers_created"] = datetime.now(UTC).isoformat(timespec="seconds")
-        write_json(args.out / "dqn_targets.json", report)
-        with atomic_path(args.out / "dqn_targets.md") as tmp:
-            tmp.write_text(render(report))
-        print((args.out / "dqn_targets.md").read_text())
+        report["peers_command"] = provenance(SCHEMA, "dqn_targets.py")["command"]
+        report["peers_created"] = now()
+        publish(report, args.out, "dqn_targets", render)
         return
-    report = {
-        "schema": SCHEMA,
-        "command": " ".join(["python", *sys.argv]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": {"cores": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+    report = provenance(SCHEMA, "dqn_targets.py") | {
         "config": {k: v for k, v in vars(base).items() if k not in ("loss", "seed")},
         "runs": [],
     }
@@ -143,16 +131,11 @@ def main() -> None:
     report["figure"] = figure.name
     if peers:
         report["peers"] = run_peers(peers, base, args.seeds)
-    write_json(args.out / "dqn_targets.json", report)
-    with atomic_path(args.out / "dqn_targets.md") as tmp:
-        tmp.write_text(render(report))
-    print((args.out / "dqn_targets.md").read_text())
+    publish(report, args.out, "dqn_targets", render)
 
 
 def recorded_runs(path: Path) -> dict:
     """The recorded report (this schema or /1, which lacks the peers) whose DQN runs are kept."""
-    from mpcq.common.io import read_report
-
     try:
         return read_report(path, SCHEMA, "DQN-targets report")
     except Exception:
@@ -162,9 +145,6 @@ def recorded_runs(path: Path) -> dict:
 def run_peers(names: list[str], base, seeds: int) -> dict:
     """Each peer trained for ``base.episodes × base.steps`` environment steps per seed in our DQN's
     training environment, judged by the same closed loop."""
-    from mpcq.evaluate.closed_loop import closed_loop_report
-    from mpcq.learn.rl.sb3 import train_sb3
-
     timesteps = base.episodes * base.steps
     # one torch thread: SB3 steps its tiny networks one observation at a time, and a second thread
     # made it 5x slower on the shared 2-core machine (3000 DQN steps: 27.6 s vs 5.4 s)
@@ -215,9 +195,6 @@ def by_loss(report: dict) -> dict[str, list[dict]]:
 
 
 def plot(report: dict, path: Path) -> Path:
-    from mpcq.common.plots import plot_learning_curves
-    from mpcq.evaluate.closed_loop import ClosedLoopReport
-
     groups = by_loss(report)
     first = report["runs"][0]
     yardstick = next(iter(ClosedLoopReport.from_dict(first["closed_loop"]).nominal.yardsticks.items()))
@@ -233,15 +210,13 @@ def plot(report: dict, path: Path) -> Path:
 
 def render(report: dict) -> str:
     """The Markdown of ``dqn_targets.json``."""
-    from mpcq.evaluate.closed_loop import ClosedLoopReport
-
     cfg = report["config"]
     loops = {id(run): ClosedLoopReport.from_dict(run["closed_loop"]) for run in report["runs"]}
     lines = [
         "# DQN targets, paper scenario",
         "",
         f"Command: `{report['command']}` · {report['created']} · {report['machine']['cores']} cores "
-        f"({report['machine']['processor']}).",
+        f"({report['machine']['cpu']}).",
         "",
         f"Training: `DQNConfig()` (the defaults of `mpcq train-dqn`): {cfg['episodes']} episodes × "
         f"{cfg['steps']} steps from the unit disk, γ = {cfg['gamma']}, {cfg['hidden']} hidden ReLU "
@@ -289,8 +264,6 @@ def _our_steps(report: dict) -> str:
 
 def render_peers(report: dict) -> list[str]:
     """The peers' section of the Markdown: per run, then per agent beside our DQN's losses."""
-    from mpcq.evaluate.closed_loop import ClosedLoopReport
-
     peers = report["peers"]
     cfg = report["config"]
     lines = [

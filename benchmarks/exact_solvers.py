@@ -22,7 +22,6 @@ import os
 import subprocess
 import sys
 import tempfile
-from datetime import UTC, datetime
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -31,8 +30,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
-from mpcq.apps.bench.runner import machine, measure_solver  # noqa: E402
+from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
+from mpcq.apps.bench.runner import measure_solver  # noqa: E402
 from mpcq.apps.bench.timing import Timing  # noqa: E402
+from mpcq.common.io import read_report  # noqa: E402
 from mpcq.core.optimality import agrees  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import ternary16  # noqa: E402
@@ -150,22 +151,17 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="200 instances, 3 s budgets")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--render-only", action="store_true", help="Redraw the Markdown from the JSON.")
     args = parser.parse_args()
+    if args.render_only:
+        report = read_report(args.out / "exact_solvers.json", SCHEMA, "exact-solvers report")
+        publish(report, args.out, "exact_solvers", render_markdown, json=False)
+        return
     if args.quick:
         args.instances, args.budget = 200, 3.0
     horizons = [int(h) for h in args.horizons.split(",")]
-    from rich.console import Console
-    from rich.markdown import Markdown
-
-    from mpcq.common.io import atomic_path, write_json
-
-    console = Console()
     sc = mpcq.load_scenario("paper")
-    report = dict(
-        schema=SCHEMA,
-        command=" ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
-        created=datetime.now(UTC).isoformat(timespec="seconds"),
-        machine=machine(),
+    report = provenance(SCHEMA, "exact_solvers.py") | dict(
         instances=args.instances,
         budget_s=args.budget,
         seed=args.seed,
@@ -174,25 +170,19 @@ def main() -> None:
     )
     for N in horizons:
         X, Xr = instances(sc, args.instances, seed=args.seed + N)
-        console.print(f"[bold]N = {N}[/bold]")
-        report["horizons"][N] = compare(sc, N, PEERS, X, Xr, args.budget, console.print)
+        print(f"N = {N}", flush=True)
+        report["horizons"][N] = compare(sc, N, PEERS, X, Xr, args.budget, print)
 
-    console.print("[bold]m = 16[/bold]")
+    print("m = 16", flush=True)
     big = ternary16()
     X, Xr = instances(big, args.instances, seed=args.seed + 16)
-    entry = compare(big, 3, ("osqp-bnb", "gurobi", "scip", "daqp"), X, Xr, args.budget, console.print)
+    entry = compare(big, 3, ("osqp-bnb", "gurobi", "scip", "daqp"), X, Xr, args.budget, print)
     report["m16_horizon3"] = entry
-    console.print("closed loop, batch, compile")
+    print("closed loop, batch, compile", flush=True)
     report["closed_loop_warm_start"] = [closed_loop(N, 100, 8 if not args.quick else 2) for N in (3, 10)]
     report["solve_batch"] = batch_throughput(3, 20000 if not args.quick else 5000)
     report["compile"] = compile_times()
-
-    write_json(args.out / "exact_solvers.json", report)
-    markdown = render_markdown(report)
-    with atomic_path(args.out / "exact_solvers.md") as tmp:
-        tmp.write_text(markdown)
-    console.print(Markdown(markdown))
-    console.print(f"written: {args.out / 'exact_solvers.md'}, {args.out / 'exact_solvers.json'}")
+    publish(report, args.out, "exact_solvers", render_markdown)
 
 
 def _cell(e: dict) -> str:
@@ -221,7 +211,7 @@ def render_markdown(report: dict) -> str:
     lines = [
         "# Exact solvers, paper scenario",
         "",
-        f"Command: `python {report['command']}` · {report['created']}",
+        f"Command: `{report['command']}` · {report['created']}",
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, one thread per solver.",
         f"Instances: {report['distribution']}; {report['instances']} per horizon, seeded "
         f"({report['seed']}); budget {report['budget_s']} s per slow solver and horizon "

@@ -46,6 +46,7 @@ import mpcq.data as ds  # noqa: E402
 from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.apps.bench.timing import Timing, time_each  # noqa: E402
 from mpcq.common.io import read_report  # noqa: E402
+from mpcq.common.plots import pyplot, save_figure  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
 from mpcq.learn.checkpoint import load_policy  # noqa: E402
@@ -398,13 +399,8 @@ def targets(report: dict) -> list[str]:
 
 
 def figure(report: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     blocks = report["families"]
-    fig, axes = plt.subplots(1, len(blocks), figsize=(5 * len(blocks), 3.6), squeeze=False)
+    fig, axes = pyplot().subplots(1, len(blocks), figsize=(5 * len(blocks), 3.6), squeeze=False)
     for ax, block in zip(axes[0], blocks, strict=True):
         for k, decode in enumerate(DECODES):
             r = _ratios(block, decode)
@@ -424,11 +420,7 @@ def figure(report: dict, path: Path) -> None:
         ax.set_title(block["scenario"])
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    from mpcq.common.io import atomic_path
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main() -> None:

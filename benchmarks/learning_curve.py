@@ -28,7 +28,8 @@ import numpy as np  # noqa: E402
 import mpcq  # noqa: E402
 import mpcq.data as ds  # noqa: E402
 from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
-from mpcq.common.io import atomic_path, read_report  # noqa: E402
+from mpcq.common.io import read_report  # noqa: E402
+from mpcq.common.plots import pyplot, save_figure  # noqa: E402
 from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
 from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL  # noqa: E402
@@ -152,12 +153,7 @@ def render(report: dict) -> str:
 
 
 def figure(report: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = pyplot().subplots(figsize=(6, 4))
     rows = [p["generation"]["rows"] for p in report["points"]]
     for p, r in zip(report["points"], rows, strict=True):
         ax.scatter(np.full(len(p["seeds"]), r), [s["ratio"] for s in p["seeds"]], color="tab:blue", zorder=3)
@@ -173,9 +169,7 @@ def figure(report: dict, path: Path) -> None:
     ax.set_title(report["scenario"])
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 if __name__ == "__main__":

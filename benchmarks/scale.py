@@ -33,22 +33,29 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
+import tempfile
 import time
-from datetime import UTC, datetime
+import warnings
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ[_var] = "1"
 
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 import mpcq  # noqa: E402
-from mpcq.apps.bench.runner import machine  # noqa: E402
+import mpcq.data as ds  # noqa: E402
+from mpcq.apps.bench.recording import now, provenance, publish  # noqa: E402
 from mpcq.apps.bench.timing import time_each  # noqa: E402
+from mpcq.common.errors import OutOfSupportWarning  # noqa: E402
+from mpcq.common.io import read_report, write_json  # noqa: E402
+from mpcq.common.plots import pyplot, save_figure  # noqa: E402
 from mpcq.core.optimality import agrees, tie_tolerance  # noqa: E402
 from mpcq.core.scenario import Scenario  # noqa: E402
+from mpcq.learn.checkpoint import load_policy  # noqa: E402
 from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
+from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
 from mpcq.solvers.base import Deadline  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
@@ -183,10 +190,6 @@ def closed_loop(policy, sc: Scenario, starts: np.ndarray, steps: int) -> tuple[f
 
 def _trained_policy(name: str, N: int, args, log, tmp: Path) -> tuple:
     """``mpcq generate`` + ``train-surrogate`` defaults in-process: (policy, generation, training)."""
-    import mpcq.data as ds
-    from mpcq.learn.checkpoint import load_policy
-    from mpcq.learn.surrogate import TrainConfig, train_surrogate
-
     data = tmp / f"train-N{N}.parquet"
     t0 = time.perf_counter()
     gen = ds.generate(ds.train_split_config(name, N, n=args.learned_rows), data)
@@ -256,11 +259,6 @@ def _proposal_ceiling(solver, X: np.ndarray, Xr: np.ndarray) -> dict:
 def learned_block(args, log) -> dict:
     """The learned targets of issue 14 on overcomplete-m64, N = 3, and guided at N = 5 (see the
     module docs)."""
-    import tempfile
-    import warnings
-
-    from mpcq.common.errors import OutOfSupportWarning
-
     name, N = "overcomplete-m64", 3
     sc = mpcq.load_scenario(name)
     out: dict = {"scenario": name, "N": N}
@@ -448,8 +446,8 @@ def render_md(report: dict) -> str:
     lines = [
         "# Exact solving at scale",
         "",
-        f"Command: `{report['command']}` ({report['date']}); machine: {report['machine'].get('cpu', '?')}, "
-        f"{report['machine'].get('cores', '?')} cores (shared).",
+        f"Command: `{report['command']}` ({report['created']}); machine: "
+        f"{report['machine'].get('cpu', '?')}, {report['machine'].get('cores', '?')} cores (shared).",
         "",
         "Instances: x_ref uniform in the unit disk/ball, x_qs = x_ref + N(0, 0.05²), no mask, seeded. "
         f"exact: every instance, time limit {a['exact_limit']} s per solve. Peers: time limit "
@@ -522,15 +520,7 @@ def targets(report: dict) -> list[str]:
 
 
 def render_png(report: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    from mpcq.common.io import atomic_path
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (ax1, ax2) = pyplot().subplots(1, 2, figsize=(11, 4.2))
     paper = report["paper"]
     Ns = [int(N) for N in paper]
     for name, style in (("exact", "o-"), ("alphabet-search", "s--"), ("gurobi", "^:")):
@@ -560,9 +550,7 @@ def render_png(report: dict, path: Path) -> None:
     ax2.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     ax2.legend(fontsize=7, ncol=3)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main() -> None:
@@ -579,8 +567,6 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
-    from mpcq.common.io import atomic_path, read_report, write_json
-
     jpath = args.out / "scale.json"
     if args.render_only:
         report = read_report(jpath, SCHEMA, "scale benchmark")
@@ -590,8 +576,8 @@ def main() -> None:
         report["learned"] = learned_block(
             args, lambda text: print(f"[{time.perf_counter() - started:7.1f} s] {text}", flush=True)
         )
-        report["learned"]["command"] = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
-        report["learned"]["date"] = datetime.now(UTC).isoformat(timespec="seconds")
+        report["learned"]["command"] = provenance(SCHEMA, "scale.py")["command"]
+        report["learned"]["created"] = now()
         write_json(jpath, report)
     else:
         settings = dict(
@@ -608,22 +594,11 @@ def main() -> None:
         def log(text):
             print(f"[{time.perf_counter() - started:7.1f} s] {text}", flush=True)
 
-        report = dict(
-            schema=SCHEMA,
-            command=" ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
-            date=datetime.now(UTC).isoformat(timespec="seconds"),
-            machine=machine(),
-            arguments=settings,
-            quick=bool(args.quick),
-        )
+        report = provenance(SCHEMA, "scale.py") | dict(arguments=settings, quick=bool(args.quick))
         report["paper"] = paper_block(ns, log)
         report["overcomplete"] = overcomplete_block(ns, log)
         report["wall_s"] = time.perf_counter() - started
-        write_json(jpath, report)
-    with atomic_path(args.out / "scale.md") as tmp:
-        tmp.write_text(render_md(report))
-    render_png(report, args.out / "scale.png")
-    print(render_md(report))
+    publish(report, args.out, "scale", render_md, render_png, json=not (args.render_only or args.learned))
 
 
 if __name__ == "__main__":

@@ -18,15 +18,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+
+from mpcq.apps.bench.recording import provenance, publish
+from mpcq.apps.bench.timing import policy_latency
+from mpcq.common.io import read_report
+from mpcq.data.store import load_dataset, vectors
+from mpcq.evaluate.closed_loop import ClosedLoopReport, closed_loop_report
+from mpcq.evaluate.decisions import decision_quality
+from mpcq.learn.surrogate import TrainConfig, train_surrogate
 
 RESULTS = Path(__file__).parent / "results"
 SCHEMA = "mpcq-surrogate-targets/1"
@@ -41,10 +47,6 @@ def timed_generate(folder: Path, args: list[str]) -> float:
 
 
 def evaluate(policy, test: Path, offpath: Path) -> dict:
-    from mpcq.data.store import load_dataset, vectors
-    from mpcq.evaluate.closed_loop import closed_loop_report
-    from mpcq.evaluate.decisions import decision_quality
-
     sc = policy.scenario
     out = {}
     for key, path in (("test", test), ("off_path", offpath)):
@@ -72,16 +74,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--render-only", action="store_true", help="Redraw the Markdown from the JSON.")
     args = parser.parse_args()
-    from mpcq.common.io import atomic_path, read_report, write_json
-
     if args.render_only:
         report = read_report(args.out / "surrogate_targets.json", SCHEMA, "surrogate-targets report")
-        with atomic_path(args.out / "surrogate_targets.md") as tmp:
-            tmp.write_text(render(report))
+        publish(report, args.out, "surrogate_targets", render, json=False)
         return
-    from mpcq.apps.bench.timing import policy_latency
-    from mpcq.learn.surrogate import TrainConfig, train_surrogate
-
     scratch = Path(tempfile.mkdtemp(prefix="mpcq-surrogate-"))
     gen_times = []
     for i in range(3):
@@ -92,14 +88,7 @@ def main() -> None:
     timed_generate(scratch, ["--split", "test", "--perturb", "0.02", "--out", "datasets/offpath.parquet"])
     test = scratch / "datasets" / "paper-N3-test.parquet"
     offpath = scratch / "datasets" / "offpath.parquet"
-    report = {
-        "schema": SCHEMA,
-        "command": " ".join(["python", *sys.argv]),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": {"cores": os.cpu_count()},
-        "generate_10000_wall_s": gen_times,
-        "models": [],
-    }
+    report = provenance(SCHEMA, "surrogate_targets.py") | {"generate_10000_wall_s": gen_times, "models": []}
     runs = [("default", seed) for seed in range(args.seeds)]
     if not args.skip_paper:
         runs.append(("paper", 0))
@@ -117,16 +106,11 @@ def main() -> None:
         }
         report["models"].append(entry)
         print(json.dumps({k: entry[k] for k in ("arch", "seed", "train_seconds")}), flush=True)
-    write_json(args.out / "surrogate_targets.json", report)
-    with atomic_path(args.out / "surrogate_targets.md") as tmp:
-        tmp.write_text(render(report))
-    print((args.out / "surrogate_targets.md").read_text())
+    publish(report, args.out, "surrogate_targets", render)
 
 
 def render(report: dict) -> str:
     """The Markdown of ``surrogate_targets.json`` (``--render-only`` redraws it from the file)."""
-    from mpcq.evaluate.closed_loop import ClosedLoopReport
-
     g = report["generate_10000_wall_s"]
     lines = [
         "# Surrogate targets, paper scenario, N = 3",
