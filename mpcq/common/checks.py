@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from mpcq.common.compiled import compile_entry
 from mpcq.common.errors import MpcqInputError
 
 __all__ = [
@@ -102,6 +103,22 @@ def repeated(value: np.ndarray, count: int) -> np.ndarray:
 _FEW = 64
 
 
+def _all_below(values: np.ndarray, limit: float) -> bool:
+    for entry in values.ravel():  # noqa: SIM110 (compiled: a loop, not a generator)
+        if not -limit < entry < limit:
+            return False
+    return True
+
+
+#: :func:`within`'s compiled check of a C-contiguous float64 array, by its number of dimensions:
+#: a call takes a third of the Python loop's time on the 8-18 entries of a solve's reference or
+#: stage model (0.6 against 4.0 us on 18, measured on the loaded 2-core host)
+_BELOW = {
+    ndim: compile_entry(_all_below, f"boolean(float64[{', '.join([':'] * (ndim - 1) + ['::1'])}], float64)")
+    for ndim in (1, 2, 3)
+}
+
+
 def within(values: np.ndarray, limit: float) -> bool:
     """Whether every entry of the float array ``values`` is below ``limit`` in magnitude (False for
     NaN and ±inf).
@@ -109,9 +126,11 @@ def within(values: np.ndarray, limit: float) -> bool:
     >>> within(np.array([1.0, -2.0]), 3.0), within(np.array([1.0, np.nan]), 3.0)
     (True, False)
     """
+    if values.dtype is _FLOAT64 and values.flags.c_contiguous and 0 < values.ndim <= 3:
+        return _BELOW[values.ndim](values, limit)
     if values.size <= _FEW:
-        # the common case of one decision: a Python loop over a few floats is several times
-        # cheaper than numpy's reductions on a tiny array (NaN fails the comparison too)
+        # a Python loop over a few floats is several times cheaper than numpy's reductions on a
+        # tiny array (NaN fails the comparison too)
         for entry in values.ravel().tolist():  # noqa: SIM110 (a generator in all() is slower)
             if not -limit < entry < limit:
                 return False

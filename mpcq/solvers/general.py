@@ -14,12 +14,16 @@ sequence (e.g. a dropped channel that ``u_prev`` cannot reach in one step) ends 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 import mpcq.solvers.kernels.general as kernel
+from mpcq.common.checks import repeated
 from mpcq.common.errors import AlphabetTooLargeError
 from mpcq.core.horizon import HorizonModel, Instance, general_cost, switching_effort
 from mpcq.core.labels import breaks_step_limits
+from mpcq.core.scenario import Scenario
 from mpcq.solvers.base import Deadline, RawSolution, Solver, step_alphabets
 from mpcq.solvers.kernels.lq import lq_cost_to_go
 from mpcq.solvers.status import INFEASIBLE, OPTIMAL, TIME_LIMIT
@@ -28,7 +32,9 @@ __all__ = [
     "MAX_LABELS",
     "SLICE",
     "GeneralBranchAndBound",
+    "lq_bound",
     "output_cost_to_go",
+    "switching_weight",
     "transition_costs",
 ]
 
@@ -52,6 +58,63 @@ def transition_costs(model: HorizonModel, from_patterns: np.ndarray, to_patterns
     return cost
 
 
+def switching_weight(sc: Scenario) -> np.ndarray:
+    """The quadratic weight ``W = S + diag(s1 / span)`` that bounds the switching effort from below:
+    ``ΔuᵀWΔu <= ΔuᵀSΔu + s1ᵀ|Δu|`` for every move between levels, since ``|Δu_i| <= span_i`` (the
+    channel's level range, or its step limit) gives ``|Δu_i| >= Δu_i² / span_i``; equal for moves of
+    one span (two-level legs)."""
+    span = np.array([max(lv) - min(lv) for lv in sc.levels], dtype=float)
+    if sc.max_step is not None:
+        span = np.minimum(span, np.asarray(sc.max_step, dtype=float))
+    W = np.zeros((sc.m, sc.m)) if sc.S is None else np.array(sc.S, dtype=float)
+    if sc.S1 is not None:
+        W[np.diag_indices(sc.m)] += np.divide(sc.S1, span, out=np.zeros(sc.m), where=span > 0)
+    return W
+
+
+class _Bound(NamedTuple):
+    """The LQ bound's model for the kernel: its constants ``(M, CQP)`` (:func:`~mpcq.solvers.kernels.
+    general.model_constants`), the state weights ``W`` (2, nz, nz) and input weight ``R`` a moving
+    model's recursion takes, and ``S`` (N+1, nz, nz)."""
+
+    M: np.ndarray
+    CQP: np.ndarray
+    W: np.ndarray
+    R: np.ndarray
+    S: np.ndarray
+
+
+def lq_bound(model: HorizonModel) -> _Bound:
+    """The lower bound of the branch and bound on the scenario's own model (docs/design.md §5).
+
+    Without switching terms: the unconstrained LQ cost-to-go over ``u ∈ R^m`` in ``x``
+    (:func:`output_cost_to_go`). With them, the cost-to-go of the state ``z = (x, u_prev)`` over real
+    increments ``v = u − u_prev`` weighted by :func:`switching_weight`, the input cost ``uᵀRu``
+    carried by the next state (``z``'s lower right block, taken out of ``S_1..S_N`` again, since the
+    search adds each label's input cost itself): at least the bound without switching terms, and
+    far tighter where switching is what the finite set costs (a bridge with ``R = 0``, whose bound
+    without it sees no cost beyond the next state)."""
+    sc, N = model.scenario, model.N
+    C = sc.Cmat
+    Qx, Px = C.T @ sc.Q @ C, C.T @ sc.P @ C
+    if not sc.switching:
+        S, T, K, L = output_cost_to_go(model)
+        M, CQP = kernel.model_constants(S, T, K, L, sc.Ad, C, sc.Q, sc.P)
+        return _Bound(M, CQP, np.ascontiguousarray(np.stack([Qx, Px])), np.ascontiguousarray(sc.R, float), S)
+    n, m = sc.n, sc.m
+    W = np.zeros((2, n + m, n + m))
+    W[0, :n, :n], W[1, :n, :n] = Qx, Px
+    W[:, n:, n:] = sc.R
+    Am, Fm, G = np.zeros((N, n + m, n + m)), np.zeros((N, n + m, n + m)), np.zeros((N, n + m, m))
+    kernel.augment(repeated(sc.Ad, N), repeated(sc.Bd, N), Am, Fm, G)
+    R = switching_weight(sc)
+    S, T, K, L = lq_cost_to_go(Fm, G, W[0], W[1], R, N)
+    S[1:, n:, n:] -= sc.R
+    Cz = np.concatenate([C, np.zeros((sc.p, m))], axis=1)
+    M, CQP = kernel.model_constants(S, T, K, L, Am, Cz, sc.Q, sc.P, F=Fm)
+    return _Bound(M, CQP, W, np.ascontiguousarray(R), S)
+
+
 def output_cost_to_go(model: HorizonModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`~mpcq.solvers.kernels.lq.lq_cost_to_go` of the general class in state space, on the
     scenario's model: output weights ``CᵀQC`` and ``CᵀPC`` (switching terms left out, so it stays a
@@ -69,20 +132,23 @@ class _Pack:
         alphabets = step_alphabets(model, masks)
         N, n = model.N, model.n
         kmax = max(len(al) for al in alphabets)
-        self.D = np.zeros((N, kmax, n))
+        # a move in the bound's state: (Bd u) in x, (Bd u, u) in the augmented z (lq_bound)
+        self.D = np.zeros((N, kmax, S.shape[1]))
         dcost = np.zeros((N, kmax))
         lab = np.zeros((N, kmax), dtype=np.int64)
         cnt = np.zeros(N, dtype=np.int64)
         self.patterns = np.zeros((N, kmax, model.m), dtype=np.int8)
         for j, al in enumerate(alphabets):
             K = len(al)
-            self.D[j, :K] = al.directions
+            self.D[j, :K, :n] = al.directions
+            if self.D.shape[2] > n:
+                self.D[j, :K, n:] = al.patterns
             dcost[j, :K] = al.costs
             lab[j, :K] = al.labels
             self.patterns[j, :K] = al.patterns
             cnt[j] = K
         dSd = np.einsum("jka,jab,jkb->jk", self.D, S[1:], self.D)
-        self.DT, self.PI = kernel.label_tables(dcost, dSd, lab, cnt, model.scenario.switching)
+        self.DT, self.PI = kernel.label_tables(dcost, dSd, lab, cnt, model.scenario.switching, n)
         self.kmax = kmax
         self._moving: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -119,11 +185,9 @@ class GeneralBranchAndBound(Solver):
                 f"the general branch and bound takes up to {MAX_LABELS} patterns per step, scenario "
                 f"'{sc.name}' has {len(full)}; use scip or gurobi"
             )
-        self._S, T, K, L = output_cost_to_go(model)
-        self._M, self._CQP = kernel.model_constants(self._S, T, K, L, sc.Ad, sc.Cmat, sc.Q, sc.P)
-        C = sc.Cmat
-        self._W = np.ascontiguousarray(np.stack([C.T @ sc.Q @ C, C.T @ sc.P @ C]))
-        self._R = np.ascontiguousarray(sc.R, dtype=np.float64)
+        bound = lq_bound(model)
+        self._S, self._M, self._CQP, self._W, self._R = bound.S, bound.M, bound.CQP, bound.W, bound.R
+        self._nz = bound.S.shape[1]  # the search's state: x, or (x, u_prev) with switching terms
         self._moving_M: np.ndarray | None = None  # the constants a solve with its own model writes
         self._held: dict[str, np.ndarray] = {}  # the scenario's Ad, Bd per stage, on first use
         self._trans = np.ascontiguousarray(
@@ -154,15 +218,18 @@ class GeneralBranchAndBound(Solver):
         label-set width."""
         if kmax not in self._work:
             model = self.model
-            self._work[kmax] = kernel.workspace(model.N, model.n, model.scenario.p, kmax)
+            self._work[kmax] = kernel.workspace(model.N, self._nz, model.scenario.p, kmax)
         return self._work[kmax]
 
     def _from_prev(self, u_prev: np.ndarray) -> np.ndarray:
-        """Transition costs from ``u_prev`` to every pattern (cached: few distinct ``u_prev``)."""
+        """Transition costs from ``u_prev`` to every pattern, then ``u_prev`` itself (the start of
+        the augmented state, :func:`~mpcq.solvers.kernels.general.start`); cached: few distinct
+        ``u_prev`` occur."""
         key = u_prev.tobytes()  # int64 levels (core.horizon.instance validates them)
         costs = self._prev_costs.get(key)
         if costs is None:
             costs = transition_costs(self.model, u_prev[None, :], self._full.patterns)[0]
+            costs = np.concatenate([costs, u_prev.astype(float)])
             costs = self._prev_costs[key] = np.ascontiguousarray(costs)
         return costs
 

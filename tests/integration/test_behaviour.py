@@ -3,7 +3,10 @@
 ``tests/integration/behaviour.npz`` was written by :mod:`tests.integration.behaviour` on the code as it
 stood before the package was split into layers; the same functions run on today's code must give
 the same labels, patterns, costs, statuses and node counts (costs to the last bit, where the same
-arithmetic runs; within 1e-12 relative where a merge reordered it).
+arithmetic runs; within 1e-12 relative where a merge reordered it). One deliberate change since: the
+general branch and bound bounds problems with switching terms by the cost-to-go of ``(x, u_prev)``
+(:func:`mpcq.solvers.general.lq_bound`), so on those its node counts (``FEWER_NODES``) may only fall,
+every answer staying the same.
 """
 
 from pathlib import Path
@@ -14,6 +17,13 @@ import pytest
 from . import behaviour
 
 RECORD = Path(__file__).parent / "behaviour.npz"
+#: node counts of the general branch and bound on scenarios with switching terms (see the module)
+FEWER_NODES = {
+    "dataset/npc-drive/nodes",
+    "solve/npc-drive/N2/exact/nodes",
+    "solve/npc-drive/N3/exact/nodes",
+    "solve/tracking-example/N3/exact/nodes",
+}
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +57,9 @@ def test_answers_equal_the_record(now, recorded, section):
     for key in keys:
         want, got = recorded[key], np.asarray(now[key])
         assert got.shape == want.shape, key
-        if want.dtype.kind == "f":
+        if key in FEWER_NODES:
+            assert np.all(got <= want) and got.sum() < want.sum(), key
+        elif want.dtype.kind == "f":
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=key)
         else:
             np.testing.assert_array_equal(got, want, err_msg=key)

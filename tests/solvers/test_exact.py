@@ -9,9 +9,10 @@ from hypothesis import strategies as st
 import mpcq
 import mpcq.solvers.kernels.alphabet as alphabet_kernel
 import mpcq.solvers.kernels.general as general_kernel
-from mpcq.core.horizon import HorizonModel
+from mpcq.core.horizon import HorizonModel, switching_effort
+from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios.overcomplete import ternary16
-from mpcq.solvers.general import GeneralBranchAndBound, output_cost_to_go
+from mpcq.solvers.general import GeneralBranchAndBound, output_cost_to_go, switching_weight
 from mpcq.solvers.kernels.lq import affine_cost_to_go, lq_cost_to_go
 
 from ..helpers import random_scenario
@@ -214,12 +215,14 @@ def test_compiled_bound_equals_a_numpy_oracle():
         affine_cost_to_go(sc.Ad, T, K, L, w, s_gen, c_gen, np.eye(3), sc.Q, sc.P, no_ref)
         np.testing.assert_array_equal(s_gen, s)
         np.testing.assert_array_equal(c_gen, c)
-    drive = mpcq.load_scenario("npc-drive")  # C is 2 x 6, switching terms
+    drive = mpcq.load_scenario("pmsm-drive")  # no switching terms: the bound's state is x
+    settings = {k: v for k, v in drive.to_dict().items() if k != "S1"}
+    drive = Scenario.from_matrices(**settings | {"R": 0.01 * np.eye(3)})
     N = 3
     model = HorizonModel(drive, N)
     solver = GeneralBranchAndBound(model)
     S = output_cost_to_go(model)[0]
-    E, F, _, IW, _ = general_kernel.workspace(N, drive.n, drive.p, 4)
+    E, F, _, IW, _ = general_kernel.workspace(N, drive.n, drive.p, 8)
     for _ in range(5):
         ref = rng.normal(size=(N + 1, drive.p))
         g = rng.normal(size=(N, drive.n))
@@ -230,3 +233,84 @@ def test_compiled_bound_equals_a_numpy_oracle():
         scale = 1 + np.abs(c_ref).max()
         np.testing.assert_allclose(sv, s_ref, rtol=1e-9, atol=1e-9 * scale)
         np.testing.assert_allclose(c, c_ref, rtol=1e-9, atol=1e-9 * scale)
+
+
+def augmented_lq_oracle(Ad, Bd, C, Q, P, R, W, g, ref):
+    """``(S, s, c)`` of ``V_j(z) = zᵀS_jz + 2s_jᵀz + c_j`` over ``z = (x, u_prev)`` in numpy, derived
+    apart from the kernels' increment form: the input ``u`` itself, with the switching weight as a
+    cross term, ``V_j(z) = (Cx − r_j)ᵀQ(Cx − r_j) + min_u [uᵀRu + (u − p)ᵀW(u − p) + V_{j+1}(Ax + Bu +
+    g_j, u)]`` by completing the square over the joint ``(z, u)``."""
+    N, n = g.shape
+    m = Bd.shape[1]
+    nz = n + m
+    S, s, c = np.zeros((N + 1, nz, nz)), np.zeros((N + 1, nz)), np.zeros(N + 1)
+    S[N, :n, :n] = C.T @ P @ C
+    s[N, :n] = -C.T @ P @ ref[N]
+    c[N] = ref[N] @ P @ ref[N]
+    Fz = np.zeros((nz, nz))
+    Fz[:n, :n] = Ad
+    Gz = np.vstack([Bd, np.eye(m)])
+    for j in range(N - 1, -1, -1):
+        h = np.concatenate([g[j], np.zeros(m)])
+        Lzz = np.zeros((nz, nz))
+        Lzz[:n, :n] = C.T @ Q @ C
+        Lzz[n:, n:] = W
+        Lzu = np.vstack([np.zeros((n, m)), -W])
+        Hzz = Lzz + Fz.T @ S[j + 1] @ Fz
+        Hzu = Lzu + Fz.T @ S[j + 1] @ Gz
+        Huu = R + W + Gz.T @ S[j + 1] @ Gz
+        lin = S[j + 1] @ h + s[j + 1]
+        hz = np.concatenate([-C.T @ Q @ ref[j], np.zeros(m)]) + Fz.T @ lin
+        hu = Gz.T @ lin
+        inv = np.linalg.pinv(Huu, hermitian=True)
+        S[j] = Hzz - Hzu @ inv @ Hzu.T
+        s[j] = hz - Hzu @ inv @ hu
+        c[j] = ref[j] @ Q @ ref[j] + h @ S[j + 1] @ h + 2 * s[j + 1] @ h + c[j + 1] - hu @ inv @ hu
+    return S, s, c
+
+
+@pytest.mark.parametrize("name", ["npc-drive", "pmsm-drive"])
+def test_switching_bound_is_the_augmented_cost_to_go(name):
+    """With switching terms the general kernel bounds by the LQ cost-to-go of (x, u_prev) with the
+    switching weight (solvers.general.lq_bound, in increments, the input cost carried by the next
+    state): equal to an oracle that minimises over u with the weight as a cross term, on the
+    scenario's model (S) and for random references and affine terms (s, c; prepare); with a coupled
+    R on npc-drive's copy so that the input cost is not zero."""
+    sc = mpcq.load_scenario(name)
+    if name == "npc-drive":
+        sc = Scenario.from_matrices(**sc.to_dict() | {"R": 0.02 * np.eye(sc.m) + 0.01})
+    N = 3
+    model = HorizonModel(sc, N)
+    solver = GeneralBranchAndBound(model)
+    W = switching_weight(sc)
+    rng = np.random.default_rng(1)
+    n, m = sc.n, sc.m
+    E, F, _, IW, _ = general_kernel.workspace(N, n + m, sc.p, 4)
+    for _ in range(5):
+        ref = rng.normal(size=(N + 1, sc.p))
+        g = rng.normal(size=(N, n))
+        S_ref, s_ref, c_ref = augmented_lq_oracle(sc.Ad, sc.Bd, sc.Cmat, sc.Q, sc.P, sc.R, W, g, ref)
+        gz = np.concatenate([g, np.zeros((N, m))], axis=1)
+        general_kernel.prepare(ref, gz, solver._M, solver._CQP, E, F, IW)
+        parts = general_kernel.split_workspace(E, F, IW, N)
+        scale = 1 + np.abs(c_ref).max()
+        # S_0 also carries u_prev's own input cost, which no solve pays: the search reads S_1..S_N
+        np.testing.assert_allclose(solver._S[1:], S_ref[1:], rtol=1e-9, atol=1e-9 * np.abs(S_ref).max())
+        np.testing.assert_allclose(parts[1], s_ref, rtol=1e-9, atol=1e-9 * scale)
+        np.testing.assert_allclose(parts[4], c_ref, rtol=1e-9, atol=1e-9 * scale)
+
+
+def test_switching_weight_bounds_the_switching_effort():
+    """ΔuᵀWΔu <= ΔuᵀSΔu + s1ᵀ|Δu| on every move between levels (and equal on a two-level leg's)."""
+    sc = Scenario.from_matrices(
+        A=[[0.0, 1.0], [-1.0, -0.5]], B=np.eye(2), C=np.eye(2), Q=np.eye(2), P=np.eye(2), R=np.zeros((2, 2)),
+        levels=[(-1, 0, 1), (0, 1, 3)], S=[[0.2, 0.1], [0.1, 0.3]], S1=[1.0, 0.7], h=0.1,
+        allow_singular_R=True,
+    )  # fmt: skip
+    W = switching_weight(sc)
+    grid = np.array([(a, b) for a in sc.levels[0] for b in sc.levels[1]], float)
+    delta = (grid[:, None, :] - grid[None, :, :]).reshape(-1, 2)
+    quadratic = np.einsum("ki,ij,kj->k", delta, W, delta)
+    np.testing.assert_array_less(quadratic, switching_effort(sc, delta) + 1e-12)
+    legs = mpcq.load_scenario("pmsm-drive")
+    np.testing.assert_allclose(switching_weight(legs), np.diag(legs.S1))

@@ -3,12 +3,15 @@
 State-space form: at depth ``j`` the node holds ``x_j`` and the exact cost of steps ``< j``; a child
 (a label of step ``j``'s label set) adds the state term ``(C x_j − r_j)ᵀQ(C x_j − r_j)``, its input
 cost ``uᵀRu``, its transition cost from the parent's pattern (``ΔuᵀSΔu + s1ᵀ|Δu|``, infinite where
-a step limit forbids it) and is bounded below by the unconstrained LQ cost-to-go
-``V_{j+1}(x) = xᵀS_{j+1}x + 2s_{j+1}ᵀx + c_{j+1}`` of the stage costs without switching terms, over
-``u ∈ R^m``: admissible because the levels lie in R^m and the dropped terms are nonnegative. At the
-last step ``V_N`` is the terminal cost itself, so a leaf's bound is its cost. The affine part
-``(s_j, c_j)`` is :func:`~mpcq.solvers.kernels.lq.affine_cost_to_go`, the recursion the alphabet
-search shares.
+a step limit forbids it) and is bounded below by an unconstrained LQ cost-to-go
+``V_{j+1}(z) = zᵀS_{j+1}z + 2s_{j+1}ᵀz + c_{j+1}`` over real inputs: admissible because the levels
+lie in R^m and what it relaxes only adds cost. Without switching terms the node's state ``z`` is
+``x`` and the stage costs are the output and input terms; with them ``z = (x, u_prev)`` and the
+switching effort enters as the quadratic :func:`~mpcq.solvers.general.switching_weight` on each
+increment (docs/design.md §5): a move is ``z ↦ Am z + (B u, u)`` (:func:`augment`), and the recursion
+runs on its own dynamics ``F_j``. At the last step ``V_N`` is the terminal cost itself, so a leaf's
+bound is its cost. The affine part ``(s_j, c_j)`` is :func:`~mpcq.solvers.kernels.lq.affine_cost_to_go`,
+the recursion the alphabet search shares.
 
 Two passes make the answer canonical: pass 0 visits children in bound order and finds ``J*``;
 pass 1 visits them in label order, cuts every subtree whose bound exceeds ``J* + tol`` and stops
@@ -46,6 +49,7 @@ __all__ = [
     "MOVING_SIGNATURE",
     "SIGNATURE",
     "STOPPED",
+    "augment",
     "conclude",
     "label_tables",
     "model_constants",
@@ -78,20 +82,21 @@ _inlined = njit(cache=True, inline="always")
 
 @_inlined
 def _expand(
-    d, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, xs, acc, seq,
-    vals, order, nxt, fval, ipass, e, y, Sy,
+    d, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, nx, xs, acc,
+    seq, vals, order, nxt, fval, ipass, e, y, Sy,
 ):  # fmt: skip
     """Bound the children of the node at depth ``d`` and order them (by bound in pass 0, by label
     in pass 1); children that cannot beat the incumbent (pass 0) or the limit (pass 1) are dropped.
-    ``e`` (p,), ``y`` and ``Sy`` (n,) are scratch. Returns ``(children kept, cost before step d's
-    input)``."""
+    ``e`` (p,), ``y`` and ``Sy`` (n,) are scratch. Only the first ``nx`` entries of the state enter
+    the output and the dynamics (the rest, an augmented state's ``u_prev``, only the bound: ``y``
+    is zero there). Returns ``(children kept, cost before step d's input)``."""
     n = xs.shape[1]
     p = C.shape[0]
     # state term of step d
     st = 0.0
     for a in range(p):
         acc_e = -ref[d, a]
-        for b in range(n):
+        for b in range(nx):
             acc_e += C[a, b] * xs[d, b]
         e[a] = acc_e
     for a in range(p):
@@ -102,18 +107,19 @@ def _expand(
     base = acc[d] + st
     # y = A_d x_d + g_d ; V_{d+1}(y + dk) = V(y) + 2 dk.(S y + s) + dk'S dk
     A = Ad[d]
-    for a in range(n):
+    for a in range(nx):
         acc_y = g[d, a]
-        for b in range(n):
+        for b in range(nx):
             acc_y += A[a, b] * xs[d, b]
         y[a] = acc_y
     vy = sc[d + 1]
     for a in range(n):
         row = 0.0
-        for b in range(n):
+        for b in range(nx):
             row += Sm[d + 1, a, b] * y[b]
         Sy[a] = row + sv[d + 1, a]
-        vy += y[a] * (row + 2.0 * sv[d + 1, a])
+        if a < nx:
+            vy += y[a] * (row + 2.0 * sv[d + 1, a])
     limit = fval[BEST] if ipass == 0 else fval[LIMIT]
     kept = 0
     for k in range(cnt[d]):
@@ -156,8 +162,8 @@ def search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budg
     when it ends with a leaf (or an incumbent) pass 1 begins, in label order, within the limit.
     """
     N = D.shape[0]
-    Sm, _, _, _, Ad, C, Q, _ = _split_model(M, CQP, N)
-    dcost, dSd, lab, cnt, flag = _split_tables(DT, PI, N)
+    Sm, _, _, _, Ad, C, Q, _, _ = _split_model(M, CQP, N)
+    dcost, dSd, lab, cnt, flag, nx = _split_tables(DT, PI, N)
     switching = flag != 0
     xs, sv, y, Sy, sc, acc, base, fval, e, ival, seq, nxt, kept, best_seq = _split_workspace(E, F, IW, N)
     n = xs.shape[1]
@@ -211,28 +217,36 @@ def search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budg
                 stage += trans0[lab[d, k]] if d == 0 else trans[lab[d - 1, seq[d - 1]], lab[d, k]]
             acc[child] = base[d] + stage
             A = Ad[d]
-            for a in range(n):
+            for a in range(nx):
                 acc_x = g[d, a] + D[d, k, a]
-                for b in range(n):
+                for b in range(nx):
                     acc_x += A[a, b] * xs[d, b]
                 xs[child, a] = acc_x
+            for a in range(nx, n):  # an augmented state's u_prev: the move's pattern
+                xs[child, a] = D[d, k, a]
         # bound and order the children of the new node (one call site: inlined once)
         kept[child], base[child] = _expand(
-            child, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, xs,
-            acc, seq, vals, order, nxt, fval, ival[PASS], e, y, Sy,
+            child, Ad, C, Q, Sm, sv, sc, ref, g, D, dcost, dSd, lab, cnt, trans, trans0, switching, nx,
+            xs, acc, seq, vals, order, nxt, fval, ival[PASS], e, y, Sy,
         )  # fmt: skip
         ival[DEPTH] = child
     return ival[DONE] == 1
 
 
 @_inlined
-def start(x0, N, E, F, IW, incumbent):
+def start(x0, N, E, F, IW, incumbent, trans0):
     """Reset the workspace (:func:`workspace`, for horizon ``N``) for a new solve from ``x0``, after
     :func:`prepare`; :func:`search` bounds the root's children on its first step. ``incumbent`` is
-    the cost of a known feasible sequence (e.g. the shifted previous solution) or ``inf``."""
+    the cost of a known feasible sequence (e.g. the shifted previous solution) or ``inf``. An
+    augmented state's ``u_prev`` part is the tail of ``trans0`` (the transition costs from
+    ``u_prev``, which carry ``u_prev`` itself after them: ``GeneralBranchAndBound``'s cache)."""
     xs, _, _, _, _, acc, _, fval, _, ival, _, _, _, _ = _split_workspace(E, F, IW, N)
-    for a in range(xs.shape[1]):
+    nx, nz = x0.shape[0], xs.shape[1]
+    for a in range(nx):
         xs[0, a] = x0[a]
+    tail = trans0.shape[0] - nz
+    for a in range(nx, nz):
+        xs[0, a] = trans0[tail + a]
     acc[0] = 0.0
     ival[DEPTH] = -1
     ival[NODES] = 0
@@ -251,45 +265,54 @@ def start(x0, N, E, F, IW, incumbent):
 # sides cannot disagree on a layout.
 
 
-def model_constants(Sm, T, Kc, Lm, Ad, C, Q, P) -> tuple[np.ndarray, np.ndarray]:
-    """The per-model constants as ``(M, CQP)``: the (n, n) matrices ``S_0..S_N``, ``T``, ``K``, ``L``
-    and each stage's ``A_j`` (``Ad`` (n, n) held, or (N, n, n)) stacked in one (5N + 1, n, n) array,
-    and ``[C | Q | P]`` side by side in one (p, n + 2p) array (see :func:`split_model`). A model that
-    moves overwrites ``S``, ``T``, ``K``, ``L`` and ``A`` per solve (:func:`solve_moving`)."""
+def model_constants(Sm, T, Kc, Lm, Ad, C, Q, P, F=None) -> tuple[np.ndarray, np.ndarray]:
+    """The per-model constants as ``(M, CQP)``: the (n, n) matrices ``S_0..S_N``, ``T``, ``K``, ``L``,
+    each stage's ``A_j`` (``Ad`` (n, n) held, or (N, n, n)) and each stage's dynamics ``F_j`` of the
+    LQ recursion (``F``, held or per stage; None: ``Ad``) stacked in one (6N + 1, n, n) array, and
+    ``[C | Q | P]`` side by side in one (p, n + 2p) array (see :func:`split_model`). ``F`` differs
+    from ``Ad`` only in the augmented state of a problem with switching terms (:func:`augment`). A
+    model that moves overwrites ``S``, ``T``, ``K``, ``L``, ``A`` and ``F`` per solve
+    (:func:`solve_moving`)."""
     N = T.shape[0]
     stages = np.broadcast_to(Ad, (N, *Ad.shape[-2:]))
-    M = np.ascontiguousarray(np.concatenate([Sm, T, Kc, Lm, stages]), dtype=np.float64)
+    lq = stages if F is None else np.broadcast_to(F, (N, *F.shape[-2:]))
+    M = np.ascontiguousarray(np.concatenate([Sm, T, Kc, Lm, stages, lq]), dtype=np.float64)
     CQP = np.ascontiguousarray(np.concatenate([C, Q, P], axis=1), dtype=np.float64)
     return M, CQP
 
 
 def split_model(M, CQP, N):
-    """``(Sm, T, Kc, Lm, Ad, C, Q, P)`` of :func:`model_constants` (``Ad`` per stage, (N, n, n))."""
+    """``(Sm, T, Kc, Lm, Ad, C, Q, P, F)`` of :func:`model_constants` (``Ad`` and ``F`` per stage,
+    (N, n, n))."""
     n, p = M.shape[1], CQP.shape[0]
     return (
         M[: N + 1], M[N + 1 : 2 * N + 1], M[2 * N + 1 : 3 * N + 1], M[3 * N + 1 : 4 * N + 1],
         M[4 * N + 1 : 5 * N + 1],
         CQP[:, :n], CQP[:, n : n + p], CQP[:, n + p :],
+        M[5 * N + 1 : 6 * N + 1],
     )  # fmt: skip
 
 
-def label_tables(dcost, dSd, lab, cnt, switching: bool) -> tuple[np.ndarray, np.ndarray]:
+def label_tables(dcost, dSd, lab, cnt, switching: bool, nx: int) -> tuple[np.ndarray, np.ndarray]:
     """One set of per-step label sets as ``(DT, PI)``: the float tables ``dcost`` (each label's input
     cost) and ``dSd`` (``dᵀS_{j+1}d``), (N, kmax) each, stacked; and an int (N + 1, max(kmax, N + 1))
     table whose first N rows hold each step's labels ``lab`` and whose last row holds each step's
-    label count ``cnt`` and then the ``switching`` flag (see :func:`split_tables`)."""
+    label count ``cnt``, then the ``switching`` flag and ``nx``, the leading entries of the search's
+    state that the dynamics move (all of it, or ``x`` of the augmented ``(x, u_prev)``: the rest is
+    each move's pattern) (see :func:`split_tables`)."""
     N, kmax = lab.shape
     DT = np.ascontiguousarray(np.concatenate([dcost, dSd]), dtype=np.float64)
-    PI = np.zeros((N + 1, max(kmax, N + 1)), dtype=np.int64)
+    PI = np.zeros((N + 1, max(kmax, N + 2)), dtype=np.int64)
     PI[:N, :kmax] = lab
     PI[N, :N] = cnt
     PI[N, N] = int(bool(switching))
+    PI[N, N + 1] = nx
     return DT, PI
 
 
 def split_tables(DT, PI, N):
-    """``(dcost, dSd, lab, cnt, switching)`` of :func:`label_tables`."""
-    return DT[:N], DT[N:], PI[:N], PI[N, :N], PI[N, N]
+    """``(dcost, dSd, lab, cnt, switching, nx)`` of :func:`label_tables`."""
+    return DT[:N], DT[N:], PI[:N], PI[N, :N], PI[N, N], PI[N, N + 1]
 
 
 def workspace(N: int, n: int, p: int, kmax: int) -> tuple:
@@ -325,10 +348,18 @@ _split_workspace = njit(cache=True, inline="always")(split_workspace)
 def prepare(ref, g, M, CQP, E, F, IW):
     """The affine part ``(s_j, c_j)`` of the LQ cost-to-go for one reference and affine terms
     (:func:`~mpcq.solvers.kernels.lq.affine_cost_to_go`), into the workspace."""
-    N = g.shape[0]
-    _, T, Kc, Lm, Ad, C, Q, P = _split_model(M, CQP, N)
+    N, nx = g.shape
+    _, T, Kc, Lm, _, C, Q, P, Fm = _split_model(M, CQP, N)
     _, sv, _, _, sc, _, _, _, _, _, _, _, _, _ = _split_workspace(E, F, IW, N)
-    affine_cost_to_go(Ad, T, Kc, Lm, g, sv, sc, C, Q, P, ref)
+    n = M.shape[1]
+    if nx < n:  # the augmented state's affine terms (g_j, 0)
+        gz = np.zeros((N, n))
+        for j in range(N):
+            for a in range(nx):
+                gz[j, a] = g[j, a]
+        affine_cost_to_go(Fm, T, Kc, Lm, gz, sv, sc, C, Q, P, ref)
+    else:
+        affine_cost_to_go(Fm, T, Kc, Lm, g, sv, sc, C, Q, P, ref)
 
 
 @_inlined
@@ -336,7 +367,7 @@ def run_one(x0, ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order,
     """One solve in one call: :func:`prepare`, :func:`start` and up to ``budget`` nodes of
     :func:`search`; True when the search ended (else continue it with :func:`search`)."""
     prepare(ref, g, M, CQP, E, F, IW)
-    start(x0, D.shape[0], E, F, IW, incumbent)
+    start(x0, D.shape[0], E, F, IW, incumbent, trans0)
     return search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budget)
 
 
@@ -386,21 +417,63 @@ _compiled_solve_one = njit(SIGNATURE, cache=True)(_solve_one)
 
 
 @_inlined
-def moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat):
-    """A solve's own model into the packed constants: the quadratic part of the LQ cost-to-go
-    (:func:`~mpcq.solvers.kernels.lq.cost_to_go`) and each stage's ``A_j`` into ``M``, each label's
-    move ``B_j u`` into ``D`` and its ``dᵀS_{j+1}d`` into ``DT``. ``Ad`` (N, n, n), ``Bd`` (N, n, m)
-    per stage; ``W`` (2, n, n) holds ``CᵀQC`` and ``CᵀPC``."""
-    N = D.shape[0]
-    Sm, T, Kc, Lm, Am, _, _, _ = _split_model(M, CQP, N)
-    _, dSd, _, cnt, _ = _split_tables(DT, PI, N)
-    cost_to_go(Ad, Bd, W[0], W[1], R, Sm, T, Kc, Lm)
-    n = Ad.shape[1]
+def augment(Ad, Bd, Am, Fm, G):
+    """The search's moves and the LQ recursion's dynamics of the state ``z = (x, u_prev)`` of a problem
+    with switching terms (docs/design.md §5), from each stage's ``Ad`` (N, n, n) and ``Bd`` (N, n, m):
+    ``Am[j] = [[A_j, 0], [0, 0]]`` (the search moves ``z`` to ``Am z + (B_j u, u)``), and for the
+    recursion over the increment ``v = u − u_prev``, ``Fm[j] = [[A_j, B_j], [0, I]]`` and
+    ``G[j] = [[B_j], [I]]``, each (N, n + m, ·)."""
+    N, n, m = Bd.shape
     for j in range(N):
+        for a in range(n + m):
+            for b in range(n + m):
+                Am[j, a, b] = 0.0
+                Fm[j, a, b] = 0.0
+            for i in range(m):
+                G[j, a, i] = 0.0
         for a in range(n):
             for b in range(n):
                 Am[j, a, b] = Ad[j, a, b]
-    stage_directions(Bd, pat, cnt, Sm, D, dSd)
+                Fm[j, a, b] = Ad[j, a, b]
+            for i in range(m):
+                Fm[j, a, n + i] = Bd[j, a, i]
+                G[j, a, i] = Bd[j, a, i]
+        for i in range(m):
+            Fm[j, n + i, n + i] = 1.0
+            G[j, n + i, i] = 1.0
+
+
+@_inlined
+def moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat):
+    """A solve's own model into the packed constants: the quadratic part of the LQ cost-to-go
+    (:func:`~mpcq.solvers.kernels.lq.cost_to_go`), each stage's ``A_j`` and ``F_j`` into ``M``, each
+    label's move into ``D`` and its ``dᵀS_{j+1}d`` into ``DT``. ``Ad`` (N, n, n), ``Bd`` (N, n, m)
+    per stage; ``W`` (2, nz, nz) holds the state weights of the stages and of the end, ``R`` the
+    input weight of the recursion. Where ``M``'s state is augmented (``nz = n + m``, a problem with
+    switching terms: :func:`augment`) the recursion runs over the increments, ``R`` is the
+    switching weight, ``W``'s lower right block the input cost ``R`` of the problem, which each
+    next state carries and which is taken back out of ``S_1..S_N`` (the search adds it itself)."""
+    N = D.shape[0]
+    Sm, T, Kc, Lm, Am, _, _, _, Fm = _split_model(M, CQP, N)
+    _, dSd, _, cnt, _, _ = _split_tables(DT, PI, N)
+    n, nz = Ad.shape[1], Am.shape[1]
+    if nz == n:
+        cost_to_go(Ad, Bd, W[0], W[1], R, Sm, T, Kc, Lm)
+        for j in range(N):
+            for a in range(n):
+                for b in range(n):
+                    Am[j, a, b] = Ad[j, a, b]
+                    Fm[j, a, b] = Ad[j, a, b]
+        stage_directions(Bd, pat, cnt, Sm, D, dSd)
+    else:
+        G = np.empty((N, nz, nz - n))
+        augment(Ad, Bd, Am, Fm, G)
+        cost_to_go(Fm, G, W[0], W[1], R, Sm, T, Kc, Lm)
+        for j in range(1, N + 1):
+            for a in range(n, nz):
+                for b in range(n, nz):
+                    Sm[j, a, b] -= W[0, a, b]
+        stage_directions(G, pat, cnt, Sm, D, dSd)
 
 
 #: the signature of :func:`solve_moving`: :data:`SIGNATURE`'s, after ``Ad``, ``Bd``, ``W``, ``R``
