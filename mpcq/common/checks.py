@@ -6,7 +6,6 @@ from typing import Any
 
 import numpy as np
 
-from mpcq.common.compiled import compile_entry
 from mpcq.common.errors import MpcqInputError
 
 __all__ = [
@@ -110,13 +109,20 @@ def _all_below(values: np.ndarray, limit: float) -> bool:
     return True
 
 
-#: :func:`within`'s compiled check of a C-contiguous float64 array, by its number of dimensions:
-#: a call takes a third of the Python loop's time on the 8-18 entries of a solve's reference or
-#: stage model (0.6 against 4.0 us on 18, measured on the loaded 2-core host)
-_BELOW = {
-    ndim: compile_entry(_all_below, f"boolean(float64[{', '.join([':'] * (ndim - 1) + ['::1'])}], float64)")
-    for ndim in (1, 2, 3)
-}
+#: :func:`within`'s compiled check of a C-contiguous float64 array, by its number of dimensions,
+#: compiled (or loaded from numba's cache) on first use: a call takes a third of the Python loop's
+#: time on the 8-18 entries of a solve's reference or stage model (0.6 against 4.0 us on 18,
+#: measured on the loaded 2-core host)
+_BELOW: dict[int, Any] = {}
+
+
+def _compiled_below(ndim: int) -> Any:
+    # numba is imported here, not at the top: a plain `import mpcq` stays free of it
+    from mpcq.common.compiled import compile_entry
+
+    layout = ", ".join([":"] * (ndim - 1) + ["::1"])
+    _BELOW[ndim] = compile_entry(_all_below, f"boolean(float64[{layout}], float64)")
+    return _BELOW[ndim]
 
 
 def within(values: np.ndarray, limit: float) -> bool:
@@ -127,7 +133,8 @@ def within(values: np.ndarray, limit: float) -> bool:
     (True, False)
     """
     if values.dtype is _FLOAT64 and values.flags.c_contiguous and 0 < values.ndim <= 3:
-        return _BELOW[values.ndim](values, limit)
+        check = _BELOW.get(values.ndim) or _compiled_below(values.ndim)
+        return check(values, limit)
     if values.size <= _FEW:
         # a Python loop over a few floats is several times cheaper than numpy's reductions on a
         # tiny array (NaN fails the comparison too)
