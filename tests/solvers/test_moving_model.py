@@ -7,6 +7,8 @@ import pytest
 import mpcq
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenario import Scenario
+from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model
+from mpcq.solvers.general import SLICE
 from mpcq.solvers.kernels.lq import lq_cost_to_go, symmetric_ginv
 
 
@@ -173,3 +175,33 @@ def test_read_only_models_are_taken(drive):
     fixed = mpc.solve(np.zeros(drive.n), reference=ref)
     np.testing.assert_array_equal(moving.u, fixed.u)
     assert moving.cost == pytest.approx(fixed.cost, rel=1e-12)
+
+
+def test_a_sliced_moving_solve_equals_the_one_call_solve():
+    """A solve with a time limit runs its search in slices of nodes (the clock checked between them):
+    on pmsm-drive far from its reference at N = 10 (tens of thousands of nodes, with the switching
+    bound's augmented state) the sliced solves reach the one-call solve's sequence, cost and node
+    count; a limit too short for the first slice says time_limit with a sequence no better than it."""
+    sc = mpcq.load_scenario("pmsm-drive")
+    N = 10
+    rng = np.random.default_rng(5)
+    target = np.array([PMSM.i_d_ref, PMSM.i_q_ref])
+    ref = np.tile(target, (N + 1, 1))
+    whole, sliced, rushed = (
+        mpcq.MPC(sc, N),
+        mpcq.MPC(sc, N, time_limit=60.0),
+        mpcq.MPC(sc, N, time_limit=1e-6),
+    )
+    hard = 0
+    for _ in range(4):
+        x, prev = target + rng.uniform(-100, 100, 2), rng.integers(0, 2, 3)
+        Bd = pmsm_model(PMSM, rng.uniform(0, 6) + PMSM.omega * PMSM.tau * np.arange(N))
+        a = whole.solve(x, reference=ref, u_prev=prev, Bd=Bd)
+        b = sliced.solve(x, reference=ref, u_prev=prev, Bd=Bd)
+        assert a.status == b.status == "optimal"
+        assert np.array_equal(a.u, b.u) and a.cost == b.cost and a.nodes == b.nodes
+        if a.nodes > 2 * SLICE:  # more than the first slice: the sliced solve continued
+            hard += 1
+            c = rushed.solve(x, reference=ref, u_prev=prev, Bd=Bd)
+            assert c.status == "time_limit" and c.cost >= a.cost * (1 - 1e-12)
+    assert hard >= 2
