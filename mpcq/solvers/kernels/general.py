@@ -295,7 +295,7 @@ def split_model(M, CQP, N):
 
 def label_tables(dcost, dSd, lab, cnt, switching: bool, nx: int) -> tuple[np.ndarray, np.ndarray]:
     """One set of per-step label sets as ``(DT, PI)``: the float tables ``dcost`` (each label's input
-    cost) and ``dSd`` (``dᵀS_{j+1}d``), (N, kmax) each, stacked; and an int (N + 1, max(kmax, N + 1))
+    cost) and ``dSd`` (``dᵀS_{j+1}d``), (N, kmax) each, stacked; and an int (N + 1, max(kmax, N + 2))
     table whose first N rows hold each step's labels ``lab`` and whose last row holds each step's
     label count ``cnt``, then the ``switching`` flag and ``nx``, the leading entries of the search's
     state that the dynamics move (all of it, or ``x`` of the augmented ``(x, u_prev)``: the rest is
