@@ -14,7 +14,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "mpcq"
 LOCAL_OK = {
     "torch", "cvxpy", "onnx", "onnxruntime", "control", "stable_baselines3", "sb3_contrib", "gurobipy",
     "daqp", "osqp", "pandas", "matplotlib", "pyarrow", "distributed", "rich", "scipy", "typer", "numpy",
-    "gym_electric_motor",
+    "gym_electric_motor", "numba",
 }  # fmt: skip
 
 

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from mpcq.common.compiled import compile_entry
 from mpcq.common.errors import MpcqInputError
 
 __all__ = [
@@ -110,16 +111,13 @@ def _all_below(values: np.ndarray, limit: float) -> bool:
 
 
 #: :func:`within`'s compiled check of a C-contiguous float64 array, by its number of dimensions,
-#: compiled (or loaded from numba's cache) on first use: a call takes a third of the Python loop's
-#: time on the 8-18 entries of a solve's reference or stage model (0.6 against 4.0 us on 18,
-#: measured on the loaded 2-core host)
+#: compiled (or loaded from numba's cache) on first use, so that a plain ``import mpcq`` does not
+#: load numba: a call takes a third of the Python loop's time on the 8-18 entries of a solve's
+#: reference or stage model (0.6 against 4.0 us on 18, measured on the loaded 2-core host)
 _BELOW: dict[int, Any] = {}
 
 
 def _compiled_below(ndim: int) -> Any:
-    # numba is imported here, not at the top: a plain `import mpcq` stays free of it
-    from mpcq.common.compiled import compile_entry
-
     layout = ", ".join([":"] * (ndim - 1) + ["::1"])
     _BELOW[ndim] = compile_entry(_all_below, f"boolean(float64[{layout}], float64)")
     return _BELOW[ndim]

@@ -8,15 +8,14 @@ entry point does not check them: a float array where an int one is expected, or 
 1-D one is, is read as the wrong memory. Its callers guarantee the exact types (dtype, dimensions,
 layout) before every call.
 
-Imported by the compiled modules only (it imports numba).
+numba itself is imported by :func:`compile_entry`, on the first kernel compiled through it, so
+that a plain ``import mpcq`` (whose input checks use one) stays free of it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Any
-
-from numba import njit
 
 __all__ = ["compile_entry", "entry_point"]
 
@@ -30,4 +29,6 @@ def entry_point(compiled: Any) -> Callable[..., Any]:
 
 def compile_entry(function: Callable[..., Any], signature: str) -> Callable[..., Any]:
     """``function`` compiled for ``signature`` (cached on disk), as its :func:`entry_point`."""
+    from numba import njit  # a heavy dependency, loaded on the first kernel compiled here
+
     return entry_point(njit(signature, cache=True)(function))
