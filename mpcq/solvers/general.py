@@ -95,24 +95,21 @@ def lq_bound(model: HorizonModel) -> _Bound:
     far tighter where switching is what the finite set costs (a bridge with ``R = 0``, whose bound
     without it sees no cost beyond the next state)."""
     sc, N = model.scenario, model.N
-    C = sc.Cmat
-    Qx, Px = C.T @ sc.Q @ C, C.T @ sc.P @ C
-    if not sc.switching:
-        S, T, K, L = output_cost_to_go(model)
-        M, CQP = kernel.model_constants(S, T, K, L, sc.Ad, C, sc.Q, sc.P)
-        return _Bound(M, CQP, np.ascontiguousarray(np.stack([Qx, Px])), np.ascontiguousarray(sc.R, float), S)
-    n, m = sc.n, sc.m
-    W = np.zeros((2, n + m, n + m))
-    W[0, :n, :n], W[1, :n, :n] = Qx, Px
-    W[:, n:, n:] = sc.R
-    Am, Fm, G = np.zeros((N, n + m, n + m)), np.zeros((N, n + m, n + m)), np.zeros((N, n + m, m))
-    kernel.augment(repeated(sc.Ad, N), repeated(sc.Bd, N), Am, Fm, G)
-    R = switching_weight(sc)
-    S, T, K, L = lq_cost_to_go(Fm, G, W[0], W[1], R, N)
-    S[1:, n:, n:] -= sc.R
-    Cz = np.concatenate([C, np.zeros((sc.p, m))], axis=1)
-    M, CQP = kernel.model_constants(S, T, K, L, Am, Cz, sc.Q, sc.P, F=Fm)
-    return _Bound(M, CQP, W, np.ascontiguousarray(R), S)
+    n, m, C = sc.n, sc.m, sc.Cmat
+    nz = n + m if sc.switching else n
+    W = np.zeros((2, nz, nz))
+    W[0, :n, :n], W[1, :n, :n] = C.T @ sc.Q @ C, C.T @ sc.P @ C
+    if sc.switching:
+        W[:, n:, n:] = sc.R
+        R = switching_weight(sc)
+    else:
+        R = np.array(sc.R, dtype=float)
+    S = np.zeros((N + 1, nz, nz))
+    T, K, L, Am, Fm = (np.zeros((N, nz, nz)) for _ in range(5))
+    kernel.bound_model(repeated(sc.Ad, N), repeated(sc.Bd, N), W, R, S, T, K, L, Am, Fm, np.zeros((N, nz, m)))
+    Cz = np.concatenate([C, np.zeros((sc.p, nz - n))], axis=1)
+    M, CQP = kernel.model_constants(S, T, K, L, Am, Cz, sc.Q, sc.P, Fm)
+    return _Bound(M, CQP, W, R, S)
 
 
 def output_cost_to_go(model: HorizonModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -50,6 +50,7 @@ __all__ = [
     "SIGNATURE",
     "STOPPED",
     "augment",
+    "bound_model",
     "conclude",
     "label_tables",
     "model_constants",
@@ -265,18 +266,15 @@ def start(x0, N, E, F, IW, incumbent, trans0):
 # sides cannot disagree on a layout.
 
 
-def model_constants(Sm, T, Kc, Lm, Ad, C, Q, P, F=None) -> tuple[np.ndarray, np.ndarray]:
+def model_constants(Sm, T, Kc, Lm, Ad, C, Q, P, F) -> tuple[np.ndarray, np.ndarray]:
     """The per-model constants as ``(M, CQP)``: the (n, n) matrices ``S_0..S_N``, ``T``, ``K``, ``L``,
-    each stage's ``A_j`` (``Ad`` (n, n) held, or (N, n, n)) and each stage's dynamics ``F_j`` of the
-    LQ recursion (``F``, held or per stage; None: ``Ad``) stacked in one (6N + 1, n, n) array, and
+    each stage's moves ``A_j`` and each stage's dynamics ``F_j`` of the LQ recursion (``Ad``, ``F``
+    (N, n, n) each, as :func:`bound_model` writes them) stacked in one (6N + 1, n, n) array, and
     ``[C | Q | P]`` side by side in one (p, n + 2p) array (see :func:`split_model`). ``F`` differs
     from ``Ad`` only in the augmented state of a problem with switching terms (:func:`augment`). A
     model that moves overwrites ``S``, ``T``, ``K``, ``L``, ``A`` and ``F`` per solve
     (:func:`solve_moving`)."""
-    N = T.shape[0]
-    stages = np.broadcast_to(Ad, (N, *Ad.shape[-2:]))
-    lq = stages if F is None else np.broadcast_to(F, (N, *F.shape[-2:]))
-    M = np.ascontiguousarray(np.concatenate([Sm, T, Kc, Lm, stages, lq]), dtype=np.float64)
+    M = np.ascontiguousarray(np.concatenate([Sm, T, Kc, Lm, Ad, F]), dtype=np.float64)
     CQP = np.ascontiguousarray(np.concatenate([C, Q, P], axis=1), dtype=np.float64)
     return M, CQP
 
@@ -444,19 +442,20 @@ def augment(Ad, Bd, Am, Fm, G):
 
 
 @_inlined
-def moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat):
-    """A solve's own model into the packed constants: the quadratic part of the LQ cost-to-go
-    (:func:`~mpcq.solvers.kernels.lq.cost_to_go`), each stage's ``A_j`` and ``F_j`` into ``M``, each
-    label's move into ``D`` and its ``dᵀS_{j+1}d`` into ``DT``. ``Ad`` (N, n, n), ``Bd`` (N, n, m)
-    per stage; ``W`` (2, nz, nz) holds the state weights of the stages and of the end, ``R`` the
-    input weight of the recursion. Where ``M``'s state is augmented (``nz = n + m``, a problem with
+def bound_model(Ad, Bd, W, R, Sm, T, Kc, Lm, Am, Fm, G):
+    """The model of the LQ bound from each stage's ``Ad`` (N, n, n) and ``Bd`` (N, n, m): the
+    quadratic part ``Sm``, ``T``, ``Kc``, ``Lm`` of its cost-to-go
+    (:func:`~mpcq.solvers.kernels.lq.cost_to_go`), each stage's moves ``Am`` and recursion dynamics
+    ``Fm`` and the input matrix ``G`` of each label's move, all over the bound's state (``nz``,
+    ``Am``'s size). ``W`` (2, nz, nz) holds the state weights of the stages and of the end, ``R``
+    the input weight of the recursion. Where the state is augmented (``nz = n + m``, a problem with
     switching terms: :func:`augment`) the recursion runs over the increments, ``R`` is the
-    switching weight, ``W``'s lower right block the input cost ``R`` of the problem, which each
-    next state carries and which is taken back out of ``S_1..S_N`` (the search adds it itself)."""
-    N = D.shape[0]
-    Sm, T, Kc, Lm, Am, _, _, _, Fm = _split_model(M, CQP, N)
-    _, dSd, _, cnt, _, _ = _split_tables(DT, PI, N)
-    n, nz = Ad.shape[1], Am.shape[1]
+    switching weight and ``W``'s lower right block the input cost ``R`` of the problem, which each
+    next state carries and which is taken back out of ``S_1..S_N`` (the search adds it itself).
+    Run once for a fixed model (``solvers.general.lq_bound``) and per solve for a moving one
+    (:func:`moving_model`)."""
+    N, n = Ad.shape[0], Ad.shape[1]
+    nz = Am.shape[1]
     if nz == n:
         cost_to_go(Ad, Bd, W[0], W[1], R, Sm, T, Kc, Lm)
         for j in range(N):
@@ -464,16 +463,28 @@ def moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat):
                 for b in range(n):
                     Am[j, a, b] = Ad[j, a, b]
                     Fm[j, a, b] = Ad[j, a, b]
-        stage_directions(Bd, pat, cnt, Sm, D, dSd)
+                for i in range(Bd.shape[2]):
+                    G[j, a, i] = Bd[j, a, i]
     else:
-        G = np.empty((N, nz, nz - n))
         augment(Ad, Bd, Am, Fm, G)
         cost_to_go(Fm, G, W[0], W[1], R, Sm, T, Kc, Lm)
         for j in range(1, N + 1):
             for a in range(n, nz):
                 for b in range(n, nz):
                     Sm[j, a, b] -= W[0, a, b]
-        stage_directions(G, pat, cnt, Sm, D, dSd)
+
+
+@_inlined
+def moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat):
+    """A solve's own model into the packed constants: :func:`bound_model` into ``M``, each label's
+    move into ``D`` and its ``dᵀS_{j+1}d`` into ``DT``. ``Ad`` (N, n, n), ``Bd`` (N, n, m) per
+    stage; ``W`` and ``R`` as :func:`bound_model` takes them."""
+    N = D.shape[0]
+    Sm, T, Kc, Lm, Am, _, _, _, Fm = _split_model(M, CQP, N)
+    _, dSd, _, cnt, _, _ = _split_tables(DT, PI, N)
+    G = np.empty((N, Am.shape[1], Bd.shape[2]))
+    bound_model(Ad, Bd, W, R, Sm, T, Kc, Lm, Am, Fm, G)
+    stage_directions(G, pat, cnt, Sm, D, dSd)
 
 
 #: the signature of :func:`solve_moving`: :data:`SIGNATURE`'s, after ``Ad``, ``Bd``, ``W``, ``R``
