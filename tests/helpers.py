@@ -35,9 +35,11 @@ def random_scenario(seed: int, n: int = 3, m: int = 5, integer_b: bool = False) 
 LEVELS = ([-1, 0, 1], [0, 1], [-2, -1, 0, 1, 2])
 
 
-def general_scenario(seed: int, *, switching: bool = True, outputs: int = 1) -> Scenario:
+def general_scenario(
+    seed: int, *, switching: bool = True, outputs: int = 1, time_varying: bool = False
+) -> Scenario:
     """n = 2, m = 3 with ternary, binary and five-level channels, C ≠ I, w, and (optionally)
-    squared and 1-norm switching effort and step limits."""
+    squared and 1-norm switching effort and step limits, and a model that may move per solve."""
     rng = np.random.default_rng(seed)
     n, m = 2, 3
     extra = dict(S=0.1 * np.eye(m) + 0.02, S1=[0.05, 0.1, 0.0], max_step=[1, 1, 2]) if switching else {}
@@ -53,6 +55,7 @@ def general_scenario(seed: int, *, switching: bool = True, outputs: int = 1) -> 
         C=rng.normal(size=(outputs, n)),
         levels=LEVELS,
         w=rng.normal(scale=0.01, size=n),
+        time_varying=time_varying,
         **extra,
     )
 

@@ -56,7 +56,8 @@ from mpcq.core.horizon import HorizonModel, instance, stage_model
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
 from mpcq.loop.observer import Observer
-from mpcq.solvers.general import output_cost_to_go, transition_costs
+from mpcq.solvers.general import lq_bound, transition_costs
+from mpcq.solvers.kernels.general import split_model
 
 __all__ = [
     "CBatch",
@@ -134,7 +135,8 @@ class _Baked:
     label_start: np.ndarray  #: (K+1,) patterns of label k: label_patterns[start[k]:start[k+1]]
     label_patterns: np.ndarray  #: (NP,) pattern indices grouped by label, ascending within a label
     directions: np.ndarray  #: (K, n)
-    dSd: np.ndarray  #: (N, K) dᵀ S_{j+1} d
+    moves: np.ndarray  #: (K, nz) each label's move in the bound's state: Bd u, then u with switching terms
+    dSd: np.ndarray  #: (N, K) dᵀ S_{j+1} d of the moves
     full_patterns: np.ndarray  #: (K,) the unmasked alphabet's pattern index per label
     full_costs: np.ndarray  #: (K,)
     level_index: np.ndarray  #: (m, span) position of level low+v in channel i's set, -1 if absent
@@ -168,8 +170,11 @@ def _bake(sc: Scenario, N: int) -> _Baked:
     start = np.searchsorted(plabel[grouped], np.arange(K + 1))
     support = ((pats != 0).astype(np.int64) << np.arange(m)).sum(axis=1)
     full_idx = index[np.arange(m)[None, :], full.patterns.astype(np.int64) - low] @ radix
-    S = output_cost_to_go(model)[0]
-    D = np.broadcast_to(full.directions, (N, K, sc.n))
+    S = lq_bound(model).S
+    moves = np.asarray(full.directions, float)
+    if sc.switching:  # the bound's state is (x, u_prev): a move also sets u_prev to its pattern
+        moves = np.concatenate([moves, np.asarray(full.patterns, float)], axis=1)
+    D = np.broadcast_to(moves, (N, K, moves.shape[1]))
     # the same expression as the general solver's pack, so the bound terms are the same numbers
     dSd = np.einsum("jka,jab,jkb->jk", D, S[1:], D)
     trans = None
@@ -183,6 +188,7 @@ def _bake(sc: Scenario, N: int) -> _Baked:
         label_start=start,
         label_patterns=grouped,
         directions=np.asarray(full.directions, float),
+        moves=moves,
         dSd=dSd,
         full_patterns=full_idx,
         full_costs=np.asarray(full.costs, float),
@@ -293,7 +299,8 @@ def _header(sc: Scenario, bk: _Baked, N: int, budget: int, moving: bool, observe
 def _tables(sc: Scenario, bk: _Baked, moving: bool, observer: Observer | None) -> dict[str, str]:
     """The values of the ``static const`` tables in ``mpcq_solver.c.in`` (C initializers)."""
     model = bk.model
-    S, T, Kc, L = output_cost_to_go(model)
+    bound = lq_bound(model)
+    S, T, Kc, L, *_ = split_model(bound.M, bound.CQP, model.N)
     K = len(bk.directions)
     out = {
         "NPAT": str(len(bk.patterns)),
@@ -306,11 +313,12 @@ def _tables(sc: Scenario, bk: _Baked, moving: bool, observer: Observer | None) -
         "QW": _array(sc.Q),
         "PW": _array(sc.P),
         "WA": _array(sc.wvec),
+        "BD": _array(sc.Bd),
         "SR": _array(S),
         "TR": _array(T),
         "KR": _array(Kc),
         "LR": _array(L),
-        "DIR": _array(bk.directions),
+        "DIR": _array(bk.moves),
         "DSD": _array(bk.dSd),
         "PAT": _array(bk.patterns, _int, per_line=16),
         "PCOST": _array(bk.pattern_cost),
@@ -324,8 +332,9 @@ def _tables(sc: Scenario, bk: _Baked, moving: bool, observer: Observer | None) -
         "FULL_COSTS": _array(bk.full_costs, indent=8),
     }
     if moving:
-        out["BD"] = _array(sc.Bd)
-        out["RW"] = _array(sc.R)
+        out["WZ"] = _array(bound.W)
+        out["RW"] = _array(bound.R)
+        out["LPATD"] = _array(bk.patterns[bk.full_patterns].astype(float))
     if observer is not None:
         sizes = _observer_sizes(observer)
         out.update(N_ESTIMATED=str(sizes["N_ESTIMATED"]), N_MEASURED=str(sizes["N_MEASURED"]))
@@ -358,14 +367,16 @@ def _source(sc: Scenario, bk: _Baked, N: int, moving: bool, observer: Observer |
 def _stack_bytes(sc: Scenario, N: int, K: int, moving: bool = False) -> int:
     """Stack use of one solve: the search state, the masked label tables and (a bound on) the
     locals of the call chain (gcc -fstack-usage agrees within a few percent); with a model per
-    solve, its stages and the cost-to-go recursion's locals too."""
+    solve, its stages and the cost-to-go recursion's locals too. The bound's state has ``nz``
+    entries (``n + m`` with switching terms)."""
     n, p, m = sc.n, sc.p, sc.m
-    work = N * (8 + 8 + 12 * K + 16) + (N + 1) * (8 * p + 16 * n + 16) + 64
+    nz = n + m if sc.switching else n
+    work = N * (8 + 8 + 12 * K + 16) + (N + 1) * (8 * p + 16 * nz + 16) + 64
     tables = N * (4 + 16 * K)
     model = 0
     if moving:
-        model = 8 * (4 * N * n * n + (N + 1) * n * n + N * n + N * K * n + N * K)
-        model += 8 * (4 * n * m + 3 * m * m + 4 * n * n)
+        model = 8 * (N * n * n + N * n + 4 * N * nz * nz + (N + 1) * nz * nz + N * K * nz + N * K)
+        model += 8 * (n * m + 3 * nz * m + 3 * m * m + 2 * nz * nz)
     return work + tables + model + 1024
 
 
@@ -395,7 +406,14 @@ def _readme(sc: Scenario, bk: _Baked, N: int, budget: int, moving: bool, observe
         + (" (patterns: switching terms or step limits apply)" if sc.switching else " (directions Bd u)")
         + ".",
         "The search is a depth-first branch and bound over each step's labels with the unconstrained LQ",
-        "cost-to-go as its bound; it returns the lexicographically smallest optimal label sequence",
+        "cost-to-go as its bound"
+        + (
+            " (on the state `(x, u_prev)`, the switching effort bounded by a quadratic weight on the"
+            " increments: docs/design.md §5)"
+            if sc.switching
+            else ""
+        )
+        + "; it returns the lexicographically smallest optimal label sequence",
         "within `1e-9·(1+|J*|)`, the canonical answer of mpcq's `exact` solver, and `J` with the `j = 0`",
         "state term included (so it equals `mpcq.MPC(...).solve(...).cost`).",
         "",

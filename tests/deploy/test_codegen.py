@@ -311,6 +311,26 @@ def test_time_varying_c_takes_the_model_of_each_solve_and_equals_exact(tmp_path)
         assert code == OPTIMAL and np.array_equal(u, sol.u) and abs(cost - sol.cost) <= 1e-9 * (1 + sol.cost)
     with pytest.raises(MpcqInputError, match="`Bd` must have shape"):
         c.solve_moving(x, ref, up, Bd=np.zeros((3, 3)))
+    # the bound's state is x alone (no switching terms) or (x, u_prev); five-level channels, step
+    # limits and per-step masks, every stage's model its own
+    for switching in (False, True):
+        sc = general_scenario(3, switching=switching, time_varying=True)
+        out = tmp_path / f"general-{switching}"
+        generate_c(sc, 3, out, time_varying=True)
+        c = CSolver(compile_shared(out, flags=STRICT_FLAGS), sc)
+        mpc = mpcq.MPC(sc, 3)
+        for i in range(60):
+            p = random_problem(sc, 3, rng)
+            Ad = sc.Ad + 0.1 * rng.normal(size=(3, 2, 2))
+            Bdn = sc.Bd * (1 + 0.3 * rng.normal(size=(3, 2, 3)))
+            w = 0.05 * rng.normal(size=(3, 2))
+            mask = p["available"] if i % 2 else None
+            model = dict(Ad=Ad, Bd=Bdn, w=w)
+            code, u, cost = c.solve_moving(p["x_qs"], p["reference"], p["u_prev"], mask, **model)
+            sol = mpc.solve(p["x_qs"], None, mask, reference=p["reference"], u_prev=p["u_prev"], **model)
+            assert sol.status == "optimal" and code == OPTIMAL
+            np.testing.assert_array_equal(u, sol.u)
+            assert_same_optimum(cost, sol.cost)
     with pytest.raises(MpcqInputError, match="time_varying = true"):
         generate_c("paper", 3, tmp_path / "paper", time_varying=True)
 

@@ -3,7 +3,7 @@
 //@ //@if XREF and //@endif (mpcq_solve, the paper's call) are kept only for scenarios with a
 //@ system to emulate (MPCQ_HAS_XREF 1), and those between //@if MOVING and //@endif (the model of
 //@ each solve, mpcq_solve_moving) only for `mpcq codegen --time-varying`. The model is read through
-//@ AD_(j), WA_(j), DIR_(j), SR_, TR_, KR_, LR_ and DSD_: the baked tables, or with MPCQ_MOVING the
+//@ AD_(j), BD_(j), WA_(j), DIR_(j), SR_, TR_, KR_, LR_ and DSD_: the baked tables, or with MPCQ_MOVING the
 //@ solve's own, stage by stage. //@if OBSERVER keeps mpcq_correct and mpcq_predict (--observer).
 //@ It uses the macros and tables of mpcq_solver.c.in, so it
 //@ is compiled as part of the generated mpcq_solver.c (tests/test_codegen.py, with STRICT_FLAGS);
@@ -11,19 +11,21 @@
 //@ mpcq_solver.c (paper scenario) before "/* The search state" and DIR its folder:
 //@   cc -std=c99 -pedantic -fsyntax-only -I DIR -include TOP engine.c
 #if MPCQ_MOVING
-/* The model of one solve, stage by stage (fill_model): A_j, w_j, the LQ cost-to-go S_j, T_j, K_j,
- * L_j of its stages, each label's move B_j u and d'S_{j+1}d. */
+/* The model of one solve, stage by stage (fill_model): A_j, w_j, B_j, the LQ cost-to-go S_j, T_j,
+ * K_j, L_j of the bound over its stages, each label's move and d'S_{j+1}d. */
 typedef struct {
     double ad[NH][NX][NX];
     double wa[NH][NX];
-    double sr[NH + 1][NX][NX];
-    double tr[NH][NX][NX];
-    double kr[NH][NX][NX];
-    double lr[NH][NX][NX];
-    double dir[NH][NL][NX];
+    double bd[NH][NX][NU];
+    double sr[NH + 1][NZ][NZ];
+    double tr[NH][NZ][NZ];
+    double kr[NH][NZ][NZ];
+    double lr[NH][NZ][NZ];
+    double dir[NH][NL][NZ];
     double dsd[NH][NL];
 } mpcq_model;
 #define AD_(j) (w->model.ad[j])
+#define BD_(j) (w->model.bd[j])
 #define WA_(j) (w->model.wa[j])
 #define DIR_(j) (w->model.dir[j])
 #define SR_ (w->model.sr)
@@ -33,6 +35,7 @@ typedef struct {
 #define DSD_ (w->model.dsd)
 #else
 #define AD_(j) AD
+#define BD_(j) BD
 #define WA_(j) WA
 #define DIR_(j) DIR
 #define SR_ SR
@@ -49,9 +52,9 @@ typedef struct {
 #endif
     const mpcq_table *tab[NH];
     double ref[NH + 1][NY];
-    double sv[NH + 1][NX]; /* V_j(x) = x'S_j x + 2 sv_j'x + sc_j, the admissible tail bound */
+    double sv[NH + 1][NZ]; /* V_j(z) = z'S_j z + 2 sv_j'z + sc_j, the admissible tail bound */
     double sc[NH + 1];
-    double xs[NH + 1][NX];
+    double xs[NH + 1][NZ]; /* the bound's state z: x, then u_prev where switching terms apply */
     double acc[NH + 1];
     double base[NH];
     double vals[NH][NL]; /* the kept children of each depth: bound and position (order) */
@@ -120,10 +123,11 @@ static int all_available(const unsigned char *row)
     return 1;
 }
 
-/* The affine part (sv, sc) of the tail bound for this solve's reference and w. */
+/* The affine part (sv, sc) of the tail bound for this solve's reference and w (the affine term of
+ * the bound's state is (w, 0)). */
 static void prepare(mpcq_work *w)
 {
-    double pr[NY], t[NX], inner[NX], qr[NY];
+    double pr[NY], t[NZ], inner[NZ], qr[NY];
     double acc, quad, row, cprime, gtg, gt, rqr, cn;
     int a, b, j;
     for (a = 0; a < NY; a++) {
@@ -139,23 +143,26 @@ static void prepare(mpcq_work *w)
         }
         w->sv[NH][a] = acc;
     }
+    for (a = NX; a < NZ; a++) {
+        w->sv[NH][a] = 0.0;
+    }
     cn = 0.0;
     for (a = 0; a < NY; a++) {
         cn += w->ref[NH][a] * pr[a];
     }
     w->sc[NH] = cn;
     for (j = NH - 1; j >= 0; j--) {
-        for (a = 0; a < NX; a++) {
+        for (a = 0; a < NZ; a++) {
             acc = 0.0;
-            for (b = 0; b < NX; b++) {
+            for (b = 0; b < NZ; b++) {
                 acc += KR_[j][a][b] * w->sv[j + 1][b];
             }
             t[a] = acc;
         }
         quad = 0.0;
-        for (a = 0; a < NX; a++) {
+        for (a = 0; a < NZ; a++) {
             row = 0.0;
-            for (b = 0; b < NX; b++) {
+            for (b = 0; b < NZ; b++) {
                 row += LR_[j][a][b] * w->sv[j + 1][b];
             }
             quad += w->sv[j + 1][a] * row;
@@ -163,14 +170,16 @@ static void prepare(mpcq_work *w)
         cprime = w->sc[j + 1] - quad;
         gtg = 0.0;
         gt = 0.0;
-        for (a = 0; a < NX; a++) {
+        for (a = 0; a < NZ; a++) {
             acc = 0.0;
             for (b = 0; b < NX; b++) {
                 acc += TR_[j][a][b] * WA_(j)[b];
             }
             inner[a] = acc + t[a];
-            gtg += WA_(j)[a] * acc;
-            gt += WA_(j)[a] * t[a];
+            if (a < NX) {
+                gtg += WA_(j)[a] * acc;
+                gt += WA_(j)[a] * t[a];
+            }
         }
         for (a = 0; a < NY; a++) {
             acc = 0.0;
@@ -183,7 +192,7 @@ static void prepare(mpcq_work *w)
         for (a = 0; a < NY; a++) {
             rqr += w->ref[j][a] * qr[a];
         }
-        for (a = 0; a < NX; a++) {
+        for (a = 0; a < NX; a++) { /* s_j = F_j'inner - C'Q r_j, F_j = A_j or [[A_j, B_j], [0, I]] */
             acc = 0.0;
             for (b = 0; b < NX; b++) {
                 acc += AD_(j)[b][a] * inner[b];
@@ -192,6 +201,13 @@ static void prepare(mpcq_work *w)
                 acc -= CM[b][a] * qr[b];
             }
             w->sv[j][a] = acc;
+        }
+        for (a = 0; a < NZ - NX; a++) {
+            acc = inner[NX + a];
+            for (b = 0; b < NX; b++) {
+                acc += BD_(j)[b][a] * inner[b];
+            }
+            w->sv[j][NX + a] = acc;
         }
         w->sc[j] = rqr + gtg + 2.0 * gt + cprime;
     }
@@ -203,7 +219,7 @@ static void prepare(mpcq_work *w)
 static void expand(mpcq_work *w, int d)
 {
     const mpcq_table *t = w->tab[d];
-    double e[NY], y[NX], sy[NX];
+    double e[NY], y[NX], sy[NZ];
     double st = 0.0, base, vy, acc, row, lin, stage, bound, limit, min_cut;
     double *vals;
     int *order;
@@ -233,14 +249,18 @@ static void expand(mpcq_work *w, int d)
         }
         y[a] = acc;
     }
+    /* V_{d+1}(y + d_k) = V(y) + 2 d_k'(S y + s) + d_k'S d_k, y = (A x + w, 0): the u_prev part of
+     * the bound's state is the move's own pattern */
     vy = w->sc[d + 1];
-    for (a = 0; a < NX; a++) {
+    for (a = 0; a < NZ; a++) {
         row = 0.0;
         for (b = 0; b < NX; b++) {
             row += SR_[d + 1][a][b] * y[b];
         }
         sy[a] = row + w->sv[d + 1][a];
-        vy += y[a] * (row + 2.0 * w->sv[d + 1][a]);
+        if (a < NX) {
+            vy += y[a] * (row + 2.0 * w->sv[d + 1][a]);
+        }
     }
     /* locals, so that the stores below (which could alias them) do not force reloads */
     limit = w->limit;
@@ -259,7 +279,7 @@ static void expand(mpcq_work *w, int d)
         }
 #endif
         lin = 0.0;
-        for (a = 0; a < NX; a++) {
+        for (a = 0; a < NZ; a++) {
             lin += DIR_(d)[lab][a] * sy[a];
         }
         bound = base + stage + vy + 2.0 * lin + DSD_[d][lab];
@@ -391,6 +411,9 @@ static int search(mpcq_work *w)
             }
             w->xs[d + 1][a] = acc;
         }
+        for (a = NX; a < NZ; a++) { /* u_prev of the child: the move's pattern */
+            w->xs[d + 1][a] = DIR_(d)[w->tab[d]->lab[k]][a];
+        }
         expand(w, d + 1);
         w->depth = d + 1;
     }
@@ -488,29 +511,36 @@ static void stage_input(const double *bd, int j, double B[NX][NU])
     }
 }
 
+/* G'v for v with NZ entries, G the input matrix of the bound's recursion: B, or on the state
+ * z = (x, u_prev) of a problem with switching terms, over the increment v = u - u_prev, G = [[B], [I]]
+ * with the dynamics F = [[A, B], [0, I]] (mpcq.solvers.kernels.general.augment); fill_model applies
+ * F and G through A and B. */
+static double g_dot(double B[NX][NU], int i, const double *v)
+{
+    double acc = 0.0;
+    int a;
+    for (a = 0; a < NX; a++) {
+        acc += B[a][i] * v[a];
+    }
+#if SWITCHING
+    acc += v[NX + i];
+#endif
+    return acc;
+}
+
 /* The model of one solve (ad N*n*n, bd N*n*m, wv N*n, each row-major per stage, or NULL for the
- * scenario's): its stages, the unconstrained LQ cost-to-go of their stage costs (the compiled
- * mpcq.solvers.kernels.lq.cost_to_go: S_N = C'PC, M = R + B'S B, L = B M- B', K = I - S L,
- * T = S - S L S, S_j = C'QC + A'T A), each label's move B_j u and d'S_{j+1}d. */
+ * scenario's): its stages, the LQ cost-to-go of the bound over them (the compiled
+ * mpcq.solvers.kernels.general.bound_model: S_N = WZ_1, M = RW + G'S G, L = G M- G', K = I - S L,
+ * T = S - S L S, S_j = WZ_0 + F'T F, then the input cost R that each next state carries taken back
+ * out of S_1..S_N, since the search adds each label's own), each label's move G_j u and d'S_{j+1}d.
+ * The products with F and G go through A and B (S L = (S G M-) G', S L S = (S G M-)(S G)'), which
+ * costs a fraction of the dense products on the augmented state. */
 static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const double *wv)
 {
-    double B[NX][NU], qx[NX][NX], px[NX][NX], SB[NX][NU], M[NU][NU], Mi[NU][NU], BMi[NX][NU];
-    double SL[NX][NX], TA[NX][NX], acc, accp, mean, quad, row;
-    int j, a, b, c, d, i, k;
-    for (a = 0; a < NX; a++) {
-        for (b = 0; b < NX; b++) {
-            acc = 0.0;
-            accp = 0.0;
-            for (c = 0; c < NY; c++) {
-                for (d = 0; d < NY; d++) {
-                    acc += CM[c][a] * QW[c][d] * CM[d][b];
-                    accp += CM[c][a] * PW[c][d] * CM[d][b];
-                }
-            }
-            qx[a][b] = acc;
-            px[a][b] = accp;
-        }
-    }
+    double SG[NZ][NU], M[NU][NU], Mi[NU][NU], GMi[NZ][NU], SGMi[NZ][NU], TF[NZ][NZ];
+    double H[NH][NU][NU]; /* G_j'S_{j+1}G_j: d'S_{j+1}d = u'(G_j'S_{j+1}G_j)u for d = G_j u */
+    double col[NZ], acc, mean, quad;
+    int j, a, b, i, k;
     for (j = 0; j < NH; j++) {
         for (a = 0; a < NX; a++) {
             for (b = 0; b < NX; b++) {
@@ -519,30 +549,43 @@ static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const
             mv->wa[j][a] = wv ? wv[j * NX + a] : WA[a];
         }
     }
-    for (a = 0; a < NX; a++) {
-        for (b = 0; b < NX; b++) {
-            mv->sr[NH][a][b] = 0.5 * (px[a][b] + px[b][a]);
+    for (a = 0; a < NZ; a++) {
+        for (b = 0; b < NZ; b++) {
+            mv->sr[NH][a][b] = 0.5 * (WZ[1][a][b] + WZ[1][b][a]);
         }
     }
     for (j = NH - 1; j >= 0; j--) {
         double (*A)[NX] = mv->ad[j];
-        double (*Sn)[NX] = mv->sr[j + 1];
+        double (*Sn)[NZ] = mv->sr[j + 1];
+        double (*T)[NZ] = mv->tr[j];
+        double (*B)[NU] = mv->bd[j];
         stage_input(bd, j, B);
-        for (a = 0; a < NX; a++) { /* S B */
-            for (i = 0; i < NU; i++) {
+        for (k = 0; k < NL; k++) { /* each label's move G u */
+            for (a = 0; a < NX; a++) {
                 acc = 0.0;
-                for (b = 0; b < NX; b++) {
-                    acc += Sn[a][b] * B[b][i];
+                for (i = 0; i < NU; i++) {
+                    acc += B[a][i] * LPATD[k][i];
                 }
-                SB[a][i] = acc;
+                mv->dir[j][k][a] = acc;
+            }
+            for (i = 0; i < NZ - NX; i++) {
+                mv->dir[j][k][NX + i] = LPATD[k][i];
             }
         }
-        for (i = 0; i < NU; i++) { /* M = R + B'S B */
+        for (a = 0; a < NZ; a++) { /* S G */
+            for (i = 0; i < NU; i++) {
+                SG[a][i] = g_dot(B, i, Sn[a]);
+            }
+        }
+        for (i = 0; i < NU; i++) { /* M = RW + G'S G */
             for (k = 0; k < NU; k++) {
                 acc = RW[i][k];
                 for (a = 0; a < NX; a++) {
-                    acc += B[a][i] * SB[a][k];
+                    acc += B[a][i] * SG[a][k];
                 }
+#if SWITCHING
+                acc += SG[NX + i][k];
+#endif
                 M[i][k] = acc;
             }
         }
@@ -554,91 +597,119 @@ static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const
             }
         }
         ginv_sym(M, Mi);
-        for (a = 0; a < NX; a++) { /* B M- */
-            for (i = 0; i < NU; i++) {
+        for (i = 0; i < NU; i++) { /* G'S'G of the next state's S' = S - [[0, 0], [0, R]]: d'S'd */
+            for (k = 0; k < NU; k++) {
+                H[j][i][k] = M[i][k] - RW[i][k];
+#if SWITCHING
+                H[j][i][k] -= WZ[0][NX + i][NX + k];
+#endif
+            }
+        }
+        for (i = 0; i < NU; i++) { /* G M- and S G M- */
+            for (a = 0; a < NX; a++) {
                 acc = 0.0;
                 for (k = 0; k < NU; k++) {
                     acc += B[a][k] * Mi[k][i];
                 }
-                BMi[a][i] = acc;
+                GMi[a][i] = acc;
+            }
+            for (a = NX; a < NZ; a++) {
+                GMi[a][i] = Mi[a - NX][i];
+            }
+            for (a = 0; a < NZ; a++) {
+                acc = 0.0;
+                for (k = 0; k < NU; k++) {
+                    acc += SG[a][k] * Mi[k][i];
+                }
+                SGMi[a][i] = acc;
             }
         }
-        for (a = 0; a < NX; a++) { /* L = B M- B' */
-            for (b = a; b < NX; b++) {
-                acc = 0.0;
+        for (a = 0; a < NZ; a++) { /* L = G M- G', K = I - (S G M-) G' */
+            for (b = 0; b < NX; b++) {
+                double l = 0.0, sl = 0.0;
                 for (i = 0; i < NU; i++) {
-                    acc += BMi[a][i] * B[b][i];
+                    l += GMi[a][i] * B[b][i];
+                    sl += SGMi[a][i] * B[b][i];
                 }
-                mv->lr[j][a][b] = acc;
-                mv->lr[j][b][a] = acc;
+                mv->lr[j][a][b] = l;
+                mv->kr[j][a][b] = (a == b ? 1.0 : 0.0) - sl;
+            }
+            for (b = NX; b < NZ; b++) {
+                mv->lr[j][a][b] = GMi[a][b - NX];
+                mv->kr[j][a][b] = (a == b ? 1.0 : 0.0) - SGMi[a][b - NX];
             }
         }
-        for (a = 0; a < NX; a++) { /* S L, K = I - S L */
-            for (b = 0; b < NX; b++) {
-                acc = 0.0;
-                for (k = 0; k < NX; k++) {
-                    acc += Sn[a][k] * mv->lr[j][k][b];
-                }
-                SL[a][b] = acc;
-                mv->kr[j][a][b] = (a == b ? 1.0 : 0.0) - acc;
+        for (a = 0; a < NZ; a++) { /* L symmetric; T = S - (S G M-)(S G)', symmetric */
+            for (b = a + 1; b < NZ; b++) {
+                mean = 0.5 * (mv->lr[j][a][b] + mv->lr[j][b][a]);
+                mv->lr[j][a][b] = mean;
+                mv->lr[j][b][a] = mean;
             }
-        }
-        for (a = 0; a < NX; a++) { /* T = S - S L S */
-            for (b = a; b < NX; b++) {
+            for (b = a; b < NZ; b++) {
                 acc = Sn[a][b];
-                for (k = 0; k < NX; k++) {
-                    acc -= SL[a][k] * Sn[k][b];
+                for (i = 0; i < NU; i++) {
+                    acc -= SGMi[a][i] * SG[b][i];
                 }
-                mv->tr[j][a][b] = acc;
-                mv->tr[j][b][a] = acc;
+                T[a][b] = acc;
+                T[b][a] = acc;
             }
         }
-        for (a = 0; a < NX; a++) { /* S_j = C'QC + A'T A */
+        for (a = 0; a < NZ; a++) { /* T F: T A on x's columns, T_x B + T_u on u_prev's */
             for (b = 0; b < NX; b++) {
                 acc = 0.0;
                 for (k = 0; k < NX; k++) {
-                    acc += mv->tr[j][a][k] * A[k][b];
+                    acc += T[a][k] * A[k][b];
                 }
-                TA[a][b] = acc;
+                TF[a][b] = acc;
+            }
+            for (i = 0; i < NZ - NX; i++) {
+                TF[a][NX + i] = g_dot(B, i, T[a]);
             }
         }
-        for (a = 0; a < NX; a++) {
-            for (b = a; b < NX; b++) {
-                acc = 0.5 * (qx[a][b] + qx[b][a]);
-                for (k = 0; k < NX; k++) {
-                    acc += A[k][a] * TA[k][b];
+        for (b = 0; b < NZ; b++) { /* S_j = WZ_0 + F'(T F) */
+            for (a = 0; a < NZ; a++) {
+                col[a] = TF[a][b];
+            }
+            for (a = 0; a <= b; a++) {
+                acc = 0.0;
+                if (a < NX) {
+                    for (k = 0; k < NX; k++) {
+                        acc += A[k][a] * col[k];
+                    }
+                } else {
+                    acc = g_dot(B, a - NX, col);
                 }
+                acc += 0.5 * (WZ[0][a][b] + WZ[0][b][a]);
                 mv->sr[j][a][b] = acc;
                 mv->sr[j][b][a] = acc;
             }
         }
     }
-    for (j = 0; j < NH; j++) { /* each label's move and d'S_{j+1}d */
-        stage_input(bd, j, B);
+    for (j = 1; j <= NH; j++) { /* the input cost, added by the search itself */
+        for (a = NX; a < NZ; a++) {
+            for (b = NX; b < NZ; b++) {
+                mv->sr[j][a][b] -= WZ[0][a][b];
+            }
+        }
+    }
+    for (j = 0; j < NH; j++) { /* d'S_{j+1}d of each label's move d = G u: u'(G'S_{j+1}G)u */
         for (k = 0; k < NL; k++) {
-            const signed char *pat = PAT[FULL.pat[k]];
-            for (a = 0; a < NX; a++) {
-                acc = 0.0;
-                for (i = 0; i < NU; i++) {
-                    acc += B[a][i] * pat[i];
-                }
-                mv->dir[j][k][a] = acc;
-            }
+            const double *u = LPATD[k];
             quad = 0.0;
-            for (a = 0; a < NX; a++) {
-                row = 0.0;
-                for (b = 0; b < NX; b++) {
-                    row += mv->sr[j + 1][a][b] * mv->dir[j][k][b];
+            for (i = 0; i < NU; i++) {
+                acc = 0.5 * H[j][i][i] * u[i];
+                for (b = i + 1; b < NU; b++) {
+                    acc += H[j][i][b] * u[b];
                 }
-                quad += mv->dir[j][k][a] * row;
+                quad += u[i] * acc;
             }
-            mv->dsd[j][k] = quad;
+            mv->dsd[j][k] = 2.0 * quad;
         }
     }
 }
 //@endif
 
-/* One solve from a filled w->ref and w->prev. */
+/* One solve from a filled w->ref, w->prev and u_prev's part of w->xs[0]. */
 static int solve(mpcq_work *w, const double *x_qs, const unsigned char *available, signed char *u,
                  double *cost)
 {
@@ -696,6 +767,9 @@ static int start_general(mpcq_work *w, const double *reference, const signed cha
         code += LVL[i][v] * RADIX[i];
     }
     w->prev = code;
+    for (i = 0; i < NZ - NX; i++) { /* the bound's state starts at (x_qs, u_prev) */
+        w->xs[0][NX + i] = u_prev ? u_prev[i] : 0.0;
+    }
     for (j = 0; j <= NH; j++) {
         for (i = 0; i < NY; i++) {
             w->ref[j][i] = reference[j * NY + i];
@@ -743,6 +817,9 @@ int mpcq_solve(const double *x_qs, const double *x_ref, const unsigned char *ava
         code += LVL[i][-LEVEL_LOW] * RADIX[i]; /* u_prev = 0 */
     }
     w.prev = code;
+    for (i = 0; i < NZ - NX; i++) {
+        w.xs[0][NX + i] = 0.0;
+    }
     for (j = 0; j <= NH; j++) {
         for (i = 0; i < NX; i++) {
             acc = 0.0;
