@@ -9,7 +9,7 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model
 from mpcq.solvers.general import SLICE
-from mpcq.solvers.kernels.lq import lq_cost_to_go, symmetric_ginv
+from mpcq.solvers.kernels.lq import cost_to_go, lq_cost_to_go, switching_cost_to_go, symmetric_ginv
 
 
 def _rebuilt(sc: Scenario, Ad, Bd, w=None) -> Scenario:
@@ -164,6 +164,34 @@ def test_the_compiled_generalised_inverse_and_recursion_against_numpy():
     f = G.T @ W @ z
     best = z @ W @ z - f @ np.linalg.solve(H, f)
     assert x0 @ S[0] @ x0 == pytest.approx(best, rel=1e-9)
+
+
+def test_the_switching_recursion_equals_the_dense_one_on_the_augmented_state():
+    """switching_cost_to_go takes F = [[A, B], [0, I]] and G = [[B], [I]] through A and B: the same
+    S, T, K, L as cost_to_go on the dense augmented model, per stage and held, with a singular
+    increment weight (a bridge with only a 1-norm on some legs) and a definite one."""
+    rng = np.random.default_rng(11)
+    n, m, N = 2, 3, 4
+    for weight in (np.diag([0.3, 0.0, 0.1]), 0.2 * np.eye(m) + 0.05):
+        for Ad, Bd in (
+            (rng.normal(size=(N, n, n)) * 0.6, rng.normal(size=(N, n, m))),
+            (rng.normal(size=(n, n)) * 0.6, rng.normal(size=(n, m))),
+        ):
+            Ads = np.broadcast_to(Ad, (N, n, n)) if Ad.ndim == 2 else Ad
+            Bds = np.broadcast_to(Bd, (N, n, m)) if Bd.ndim == 2 else Bd
+            F = np.zeros((N, n + m, n + m))
+            G = np.zeros((N, n + m, m))
+            F[:, :n, :n], F[:, :n, n:], F[:, n:, n:] = Ads, Bds, np.eye(m)
+            G[:, :n], G[:, n:] = Bds, np.eye(m)
+            Wx, Wn = np.zeros((n + m, n + m)), np.zeros((n + m, n + m))
+            Wx[:n, :n], Wn[:n, :n] = np.eye(n), 2 * np.eye(n)
+            Wx[n:, n:] = Wn[n:, n:] = 0.01 * np.eye(m)
+            dense = [np.zeros((N + 1, n + m, n + m))] + [np.zeros((N, n + m, n + m)) for _ in range(3)]
+            cost_to_go(F, G, Wx, Wn, weight, *dense)
+            fast = [np.zeros_like(a) for a in dense]
+            switching_cost_to_go(Ad, Bd, Wx, Wn, weight, *fast)
+            for got, want in zip(fast, dense, strict=True):
+                np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
 
 def test_read_only_models_are_taken(drive):

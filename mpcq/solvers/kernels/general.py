@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from mpcq.common.compiled import entry_point
-from mpcq.solvers.kernels.lq import affine_cost_to_go, cost_to_go, stage_directions
+from mpcq.solvers.kernels.lq import affine_cost_to_go, cost_to_go, stage_directions, switching_cost_to_go
 
 __all__ = [
     "BEST",
@@ -467,7 +467,7 @@ def bound_model(Ad, Bd, W, R, Sm, T, Kc, Lm, Am, Fm, G):
                     G[j, a, i] = Bd[j, a, i]
     else:
         augment(Ad, Bd, Am, Fm, G)
-        cost_to_go(Fm, G, W[0], W[1], R, Sm, T, Kc, Lm)
+        switching_cost_to_go(Ad, Bd, W[0], W[1], R, Sm, T, Kc, Lm)
         for j in range(1, N + 1):
             for a in range(n, nz):
                 for b in range(n, nz):
