@@ -58,6 +58,7 @@ from mpcq.core.scenario import Scenario
 from mpcq.loop.observer import Observer
 from mpcq.solvers.general import lq_bound, transition_costs
 from mpcq.solvers.kernels.general import split_model
+from mpcq.solvers.kernels.lq import symmetric_ginv
 
 __all__ = [
     "CBatch",
@@ -69,6 +70,7 @@ __all__ = [
     "INFEASIBLE",
     "BAD_INPUT",
     "STRICT_FLAGS",
+    "bound_factors",
     "compile_object",
     "compile_shared",
     "generate_c",
@@ -199,6 +201,31 @@ def _bake(sc: Scenario, N: int) -> _Baked:
     )
 
 
+def bound_factors(sc: Scenario, bound: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The factors ``S_{j+1}G_j M_j⁻`` (N, nz, m) and ``M_j⁻`` (N, m, m) of the recursion's ``K_j = I −
+    S_{j+1}G_j M_j⁻G_jᵀ`` and ``L_j = G_j M_j⁻G_jᵀ`` for :func:`~mpcq.solvers.general.lq_bound`'s
+    fixed model (``G = Bd``, or ``[[Bd], [I]]`` on the state ``(x, u_prev)``), with the recursion's
+    ``S`` (before the input cost is taken back out) and the same generalised inverse
+    (:func:`~mpcq.solvers.kernels.lq.symmetric_ginv`): what the generated ``prepare`` takes instead
+    of ``K`` and ``L``, ``nz·m`` and ``m²`` numbers per stage against ``2·nz²``."""
+    S = bound.S.copy()
+    n, nz, m = sc.n, bound.S.shape[1], sc.m
+    G = np.array(sc.Bd, dtype=float)
+    if nz > n:
+        S[1:, n:, n:] += bound.W[0, n:, n:]
+        G = np.concatenate([G, np.eye(m)])
+    N = len(S) - 1
+    sgmi, mi = np.zeros((N, nz, m)), np.zeros((N, m, m))
+    scratch, perm = np.zeros((m, m)), np.zeros(m, dtype=np.int64)
+    for j in range(N):
+        SG = S[j + 1] @ G
+        M = bound.R + G.T @ SG
+        M = 0.5 * (M + M.T)
+        symmetric_ginv(M, mi[j], scratch, perm)
+        sgmi[j] = SG @ mi[j]
+    return sgmi, mi
+
+
 def _safe(text: str) -> str:
     """Text for a C comment (no comment terminators, printable ASCII)."""
     return "".join(ch if 32 <= ord(ch) < 127 else "?" for ch in text).replace("*/", "* /")
@@ -300,7 +327,8 @@ def _tables(sc: Scenario, bk: _Baked, moving: bool, observer: Observer | None) -
     """The values of the ``static const`` tables in ``mpcq_solver.c.in`` (C initializers)."""
     model = bk.model
     bound = lq_bound(model)
-    S, T, Kc, L, *_ = split_model(bound.M, bound.CQP, model.N)
+    S, T, *_ = split_model(bound.M, bound.CQP, model.N)
+    sgmi, mi = bound_factors(sc, bound)
     K = len(bk.directions)
     out = {
         "NPAT": str(len(bk.patterns)),
@@ -316,8 +344,8 @@ def _tables(sc: Scenario, bk: _Baked, moving: bool, observer: Observer | None) -
         "BD": _array(sc.Bd),
         "SR": _array(S),
         "TR": _array(T),
-        "KR": _array(Kc),
-        "LR": _array(L),
+        "SGMI": _array(sgmi),
+        "MI": _array(mi),
         "DIR": _array(bk.moves),
         "DSD": _array(bk.dSd),
         "PAT": _array(bk.patterns, _int, per_line=16),
@@ -375,8 +403,9 @@ def _stack_bytes(sc: Scenario, N: int, K: int, moving: bool = False) -> int:
     tables = N * (4 + 16 * K)
     model = 0
     if moving:
-        model = 8 * (N * n * n + N * n + 4 * N * nz * nz + (N + 1) * nz * nz + N * K * nz + N * K)
-        model += 8 * (n * m + 3 * nz * m + 3 * m * m + 2 * nz * nz)
+        model = 8 * (N * n * n + N * n + N * n * m + (N + 1) * nz * nz + N * nz * nz + N * nz * m)
+        model += 8 * (N * m * m + N * K * nz + N * K)
+        model += 8 * (nz * m + (3 + N) * m * m + nz * nz + nz)
     return work + tables + model + 1024
 
 

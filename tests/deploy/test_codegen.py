@@ -12,6 +12,7 @@ import pytest
 
 import mpcq
 from mpcq.common.errors import MpcqInputError
+from mpcq.core.horizon import HorizonModel
 from mpcq.core.scenario import Scenario
 from mpcq.deploy.codegen import (
     BUDGET,
@@ -19,10 +20,13 @@ from mpcq.deploy.codegen import (
     OPTIMAL,
     STRICT_FLAGS,
     CSolver,
+    bound_factors,
     compile_object,
     compile_shared,
     generate_c,
 )
+from mpcq.solvers.general import lq_bound
+from mpcq.solvers.kernels.general import split_model
 
 from ..helpers import general_scenario, random_problem, random_scenario
 
@@ -333,6 +337,20 @@ def test_time_varying_c_takes_the_model_of_each_solve_and_equals_exact(tmp_path)
             assert_same_optimum(cost, sol.cost)
     with pytest.raises(MpcqInputError, match="time_varying = true"):
         generate_c("paper", 3, tmp_path / "paper", time_varying=True)
+
+
+def test_the_baked_factors_give_the_bounds_k_and_l():
+    """The C's prepare takes K_j = I - S G M- G' and L_j = G M- G' by their factors: they give
+    lq_bound's K and L, with and without the augmented state of switching terms."""
+    for name in ("paper", "npc-drive", "pmsm-drive"):
+        sc = mpcq.load_scenario(name)
+        bound = lq_bound(HorizonModel(sc, 4))
+        _, _, K, L, *_ = split_model(bound.M, bound.CQP, 4)
+        sgmi, mi = bound_factors(sc, bound)
+        G = np.array(sc.Bd) if K.shape[1] == sc.n else np.concatenate([sc.Bd, np.eye(sc.m)])
+        scale = max(1.0, np.abs(K).max(), np.abs(L).max())
+        np.testing.assert_allclose(np.eye(len(G)) - sgmi @ G.T, K, atol=1e-12 * scale)
+        np.testing.assert_allclose(G @ mi @ G.T, L, atol=1e-12 * scale)
 
 
 @needs_cc

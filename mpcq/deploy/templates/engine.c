@@ -3,7 +3,7 @@
 //@ //@if XREF and //@endif (mpcq_solve, the paper's call) are kept only for scenarios with a
 //@ system to emulate (MPCQ_HAS_XREF 1), and those between //@if MOVING and //@endif (the model of
 //@ each solve, mpcq_solve_moving) only for `mpcq codegen --time-varying`. The model is read through
-//@ AD_(j), BD_(j), WA_(j), DIR_(j), SR_, TR_, KR_, LR_ and DSD_: the baked tables, or with MPCQ_MOVING the
+//@ AD_(j), BD_(j), WA_(j), DIR_(j), SR_, TR_, SGMI_, MI_ and DSD_: the baked tables, or with MPCQ_MOVING the
 //@ solve's own, stage by stage. //@if OBSERVER keeps mpcq_correct and mpcq_predict (--observer).
 //@ It uses the macros and tables of mpcq_solver.c.in, so it
 //@ is compiled as part of the generated mpcq_solver.c (tests/test_codegen.py, with STRICT_FLAGS);
@@ -11,16 +11,17 @@
 //@ mpcq_solver.c (paper scenario) before "/* The search state" and DIR its folder:
 //@   cc -std=c99 -pedantic -fsyntax-only -I DIR -include TOP engine.c
 #if MPCQ_MOVING
-/* The model of one solve, stage by stage (fill_model): A_j, w_j, B_j, the LQ cost-to-go S_j, T_j,
- * K_j, L_j of the bound over its stages, each label's move and d'S_{j+1}d. */
+/* The model of one solve, stage by stage (fill_model): A_j, w_j, B_j, the LQ cost-to-go S_j, T_j
+ * and the factors S G M- and M- of K_j and L_j of the bound over its stages, each label's move and
+ * d'S_{j+1}d. */
 typedef struct {
     double ad[NH][NX][NX];
     double wa[NH][NX];
     double bd[NH][NX][NU];
     double sr[NH + 1][NZ][NZ];
     double tr[NH][NZ][NZ];
-    double kr[NH][NZ][NZ];
-    double lr[NH][NZ][NZ];
+    double sgmi[NH][NZ][NU];
+    double mi[NH][NU][NU];
     double dir[NH][NL][NZ];
     double dsd[NH][NL];
 } mpcq_model;
@@ -30,8 +31,8 @@ typedef struct {
 #define DIR_(j) (w->model.dir[j])
 #define SR_ (w->model.sr)
 #define TR_ (w->model.tr)
-#define KR_ (w->model.kr)
-#define LR_ (w->model.lr)
+#define SGMI_ (w->model.sgmi)
+#define MI_ (w->model.mi)
 #define DSD_ (w->model.dsd)
 #else
 #define AD_(j) AD
@@ -40,8 +41,8 @@ typedef struct {
 #define DIR_(j) DIR
 #define SR_ SR
 #define TR_ TR
-#define KR_ KR
-#define LR_ LR
+#define SGMI_ SGMI
+#define MI_ MI
 #define DSD_ DSD
 #endif
 
@@ -127,9 +128,9 @@ static int all_available(const unsigned char *row)
  * the bound's state is (w, 0)). */
 static void prepare(mpcq_work *w)
 {
-    double pr[NY], t[NZ], inner[NZ], qr[NY];
+    double pr[NY], t[NZ], inner[NZ], qr[NY], gs[NU];
     double acc, quad, row, cprime, gtg, gt, rqr, cn;
-    int a, b, j;
+    int a, b, i, j;
     for (a = 0; a < NY; a++) {
         pr[a] = 0.0;
         for (b = 0; b < NY; b++) {
@@ -152,20 +153,31 @@ static void prepare(mpcq_work *w)
     }
     w->sc[NH] = cn;
     for (j = NH - 1; j >= 0; j--) {
-        for (a = 0; a < NZ; a++) {
+        /* t = K s = s - (S G M-)(G's) and s'L s = (G's)'M-(G's), K = I - S G M- G', L = G M- G' */
+        for (i = 0; i < NU; i++) {
             acc = 0.0;
-            for (b = 0; b < NZ; b++) {
-                acc += KR_[j][a][b] * w->sv[j + 1][b];
+            for (b = 0; b < NX; b++) {
+                acc += BD_(j)[b][i] * w->sv[j + 1][b];
+            }
+#if SWITCHING
+            acc += w->sv[j + 1][NX + i];
+#endif
+            gs[i] = acc;
+        }
+        for (a = 0; a < NZ; a++) {
+            acc = w->sv[j + 1][a];
+            for (i = 0; i < NU; i++) {
+                acc -= SGMI_[j][a][i] * gs[i];
             }
             t[a] = acc;
         }
         quad = 0.0;
-        for (a = 0; a < NZ; a++) {
+        for (i = 0; i < NU; i++) {
             row = 0.0;
-            for (b = 0; b < NZ; b++) {
-                row += LR_[j][a][b] * w->sv[j + 1][b];
+            for (b = 0; b < NU; b++) {
+                row += MI_[j][i][b] * gs[b];
             }
-            quad += w->sv[j + 1][a] * row;
+            quad += gs[i] * row;
         }
         cprime = w->sc[j + 1] - quad;
         gtg = 0.0;
@@ -533,11 +545,11 @@ static double g_dot(double B[NX][NU], int i, const double *v)
  * mpcq.solvers.kernels.general.bound_model: S_N = WZ_1, M = RW + G'S G, L = G M- G', K = I - S L,
  * T = S - S L S, S_j = WZ_0 + F'T F, then the input cost R that each next state carries taken back
  * out of S_1..S_N, since the search adds each label's own), each label's move G_j u and d'S_{j+1}d.
- * The products with F and G go through A and B (S L = (S G M-) G', S L S = (S G M-)(S G)'), which
- * costs a fraction of the dense products on the augmented state. */
+ * The products with F and G go through A and B (S L S = (S G M-)(S G)'), which costs a fraction of
+ * the dense products on the augmented state; K and L are kept as their factors S G M- and M-. */
 static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const double *wv)
 {
-    double SG[NZ][NU], M[NU][NU], Mi[NU][NU], GMi[NZ][NU], SGMi[NZ][NU], TF[NZ][NZ];
+    double SG[NZ][NU], M[NU][NU], Mi[NU][NU], TF[NZ][NZ];
     double H[NH][NU][NU]; /* G_j'S_{j+1}G_j: d'S_{j+1}d = u'(G_j'S_{j+1}G_j)u for d = G_j u */
     double col[NZ], acc, mean, quad;
     int j, a, b, i, k;
@@ -605,50 +617,23 @@ static void fill_model(mpcq_model *mv, const double *ad, const double *bd, const
 #endif
             }
         }
-        for (i = 0; i < NU; i++) { /* G M- and S G M- */
-            for (a = 0; a < NX; a++) {
-                acc = 0.0;
-                for (k = 0; k < NU; k++) {
-                    acc += B[a][k] * Mi[k][i];
-                }
-                GMi[a][i] = acc;
-            }
-            for (a = NX; a < NZ; a++) {
-                GMi[a][i] = Mi[a - NX][i];
+        for (i = 0; i < NU; i++) { /* M- and S G M-, the factors of K and L (prepare) */
+            for (k = 0; k < NU; k++) {
+                mv->mi[j][i][k] = Mi[i][k];
             }
             for (a = 0; a < NZ; a++) {
                 acc = 0.0;
                 for (k = 0; k < NU; k++) {
                     acc += SG[a][k] * Mi[k][i];
                 }
-                SGMi[a][i] = acc;
+                mv->sgmi[j][a][i] = acc;
             }
         }
-        for (a = 0; a < NZ; a++) { /* L = G M- G', K = I - (S G M-) G' */
-            for (b = 0; b < NX; b++) {
-                double l = 0.0, sl = 0.0;
-                for (i = 0; i < NU; i++) {
-                    l += GMi[a][i] * B[b][i];
-                    sl += SGMi[a][i] * B[b][i];
-                }
-                mv->lr[j][a][b] = l;
-                mv->kr[j][a][b] = (a == b ? 1.0 : 0.0) - sl;
-            }
-            for (b = NX; b < NZ; b++) {
-                mv->lr[j][a][b] = GMi[a][b - NX];
-                mv->kr[j][a][b] = (a == b ? 1.0 : 0.0) - SGMi[a][b - NX];
-            }
-        }
-        for (a = 0; a < NZ; a++) { /* L symmetric; T = S - (S G M-)(S G)', symmetric */
-            for (b = a + 1; b < NZ; b++) {
-                mean = 0.5 * (mv->lr[j][a][b] + mv->lr[j][b][a]);
-                mv->lr[j][a][b] = mean;
-                mv->lr[j][b][a] = mean;
-            }
+        for (a = 0; a < NZ; a++) { /* T = S - (S G M-)(S G)', symmetric */
             for (b = a; b < NZ; b++) {
                 acc = Sn[a][b];
                 for (i = 0; i < NU; i++) {
-                    acc -= SGMi[a][i] * SG[b][i];
+                    acc -= mv->sgmi[j][a][i] * SG[b][i];
                 }
                 T[a][b] = acc;
                 T[b][a] = acc;
