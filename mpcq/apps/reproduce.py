@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import mpcq.data as ds
+from mpcq.apps.bench.recording import now
+from mpcq.apps.bench.runner import machine
 from mpcq.common.io import atomic_path, read_report, write_json
 from mpcq.common.plots import (
     plot_directions,
@@ -27,6 +29,7 @@ from mpcq.common.plots import (
     plot_partition,
     plot_two_step_pairs,
 )
+from mpcq.common.version import __version__
 from mpcq.core.loading import load_scenario
 from mpcq.evaluate.closed_loop import closed_loop_report
 from mpcq.evaluate.decisions import decision_quality, labelled_states
@@ -249,7 +252,13 @@ def reproduce(
     numbers["seconds"] = time.perf_counter() - start
     numbers["quick"] = quick
     progress("report")
-    result = ReproductionReport(numbers, figures)
+    about = {
+        "command": "mpcq reproduce" + (" --quick" if quick else ""),
+        "created": now(),
+        "machine": machine(),
+        "package_version": __version__,
+    }
+    result = ReproductionReport(numbers, figures, about)
     write_json(out / "numbers.json", result.to_dict())
     with atomic_path(out / "report.md") as tmp:
         tmp.write_text(result.to_markdown())
@@ -258,21 +267,25 @@ def reproduce(
 
 @dataclass(frozen=True)
 class ReproductionReport:
-    """What ``mpcq reproduce`` measured (``numbers``) and drew (``figures``: key -> file name)."""
+    """What ``mpcq reproduce`` measured (``numbers``) and drew (``figures``: key -> file name), and
+    its provenance (``about``: the ``command``, when it was ``created``, the ``machine`` and the
+    ``package_version``, as every recorded report carries them)."""
 
     numbers: dict
     figures: dict
+    about: dict
 
-    SCHEMA = "mpcq-reproduce/1"
+    SCHEMA = "mpcq-reproduce/2"
+    ABOUT = ("command", "created", "machine", "package_version")
 
     def to_dict(self) -> dict:
-        return {"schema": self.SCHEMA, "figures": self.figures, "numbers": self.numbers}
+        return {"schema": self.SCHEMA, **self.about, "figures": self.figures, "numbers": self.numbers}
 
     @classmethod
     def read(cls, path: str | Path) -> ReproductionReport:
         """A ``numbers.json`` written by :func:`reproduce` (refused in one line if its schema differs)."""
         data = read_report(path, cls.SCHEMA, "reproduction report")
-        return cls(data["numbers"], data["figures"])
+        return cls(data["numbers"], data["figures"], {key: data[key] for key in cls.ABOUT})
 
     def to_markdown(self) -> str:
         """The one-page report: :meth:`table_markdown` and every figure with its caption."""
@@ -353,7 +366,9 @@ class ReproductionReport:
             "# Reproduction of *Emulation Learning for Neuromimetic Systems*",
             "",
             ("**`--quick` run: tiny sizes, the numbers below mean nothing.**\n\n" if numbers["quick"] else "")
-            + f"`mpcq reproduce` in {numbers['seconds'] / 60:.1f} min on this machine, seed 0 throughout "
+            + f"`{self.about['command']}` in {numbers['seconds'] / 60:.1f} min on this machine "
+            f"({self.about['machine'].get('cpu', 'cpu unknown')}, mpcq {self.about['package_version']}, "
+            f"{self.about['created']}), seed 0 throughout "
             "(fine-tuning: seeds 0–4). Accuracy: *exact label* is the paper's metric (the label equals "
             "the MPC's canonical optimal move); *optimal-aware* also counts a move whose best cost ties "
             "the optimum (several moves are often optimal).",

@@ -131,6 +131,7 @@ class _Baked:
     """Every table of the generated solver, from the scenario and horizon."""
 
     model: HorizonModel
+    bound: Any  #: :func:`~mpcq.solvers.general.lq_bound` of the model: the bound the C searches with
     patterns: np.ndarray  #: (NP, m) int8, canonical order (row = pattern index)
     pattern_cost: np.ndarray  #: (NP,) uᵀRu
     support: np.ndarray  #: (NP,) bit i set where u_i != 0
@@ -172,7 +173,8 @@ def _bake(sc: Scenario, N: int) -> _Baked:
     start = np.searchsorted(plabel[grouped], np.arange(K + 1))
     support = ((pats != 0).astype(np.int64) << np.arange(m)).sum(axis=1)
     full_idx = index[np.arange(m)[None, :], full.patterns.astype(np.int64) - low] @ radix
-    S = lq_bound(model).S
+    bound = lq_bound(model)
+    S = bound.S
     moves = np.asarray(full.directions, float)
     if sc.switching:  # the bound's state is (x, u_prev): a move also sets u_prev to its pattern
         moves = np.concatenate([moves, np.asarray(full.patterns, float)], axis=1)
@@ -184,6 +186,7 @@ def _bake(sc: Scenario, N: int) -> _Baked:
         trans = transition_costs(model, full.patterns, full.patterns)
     return _Baked(
         model=model,
+        bound=bound,
         patterns=pats,
         pattern_cost=np.asarray(full._pattern_cost, float),
         support=support,
@@ -326,7 +329,7 @@ def _header(sc: Scenario, bk: _Baked, N: int, budget: int, moving: bool, observe
 def _tables(sc: Scenario, bk: _Baked, moving: bool, observer: Observer | None) -> dict[str, str]:
     """The values of the ``static const`` tables in ``mpcq_solver.c.in`` (C initializers)."""
     model = bk.model
-    bound = lq_bound(model)
+    bound = bk.bound
     S, T, *_ = split_model(bound.M, bound.CQP, model.N)
     sgmi, mi = bound_factors(sc, bound)
     K = len(bk.directions)

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mpcq.common.version import __version__
 from mpcq.evaluate.closed_loop import ClosedLoopReport
 
 from ..helpers import assert_clean_failure, run
@@ -244,7 +245,8 @@ def test_reproduce_quick_writes_every_figure_and_the_report(tmp_path):
     proc = run("reproduce", "--quick", "--out", str(tmp_path / "fig"))
     assert proc.returncode == 0, proc.stderr
     numbers = json.loads((tmp_path / "fig" / "numbers.json").read_text())
-    assert numbers["schema"] == "mpcq-reproduce/1"
+    assert numbers["schema"] == "mpcq-reproduce/2"
+    assert numbers["command"] == "mpcq reproduce --quick" and numbers["package_version"] == __version__
     expected = {
         "1a",
         "1b",
