@@ -369,7 +369,7 @@ def _tables(sc: Scenario, bk: _Baked, moving: bool, observer: Observer | None) -
     if observer is not None:
         sizes = _observer_sizes(observer)
         out.update(N_ESTIMATED=str(sizes["N_ESTIMATED"]), N_MEASURED=str(sizes["N_MEASURED"]))
-        out.update(OBS_GAIN=_array(observer.gain), OBS_CM=_array(observer.Cm), OBS_B=_array(sc.Bd))
+        out.update(OBS_GAIN=_array(observer.gain), OBS_CM=_array(observer.Cm))
         if observer.disturbance is not None:
             out.update(N_DISTURBANCES=str(sizes["N_DISTURBANCES"]), OBS_G=_array(observer.disturbance))
     if bk.trans is not None:

@@ -859,7 +859,7 @@ void mpcq_predict(double *x_hat, const signed char *u)
             acc += AD[a][b] * x_hat[b];
         }
         for (i = 0; i < NU; i++) {
-            acc += OBS_B[a][i] * u[i];
+            acc += BD[a][i] * u[i];
         }
 #if MPCQ_OBS_DISTURBANCES > 0
         for (i = 0; i < ND; i++) {
