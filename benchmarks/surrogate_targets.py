@@ -3,7 +3,8 @@
     python benchmarks/surrogate_targets.py            # about 5 minutes
     python benchmarks/surrogate_targets.py --seeds 2 --skip-paper   # quicker
 
-1. ``mpcq generate --n 10000`` (timed as a user runs it: a fresh process, wall clock, 3 runs), the
+1. ``mpcq generate --n 10000`` (timed as a user runs it: a fresh process, wall clock, 3 runs after a
+   first one, which in a fresh checkout compiles the kernels), the
    test split ``mpcq generate --split test`` (840 rows, unit-circle starts) and an off-path test set
    (the same starts, ``--perturb 0.02``), all in a scratch folder.
 2. ``train-surrogate`` defaults for each seed, and ``--arch paper`` (3 × 1200, 20 epochs) once.
@@ -79,6 +80,9 @@ def main() -> None:
         publish(report, args.out, "surrogate_targets", render, json=False)
         return
     scratch = Path(tempfile.mkdtemp(prefix="mpcq-surrogate-"))
+    # the first run of a fresh checkout compiles the kernels into numba's cache (a minute here):
+    # recorded apart, so that the three timed runs are what every later run takes
+    first = timed_generate(scratch, ["--n", "10000", "--out", "datasets/first.parquet"])
     gen_times = []
     for i in range(3):
         target = f"datasets/run{i}.parquet"
@@ -88,7 +92,11 @@ def main() -> None:
     timed_generate(scratch, ["--split", "test", "--perturb", "0.02", "--out", "datasets/offpath.parquet"])
     test = scratch / "datasets" / "paper-N3-test.parquet"
     offpath = scratch / "datasets" / "offpath.parquet"
-    report = provenance(SCHEMA, "surrogate_targets.py") | {"generate_10000_wall_s": gen_times, "models": []}
+    report = provenance(SCHEMA, "surrogate_targets.py") | {
+        "first_generate_10000_wall_s": first,
+        "generate_10000_wall_s": gen_times,
+        "models": [],
+    }
     runs = [("default", seed) for seed in range(args.seeds)]
     if not args.skip_paper:
         runs.append(("paper", 0))
@@ -118,7 +126,13 @@ def render(report: dict) -> str:
         f"Command: `{report['command']}` · {report['created']} · {report['machine']['cores']} cores.",
         "",
         f"`mpcq generate --n 10000` wall time, fresh process, 3 runs: "
-        f"{', '.join(f'{t:.2f}' for t in g)} s (median {np.median(g):.2f} s).",
+        f"{', '.join(f'{t:.2f}' for t in g)} s (median {np.median(g):.2f} s)"
+        + (
+            f", after a first run of {report['first_generate_10000_wall_s']:.1f} s (in a fresh checkout "
+            "it compiles the kernels into numba's cache; every later run loads them)."
+            if "first_generate_10000_wall_s" in report
+            else "."
+        ),
         "",
         "Training data: `mpcq generate --n 10000` (defaults: 200 trajectories from the unit disk, "
         "half the rows off-path with noise scales in [0.02, 0.08]). Test: `mpcq generate --split test` "
