@@ -58,7 +58,7 @@ from mpcq.core.scenario import Scenario
 from mpcq.loop.observer import Observer
 from mpcq.solvers.general import lq_bound, transition_costs
 from mpcq.solvers.kernels.general import split_model
-from mpcq.solvers.kernels.lq import symmetric_ginv
+from mpcq.solvers.kernels.lq import ginv_of_symmetric_part
 
 __all__ = [
     "CBatch",
@@ -209,7 +209,7 @@ def bound_factors(sc: Scenario, bound: Any) -> tuple[np.ndarray, np.ndarray]:
     S_{j+1}G_j M_j⁻G_jᵀ`` and ``L_j = G_j M_j⁻G_jᵀ`` for :func:`~mpcq.solvers.general.lq_bound`'s
     fixed model (``G = Bd``, or ``[[Bd], [I]]`` on the state ``(x, u_prev)``), with the recursion's
     ``S`` (before the input cost is taken back out) and the same generalised inverse
-    (:func:`~mpcq.solvers.kernels.lq.symmetric_ginv`): what the generated ``prepare`` takes instead
+    (:func:`~mpcq.solvers.kernels.lq.ginv_of_symmetric_part`): what the generated ``prepare`` takes instead
     of ``K`` and ``L``, ``nz·m`` and ``m²`` numbers per stage against ``2·nz²``."""
     S = bound.S.copy()
     n, nz, m = sc.n, bound.S.shape[1], sc.m
@@ -222,9 +222,7 @@ def bound_factors(sc: Scenario, bound: Any) -> tuple[np.ndarray, np.ndarray]:
     scratch, perm = np.zeros((m, m)), np.zeros(m, dtype=np.int64)
     for j in range(N):
         SG = S[j + 1] @ G
-        M = bound.R + G.T @ SG
-        M = 0.5 * (M + M.T)
-        symmetric_ginv(M, mi[j], scratch, perm)
+        ginv_of_symmetric_part(bound.R + G.T @ SG, mi[j], scratch, perm)
         sgmi[j] = SG @ mi[j]
     return sgmi, mi
 

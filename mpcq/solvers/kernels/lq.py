@@ -44,11 +44,13 @@ __all__ = [
     "PINV_RTOL",
     "affine_cost_to_go",
     "cost_to_go",
+    "ginv_of_symmetric_part",
     "lq_cost_to_go",
     "stage",
     "stage_directions",
     "switching_cost_to_go",
     "symmetric_ginv",
+    "symmetric_part",
 ]
 
 #: Pivots of ``M_j`` below this fraction of its largest diagonal entry are taken as zero by the
@@ -134,6 +136,29 @@ def symmetric_ginv(A, out, W, perm):
     return rank
 
 
+@njit(cache=True, inline="always")
+def symmetric_part(A, out):
+    """``out = (A + Aᵀ) / 2`` (square, the same shape): a weight as the recursion takes it."""
+    n = A.shape[0]
+    for a in range(n):
+        for b in range(n):
+            out[a, b] = 0.5 * (A[a, b] + A[b, a])
+
+
+@njit(cache=True, inline="always")
+def ginv_of_symmetric_part(M, out, W, perm):
+    """:func:`symmetric_ginv` of ``M`` made exactly symmetric in place (each pair of off-diagonal
+    entries replaced by their mean, as rounding leaves ``R + BᵀSB`` off by an ulp): the step both
+    recursions, and the generated C's baked factors, take on each stage's ``M_j``."""
+    m = M.shape[0]
+    for i in range(m):
+        for k in range(i + 1, m):
+            mean = 0.5 * (M[i, k] + M[k, i])
+            M[i, k] = mean
+            M[k, i] = mean
+    return symmetric_ginv(M, out, W, perm)
+
+
 @njit(cache=True)
 def cost_to_go(Ad, Bd, Qx, Px, R, S, T, Kc, Lm):
     """Fill ``S`` (N+1, n, n) and ``T``, ``Kc``, ``Lm`` (N, n, n) with the quadratic part of ``V_j``
@@ -149,9 +174,7 @@ def cost_to_go(Ad, Bd, Qx, Px, R, S, T, Kc, Lm):
     BMi = np.empty((n, m))
     SL = np.empty((n, n))
     TA = np.empty((n, n))
-    for a in range(n):
-        for b in range(n):
-            S[N, a, b] = 0.5 * (Px[a, b] + Px[b, a])
+    symmetric_part(Px, S[N])
     for j in range(N - 1, -1, -1):
         A = stage(Ad, j)
         B = stage(Bd, j)
@@ -168,12 +191,7 @@ def cost_to_go(Ad, Bd, Qx, Px, R, S, T, Kc, Lm):
                 for a in range(n):
                     acc += B[a, i] * SB[a, k]
                 Mm[i, k] = acc
-        for i in range(m):
-            for k in range(i + 1, m):
-                mean = 0.5 * (Mm[i, k] + Mm[k, i])
-                Mm[i, k] = mean
-                Mm[k, i] = mean
-        symmetric_ginv(Mm, Mi, scratch, perm)
+        ginv_of_symmetric_part(Mm, Mi, scratch, perm)
         for a in range(n):  # B M⁻
             for i in range(m):
                 acc = 0.0
@@ -238,9 +256,7 @@ def switching_cost_to_go(Ad, Bd, Wx, Wn, R, S, T, Kc, Lm):
     GMi = np.empty((nz, m))
     SGMi = np.empty((nz, m))
     TF = np.empty((nz, nz))
-    for a in range(nz):
-        for b in range(nz):
-            S[N, a, b] = 0.5 * (Wn[a, b] + Wn[b, a])
+    symmetric_part(Wn, S[N])
     for j in range(N - 1, -1, -1):
         A = stage(Ad, j)
         B = stage(Bd, j)
@@ -257,12 +273,7 @@ def switching_cost_to_go(Ad, Bd, Wx, Wn, R, S, T, Kc, Lm):
                 for a in range(n):
                     acc += B[a, i] * SG[a, k]
                 Mm[i, k] = acc
-        for i in range(m):
-            for k in range(i + 1, m):
-                mean = 0.5 * (Mm[i, k] + Mm[k, i])
-                Mm[i, k] = mean
-                Mm[k, i] = mean
-        symmetric_ginv(Mm, Mi, scratch, perm)
+        ginv_of_symmetric_part(Mm, Mi, scratch, perm)
         for a in range(nz):  # G M⁻ and S G M⁻
             for i in range(m):
                 acc = 0.0
