@@ -68,6 +68,7 @@ from mpcq.learn.level_search import (
     search_arrays,
 )
 from mpcq.learn.mlp import MLPPolicy
+from mpcq.solvers.kernels.local_search import pair_work
 
 __all__ = [
     "DECODES",
@@ -195,8 +196,8 @@ class ChannelPolicy(MLPPolicy):
         if self._search_form is None or (pairs and self._search_form.G is NO_GRAM):
             self._search_form = search_arrays(self.scenario, self.horizon, pairs)
             L, p = self._search_form.At.shape[0], self._search_form.offset.shape[0]
-            pair_work = np.zeros((len(self.grid) + 1, L))  # descend_pairs' prices and gradient
-            self._search_work = (np.zeros(L), np.zeros(p), np.zeros(L), np.zeros(L), pair_work)
+            work = pair_work(len(self.grid), L)
+            self._search_work = (np.zeros(L), np.zeros(p), np.zeros(L), np.zeros(L), work)
         return self._search_form
 
     def act_pattern_batch(

@@ -30,7 +30,14 @@ from numba import njit
 
 from mpcq.common.compiled import compile_entry
 from mpcq.learn.forward import network, screen_state
-from mpcq.solvers.kernels.local_search import descend, descend_pairs, offset_term, residual, residual_value
+from mpcq.solvers.kernels.local_search import (
+    descend,
+    descend_pairs,
+    offset_term,
+    pair_work,
+    residual,
+    residual_value,
+)
 
 __all__ = [
     "MAX_PAIR_MOVES",
@@ -132,7 +139,7 @@ def _decode_batch(scores, Xq, Xr, grid, allowed, masks, search, At, Ci, Cv, offs
     each started from its row's tail as given (beyond the first step)."""
     r = np.zeros(offset.shape[0])
     lo, hi = np.zeros(At.shape[0]), np.zeros(At.shape[0])
-    work = np.zeros((allowed.shape[1] + 1, At.shape[0]))
+    work = pair_work(allowed.shape[1], At.shape[0])
     for b in range(scores.shape[0]):
         _argmax_levels(scores[b], grid, allowed, masks[b], out[b])
         if search != NO_SEARCH:

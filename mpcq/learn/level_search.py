@@ -30,7 +30,7 @@ from mpcq.core.horizon import HorizonModel
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
 from mpcq.learn.heads_kernel import PAIR_SEARCH, SINGLE_SEARCH, channel_kernels
-from mpcq.solvers.kernels.local_search import pair_table
+from mpcq.solvers.kernels.local_search import pair_table, pair_work
 from mpcq.solvers.least_squares import least_squares_form
 
 __all__ = [
@@ -161,7 +161,7 @@ class LevelSearchPolicy:
         L = self._arrays.At.shape[0]
         # one state's search works in these (the sequence, residual, bounds, pair work space)
         self._work = (np.zeros(L), np.zeros(self._arrays.offset.shape[0]), np.zeros(L), np.zeros(L),
-                      np.zeros((len(grid) + 1, L)))  # fmt: skip
+                      pair_work(len(grid), L))  # fmt: skip
         self._free = np.ones(sc.m, bool)
 
     @property

@@ -74,7 +74,7 @@ def test_coupled_R_form_is_the_stacked_one_and_box_bnb_agrees_with_sphere_decodi
     A = form.matrix()
     R_stacked = A[form.At.shape[1] :].T @ A[form.At.shape[1] :] + np.diag(form.d)
     np.testing.assert_allclose(R_stacked, np.kron(np.eye(2), sc.R), atol=1e-15)
-    np.testing.assert_allclose(pair_table(form.At, form.root_index, form.root_value, 12)[:, :24], A.T @ A)
+    np.testing.assert_allclose(pair_table(form.At, form.root_index, form.root_value, 12)[:24], A.T @ A)
     box, sphere = mpcq.MPC(sc, 2, solver="box-bnb"), mpcq.MPC(sc, 2, solver="sphere")
     rng = np.random.default_rng(3)
     X, Xr = draw(rng, 8, 4, spread=0.5)

@@ -24,12 +24,24 @@ away from it: a channel in use replaced by another, or one channel's move shifte
 Neither is one level change (each half alone raises ``J``). :func:`descend_pairs` prices every
 move of two variables ``i, j`` exactly, ``ΔJ = Δ_i + Δ_j + 2 s_i s_j a_iᵀa_j`` with the Gram matrix
 of ``A``'s columns, over the pairs where ``i`` is in use (any ``j``) or ``j`` is ``i``'s channel at
-another step, and takes the best: ``O(|support|·L + L·N)`` prices per move. Three things keep that
-near 10 µs a move at ``L = N·m = 320`` on the 2-core machine (measured with the same decisions on
-``overcomplete-m64`` at N = 5: a search from u = 0 in 48 µs instead of 64): the gradient ``Aᵀr`` is
-kept up to date from the Gram rows rather than recomputed, each in-use variable's partners are
-screened by a vectorised minimum before the exact scan, and a pair of variables not in use is
-priced once (from its earlier step; a partner in use prices its pairs itself).
+another step, and takes the best: ``O(|support|·L + L·N)`` prices per move. What keeps that fast
+at ``L = N·m = 640`` (``overcomplete-m128`` at N = 5; measured on the closed-loop decisions of a
+trained policy, the same moves and results before and after each):
+
+* the gradient ``Aᵀr`` is kept up to date from the Gram rows rather than recomputed, and formed at
+  the start from ``Aᵀ``'s rows (the same sums in the same order, for all columns at once);
+* each variable's single-level test is skipped while its gradient entry stays inside its *screen*
+  (:func:`_screen`: each level's change of ``J`` is linear in the entry, so the entries where no
+  level lowers it are an interval, computed when the variable moves): a pass that changes little
+  costs a comparison per variable;
+* an in-use variable's partners are first counted, vectorised, against the price that would beat
+  the best so far (a count vectorises where a minimum does not), and scanned only where one might;
+  a pair of variables not in use is bounded by their lowest single prices and ``|G_ij|`` before it
+  is priced, and priced once (from its earlier step; a partner in use prices its pairs itself).
+
+Together: the search from a trained policy's start on ``overcomplete-m128`` at N = 5 in 65 µs
+instead of 117, from u = 0 in 54 instead of 105 (``overcomplete-m64``: 42 and 28 instead of 73 and
+50), on the 2-core machine.
 """
 
 from __future__ import annotations
@@ -45,6 +57,7 @@ __all__ = [
     "least_squares_value",
     "offset_term",
     "pair_table",
+    "pair_work",
     "residual",
     "residual_value",
 ]
@@ -119,19 +132,8 @@ def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # p
     of ``allowed``) within ``[lo[i], hi[i]]``; a change is taken when it lowers ``J`` by more than
     1e-15 (the first of equally good levels, in grid order, wins).
     """
-    return _descend(
-        At, Ci, Cv, np.empty((0, 0)), norms, d, grid, allowed, lo, hi, U, r, np.empty(0), max_passes
-    )
-
-
-@njit(cache=True)
-def _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, max_passes):  # pragma: no cover
-    """:func:`descend`'s passes. With an empty ``grad`` each variable's gradient entry is its column
-    against ``r`` (``O(p + w)``); else ``grad`` is ``Aᵀr``, read in ``O(1)`` and kept up to date from
-    the Gram rows ``pairs`` (:func:`_move`)."""
     L = At.shape[0]
     m = allowed.shape[0]
-    kept = grad.shape[0] > 0
     passes = 0
     changed = True
     while changed and passes < max_passes:
@@ -141,17 +143,67 @@ def _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, max
             if lo[i] == hi[i]:
                 continue
             u = U[i]
-            g = grad[i] if kept else column_dot(At, Ci, Cv, i, r)
+            g = column_dot(At, Ci, Cv, i, r)
             level = _best_level(g, norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
             if level == u:
                 continue
-            if kept:
-                _move(At, Ci, Cv, pairs, i, level - u, U, r, grad)
-            else:
-                add_column(At, Ci, Cv, i, level - u, r)
-                U[i] = level
+            add_column(At, Ci, Cv, i, level - u, r)
+            U[i] = level
             changed = True
     return passes
+
+
+@njit(cache=True)
+def _screened_descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_passes):  # noqa: E501  # pragma: no cover
+    """:func:`descend`'s passes for :func:`descend_pairs`: each variable's gradient entry read from
+    ``work``'s gradient row, kept up to date from the Gram rows (:func:`_move`), and its exact test
+    (:func:`_best_level`) skipped where the entry lies inside the variable's screen
+    (:func:`_screen`): the same changes, in the same order."""
+    L = At.shape[0]
+    m, K = allowed.shape
+    grad, below, above = work[K], work[K + 3], work[K + 4]
+    passes = 0
+    changed = True
+    while changed and passes < max_passes:
+        changed = False
+        passes += 1
+        for i in range(L):
+            g = grad[i]
+            if below[i] <= g and g <= above[i]:  # no level of it lowers J (held ones included)
+                continue
+            u = U[i]
+            level = _best_level(g, norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
+            if level == u:
+                continue
+            _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, i, level - u, U, r, work)
+            changed = True
+    return passes
+
+
+@njit(cache=True)
+def _screen(norms, d, grid, allowed, lo, hi, U, i, work):  # pragma: no cover - compiled
+    """Variable ``i``'s screen (``work``'s rows ``K + 3``, ``K + 4``): an interval of its gradient
+    entry ``g`` inside which none of its levels lowers ``J`` by more than 1e-15. Each level's change
+    ``2 g s + n s² + d (v² − u²)`` is linear in ``g``, so the levels that do not lower ``J`` hold
+    on an interval; it is taken narrower by a relative 1e-9, so that the rounding of the exact test
+    cannot differ from it (held variables, and ones with no other level: the whole line)."""
+    K = grid.shape[0]
+    u, c = U[i], i % allowed.shape[0]
+    below, above = -np.inf, np.inf
+    if lo[i] != hi[i]:
+        for k in range(K):
+            v = grid[k]
+            if not allowed[c, k] or v == u or v < lo[i] or v > hi[i]:
+                continue
+            step = v - u
+            quadratic, effort = norms[i] * step * step, d[i] * (v * v - u * u)
+            edge = (-1e-15 - quadratic - effort) / (2.0 * step)  # the change is -1e-15 there
+            slack = 1e-9 * (1.0 + abs(edge) + (quadratic + abs(effort)) / abs(2.0 * step))
+            if step > 0.0:
+                below = max(below, edge + slack)
+            else:
+                above = min(above, edge - slack)
+    work[K + 3, i], work[K + 4, i] = below, above
 
 
 @njit(cache=True)
@@ -182,37 +234,56 @@ def descend_pairs(
     """:func:`descend`, then the best two-variable move (see the module docs), in turn, until neither
     lowers ``J`` by more than 1e-15 or ``max_moves`` pair moves were made; returns the pair moves.
 
-    ``pairs`` is :func:`pair_table` (L, L + N): row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the Gram
-    matrix of ``At``'s rows), then for ``i``'s channel at each step ``t`` (``j = i % m + t m``), so
-    the partners of a variable not in use are read from one short run of its row. ``work`` (K + 1, L)
-    is work space (``K`` the grid's levels: each variable's price of each level alone, then the
-    gradient ``Aᵀr``, kept up to date from the Gram rows: ``O(L)`` per change instead of ``O(L p)``
-    per pass). Levels and bounds as in :func:`descend`, and its single-variable moves first; ties go
-    to the first pair found (in variable order, then level order).
+    ``pairs`` is :func:`pair_table` (L + N + p, L): row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the
+    Gram matrix of ``At``'s rows), row ``L + t`` each variable's entry with its channel at step ``t``
+    (``j = i % m + t m``), then ``At`` transposed. ``work`` (K + 5, L, :func:`pair_work`) is work
+    space (``K`` the grid's levels: each variable's price of each level alone, then the gradient
+    ``Aᵀr``, kept up to date from the Gram rows: ``O(L)`` per change instead of ``O(L p)`` per pass;
+    each variable's lowest price alone and its largest step; its screen, :func:`_screen`). Levels
+    and bounds as in :func:`descend`, and its single-variable moves first; ties go to the first pair
+    found (in variable order, then level order).
     """
-    L = At.shape[0]
+    L, p = At.shape
     m, K = allowed.shape
     N = L // m
-    grad = work[K]
+    # the gradient Aᵀr: column_dot's sums, in its order, for all columns at once from Aᵀ's rows
+    grad, columns = work[K], pairs[L + N :]
     for i in range(L):
-        grad[i] = column_dot(At, Ci, Cv, i, r)
+        grad[i] = 0.0
+    for a in range(p):
+        ra = r[a]
+        for i in range(L):
+            grad[i] += columns[a, i] * ra
+    for k in range(Ci.shape[1]):
+        for i in range(L):
+            grad[i] += Cv[i, k] * r[p + Ci[i, k]]
+    for i in range(L):
+        _screen(norms, d, grid, allowed, lo, hi, U, i, work)
     moves = 0
     while True:
-        _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, grad, 64)
+        _screened_descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, 64)
         if moves >= max_moves:
             return moves
-        # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij
+        # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij;
+        # and for a variable not in use the lowest of them and its largest step, which bound its
+        # pairs with another variable not in use from below
+        low, reach = work[K + 1], work[K + 2]
         for i in range(L):
             s = grad[i]
             u = U[i]
             c = i % m
+            lowest, furthest = np.inf, 0.0
             for k in range(K):
                 v = grid[k]
                 if not allowed[c, k] or v == u or v < lo[i] or v > hi[i]:
                     work[k, i] = np.inf
                 else:
                     step = v - u
-                    work[k, i] = 2.0 * s * step + norms[i] * step * step + d[i] * (v * v - u * u)
+                    price = 2.0 * s * step + norms[i] * step * step + d[i] * (v * v - u * u)
+                    work[k, i] = price
+                    lowest = min(lowest, price)
+                    furthest = max(furthest, abs(step))
+            low[i], reach[i] = lowest, furthest
         best, bi, bj, bsi, bsj = -1e-15, -1, -1, 0.0, 0.0
         for i in range(L):
             ui = U[i]
@@ -227,10 +298,10 @@ def descend_pairs(
                     for kj in range(K):
                         row = work[kj]
                         vj = grid[kj]
-                        # most partners cannot beat the best: find the lowest first (vectorised), then
-                        # search for it only where it might
-                        low = _lowest_partner(row, U, pairs[i], coef, vj)
-                        if di + low - 1e-12 * (1.0 + abs(low)) >= best:
+                        # most partners cannot beat the best: count those that might first
+                        # (vectorised), and search only where one might
+                        beat = best - di
+                        if _partners_below(row, U, pairs[i], coef, vj, beat + 1e-12 * (1.0 + abs(beat))) == 0:
                             continue
                         for j in range(L):
                             total = di + row[j] + coef * (vj - U[j]) * pairs[i, j]
@@ -238,12 +309,19 @@ def descend_pairs(
                                 best, bi, bj, bsi, bsj = total, i, j, si, vj - U[j]
                 continue
             # one not in use: its channel at the later steps, also not in use (a move of the channel
-            # at two steps; a partner in use, or an earlier one, has priced the pair already)
+            # at two steps; a partner in use, or an earlier one, has priced the pair already); most
+            # such pairs cannot beat the best: |2 s_i s_j G_ij| <= 2 |G_ij| reach_i reach_j
+            if low[i] == np.inf:
+                continue
             for t in range(stage + 1, N):
                 j = c + t * m
                 if U[j] != 0.0:
                     continue
-                gij, uj = pairs[i, L + t], U[j]
+                gij = pairs[L + t, i]
+                bound = low[i] + low[j] - 2.0 * abs(gij) * reach[i] * reach[j]
+                if bound - 1e-12 * (1.0 + abs(bound)) >= best:
+                    continue
+                uj = U[j]
                 for ki in range(K):
                     di = work[ki, i]
                     if di == np.inf:
@@ -258,34 +336,40 @@ def descend_pairs(
                             best, bi, bj, bsi, bsj = total, i, j, grid[ki] - ui, grid[kj] - uj
         if bi < 0:
             return moves
-        _move(At, Ci, Cv, pairs, bi, bsi, U, r, grad)
-        _move(At, Ci, Cv, pairs, bj, bsj, U, r, grad)
+        _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, bi, bsi, U, r, work)
+        _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, bj, bsj, U, r, work)
         moves += 1
 
 
 @njit(cache=True, fastmath={"nnan", "nsz", "reassoc"})
-def _lowest_partner(row, U, gram, coef, vj):  # pragma: no cover - compiled
-    """``min_j row_j + coef (vj − U_j) gram_j``: a lower bound on the best partner's price (the
-    minimum of exact terms, in any order: the flags let it vectorise; no term is NaN)."""
-    low = np.inf
+def _partners_below(row, U, gram, coef, vj, threshold):  # pragma: no cover - compiled
+    """How many ``j`` have ``row_j + coef (vj − U_j) gram_j`` below ``threshold``: whether a partner
+    might beat the best (the terms in any order: the flags let it vectorise, as a minimum does not;
+    no term is NaN)."""
+    count = 0
     for j in range(row.shape[0]):
-        low = min(low, row[j] + coef * (vj - U[j]) * gram[j])
-    return low
+        count += row[j] + coef * (vj - U[j]) * gram[j] < threshold
+    return count
 
 
 @njit(cache=True)
-def _move(At, Ci, Cv, pairs, i, step, U, r, grad):  # pragma: no cover - compiled
-    """``U_i += step`` with its residual and gradient (``grad_j += step a_iᵀa_j``, a Gram row)."""
+def _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, i, step, U, r, work):  # noqa: E501  # pragma: no cover
+    """``U_i += step`` with its residual, the gradient (``work``'s row ``K``: ``grad_j += step
+    a_iᵀa_j``, a Gram row) and the variable's screen."""
     U[i] += step
     add_column(At, Ci, Cv, i, step, r)
+    grad = work[grid.shape[0]]
     for j in range(U.shape[0]):
         grad[j] += step * pairs[i, j]
+    _screen(norms, d, grid, allowed, lo, hi, U, i, work)
 
 
 def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.ndarray:
-    """The ``pairs`` argument (L, L + N) of :func:`descend_pairs` for the columns of ``A`` (``At``
-    (L, p) and the root rows) of ``m`` channels: their Gram matrix, then each row's entries of its
-    own channel at every step."""
+    """The ``pairs`` argument (L + N + p, L) of :func:`descend_pairs` for the columns of ``A``
+    (``At`` (L, p) and the root rows) of ``m`` channels: their Gram matrix; ``N`` rows of each
+    variable's entry with its own channel at step ``t`` (row ``L + t``, contiguous over the
+    variables: the scan of pairs not in use reads it in order instead of one entry per Gram row);
+    then ``Aᵀ``'s ``p`` dense rows as rows (``At`` transposed: the gradient of all columns at once)."""
     L = At.shape[0]
     G = At @ At.T
     if Ci.shape[1]:
@@ -295,4 +379,11 @@ def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.nda
         G += root @ root.T
     rows = np.arange(L)[:, None]
     same = G[rows, rows % m + m * np.arange(L // m)[None, :]]
-    return np.ascontiguousarray(np.hstack([G, same]))
+    return np.ascontiguousarray(np.vstack([G, same.T, At.T]))
+
+
+@njit(cache=True)
+def pair_work(levels: int, variables: int) -> np.ndarray:  # pragma: no cover - compiled
+    """The ``work`` argument of :func:`descend_pairs` for ``levels`` grid levels and ``variables``
+    (``N·m``) variables (compiled: the batch decoders allocate it too)."""
+    return np.zeros((levels + 5, variables))
