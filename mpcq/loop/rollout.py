@@ -288,6 +288,8 @@ class PolicyController:
         sc = policy.scenario
         self._switching = sc.switching
         self._labels = policy.has_labels
+        # asked once: an isinstance against a runtime protocol costs about 20 µs a step
+        self._takes_model = isinstance(policy, ModelAware) and policy.takes_model
 
     def reset(self) -> None:
         pass
@@ -295,7 +297,7 @@ class PolicyController:
     def decide(self, state: LoopState, mask: np.ndarray | None, window: np.ndarray | None) -> Decision:
         sc = self.policy.scenario
         general: dict[str, Any] = dict(state.prediction)
-        if general and not (isinstance(self.policy, ModelAware) and self.policy.takes_model):
+        if general and not self._takes_model:
             raise MpcqInputError(
                 f"policy {self.policy.description} predicts with its scenario's fixed model; a loop "
                 "whose model moves needs the exact MPC, or a policy trained on the moving parameter"

@@ -68,10 +68,19 @@ def propose_sequence(
     pattern at each predicted state pair, under each step's mask. With ``in_support_only``, None
     when the policy's first decision was outside its training support (its ``out_of_support``
     count grew: the policies of :mod:`mpcq.learn` check it inside their compiled call)."""
-    sc = model.scenario
     counts = in_support_only and isinstance(policy, SupportAware)
+    return _propose(policy, model, x_qs, x_ref, masks, _proposes_sequences(policy, model), counts)
+
+
+def _propose(
+    policy: PatternPolicy, model: HorizonModel, x_qs, x_ref, masks, whole: bool, counts: bool
+) -> np.ndarray | None:
+    """:func:`propose_sequence` with its two questions about the policy answered: whether it
+    proposes ``whole`` sequences and whether it ``counts`` its decisions outside its support (an
+    ``isinstance`` against a runtime protocol costs about 20 µs: a solver asks once)."""
+    sc = model.scenario
     outside = policy.out_of_support if counts else 0
-    if _proposes_sequences(policy, model):
+    if whole:
         U = policy.act_sequence(x_qs, x_ref, None if masks is None else masks[0])
         if counts and policy.out_of_support > outside:
             return None
@@ -119,6 +128,11 @@ class GuidedSolver(Solver):
         self.exact = solver_factory(exact)(model)
         self.name = f"guided({self.exact.name})"
         self.stats = {"solves": 0, "proposed": 0, "deferred": 0, "proposal_optimal": 0, "first_optimal": 0}
+        # outside the guide's training inputs its proposal is a guess: defer to the exact search. A
+        # guide that counts its decisions outside (mpcq's policies, inside their compiled call) says
+        # so through its count; another is asked first
+        self._counts = isinstance(guide, SupportAware)
+        self._whole = _proposes_sequences(guide, model)
         # J of a sequence in the least-squares form (one small product) instead of a rollout: the
         # rollout cost more than the proposal saved
         self._form = least_squares_form(model) if model.scenario.standard else None
@@ -147,11 +161,7 @@ class GuidedSolver(Solver):
     def solve(self, x_qs, x_ref, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         model = self.model
         self.stats["solves"] += 1
-        # outside the guide's training inputs its proposal is a guess: defer to the exact search. A
-        # guide that counts its decisions outside (mpcq's policies, inside their compiled call) says
-        # so through its count; another is asked first
-        counts = isinstance(self.guide, SupportAware)
-        proposal = propose_sequence(self.guide, model, x_qs, x_ref, masks, in_support_only=counts)
+        proposal = _propose(self.guide, model, x_qs, x_ref, masks, self._whole, self._counts)
         if proposal is None:
             return self._defer(x_qs, x_ref, masks, deadline, warm_start)
         incumbent = proposal
