@@ -37,11 +37,16 @@ trained policy, the same moves and results before and after each):
 * an in-use variable's partners are first counted, vectorised, against the price that would beat
   the best so far (a count vectorises where a minimum does not), and scanned only where one might;
   a pair of variables not in use is bounded by their lowest single prices and ``|G_ij|`` before it
-  is priced, and priced once (from its earlier step; a partner in use prices its pairs itself).
+  is priced (all such bounds at once, vectorised, :func:`_idle_pairs`), and priced once (from its
+  earlier step; a partner in use prices its pairs itself);
+* the single prices are formed level by level over each step's variables, one store per element
+  (:func:`_level_prices`): loops that write several rows of the work space at once did not
+  vectorise.
 
-Together: the search from a trained policy's start on ``overcomplete-m128`` at N = 5 in 65 µs
-instead of 117, from u = 0 in 54 instead of 105 (``overcomplete-m64``: 42 and 28 instead of 73 and
-50), on the 2-core machine.
+Together: the search from a trained policy's start on ``overcomplete-m128`` at N = 5 in 55 µs
+instead of 117, from u = 0 in 44 instead of 105 (``overcomplete-m64``: 37 and 25 instead of 73 and
+50), on the 2-core machine. Most of what is left from the policy's start is its first descent:
+about 50 single moves (each an ``O(L)`` gradient update) before the first pair scan.
 """
 
 from __future__ import annotations
@@ -181,15 +186,62 @@ def _screened_descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, 
 
 
 @njit(cache=True)
+def _price_table(grad, norms, d, grid, allowed, lo, hi, U, work):  # pragma: no cover - compiled
+    """``work``'s rows ``0..K-1``: each variable's change of ``J`` at each level alone
+    (:func:`_best_level`'s arithmetic, inf where not allowed), and row ``K + 1`` the lowest of them;
+    level by level over each step's variables (vectorised: see :func:`_level_prices`)."""
+    m, K = allowed.shape
+    L = U.shape[0]
+    low = work[K + 1]
+    for i in range(L):
+        low[i] = np.inf
+    for k in range(K):
+        level = allowed[:, k].copy()
+        for t in range(L // m):
+            a, b = t * m, t * m + m
+            row = work[k, a:b]
+            _level_prices(grid[k], level, U[a:b], grad[a:b], norms[a:b], d[a:b], lo[a:b], hi[a:b], row)
+            lowest = low[a:b]
+            for c in range(m):
+                p, q = row[c], lowest[c]
+                lowest[c] = p if p < q else q
+
+
+@njit(cache=True)
+def _level_prices(v, level, U, grad, norms, d, lo, hi, row):  # pragma: no cover - compiled
+    """``row``: the change of ``J`` of moving each variable of one step to level ``v`` (inf where
+    ``level`` does not allow it, where it is there already or outside its bounds). Written for the
+    vectorizer: one store per element, no index arithmetic, no short-circuit."""
+    for c in range(row.shape[0]):
+        u = U[c]
+        step = v - u
+        price = 2.0 * grad[c] * step + norms[c] * step * step + d[c] * (v * v - u * u)
+        ok = level[c] & (v != u) & (v >= lo[c]) & (v <= hi[c])
+        row[c] = price if ok else np.inf
+
+
+@njit(cache=True)
+def _idle_pairs(low_i, low_j, reach_i, reach_j, gram, U_i, U_j, flag):  # pragma: no cover - compiled
+    """``flag`` set where an idle variable and its channel's idle variable at a later step might
+    form a pair that lowers ``J``: the bound of :func:`descend_pairs` below -1e-15 (vectorised as
+    :func:`_level_prices`)."""
+    for c in range(flag.shape[0]):
+        bound = low_i[c] + low_j[c] - 2.0 * abs(gram[c]) * reach_i[c] * reach_j[c]
+        might = (U_i[c] == 0.0) & (U_j[c] == 0.0) & (bound - 1e-12 * (1.0 + abs(bound)) < -1e-15)
+        flag[c] = 1.0 if might else flag[c]
+
+
+@njit(cache=True)
 def _screen(norms, d, grid, allowed, lo, hi, U, i, work):  # pragma: no cover - compiled
     """Variable ``i``'s screen (``work``'s rows ``K + 3``, ``K + 4``): an interval of its gradient
-    entry ``g`` inside which none of its levels lowers ``J`` by more than 1e-15. Each level's change
-    ``2 g s + n s² + d (v² − u²)`` is linear in ``g``, so the levels that do not lower ``J`` hold
-    on an interval; it is taken narrower by a relative 1e-9, so that the rounding of the exact test
-    cannot differ from it (held variables, and ones with no other level: the whole line)."""
+    entry ``g`` inside which none of its levels lowers ``J`` by more than 1e-15; and its largest step
+    to another allowed level (row ``K + 2``). Each level's change ``2 g s + n s² + d (v² − u²)`` is
+    linear in ``g``, so the levels that do not lower ``J`` hold on an interval; it is taken narrower
+    by a relative 1e-9, so that the rounding of the exact test cannot differ from it (held
+    variables, and ones with no other level: the whole line)."""
     K = grid.shape[0]
     u, c = U[i], i % allowed.shape[0]
-    below, above = -np.inf, np.inf
+    below, above, furthest = -np.inf, np.inf, 0.0
     if lo[i] != hi[i]:
         for k in range(K):
             v = grid[k]
@@ -197,13 +249,15 @@ def _screen(norms, d, grid, allowed, lo, hi, U, i, work):  # pragma: no cover - 
                 continue
             step = v - u
             quadratic, effort = norms[i] * step * step, d[i] * (v * v - u * u)
-            edge = (-1e-15 - quadratic - effort) / (2.0 * step)  # the change is -1e-15 there
-            slack = 1e-9 * (1.0 + abs(edge) + (quadratic + abs(effort)) / abs(2.0 * step))
+            per = 0.5 / step
+            edge = (-1e-15 - quadratic - effort) * per  # the change is -1e-15 there
+            slack = 1e-9 * (1.0 + abs(edge) + (quadratic + abs(effort)) * abs(per))
             if step > 0.0:
                 below = max(below, edge + slack)
             else:
                 above = min(above, edge - slack)
-    work[K + 3, i], work[K + 4, i] = below, above
+            furthest = max(furthest, abs(step))
+    work[K + 2, i], work[K + 3, i], work[K + 4, i] = furthest, below, above
 
 
 @njit(cache=True)
@@ -236,10 +290,11 @@ def descend_pairs(
 
     ``pairs`` is :func:`pair_table` (L + N + p, L): row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the
     Gram matrix of ``At``'s rows), row ``L + t`` each variable's entry with its channel at step ``t``
-    (``j = i % m + t m``), then ``At`` transposed. ``work`` (K + 5, L, :func:`pair_work`) is work
+    (``j = i % m + t m``), then ``At`` transposed. ``work`` (K + 6, L, :func:`pair_work`) is work
     space (``K`` the grid's levels: each variable's price of each level alone, then the gradient
     ``Aᵀr``, kept up to date from the Gram rows: ``O(L)`` per change instead of ``O(L p)`` per pass;
-    each variable's lowest price alone and its largest step; its screen, :func:`_screen`). Levels
+    each variable's lowest price alone and its largest step; its screen, :func:`_screen`; whether
+    an idle pair might start from it). Levels
     and bounds as in :func:`descend`, and its single-variable moves first; ties go to the first pair
     found (in variable order, then level order).
     """
@@ -267,23 +322,18 @@ def descend_pairs(
         # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij;
         # and for a variable not in use the lowest of them and its largest step, which bound its
         # pairs with another variable not in use from below
-        low, reach = work[K + 1], work[K + 2]
+        low, reach, candidate = work[K + 1], work[K + 2], work[K + 5]
+        _price_table(grad, norms, d, grid, allowed, lo, hi, U, work)
+        # the idle variables with an idle partner at a later step whose pair might lower J (each
+        # bounded as below, against the best there can be: -1e-15), all at once (vectorised)
         for i in range(L):
-            s = grad[i]
-            u = U[i]
-            c = i % m
-            lowest, furthest = np.inf, 0.0
-            for k in range(K):
-                v = grid[k]
-                if not allowed[c, k] or v == u or v < lo[i] or v > hi[i]:
-                    work[k, i] = np.inf
-                else:
-                    step = v - u
-                    price = 2.0 * s * step + norms[i] * step * step + d[i] * (v * v - u * u)
-                    work[k, i] = price
-                    lowest = min(lowest, price)
-                    furthest = max(furthest, abs(step))
-            low[i], reach[i] = lowest, furthest
+            candidate[i] = 0.0
+        for t in range(N):
+            a, b = t * m, t * m + m
+            for later in range(t + 1, N):
+                e, f = later * m, later * m + m
+                _idle_pairs(low[a:b], low[e:f], reach[a:b], reach[e:f], pairs[L + later, a:b], U[a:b], U[e:f],
+                            candidate[a:b])  # fmt: skip
         best, bi, bj, bsi, bsj = -1e-15, -1, -1, 0.0, 0.0
         for i in range(L):
             ui = U[i]
@@ -311,7 +361,7 @@ def descend_pairs(
             # one not in use: its channel at the later steps, also not in use (a move of the channel
             # at two steps; a partner in use, or an earlier one, has priced the pair already); most
             # such pairs cannot beat the best: |2 s_i s_j G_ij| <= 2 |G_ij| reach_i reach_j
-            if low[i] == np.inf:
+            if candidate[i] == 0.0 or low[i] == np.inf:
                 continue
             for t in range(stage + 1, N):
                 j = c + t * m
@@ -386,4 +436,4 @@ def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.nda
 def pair_work(levels: int, variables: int) -> np.ndarray:  # pragma: no cover - compiled
     """The ``work`` argument of :func:`descend_pairs` for ``levels`` grid levels and ``variables``
     (``N·m``) variables (compiled: the batch decoders allocate it too)."""
-    return np.zeros((levels + 5, variables))
+    return np.zeros((levels + 6, variables))
