@@ -1,6 +1,6 @@
 """Learning where exact is slow: per-channel policies against the exact MPC at N = 5 on many channels.
 
-    python benchmarks/learning_at_scale.py                 # about 40 minutes on the 2-core machine
+    python benchmarks/learning_at_scale.py                 # about an hour on the 2-core machine
     python benchmarks/learning_at_scale.py --seeds 2 --skip-unseen   # quicker
 
 For ``overcomplete-m64`` and ``-m128`` at N = 5 (issue 24's targets): one training set (``mpcq
@@ -382,9 +382,15 @@ def targets(report: dict) -> list[str]:
                 f"(target >= 20 %): {met(np.median(r) <= 0.8 * zero)}"
             ),
         ]
-        dagger = [s["dagger"]["pairs"]["ratio"] for s in block["seeds"] if "dagger" in s]
+        dagger = [s["dagger"]["pairs"] for s in block["seeds"] if "dagger" in s]
         if dagger:
-            out.append(_quality(block["scenario"], "after DAgger (pairs)", dagger))
+            us = float(np.median([d["median_us"] for d in dagger]))
+            fast = block["exact"]["median_us"] / us
+            out.append(
+                _quality(block["scenario"], "after DAgger (pairs)", [d["ratio"] for d in dagger])
+                + f"; decision median {us:.0f} µs (<= {TARGET_US:.0f}): {met(us <= TARGET_US)}; "
+                f"{fast:.0f}× faster than exact (>= {TARGET_SPEEDUP:.0f}×): {met(fast >= TARGET_SPEEDUP)}"
+            )
     unseen = report.get("unseen")
     if unseen:
         b = unseen[unseen["default_decode"]]
@@ -429,7 +435,7 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=10000)
     parser.add_argument("--timed", type=int, default=80, help="States on which MPC.solve is timed.")
     parser.add_argument("--scenarios", default="overcomplete-m64,overcomplete-m128")
-    parser.add_argument("--dagger-seeds", type=int, default=3, help="Seeds also trained by DAgger.")
+    parser.add_argument("--dagger-seeds", type=int, default=5, help="Seeds also trained by DAgger.")
     parser.add_argument("--skip-unseen", action="store_true")
     parser.add_argument(
         "--unseen-only",
