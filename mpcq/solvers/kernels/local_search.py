@@ -294,9 +294,9 @@ def descend_pairs(
     space (``K`` the grid's levels: each variable's price of each level alone, then the gradient
     ``Aᵀr``, kept up to date from the Gram rows: ``O(L)`` per change instead of ``O(L p)`` per pass;
     each variable's lowest price alone and its largest step; its screen, :func:`_screen`; whether
-    an idle pair might start from it). Levels
-    and bounds as in :func:`descend`, and its single-variable moves first; ties go to the first pair
-    found (in variable order, then level order).
+    an idle pair might start from it). Levels and bounds as in :func:`descend`, and its
+    single-variable moves first; ties go to the first pair found (in variable order, then level
+    order).
     """
     L, p = At.shape
     m, K = allowed.shape
