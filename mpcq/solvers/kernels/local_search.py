@@ -137,50 +137,46 @@ def descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, max_passes):  # p
     of ``allowed``) within ``[lo[i], hi[i]]``; a change is taken when it lowers ``J`` by more than
     1e-15 (the first of equally good levels, in grid order, wins).
     """
-    L = At.shape[0]
-    m = allowed.shape[0]
-    passes = 0
-    changed = True
-    while changed and passes < max_passes:
-        changed = False
-        passes += 1
-        for i in range(L):
-            if lo[i] == hi[i]:
-                continue
-            u = U[i]
-            g = column_dot(At, Ci, Cv, i, r)
-            level = _best_level(g, norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
-            if level == u:
-                continue
-            add_column(At, Ci, Cv, i, level - u, r)
-            U[i] = level
-            changed = True
-    return passes
+    none = np.empty((0, 0))
+    return _descend(At, Ci, Cv, none, norms, d, grid, allowed, lo, hi, U, r, none, max_passes)
 
 
 @njit(cache=True)
-def _screened_descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_passes):  # noqa: E501  # pragma: no cover
-    """:func:`descend`'s passes for :func:`descend_pairs`: each variable's gradient entry read from
-    ``work``'s gradient row, kept up to date from the Gram rows (:func:`_move`), and its exact test
-    (:func:`_best_level`) skipped where the entry lies inside the variable's screen
-    (:func:`_screen`): the same changes, in the same order."""
+def _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_passes):  # pragma: no cover
+    """:func:`descend`'s passes. With an empty ``work`` each variable's gradient entry is its column
+    against ``r`` (``O(p + w)``). With :func:`descend_pairs`' ``work`` it is read from its gradient
+    row, kept up to date from the Gram rows ``pairs`` (:func:`_move`), and the variable's exact test
+    (:func:`_best_level`) is skipped where the entry lies inside its screen (:func:`_screen`): the
+    same changes, in the same order."""
     L = At.shape[0]
     m, K = allowed.shape
-    grad, below, above = work[K], work[K + 3], work[K + 4]
+    screened = work.shape[0] > 0
+    grad = below = above = np.empty(0)
+    if screened:
+        grad, below, above = work[K], work[K + 3], work[K + 4]
     passes = 0
     changed = True
     while changed and passes < max_passes:
         changed = False
         passes += 1
         for i in range(L):
-            g = grad[i]
-            if below[i] <= g and g <= above[i]:  # no level of it lowers J (held ones included)
-                continue
+            if screened:
+                g = grad[i]
+                if below[i] <= g and g <= above[i]:  # no level of it lowers J (held ones included)
+                    continue
+            else:
+                if lo[i] == hi[i]:
+                    continue
+                g = column_dot(At, Ci, Cv, i, r)
             u = U[i]
             level = _best_level(g, norms[i], d[i], u, i % m, lo[i], hi[i], grid, allowed)
             if level == u:
                 continue
-            _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, i, level - u, U, r, work)
+            if screened:
+                _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, i, level - u, U, r, work)
+            else:
+                add_column(At, Ci, Cv, i, level - u, r)
+                U[i] = level
             changed = True
     return passes
 
@@ -316,7 +312,7 @@ def descend_pairs(
         _screen(norms, d, grid, allowed, lo, hi, U, i, work)
     moves = 0
     while True:
-        _screened_descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, 64)
+        _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, 64)
         if moves >= max_moves:
             return moves
         # each variable's price of each level alone (inf where not allowed): a pair adds 2 s_i s_j G_ij;
