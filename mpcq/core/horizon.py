@@ -274,17 +274,18 @@ def _general_matrix(value, shape: tuple[int, ...], name: str, fix: str) -> np.nd
 
 def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
     """A model array given for a solve, held (``shape``) or per stage (``(N, *shape)``), as the
-    validated (N, *shape) float array."""
-    arr = value if type(value) is np.ndarray and value.dtype is _FLOAT64 else None
-    if arr is None:
+    validated (N, *shape) C-contiguous, writeable float array (the compiled kernels take those)."""
+    staged = (N, *shape)
+    arr = value
+    if not (type(arr) is np.ndarray and arr.dtype is _FLOAT64):
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            raise MpcqInputError(f"`{name}` must be numbers of shape {shape} or {(N, *shape)}") from None
-    held = arr.shape == shape
-    if not held and arr.shape != (N, *shape):
+            raise MpcqInputError(f"`{name}` must be numbers of shape {shape} or {staged}") from None
+    held = arr.shape != staged
+    if held and arr.shape != shape:
         raise MpcqInputError(
-            f"`{name}` must have shape {shape} (held over the horizon) or {(N, *shape)} (one per "
+            f"`{name}` must have shape {shape} (held over the horizon) or {staged} (one per "
             f"stage of the N={N} horizon), got {arr.shape}"
         )
     if not within(arr, MODEL_LIMIT):
@@ -296,11 +297,15 @@ def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
         )
     if held:
         return repeated(arr, N)
-    out = np.ascontiguousarray(arr)
-    return out if out.flags.writeable else out.copy()  # the compiled kernels take writeable arrays
+    flags = arr.flags
+    if flags.c_contiguous and flags.writeable:  # as a caller's own per-stage array usually is
+        return arr
+    return np.array(arr, order="C")
 
 
 _FLOAT64 = np.dtype(np.float64)
+_INT64 = np.dtype(np.int64)
+_ONE_FLOAT = (8,)  # the strides of a contiguous float64 vector
 
 #: The largest entry of a model passed to a solve: far below overflow over any horizon of the
 #: few states a finite-control-set plant has (a scenario's own model is checked when it is built).
@@ -337,7 +342,7 @@ def instance(
         ref = reference
         if not (
             type(ref) is np.ndarray
-            and ref.dtype == np.float64
+            and ref.dtype is _FLOAT64
             and ref.shape == (N + 1, p)
             and ref.flags.c_contiguous
         ):
@@ -369,8 +374,10 @@ def instance(
                 "moving Bd changes: build it with time_varying = true (labels by pattern) to pass `Bd`"
             )
         stages_B = stage_model(Bd, (n, model.m), N, "Bd")
-    x = x_qs if type(x_qs) is np.ndarray and x_qs.dtype == np.float64 else np.asarray(x_qs, float)
-    return Instance(np.ascontiguousarray(x), np.ascontiguousarray(ref), prev, affine, stages_A, stages_B)
+    x = x_qs if type(x_qs) is np.ndarray and x_qs.dtype is _FLOAT64 else np.asarray(x_qs, float)
+    if x.strides != _ONE_FLOAT:  # a view with a stride (a column of a state array)
+        x = np.ascontiguousarray(x)
+    return Instance(x, ref, prev, affine, stages_A, stages_B)
 
 
 def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
@@ -379,7 +386,10 @@ def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
     if u_prev is None:
         return model.zero_prev
     raw = np.asarray(u_prev)
-    key = (raw.dtype, raw.shape, raw.tobytes())
+    # bytes alone where the dtype and shape are the usual ones (hashing a dtype costs more than the
+    # bytes); the full key otherwise, so equal bytes of another dtype or shape are not confused
+    usual = raw.dtype is _INT64 and raw.shape == (model.m,)
+    key = raw.tobytes() if usual else (raw.dtype.str, raw.shape, raw.tobytes())
     known = model._checked_prev.get(key)
     if known is None:
         known = previous_patterns(model.scenario, raw)

@@ -108,6 +108,7 @@ def _solution(
 
 
 _NEW, _SET = object.__new__, object.__setattr__
+_clock = time.perf_counter
 #: the deadline of every solve without a time limit (it holds no state)
 _NO_LIMIT = Deadline(None)
 _INT8 = np.dtype(np.int8)
@@ -168,6 +169,7 @@ class MPC:
         self._solver = solver_factory(solver)(self.model, **options)
         self._state_limit = self.model.state_limit
         self._standard = self.scenario.standard
+        self._u_shape = (self.model.N, self.model.m)
         self._tail: MPC | None = None  # horizon N-1 controller for first_move_costs
 
     @property
@@ -251,22 +253,21 @@ class MPC:
         """:meth:`solve` on checked inputs (``masks`` from ``step_masks``); ``inst``, an
         :class:`~mpcq.core.horizon.Instance`, for the general class (built here for a non-standard
         scenario)."""
-        model = self.model
-        N, m = model.N, model.m
+        model, solver = self.model, self._solver
         if inst is None and not self._standard:
             inst = instance(model, xi, rho)
-        start = time.perf_counter()
+        start = _clock()
         deadline = _NO_LIMIT if self.time_limit is None else Deadline(self.time_limit)
         if inst is None:
-            raw = self._solver.solve(xi, rho, masks, deadline, warm_start)
+            raw = solver.solve(xi, rho, masks, deadline, warm_start)
         else:
-            if inst.moving and not self._solver.moving_model:
-                refuse_moving(self._solver)
-            raw = self._solver.solve_general(inst, masks, deadline, warm_start)
-        elapsed = time.perf_counter() - start
+            if not solver.moving_model and (inst.Ad is not None or inst.Bd is not None):
+                refuse_moving(solver)
+            raw = solver.solve_general(inst, masks, deadline, warm_start)
+        elapsed = _clock() - start
         u = raw.u
-        if not (type(u) is np.ndarray and u.dtype is _INT8 and u.shape == (N, m)):
-            u = np.asarray(u, dtype=np.int8).reshape(N, m)
+        if not (type(u) is np.ndarray and u.dtype is _INT8 and u.shape == self._u_shape):
+            u = np.asarray(u, dtype=np.int8).reshape(self._u_shape)
         if masks is not None and np.any(u[~masks] != 0):
             raise SolverError(f"solver {self.solver_name} used a dropped channel")
         cost = raw.cost

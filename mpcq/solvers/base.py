@@ -25,7 +25,7 @@ __all__ = [
 ]
 
 
-@dataclass
+@dataclass(slots=True)
 class RawSolution:
     """What a solver hands back to :class:`mpcq.MPC`, which adds the cost, label and timing.
 

@@ -156,14 +156,6 @@ class _Pack:
         return self._moving
 
 
-def _floats(a: np.ndarray) -> np.ndarray:
-    """``a`` as the C-contiguous float64 array the fixed-signature entry point takes (as is when it
-    already is one, as :func:`~mpcq.core.horizon.instance` makes them)."""
-    if type(a) is np.ndarray and a.dtype is _FLOAT64 and a.flags.c_contiguous:
-        return a
-    return np.ascontiguousarray(a, dtype=np.float64)
-
-
 class GeneralBranchAndBound(Solver):
     """Exact branch and bound for the whole class (compiled); canonical answers."""
 
@@ -186,7 +178,9 @@ class GeneralBranchAndBound(Solver):
         self._S, self._M, self._CQP, self._W, self._R = bound.S, bound.M, bound.CQP, bound.W, bound.R
         self._nz = bound.S.shape[1]  # the search's state: x, or (x, u_prev) with switching terms
         self._moving_M: np.ndarray | None = None  # the constants a solve with its own model writes
-        self._held: dict[str, np.ndarray] = {}  # the scenario's Ad, Bd per stage, on first use
+        # the scenario's Ad and Bd per stage: the stages of a solve that passes only the other one
+        self._held_Ad = repeated(sc.Ad, model.N)
+        self._held_Bd = repeated(sc.Bd, model.N)
         self._trans = np.ascontiguousarray(
             transition_costs(model, full.patterns, full.patterns) if sc.switching else np.zeros((1, 1))
         )
@@ -230,23 +224,11 @@ class GeneralBranchAndBound(Solver):
             costs = self._prev_costs[key] = np.ascontiguousarray(costs)
         return costs
 
-    def _stages(self, inst: Instance) -> tuple[np.ndarray, np.ndarray]:
-        """This solve's ``(Ad, Bd)`` per stage: its own, else the scenario's."""
-        if inst.Ad is not None and inst.Bd is not None:
-            return _floats(inst.Ad), _floats(inst.Bd)
-        if not self._held:
-            sc, N = self.model.scenario, self.model.N
-            for key, mat in (("Ad", sc.Ad), ("Bd", sc.Bd)):
-                self._held[key] = np.ascontiguousarray(np.broadcast_to(mat, (N, *mat.shape)))
-        Ad = self._held["Ad"] if inst.Ad is None else _floats(inst.Ad)
-        Bd = self._held["Bd"] if inst.Bd is None else _floats(inst.Bd)
-        return Ad, Bd
-
     def solve_general(self, inst: Instance, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         k = self._k
         pk = self._pack(masks)
         trans0 = self._from_prev(inst.u_prev) if self.model.scenario.switching else self._no_trans
-        x, ref, g = _floats(inst.x), _floats(inst.reference), _floats(inst.affine)
+        x, ref, g = inst.x, inst.reference, inst.affine  # C-contiguous float64: instance() made them
         CQP, trans = self._CQP, self._trans
         E, F, vals, IW, order = self._work.get(pk.kmax) or self._workspace(pk.kmax)
         incumbent = _INF if warm_start is None else float(general_cost(self.model, inst, warm_start))
@@ -260,7 +242,8 @@ class GeneralBranchAndBound(Solver):
                 self._moving_M = self._M.copy()
             M = self._moving_M
             D, DT = pk.moving()
-            Ad, Bd = self._stages(inst)
+            Ad = self._held_Ad if inst.Ad is None else inst.Ad
+            Bd = self._held_Bd if inst.Bd is None else inst.Bd
             outcome, cost, bound, nodes, first = self._solve_moving(
                 x, ref, g, trans0, Ad, Bd, self._W, self._R, M, CQP, trans, D, DT, pk.PI, pk.patterns,
                 E, F, vals, IW, order, incumbent, budget, u,
