@@ -20,7 +20,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mpcq.common.checks import repeated, within
+from mpcq.common.checks import as_state, repeated, state_vector, within
+from mpcq.common.compiled import compile_entry
 from mpcq.common.errors import MpcqInputError
 from mpcq.core.labels import breaks_step_limits, previous_patterns
 from mpcq.core.scenario import DEFINITENESS_TOL, Scenario
@@ -275,6 +276,14 @@ def _general_matrix(value, shape: tuple[int, ...], name: str, fix: str) -> np.nd
 def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
     """A model array given for a solve, held (``shape``) or per stage (``(N, *shape)``), as the
     validated (N, *shape) C-contiguous, writeable float array (the compiled kernels take those)."""
+    arr = _staged(value, shape, N, name)
+    if not within(arr, MODEL_LIMIT):
+        _refuse_model_values(arr, name)
+    return arr
+
+
+def _staged(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
+    """:func:`stage_model` without its check of the values (:func:`instance` checks them all at once)."""
     staged = (N, *shape)
     arr = value
     if not (type(arr) is np.ndarray and arr.dtype is _FLOAT64):
@@ -288,19 +297,45 @@ def stage_model(value, shape: tuple[int, ...], N: int, name: str) -> np.ndarray:
             f"`{name}` must have shape {shape} (held over the horizon) or {staged} (one per "
             f"stage of the N={N} horizon), got {arr.shape}"
         )
-    if not within(arr, MODEL_LIMIT):
-        if not np.isfinite(arr).all():
-            raise MpcqInputError(f"`{name}` contains NaN or infinite entries")
-        raise MpcqInputError(
-            f"`{name}` has entries up to {np.abs(arr).max():.3g}: the predictions would overflow; "
-            f"scale the model so that every |entry| < {MODEL_LIMIT:.0e}"
-        )
     if held:
         return repeated(arr, N)
     flags = arr.flags
     if flags.c_contiguous and flags.writeable:  # as a caller's own per-stage array usually is
         return arr
     return np.array(arr, order="C")
+
+
+def _refuse_model_values(arr: np.ndarray, name: str) -> None:
+    if not np.isfinite(arr).all():
+        raise MpcqInputError(f"`{name}` contains NaN or infinite entries")
+    raise MpcqInputError(
+        f"`{name}` has entries up to {np.abs(arr).max():.3g}: the predictions would overflow; "
+        f"scale the model so that every |entry| < {MODEL_LIMIT:.0e}"
+    )
+
+
+def _refuse_reference_values(ref: np.ndarray, limit: float) -> None:
+    if not np.all(np.isfinite(ref)):
+        raise MpcqInputError("reference contains NaN or infinite entries")
+    raise MpcqInputError(
+        f"reference is too large (entries up to {np.abs(ref).max():.3g}): the cost would "
+        f"overflow; scale it so that every |entry| < {limit:.2g}"
+    )
+
+
+def _values_within(x, ref, Ad, Bd, w, state_limit, model_limit):
+    """Whether ``x`` and ``ref`` are below ``state_limit`` and ``Ad``, ``Bd`` and ``w`` below
+    ``model_limit`` in magnitude (False for NaN): one solve's values checked in one compiled call
+    (a call per array cost a microsecond of a 20 µs solve)."""
+    for arr, limit in ((x, state_limit), (ref.ravel(), state_limit), (w.ravel(), model_limit)):
+        for v in arr:
+            if not -limit < v < limit:
+                return False
+    for arr in (Ad.ravel(), Bd.ravel()):
+        for v in arr:
+            if not -model_limit < v < model_limit:
+                return False
+    return True
 
 
 _FLOAT64 = np.dtype(np.float64)
@@ -326,9 +361,13 @@ def instance(
 ) -> Instance:
     """The validated :class:`Instance` of one solve (docs/design.md §2 defaults: ``r_j = C Φ^j x_ref``,
     ``u_prev = 0``, no disturbance, the scenario's model; §7: ``Ad``, ``Bd`` and ``w`` held or per
-    stage)."""
+    stage). ``x_qs`` is checked here (``x_ref`` by the caller); the shapes first, then every value
+    of ``x_qs``, ``reference``, ``Ad``, ``Bd`` and ``w`` in one compiled pass, and only where that
+    fails the per-array checks that say which is wrong."""
     sc = model.scenario
     N, n, p = model.N, model.n, model.p
+    limit = model.state_limit
+    x = state_vector(x_qs, n, "x_qs")
     if reference is None:
         if sc.tracking:
             raise MpcqInputError(
@@ -338,6 +377,7 @@ def instance(
         if x_ref is None:
             raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
         ref = (model.phi_powers @ x_ref) @ sc.Cmat.T
+        checked_ref = _NONE_2D  # follows from x_ref, which the caller checked
     else:
         ref = reference
         if not (
@@ -349,23 +389,17 @@ def instance(
             ref = np.ascontiguousarray(
                 _general_matrix(reference, (N + 1, p), "reference", f"one output (p={p}) per step r_0..r_N")
             )
-        limit = model.state_limit
-        if not within(ref, limit):
-            if not np.all(np.isfinite(ref)):
-                raise MpcqInputError("reference contains NaN or infinite entries")
-            raise MpcqInputError(
-                f"reference is too large (entries up to {np.abs(ref).max():.3g}): the cost would "
-                f"overflow; scale it so that every |entry| < {limit:.2g}"
-            )
+        checked_ref = ref
     prev = _previous_pattern(model, u_prev)
     affine = model.constant_affine
-    if w is not None:
-        affine = stage_model(w, (n,), N, "w")
+    stages_w = None if w is None else _staged(w, (n,), N, "w")
+    if stages_w is not None:
+        affine = stages_w
     if disturbance is not None:
         affine = affine + _general_matrix(
             disturbance, (N, n), "disturbance", "one n-vector per step d_0..d_{N-1}"
         )
-    stages_A = None if Ad is None else stage_model(Ad, (n, n), N, "Ad")
+    stages_A = None if Ad is None else _staged(Ad, (n, n), N, "Ad")
     stages_B = None
     if Bd is not None:
         if not sc.pattern_labels:
@@ -373,11 +407,39 @@ def instance(
                 f"scenario '{sc.name}' labels its moves by their direction under its own Bd, which a "
                 "moving Bd changes: build it with time_varying = true (labels by pattern) to pass `Bd`"
             )
-        stages_B = stage_model(Bd, (n, model.m), N, "Bd")
-    x = x_qs if type(x_qs) is np.ndarray and x_qs.dtype is _FLOAT64 else np.asarray(x_qs, float)
-    if x.strides != _ONE_FLOAT:  # a view with a stride (a column of a state array)
-        x = np.ascontiguousarray(x)
+        stages_B = _staged(Bd, (n, model.m), N, "Bd")
+    check = _VALUES_WITHIN or _compile_values_within()
+    if not check(
+        x,
+        checked_ref,
+        _NONE_3D if stages_A is None else stages_A,
+        _NONE_3D if stages_B is None else stages_B,
+        _NONE_2D if stages_w is None else stages_w,
+        limit,
+        MODEL_LIMIT,
+    ):
+        as_state(x, n, "x_qs", limit)  # each raises its one line where it is the one at fault
+        if not within(checked_ref, limit):
+            _refuse_reference_values(checked_ref, limit)
+        for name, arr in (("w", stages_w), ("Ad", stages_A), ("Bd", stages_B)):
+            if arr is not None and not within(arr, MODEL_LIMIT):
+                _refuse_model_values(arr, name)
     return Instance(x, ref, prev, affine, stages_A, stages_B)
+
+
+_NONE_2D, _NONE_3D = np.zeros((0, 0)), np.zeros((0, 0, 0))  # an argument not given
+_VALUES_WITHIN = None
+
+
+def _compile_values_within():
+    """:func:`_values_within` compiled on the first instance (numba stays out of ``import mpcq``)."""
+    global _VALUES_WITHIN
+    _VALUES_WITHIN = compile_entry(
+        _values_within,
+        "boolean(float64[::1], float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1], float64[:, ::1], "
+        "float64, float64)",
+    )
+    return _VALUES_WITHIN
 
 
 def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:

@@ -225,12 +225,7 @@ class MPC:
             ``exact``, ``enumerate`` and ``scip``.
         """
         model = self.model
-        n, m, N = model.n, model.m, model.N
-        xi = as_state(x_qs, n, "x_qs", self._state_limit)
-        rho = None if x_ref is None else as_state(x_ref, n, "x_ref", self._state_limit)
-        masks = None if available is None else step_masks(available, N, m)
-        if warm_start is not None:
-            warm_start = self._check_warm_start(warm_start, masks)
+        rho = None if x_ref is None else as_state(x_ref, model.n, "x_ref", self._state_limit)
         inst = None
         if (
             not self._standard
@@ -242,11 +237,17 @@ class MPC:
             or w is not None
         ):
             inst = instance(
-                self.model, xi, rho, reference=reference, u_prev=u_prev, disturbance=disturbance,
+                model, x_qs, rho, reference=reference, u_prev=u_prev, disturbance=disturbance,
                 Ad=Ad, Bd=Bd, w=w,
             )  # fmt: skip
-        elif rho is None:
-            raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
+            xi = inst.x  # checked there, with the other arrays of the solve
+        else:
+            xi = as_state(x_qs, model.n, "x_qs", self._state_limit)
+            if rho is None:
+                raise MpcqInputError("give x_ref (the state of the system to emulate) or a reference")
+        masks = None if available is None else step_masks(available, model.N, model.m)
+        if warm_start is not None:
+            warm_start = self._check_warm_start(warm_start, masks)
         return self._solve(xi, rho, masks, warm_start, inst)
 
     def _solve(self, xi, rho, masks, warm_start, inst=None) -> Solution:

@@ -233,3 +233,42 @@ def test_a_sliced_moving_solve_equals_the_one_call_solve():
             c = rushed.solve(x, reference=ref, u_prev=prev, Bd=Bd)
             assert c.status == "time_limit" and c.cost >= a.cost * (1 - 1e-12)
     assert hard >= 2
+
+
+def _pmsm_solve_keys() -> dict:
+    N = 3
+    return {
+        "x_qs": np.array([PMSM.i_d_ref, PMSM.i_q_ref]),
+        "reference": np.tile([PMSM.i_d_ref, PMSM.i_q_ref], (N + 1, 1)),
+        "u_prev": np.array([0, 1, 1]),
+        "Bd": pmsm_model(PMSM, 0.4 + 0.01 * np.arange(N)),
+        "Ad": np.tile(mpcq.load_scenario("pmsm-drive").Ad, (N, 1, 1)),
+        "w": np.zeros((N, 2)),
+    }
+
+
+@pytest.mark.parametrize(
+    ("culprit", "entry", "value", "message"),
+    [
+        ("x_qs", (1,), np.nan, "x_qs contains NaN or infinite"),
+        ("x_qs", (0,), 1e200, "x_qs is too large"),
+        ("reference", (2, 1), np.inf, "reference contains NaN or infinite"),
+        ("reference", (0, 0), -1e200, "reference is too large"),
+        ("Bd", (1, 0, 2), np.nan, "`Bd` contains NaN"),
+        ("Bd", (2, 1, 0), 1e13, "`Bd` has entries up to 1e\\+13"),
+        ("Ad", (0, 1, 1), -np.inf, "`Ad` contains NaN"),
+        ("w", (2, 0), np.nan, "`w` contains NaN"),
+    ],
+)
+def test_each_bad_value_of_a_moving_solve_is_named_in_one_line(culprit, entry, value, message):
+    # the values of x, the reference and the model are checked in one compiled pass; where it
+    # fails, the line still names the array at fault
+    keys = _pmsm_solve_keys()
+    mpc = mpcq.MPC("pmsm-drive", 3)
+    good = mpc.solve(**keys)
+    assert good.status == "optimal"
+    keys[culprit] = keys[culprit].astype(float)
+    keys[culprit][entry] = value
+    with pytest.raises(MpcqInputError, match=message) as err:
+        mpc.solve(**keys)
+    assert "\n" not in str(err.value)
