@@ -147,13 +147,10 @@ class _Pack:
         dSd = np.einsum("jka,jab,jkb->jk", self.D, S[1:], self.D)
         self.DT, self.PI = kernel.label_tables(dcost, dSd, lab, cnt, model.scenario.switching, n)
         self.kmax = kmax
-        self._moving: tuple[np.ndarray, np.ndarray] | None = None
-
-    def moving(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(D, DT)`` buffers a solve with its own model overwrites (the moves and ``dᵀSd``)."""
-        if self._moving is None:
-            self._moving = (self.D.copy(), self.DT.copy())
-        return self._moving
+        #: the kernel's arguments after the solve's own (set by the solver that made the pack)
+        self.args: tuple = ()
+        #: the same for a solve with its own model (copies of what it overwrites; on first use)
+        self.moving_args: tuple = ()
 
 
 class GeneralBranchAndBound(Solver):
@@ -189,28 +186,37 @@ class GeneralBranchAndBound(Solver):
         self._packs: dict[bytes | None, _Pack] = {}
         self._all_channels: _Pack | None = None  # the pack of most solves, kept at hand
         self._prev_costs: dict[bytes, np.ndarray] = {}
-        self._work: dict[int, tuple] = {}
+        self._work: dict[int, tuple] = {}  # the search's arrays, one set per label-set width
+        self._switching = sc.switching
         self._u_shape = (model.N, model.m)
         self._solve_one = kernel.solve_one()  # compiled (or loaded from the cache) now
         self._solve_moving = None  # compiled on the first solve with its own model
 
     def _pack(self, masks: np.ndarray | None) -> _Pack:
-        if masks is None and self._all_channels is not None:
-            return self._all_channels
+        """The label tables of a channel mask, with the kernel's arguments that follow from them."""
         key = None if masks is None else masks.tobytes()
-        if key not in self._packs:
-            self._packs[key] = _Pack(self.model, masks, self._S)
+        pk = self._packs.get(key)
+        if pk is None:
+            pk = self._packs[key] = _Pack(self.model, masks, self._S)
+            work = self._work.get(pk.kmax)
+            if work is None:
+                model = self.model
+                work = self._work[pk.kmax] = kernel.workspace(model.N, self._nz, model.scenario.p, pk.kmax)
+            # the kernel's arguments after the solve's own: constants, tables, workspace
+            pk.args = (self._M, self._CQP, self._trans, pk.D, pk.DT, pk.PI, pk.patterns, *work)
         if key is None:
-            self._all_channels = self._packs[key]
-        return self._packs[key]
+            self._all_channels = pk
+        return pk
 
-    def _workspace(self, kmax: int) -> tuple:
-        """The search's arrays (:func:`~mpcq.solvers.kernels.general.workspace`), allocated once per
-        label-set width."""
-        if kmax not in self._work:
-            model = self.model
-            self._work[kmax] = kernel.workspace(model.N, self._nz, model.scenario.p, kmax)
-        return self._work[kmax]
+    def _moving_args(self, pk: _Pack) -> tuple:
+        """:attr:`_Pack.args` of a solve with its own model, after its ``Ad`` and ``Bd``: the
+        weights, then copies of the constants and moves the kernel overwrites with that model."""
+        if self._solve_moving is None:
+            self._solve_moving = kernel.solve_moving()
+            self._moving_M = self._M.copy()
+        M, CQP, trans, D, DT, *rest = pk.args
+        pk.moving_args = (self._W, self._R, self._moving_M, CQP, trans, D.copy(), DT.copy(), *rest)
+        return pk.moving_args
 
     def _from_prev(self, u_prev: np.ndarray) -> np.ndarray:
         """Transition costs from ``u_prev`` to every pattern, then ``u_prev`` itself (the start of
@@ -226,39 +232,33 @@ class GeneralBranchAndBound(Solver):
 
     def solve_general(self, inst: Instance, masks, deadline: Deadline, warm_start=None) -> RawSolution:
         k = self._k
-        pk = self._pack(masks)
-        trans0 = self._from_prev(inst.u_prev) if self.model.scenario.switching else self._no_trans
+        pk = self._all_channels if masks is None and self._all_channels is not None else self._pack(masks)
+        trans0 = self._from_prev(inst.u_prev) if self._switching else self._no_trans
         x, ref, g = inst.x, inst.reference, inst.affine  # C-contiguous float64: instance() made them
-        CQP, trans = self._CQP, self._trans
-        E, F, vals, IW, order = self._work.get(pk.kmax) or self._workspace(pk.kmax)
         incumbent = _INF if warm_start is None else float(general_cost(self.model, inst, warm_start))
         budget = UNLIMITED if deadline.unlimited else SLICE
         u = np.empty(self._u_shape, _INT8)
         # one call: (the solve's own model,) bound, search, write u; a time limit's first slice may
         # stop short (STOPPED)
-        if inst.moving:
-            if self._solve_moving is None:
-                self._solve_moving = kernel.solve_moving()
-                self._moving_M = self._M.copy()
-            M = self._moving_M
-            D, DT = pk.moving()
-            Ad = self._held_Ad if inst.Ad is None else inst.Ad
-            Bd = self._held_Bd if inst.Bd is None else inst.Bd
+        Ad, Bd = inst.Ad, inst.Bd
+        if Ad is not None or Bd is not None:
+            args = pk.moving_args or self._moving_args(pk)
             outcome, cost, bound, nodes, first = self._solve_moving(
-                x, ref, g, trans0, Ad, Bd, self._W, self._R, M, CQP, trans, D, DT, pk.PI, pk.patterns,
-                E, F, vals, IW, order, incumbent, budget, u,
+                x, ref, g, trans0, self._held_Ad if Ad is None else Ad, self._held_Bd if Bd is None else Bd,
+                *args, incumbent, budget, u,
             )  # fmt: skip
+            args = args[2:]  # the search's constants, tables and workspace, now of that model
         else:
-            M, D, DT = self._M, pk.D, pk.DT
+            args = pk.args
             outcome, cost, bound, nodes, first = self._solve_one(
-                x, ref, g, trans0, M, CQP, trans, D, DT, pk.PI, pk.patterns, E, F, vals, IW, order,
-                incumbent, budget, u,
-            )  # fmt: skip
+                x, ref, g, trans0, *args, incumbent, budget, u
+            )
         if outcome == k.STOPPED:  # slices of nodes, the clock checked between them
+            M, CQP, trans, D, DT, PI, patterns, E, F, vals, IW, order = args
             while not deadline.expired():
-                if k.search(ref, g, trans0, M, CQP, trans, D, DT, pk.PI, E, F, vals, IW, order, SLICE):
+                if k.search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, SLICE):
                     break
-            outcome, cost, bound, nodes, first = k.conclude(pk.PI, pk.patterns, E, F, vals, IW, u)
+            outcome, cost, bound, nodes, first = k.conclude(PI, patterns, E, F, vals, IW, u)
         if first < 0:  # no leaf reached: the warm start, else every step's zero pattern
             u = np.zeros(self._u_shape, _INT8) if warm_start is None else np.asarray(warm_start, _INT8)
         if outcome == k.STOPPED:
