@@ -424,10 +424,12 @@ def instance(
         for name, arr in (("w", stages_w), ("Ad", stages_A), ("Bd", stages_B)):
             if arr is not None and not within(arr, MODEL_LIMIT):
                 _refuse_model_values(arr, name)
-    return Instance(x, ref, prev, affine, stages_A, stages_B)
+    # Instance(...) without the named tuple's Python __new__
+    return _NEW_TUPLE(Instance, (x, ref, prev, affine, stages_A, stages_B))
 
 
 _NONE_2D, _NONE_3D = np.zeros((0, 0)), np.zeros((0, 0, 0))  # an argument not given
+_NEW_TUPLE = tuple.__new__
 _VALUES_WITHIN = None
 
 
@@ -447,7 +449,7 @@ def _previous_pattern(model: HorizonModel, u_prev) -> np.ndarray:
     remembered per distinct pattern (few occur)."""
     if u_prev is None:
         return model.zero_prev
-    raw = np.asarray(u_prev)
+    raw = u_prev if type(u_prev) is np.ndarray else np.asarray(u_prev)
     # bytes alone where the dtype and shape are the usual ones (hashing a dtype costs more than the
     # bytes); the full key otherwise, so equal bytes of another dtype or shape are not confused
     usual = raw.dtype is _INT64 and raw.shape == (model.m,)
