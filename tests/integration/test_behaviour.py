@@ -6,7 +6,9 @@ the same labels, patterns, costs, statuses and node counts (costs to the last bi
 arithmetic runs; within 1e-12 relative where a merge reordered it). One deliberate change since: the
 general branch and bound bounds problems with switching terms by the cost-to-go of ``(x, u_prev)``
 (:func:`mpcq.solvers.general.lq_bound`), so on those its node counts (``FEWER_NODES``) may only fall,
-every answer staying the same.
+every answer staying the same. A second: its search skips the canonical second pass where nothing
+the first cut is within the tolerance of the optimum (docs/design.md §1), so its node counts on
+every scenario of the general class may only fall too, with the same answers.
 """
 
 from pathlib import Path
@@ -17,9 +19,14 @@ import pytest
 from . import behaviour
 
 RECORD = Path(__file__).parent / "behaviour.npz"
-#: node counts of the general branch and bound on scenarios with switching terms (see the module)
+#: node counts of the general branch and bound on scenarios with switching terms (see the module),
+#: and of the general branch and bound on any scenario of the general class (the skipped second pass)
 FEWER_NODES = {
+    "batch/binary-neuromimetic/N2/nodes",
+    "dataset/binary-neuromimetic/nodes",
     "dataset/npc-drive/nodes",
+    "solve/binary-neuromimetic/N2/exact/nodes",
+    "solve/npc-drive/N1/exact/nodes",
     "solve/npc-drive/N2/exact/nodes",
     "solve/npc-drive/N3/exact/nodes",
     "solve/tracking-example/N3/exact/nodes",

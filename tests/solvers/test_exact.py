@@ -16,6 +16,7 @@ from mpcq.solvers.general import GeneralBranchAndBound, output_cost_to_go, switc
 from mpcq.solvers.kernels.lq import affine_cost_to_go, lq_cost_to_go
 
 from ..helpers import random_scenario
+from ..integration.behaviour import tracking_scenario
 
 
 def draw(rng, count, n=2, spread=0.1):
@@ -314,3 +315,47 @@ def test_switching_weight_bounds_the_switching_effort():
     np.testing.assert_array_less(quadratic, switching_effort(sc, delta) + 1e-12)
     legs = mpcq.load_scenario("pmsm-drive")
     np.testing.assert_allclose(switching_weight(legs), np.diag(legs.S1))
+
+
+@pytest.mark.parametrize(
+    ("name", "horizon", "count"),
+    [("pmsm-drive", 1, 60), ("pmsm-drive", 2, 60), ("pmsm-drive", 3, 40), ("npc-drive", 2, 40),
+     ("binary-neuromimetic", 2, 60), ("tracking-example", 3, 40), ("time-order ties", 2, 100),
+     ("time-order ties", 3, 100)],
+)  # fmt: skip
+def test_general_search_is_canonical_where_it_skips_its_second_pass(name, horizon, count):
+    # the search ends after pass 0 where nothing it cut is within the tolerance of J*: the answer
+    # must still be enumerate's (the lexicographically smallest optimal sequence) on scenarios full
+    # of ties (a bridge's zero vectors, redundant channels, moves whose order in time does not
+    # matter), with u_prev and, where pattern-labelled, a model of the solve's own. On the last
+    # scenario a search that always skipped pass 1 differs from enumerate on a third of the trials.
+    sc = {"tracking-example": tracking_scenario, "time-order ties": _time_order_ties}.get(
+        name, lambda: mpcq.load_scenario(name)
+    )()
+    rng = np.random.default_rng(horizon)
+    exact, brute = mpcq.MPC(sc, horizon), mpcq.MPC(sc, horizon, solver="enumerate")
+    levels = [np.asarray(lv) for lv in sc.levels]
+    skipped = 0
+    for trial in range(count):
+        keys = {
+            "reference": rng.normal(scale=3.0, size=(horizon + 1, sc.p)) * (trial % 3 != 0),
+            "u_prev": np.array([rng.choice(lv) for lv in levels]),
+        }
+        if sc.pattern_labels and trial % 2:
+            keys["Bd"] = sc.Bd + rng.normal(scale=0.05 * np.abs(sc.Bd).max(), size=(horizon, sc.n, sc.m))
+        x = rng.normal(scale=3.0, size=sc.n)
+        a, b = exact.solve(x, **keys), brute.solve(x, **keys)
+        assert a.status == b.status == "optimal"
+        np.testing.assert_array_equal(a.u, b.u, err_msg=f"{name} N={horizon} trial {trial}")
+        assert a.cost == pytest.approx(b.cost, rel=1e-9, abs=1e-12)
+        skipped += a.nodes < 2 * horizon
+    assert skipped  # the skip was taken on some of them
+
+
+def _time_order_ties() -> Scenario:
+    """An integrator with a terminal cost only: the same moves in another order in time cost the
+    same, while the bounds after their first steps differ (ties pass 0 alone gets wrong)."""
+    return Scenario.from_matrices(
+        Ad=[[1.0]], Bd=[[1.0, 2.0, -1.5]], h=0.1, C=[[1.0]], Q=[[0.0]], P=[[1.0]], R=0.1 * np.eye(3),
+        levels=[[0, 1], [0, 1], [-1, 0, 1]], name="time-order-ties",
+    )  # fmt: skip

@@ -16,8 +16,10 @@ the recursion the alphabet search shares.
 Two passes make the answer canonical: pass 0 visits children in bound order and finds ``J*``;
 pass 1 visits them in label order, cuts every subtree whose bound exceeds ``J* + tol`` and stops
 at the first leaf within it, which is the lexicographically smallest optimal label sequence (the
-answer ``enumerate`` gives). The whole search state lives in a workspace, so a solve with a time
-limit runs in slices of nodes.
+answer ``enumerate`` gives). Pass 1 is skipped where nothing pass 0 cut (a child's bound, or a
+leaf it displaced) is within that tolerance of ``J*``: its leaf is then the only one there, the one
+pass 1 would stop at (docs/design.md §1, as the generated C does; most small solves end there). The
+whole search state lives in a workspace, so a solve with a time limit runs in slices of nodes.
 
 As in :mod:`~mpcq.solvers.kernels.alphabet`, the entry points take the constants and the workspace
 packed in a few arrays (:func:`model_constants`, :func:`label_tables`, :func:`workspace`, each with
@@ -42,7 +44,9 @@ __all__ = [
     "FOUND",
     "INFEASIBLE",
     "IVAL",
+    "LEAF",
     "LIMIT",
+    "MIN_CUT",
     "NODES",
     "OPTIMAL",
     "PASS",
@@ -69,8 +73,9 @@ __all__ = [
 
 # integer workspace slots
 DEPTH, NODES, PASS, DONE, FOUND = 0, 1, 2, 3, 4
-# float workspace slots
-BEST, LIMIT = 0, 1
+# float workspace slots: the best cost found, pass 1's limit, the least bound (or leaf cost) pass 0
+# cut or displaced, the cost of the leaf in best_seq
+BEST, LIMIT, MIN_CUT, LEAF = 0, 1, 2, 3
 #: integer slots of the workspace's header (DEPTH, NODES, PASS, DONE, FOUND and spare ones)
 IVAL = 8
 #: outcomes of :func:`conclude`: both passes ended with a leaf, ended with none, or stopped early
@@ -138,6 +143,8 @@ def _expand(
         bound = base + stage + vy + 2.0 * lin + dSd[d, k]
         if ipass == 0:
             if bound >= limit:
+                if bound < fval[MIN_CUT]:
+                    fval[MIN_CUT] = bound
                 continue
         elif bound > limit:
             continue
@@ -177,8 +184,14 @@ def search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budg
             if ival[PASS] < 0:
                 ival[PASS] = 0
             elif ival[PASS] == 0 and fval[BEST] < np.inf:
+                limit = fval[BEST] + 1e-9 * (1.0 + abs(fval[BEST]))
+                if ival[FOUND] and not fval[MIN_CUT] <= limit:
+                    # nothing pass 0 cut or displaced is within the tolerance of J*: the leaf it
+                    # found is the only one there, which pass 1 would return (the generated C's rule)
+                    ival[DONE] = 1
+                    return True
                 ival[PASS] = 1
-                fval[LIMIT] = fval[BEST] + 1e-9 * (1.0 + abs(fval[BEST]))
+                fval[LIMIT] = limit
             else:
                 ival[DONE] = 1
                 return True
@@ -193,20 +206,23 @@ def search(ref, g, trans0, M, CQP, trans, D, DT, PI, E, F, vals, IW, order, budg
             limit = fval[BEST] if ival[PASS] == 0 else fval[LIMIT]
             if (ival[PASS] == 0 and bound >= limit) or (ival[PASS] == 1 and bound > limit):
                 if ival[PASS] == 0:  # children are in bound order: the rest cannot do better
+                    if bound < fval[MIN_CUT]:
+                        fval[MIN_CUT] = bound
                     ival[DEPTH] = d - 1
                 continue
             nodes += 1
             ival[NODES] += 1
             seq[d] = k
             if d == N - 1:  # a leaf: its bound is its cost
+                for j in range(N):
+                    best_seq[j] = seq[j]
+                fval[LEAF] = bound
                 if ival[PASS] == 0:
+                    if ival[FOUND] and fval[BEST] < fval[MIN_CUT]:  # the leaf it displaces
+                        fval[MIN_CUT] = fval[BEST]
                     fval[BEST] = bound
-                    for j in range(N):
-                        best_seq[j] = seq[j]
                     ival[FOUND] = 1
                 else:
-                    for j in range(N):
-                        best_seq[j] = seq[j]
                     fval[BEST] = min(fval[BEST], bound)
                     ival[DONE] = 1
                     return True
@@ -257,6 +273,7 @@ def start(x0, N, E, F, IW, incumbent, trans0):
     # a known sequence's cost, nudged up so that pass 0 can still reach that sequence's leaf
     fval[BEST] = incumbent + 1e-9 * (1.0 + abs(incumbent)) if incumbent < np.inf else np.inf
     fval[LIMIT] = np.inf
+    fval[MIN_CUT] = np.inf
 
 
 # ---------------------------------------------------------------------- packed arguments
@@ -318,7 +335,7 @@ def workspace(N: int, n: int, p: int, kmax: int) -> tuple:
     reset what they read)."""
     return (
         np.zeros((2 * N + 4, n)),
-        np.zeros(3 * N + 4 + p),
+        np.zeros(3 * N + 6 + p),
         np.zeros((N, kmax)),
         np.zeros(IVAL + 4 * N, dtype=np.int64),
         np.zeros((N, kmax), dtype=np.int64),
@@ -330,7 +347,7 @@ def split_workspace(E, F, IW, N):
     base, fval, e, ival, seq, nxt, kept, best_seq)`` (``y``, ``Sy`` and ``e`` are scratch)."""
     return (
         E[: N + 1], E[N + 1 : 2 * N + 2], E[2 * N + 2], E[2 * N + 3], F[: N + 1], F[N + 1 : 2 * N + 2],
-        F[2 * N + 2 : 3 * N + 2], F[3 * N + 2 : 3 * N + 4], F[3 * N + 4 :], IW[:IVAL],
+        F[2 * N + 2 : 3 * N + 2], F[3 * N + 2 : 3 * N + 6], F[3 * N + 6 :], IW[:IVAL],
         IW[IVAL : IVAL + N], IW[IVAL + N : IVAL + 2 * N], IW[IVAL + 2 * N : IVAL + 3 * N],
         IW[IVAL + 3 * N : IVAL + 4 * N],
     )  # fmt: skip
@@ -389,7 +406,7 @@ def conclude(PI, pat, E, F, vals, IW, u):
     for j in range(N):
         for i in range(u.shape[1]):
             u[j, i] = pat[j, best_seq[j], i]
-    return outcome, vals[N - 1, best_seq[N - 1]], fval[BEST], ival[NODES], lab[0, best_seq[0]]
+    return outcome, fval[LEAF], fval[BEST], ival[NODES], lab[0, best_seq[0]]
 
 
 #: the one signature :func:`solve_one` is compiled for (the arrays ``GeneralBranchAndBound`` packs)
