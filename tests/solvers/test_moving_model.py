@@ -9,7 +9,15 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.core.scenario import Scenario
 from mpcq.core.scenarios.pmsm_drive import PMSM, pmsm_model
 from mpcq.solvers.general import SLICE
-from mpcq.solvers.kernels.lq import cost_to_go, lq_cost_to_go, switching_cost_to_go, symmetric_ginv
+from mpcq.solvers.kernels.lq import (
+    cost_to_go,
+    directions_by_product,
+    lq_cost_to_go,
+    product_pays,
+    stage_directions,
+    switching_cost_to_go,
+    symmetric_ginv,
+)
 
 
 def _rebuilt(sc: Scenario, Ad, Bd, w=None) -> Scenario:
@@ -272,3 +280,25 @@ def test_each_bad_value_of_a_moving_solve_is_named_in_one_line(culprit, entry, v
     with pytest.raises(MpcqInputError, match=message) as err:
         mpc.solve(**keys)
     assert "\n" not in str(err.value)
+
+
+def test_label_quadratics_by_the_product_equal_the_quadratic_forms():
+    # npc-drive's sizes (27 three-level patterns on the 9-entry (x, u_prev)) take the product,
+    # pmsm-drive's (8 on 5) the forms; both give the same moves and, up to rounding, the same dSd
+    rng = np.random.default_rng(7)
+    for n, m, K, N, product in ((9, 3, 27, 3, True), (5, 3, 8, 2, False), (12, 4, 81, 2, True)):
+        assert product_pays(np.full(N, K), n, m) == product
+        levels = np.array(np.meshgrid(*[[-1, 0, 1]] * m)).reshape(m, -1).T[:K]
+        pat = np.ascontiguousarray(np.broadcast_to(levels, (N, K, m)), dtype=np.int8)
+        cnt = np.full(N, K, dtype=np.int64)
+        G = rng.normal(size=(N, n, m))
+        F = rng.normal(size=(N + 1, n, n))
+        S = np.einsum("jab,jcb->jac", F, F)
+        by_forms = (np.zeros((N, K, n)), np.zeros((N, K)))
+        by_product = (np.zeros((N, K, n)), np.zeros((N, K)))
+        stage_directions(G, pat, cnt, S, *by_forms)
+        directions_by_product(G, pat, cnt, S, *by_product)
+        np.testing.assert_array_equal(by_product[0], by_forms[0])
+        np.testing.assert_allclose(by_product[1], by_forms[1], rtol=1e-12, atol=1e-12)
+        want = np.einsum("jka,jab,jkb->jk", by_forms[0], S[1:], by_forms[0])
+        np.testing.assert_allclose(by_product[1], want, rtol=1e-12, atol=1e-12)

@@ -35,7 +35,14 @@ import numpy as np
 from numba import njit
 
 from mpcq.common.compiled import entry_point
-from mpcq.solvers.kernels.lq import affine_cost_to_go, cost_to_go, stage_directions, switching_cost_to_go
+from mpcq.solvers.kernels.lq import (
+    affine_cost_to_go,
+    cost_to_go,
+    directions_by_product,
+    product_pays,
+    stage_directions,
+    switching_cost_to_go,
+)
 
 __all__ = [
     "BEST",
@@ -501,7 +508,10 @@ def moving_model(Ad, Bd, W, R, M, CQP, D, DT, PI, pat):
     _, dSd, _, cnt, _, _ = _split_tables(DT, PI, N)
     G = np.empty((N, Am.shape[1], Bd.shape[2]))
     bound_model(Ad, Bd, W, R, Sm, T, Kc, Lm, Am, Fm, G)
-    stage_directions(G, pat, cnt, Sm, D, dSd)
+    if product_pays(cnt, G.shape[1], G.shape[2]):
+        directions_by_product(G, pat, cnt, Sm, D, dSd)
+    else:
+        stage_directions(G, pat, cnt, Sm, D, dSd)
 
 
 #: the signature of :func:`solve_moving`: :data:`SIGNATURE`'s, after ``Ad``, ``Bd``, ``W``, ``R``

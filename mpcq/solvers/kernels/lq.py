@@ -47,6 +47,8 @@ __all__ = [
     "ginv_of_symmetric_part",
     "lq_cost_to_go",
     "stage",
+    "directions_by_product",
+    "product_pays",
     "stage_directions",
     "switching_cost_to_go",
     "symmetric_ginv",
@@ -339,7 +341,8 @@ def switching_cost_to_go(Ad, Bd, Wx, Wn, R, S, T, Kc, Lm):
 @njit(cache=True)
 def stage_directions(Bd, pat, cnt, S, D, dSd):
     """Each step's moves ``D[j, k] = B_j pat[j, k]`` (N, kmax, n) and ``dSd[j, k] = D[j, k]ᵀ S_{j+1}
-    D[j, k]`` for the first ``cnt[j]`` labels of step ``j`` (``Bd`` held or per stage)."""
+    D[j, k]`` for the first ``cnt[j]`` labels of step ``j`` (``Bd`` held or per stage), by a
+    quadratic form per label: :func:`directions_by_product` where :func:`product_pays`."""
     N, _, m = pat.shape
     n = D.shape[2]
     for j in range(N):
@@ -357,6 +360,54 @@ def stage_directions(Bd, pat, cnt, S, D, dSd):
                 for b in range(n):
                     row += Sn[a, b] * D[j, k, b]
                 quad += D[j, k, a] * row
+            dSd[j, k] = quad
+
+
+@njit(cache=True, inline="always")
+def product_pays(cnt, n: int, m: int) -> bool:
+    """Whether :func:`directions_by_product` beats :func:`stage_directions` for label counts ``cnt``
+    on a state of ``n`` entries and ``m`` channels: from twice the label count where their operation
+    counts break even, ``2 n m / (n − m)`` (timed on a model per solve: npc-drive's 27 labels on 9
+    states 5.0 -> 3.1 µs by the product, pmsm-drive's 8 on 5 faster by the quadratic forms)."""
+    return n > m and np.max(cnt) * (n - m) > 2 * n * m
+
+
+@njit(cache=True)
+def directions_by_product(Bd, pat, cnt, S, D, dSd):
+    """:func:`stage_directions` with each ``dSd[j, k]`` as ``pᵀ (B_jᵀ S_{j+1} B_j) p`` for the
+    label's pattern ``p``: the (m, m) product once per step instead of an (n, n) form per label."""
+    N, _, m = pat.shape
+    n = D.shape[2]
+    SB = np.empty((n, m))
+    BSB = np.empty((m, m))
+    for j in range(N):
+        B = stage(Bd, j)
+        Sn = S[j + 1]
+        for a in range(n):
+            for i in range(m):
+                acc = 0.0
+                for b in range(n):
+                    acc += Sn[a, b] * B[b, i]
+                SB[a, i] = acc
+        for i in range(m):
+            for c in range(m):
+                acc = 0.0
+                for a in range(n):
+                    acc += B[a, i] * SB[a, c]
+                BSB[i, c] = acc
+        for k in range(cnt[j]):
+            for a in range(n):
+                acc = 0.0
+                for i in range(m):
+                    acc += B[a, i] * pat[j, k, i]
+                D[j, k, a] = acc
+            quad = 0.0
+            for i in range(m):
+                if pat[j, k, i] != 0:
+                    row = 0.0
+                    for c in range(m):
+                        row += BSB[i, c] * pat[j, k, c]
+                    quad += pat[j, k, i] * row
             dSd[j, k] = quad
 
 
