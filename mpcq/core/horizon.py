@@ -340,7 +340,6 @@ def _values_within(x, ref, Ad, Bd, w, state_limit, model_limit):
 
 _FLOAT64 = np.dtype(np.float64)
 _INT64 = np.dtype(np.int64)
-_ONE_FLOAT = (8,)  # the strides of a contiguous float64 vector
 
 #: The largest entry of a model passed to a solve: far below overflow over any horizon of the
 #: few states a finite-control-set plant has (a scenario's own model is checked when it is built).

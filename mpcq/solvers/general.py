@@ -45,7 +45,7 @@ SLICE = 512
 #: The node budget of a solve without a time limit: unbounded.
 UNLIMITED = 1 << 62
 
-_INT8, _FLOAT64, _INF = np.dtype(np.int8), np.dtype(np.float64), float("inf")
+_INT8, _INF = np.dtype(np.int8), float("inf")
 
 
 def transition_costs(model: HorizonModel, from_patterns: np.ndarray, to_patterns: np.ndarray) -> np.ndarray:
