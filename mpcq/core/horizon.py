@@ -362,7 +362,7 @@ def instance(
     ``u_prev = 0``, no disturbance, the scenario's model; §7: ``Ad``, ``Bd`` and ``w`` held or per
     stage). ``x_qs`` is checked here (``x_ref`` by the caller); the shapes first, then every value
     of ``x_qs``, ``reference``, ``Ad``, ``Bd`` and ``w`` in one compiled pass, and only where that
-    fails the per-array checks that say which is wrong."""
+    fails the per-array checks that say which is wrong (docs/design.md §7, the path of one solve)."""
     sc = model.scenario
     N, n, p = model.N, model.n, model.p
     limit = model.state_limit
