@@ -349,6 +349,11 @@ def test_general_search_is_canonical_where_it_skips_its_second_pass(name, horizo
         np.testing.assert_array_equal(a.u, b.u, err_msg=f"{name} N={horizon} trial {trial}")
         assert a.cost == pytest.approx(b.cost, rel=1e-9, abs=1e-12)
         skipped += a.nodes < 2 * horizon
+        # an incumbent (an optimal sequence, or any one) changes the work, never the answer
+        other = np.random.default_rng(1000 + trial)  # apart, so the instances above stay as drawn
+        drawn = np.array([[other.choice(lv) for lv in levels] for _ in range(horizon)])
+        warm = b.u if trial % 4 == 1 else drawn
+        np.testing.assert_array_equal(exact.solve(x, warm_start=warm, **keys).u, b.u)
     assert skipped  # the skip was taken on some of them
 
 
