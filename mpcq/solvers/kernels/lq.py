@@ -338,6 +338,17 @@ def switching_cost_to_go(Ad, Bd, Wx, Wn, R, S, T, Kc, Lm):
                 S[j, b, a] = acc
 
 
+@njit(cache=True, inline="always")
+def _label_move(B, pat, j, k, D):
+    """``D[j, k] = B pat[j, k]``: the move of step ``j``'s label ``k`` (both ways of
+    :func:`stage_directions` take it)."""
+    for a in range(D.shape[2]):
+        acc = 0.0
+        for i in range(pat.shape[2]):
+            acc += B[a, i] * pat[j, k, i]
+        D[j, k, a] = acc
+
+
 @njit(cache=True)
 def stage_directions(Bd, pat, cnt, S, D, dSd):
     """Each step's moves ``D[j, k] = B_j pat[j, k]`` (N, kmax, n) and ``dSd[j, k] = D[j, k]ᵀ S_{j+1}
@@ -349,11 +360,7 @@ def stage_directions(Bd, pat, cnt, S, D, dSd):
         B = stage(Bd, j)
         Sn = S[j + 1]
         for k in range(cnt[j]):
-            for a in range(n):
-                acc = 0.0
-                for i in range(m):
-                    acc += B[a, i] * pat[j, k, i]
-                D[j, k, a] = acc
+            _label_move(B, pat, j, k, D)
             quad = 0.0
             for a in range(n):
                 row = 0.0
@@ -396,11 +403,7 @@ def directions_by_product(Bd, pat, cnt, S, D, dSd):
                     acc += B[a, i] * SB[a, c]
                 BSB[i, c] = acc
         for k in range(cnt[j]):
-            for a in range(n):
-                acc = 0.0
-                for i in range(m):
-                    acc += B[a, i] * pat[j, k, i]
-                D[j, k, a] = acc
+            _label_move(B, pat, j, k, D)
             quad = 0.0
             for i in range(m):
                 if pat[j, k, i] != 0:
