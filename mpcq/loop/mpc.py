@@ -262,7 +262,7 @@ class MPC:
         if inst is None:
             raw = solver.solve(xi, rho, masks, deadline, warm_start)
         else:
-            if not solver.moving_model and (inst.Ad is not None or inst.Bd is not None):
+            if not solver.moving_model and inst.moving:
                 refuse_moving(solver)
             raw = solver.solve_general(inst, masks, deadline, warm_start)
         elapsed = _clock() - start

@@ -240,13 +240,13 @@ class GeneralBranchAndBound(Solver):
         u = np.empty(self._u_shape, _INT8)
         # one call: (the solve's own model,) bound, search, write u; a time limit's first slice may
         # stop short (STOPPED)
-        Ad, Bd = inst.Ad, inst.Bd
-        if Ad is not None or Bd is not None:
+        if inst.moving:
             args = pk.moving_args or self._moving_args(pk)
+            Ad = self._held_Ad if inst.Ad is None else inst.Ad
+            Bd = self._held_Bd if inst.Bd is None else inst.Bd
             outcome, cost, bound, nodes, first = self._solve_moving(
-                x, ref, g, trans0, self._held_Ad if Ad is None else Ad, self._held_Bd if Bd is None else Bd,
-                *args, incumbent, budget, u,
-            )  # fmt: skip
+                x, ref, g, trans0, Ad, Bd, *args, incumbent, budget, u
+            )
             args = args[2:]  # the search's constants, tables and workspace, now of that model
         else:
             args = pk.args

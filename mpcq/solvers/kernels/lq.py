@@ -44,11 +44,11 @@ __all__ = [
     "PINV_RTOL",
     "affine_cost_to_go",
     "cost_to_go",
+    "directions_by_product",
     "ginv_of_symmetric_part",
     "lq_cost_to_go",
-    "stage",
-    "directions_by_product",
     "product_pays",
+    "stage",
     "stage_directions",
     "switching_cost_to_go",
     "symmetric_ginv",
@@ -354,7 +354,7 @@ def stage_directions(Bd, pat, cnt, S, D, dSd):
     """Each step's moves ``D[j, k] = B_j pat[j, k]`` (N, kmax, n) and ``dSd[j, k] = D[j, k]ᵀ S_{j+1}
     D[j, k]`` for the first ``cnt[j]`` labels of step ``j`` (``Bd`` held or per stage), by a
     quadratic form per label: :func:`directions_by_product` where :func:`product_pays`."""
-    N, _, m = pat.shape
+    N = pat.shape[0]
     n = D.shape[2]
     for j in range(N):
         B = stage(Bd, j)
