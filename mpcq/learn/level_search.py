@@ -124,7 +124,10 @@ def search_arrays(sc: Scenario, horizon: int, pairs: bool) -> SearchArrays:
     """The compiled search's arrays for ``sc`` over ``horizon`` steps (the pair table only when
     ``pairs``: about (N·m)² floats, 3.3 MB for m = 128 at N = 5)."""
     form = least_squares_form(HorizonModel(sc, horizon))
-    G = pair_table(form.At, form.root_index, form.root_value, sc.m) if pairs else NO_GRAM
+    grid, allowed = channel_grid(sc)
+    G = NO_GRAM
+    if pairs:
+        G = pair_table(form.At, form.root_index, form.root_value, form.norms, form.d, grid, allowed)
     diag = np.ascontiguousarray(np.vstack([form.norms, form.d]))
     return SearchArrays(form.At, form.root_index, form.root_value, np.ascontiguousarray(form.offset), diag, G)
 

@@ -45,7 +45,7 @@ def levels_of(i, m, grid, allowed, lo, hi):
 def test_pair_search_ends_where_no_single_or_pair_move_lowers_j(seed, m, N, p, width):
     At, Ci, Cv, d, grid, allowed, A, norms, rng = problem(seed, m, N, p, width)
     L = m * N
-    pairs = pair_table(At, Ci, Cv, m)
+    pairs = pair_table(At, Ci, Cv, norms, d, grid, allowed)
     np.testing.assert_allclose(pairs[:L], A.T @ A, atol=1e-12)
     for trial in range(12):
         root_offset = rng.normal(size=L) * (0.2 if width else 0.0)

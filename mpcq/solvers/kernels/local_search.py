@@ -41,7 +41,11 @@ trained policy, the same moves and results before and after each):
   earlier step; a partner in use prices its pairs itself);
 * the single prices are formed level by level over each step's variables, one store per element
   (:func:`_level_prices`): loops that write several rows of the work space at once did not
-  vectorise.
+  vectorise;
+* the screens a search starts from are read from a table of every variable's screen at every level
+  (:func:`pair_table`'s last rows, selected level by level, :func:`_start_screens`) instead of
+  computed one by one: 5.6 -> about 1 µs of each search's set-up on ``overcomplete-m128``
+  (a trained policy's closed-loop decision 81-85 -> 73-74 µs, the same moves).
 
 Together: the search from a trained policy's start on ``overcomplete-m128`` at N = 5 in 55 µs
 instead of 117, from u = 0 in 44 instead of 105 (``overcomplete-m64``: 37 and 25 instead of 73 and
@@ -257,6 +261,58 @@ def _screen(norms, d, grid, allowed, lo, hi, U, i, work):  # pragma: no cover - 
 
 
 @njit(cache=True)
+def _start_screens(pairs, norms, d, grid, allowed, lo, hi, U, work):  # pragma: no cover - compiled
+    """Every variable's :func:`_screen` at the search's start: read from :func:`pair_table`'s screens
+    where the variable is unbounded at one of its channel's levels (the same numbers: the table is
+    :func:`_screen`'s), level by level over all variables (vectorised: one select per element);
+    computed for the rest (held variables, other bounds)."""
+    K = grid.shape[0]
+    base = pairs.shape[0] - 3 * K
+    furthest, below, above = work[K + 2], work[K + 3], work[K + 4]
+    for i in range(U.shape[0]):
+        below[i] = np.nan  # not yet screened
+    for k in range(K):
+        row = base + 3 * k
+        _take_screens(grid[k], U, lo, hi, pairs[row], pairs[row + 1], pairs[row + 2], furthest, below, above)
+    missing = 0
+    for i in range(U.shape[0]):
+        missing += below[i] != below[i]
+    if missing:
+        for i in range(U.shape[0]):
+            if below[i] != below[i]:
+                _screen(norms, d, grid, allowed, lo, hi, U, i, work)
+
+
+@njit(cache=True)
+def _take_screens(v, U, lo, hi, far, low, high, furthest, below, above):  # pragma: no cover - compiled
+    """The table's screens at level ``v`` (``far``, ``low``, ``high``; NaN where the channel does not
+    allow it) for the unbounded variables at ``v`` (vectorised as :func:`_level_prices`)."""
+    for i in range(U.shape[0]):
+        take = (U[i] == v) & (lo[i] == -np.inf) & (hi[i] == np.inf) & (low[i] == low[i])
+        furthest[i] = far[i] if take else furthest[i]
+        below[i] = low[i] if take else below[i]
+        above[i] = high[i] if take else above[i]
+
+
+@njit(cache=True)
+def _screen_table(norms, d, grid, allowed, out):  # pragma: no cover - compiled
+    """:func:`pair_table`'s last ``3 K`` rows (``out``): for each level ``k``, every unbounded
+    variable's :func:`_screen` at ``grid[k]`` (its largest step, then the interval's two ends; NaN where
+    its channel does not allow the level)."""
+    L, K = out.shape[1], grid.shape[0]
+    lo, hi = np.full(L, -np.inf), np.full(L, np.inf)
+    work = np.zeros((K + 5, L))
+    out[:] = np.nan
+    for k in range(K):
+        U = np.full(L, grid[k])
+        for i in range(L):
+            if allowed[i % allowed.shape[0], k]:
+                _screen(norms, d, grid, allowed, lo, hi, U, i, work)
+                for row in range(3):
+                    out[3 * k + row, i] = work[K + 2 + row, i]
+
+
+@njit(cache=True)
 def least_squares_value(At, Ci, Cv, offset, d, xq, xr, U):  # pragma: no cover - compiled
     """``‖b + AU‖² + Σ_i d_i U_i²`` for one sequence ``U`` (N·m,) (``J`` less ``e_0ᵀQe_0``)."""
     r = np.empty(offset.shape[0])
@@ -284,12 +340,14 @@ def descend_pairs(
     """:func:`descend`, then the best two-variable move (see the module docs), in turn, until neither
     lowers ``J`` by more than 1e-15 or ``max_moves`` pair moves were made; returns the pair moves.
 
-    ``pairs`` is :func:`pair_table` (L + N + p, L): row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the
-    Gram matrix of ``At``'s rows), row ``L + t`` each variable's entry with its channel at step ``t``
-    (``j = i % m + t m``), then ``At`` transposed. ``work`` (K + 6, L, :func:`pair_work`) is work
-    space (``K`` the grid's levels: each variable's price of each level alone, then the gradient
-    ``Aᵀr``, kept up to date from the Gram rows: ``O(L)`` per change instead of ``O(L p)`` per pass;
-    each variable's lowest price alone and its largest step; its screen, :func:`_screen`; whether
+    ``pairs`` is :func:`pair_table` (L + N + p + 3K, L) of the same ``norms``, ``d``, ``grid`` and
+    ``allowed``: row ``i`` holds ``a_iᵀa_j`` for every ``j`` (the Gram matrix of ``At``'s rows), row
+    ``L + t`` each variable's entry with its channel at step ``t`` (``j = i % m + t m``), then ``At``
+    transposed, then the screens of unbounded variables at each level. ``work`` (K + 6, L,
+    :func:`pair_work`) is work space (``K`` the grid's levels: each variable's price of each level
+    alone, then the gradient ``Aᵀr``, kept up to date from the Gram rows: ``O(L)`` per change
+    instead of ``O(L p)`` per pass; each variable's lowest price alone and its largest step; its
+    screen, :func:`_screen`; whether
     an idle pair might start from it). Levels and bounds as in :func:`descend`, and its
     single-variable moves first; ties go to the first pair found (in variable order, then level
     order).
@@ -308,8 +366,7 @@ def descend_pairs(
     for k in range(Ci.shape[1]):
         for i in range(L):
             grad[i] += Cv[i, k] * r[p + Ci[i, k]]
-    for i in range(L):
-        _screen(norms, d, grid, allowed, lo, hi, U, i, work)
+    _start_screens(pairs, norms, d, grid, allowed, lo, hi, U, work)
     moves = 0
     while True:
         _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, 64)
@@ -410,13 +467,19 @@ def _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, i, step, U, r, wor
     _screen(norms, d, grid, allowed, lo, hi, U, i, work)
 
 
-def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.ndarray:
-    """The ``pairs`` argument (L + N + p, L) of :func:`descend_pairs` for the columns of ``A``
-    (``At`` (L, p) and the root rows) of ``m`` channels: their Gram matrix; ``N`` rows of each
-    variable's entry with its own channel at step ``t`` (row ``L + t``, contiguous over the
-    variables: the scan of pairs not in use reads it in order instead of one entry per Gram row);
-    then ``Aᵀ``'s ``p`` dense rows as rows (``At`` transposed: the gradient of all columns at once)."""
-    L = At.shape[0]
+def pair_table(
+    At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, norms: np.ndarray, d: np.ndarray, grid: np.ndarray,
+    allowed: np.ndarray,
+) -> np.ndarray:
+    """The ``pairs`` argument (L + N + p + 3K, L) of :func:`descend_pairs` for the columns of ``A``
+    (``At`` (L, p) and the root rows) of ``m`` channels (``allowed``'s rows): their Gram matrix;
+    ``N`` rows of each variable's entry with its own channel at step ``t`` (row ``L + t``,
+    contiguous over the variables: the scan of pairs not in use reads it in order instead of one
+    entry per Gram row); ``Aᵀ``'s ``p`` dense rows as rows (``At`` transposed: the gradient of all
+    columns at once); then each unbounded variable's screen at each of the ``K`` levels
+    (:func:`_screen`, three rows per level: a search's start reads them instead of computing one
+    per variable, a third of its set-up on ``overcomplete-m128`` at N = 5)."""
+    L, m, K = At.shape[0], allowed.shape[0], grid.shape[0]
     G = At @ At.T
     if Ci.shape[1]:
         root = np.zeros((L, L))  # the root rows' Aᵀ (L rows of them: one per variable)
@@ -425,7 +488,12 @@ def pair_table(At: np.ndarray, Ci: np.ndarray, Cv: np.ndarray, m: int) -> np.nda
         G += root @ root.T
     rows = np.arange(L)[:, None]
     same = G[rows, rows % m + m * np.arange(L // m)[None, :]]
-    return np.ascontiguousarray(np.vstack([G, same.T, At.T]))
+    screens = np.zeros((3 * K, L))
+    _screen_table(
+        np.ascontiguousarray(norms, dtype=float), np.ascontiguousarray(d, dtype=float),
+        np.ascontiguousarray(grid, dtype=float), np.ascontiguousarray(allowed, dtype=bool), screens,
+    )  # fmt: skip
+    return np.ascontiguousarray(np.vstack([G, same.T, At.T, screens]))
 
 
 @njit(cache=True)
