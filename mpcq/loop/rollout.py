@@ -224,8 +224,10 @@ def shifted_plan(plan: np.ndarray, hold_last: bool = False) -> np.ndarray:
     """The next step's warm start from this step's plan (N, m): its steps 1.. moved up one, then
     "do nothing" (0), or with ``hold_last`` the last pattern again (a transition every step limit
     allows)."""
-    tail = plan[-1:] if hold_last else np.zeros((1, plan.shape[1]), dtype=np.int8)
-    return np.vstack([plan[1:], tail])
+    shifted = np.empty_like(plan)  # filled in place: a third of vstack's time on a decision's path
+    shifted[:-1] = plan[1:]
+    shifted[-1] = plan[-1] if hold_last else 0
+    return shifted
 
 
 def _policy_decision(sc: Scenario, pattern: np.ndarray, mask: np.ndarray | None) -> Decision:
