@@ -43,9 +43,12 @@ trained policy, the same moves and results before and after each):
   (:func:`_level_prices`): loops that write several rows of the work space at once did not
   vectorise;
 * the screens a search starts from are read from a table of every variable's screen at every level
-  (:func:`pair_table`'s last rows, selected level by level, :func:`_start_screens`) instead of
-  computed one by one: 5.6 -> about 1 µs of each search's set-up on ``overcomplete-m128``
-  (a trained policy's closed-loop decision 81-85 -> 73-74 µs, the same moves).
+  (:func:`pair_table`'s last rows; the rows of the level nearest 0 copied whole, the few variables
+  elsewhere looked up, :func:`_start_screens`) instead of computed one by one: 5.6 -> 1.6 µs of
+  each search's set-up on ``overcomplete-m128`` at N = 5 (a selection level by level took 3.4:
+  those loops did not vectorise);
+* the scan's channel and step of a variable (an integer division each) are computed only for the
+  idle variables whose pairs it prices.
 
 Together: the search from a trained policy's start on ``overcomplete-m128`` at N = 5 in 55 µs
 instead of 117, from u = 0 in 44 instead of 105 (``overcomplete-m64``: 37 and 25 instead of 73 and
@@ -262,36 +265,57 @@ def _screen(norms, d, grid, allowed, lo, hi, U, i, work):  # pragma: no cover - 
 
 @njit(cache=True)
 def _start_screens(pairs, norms, d, grid, allowed, lo, hi, U, work):  # pragma: no cover - compiled
-    """Every variable's :func:`_screen` at the search's start: read from :func:`pair_table`'s screens
+    """Every variable's :func:`_screen` at the search's start, read from :func:`pair_table`'s screens
     where the variable is unbounded at one of its channel's levels (the same numbers: the table is
-    :func:`_screen`'s), level by level over all variables (vectorised: one select per element);
-    computed for the rest (held variables, other bounds)."""
+    :func:`_screen`'s), computed for the rest (held variables, other bounds). A start is mostly at
+    the level nearest 0: that level's rows are copied whole (vectorised), and only the variables
+    elsewhere, found by a vectorised count, are looked up one by one."""
     K = grid.shape[0]
     base = pairs.shape[0] - 3 * K
-    furthest, below, above = work[K + 2], work[K + 3], work[K + 4]
-    for i in range(U.shape[0]):
-        below[i] = np.nan  # not yet screened
+    usual = 0
     for k in range(K):
-        row = base + 3 * k
-        _take_screens(grid[k], U, lo, hi, pairs[row], pairs[row + 1], pairs[row + 2], furthest, below, above)
-    missing = 0
+        if abs(grid[k]) < abs(grid[usual]):
+            usual = k
+    v = grid[usual]
+    for q in range(3):
+        _copy_row(pairs[base + 3 * usual + q], work[K + 2 + q])
+    if _elsewhere(v, U, lo, hi, work[K + 3]) == 0:
+        return
     for i in range(U.shape[0]):
-        missing += below[i] != below[i]
-    if missing:
-        for i in range(U.shape[0]):
-            if below[i] != below[i]:
-                _screen(norms, d, grid, allowed, lo, hi, U, i, work)
+        if U[i] == v and lo[i] == -np.inf and hi[i] == np.inf and work[K + 3, i] == work[K + 3, i]:
+            continue
+        k = _level_index(grid, U[i])
+        if k >= 0 and lo[i] == -np.inf and hi[i] == np.inf and allowed[i % allowed.shape[0], k]:
+            for q in range(3):
+                work[K + 2 + q, i] = pairs[base + 3 * k + q, i]
+        else:
+            _screen(norms, d, grid, allowed, lo, hi, U, i, work)
 
 
 @njit(cache=True)
-def _take_screens(v, U, lo, hi, far, low, high, furthest, below, above):  # pragma: no cover - compiled
-    """The table's screens at level ``v`` (``far``, ``low``, ``high``; NaN where the channel does not
-    allow it) for the unbounded variables at ``v`` (vectorised as :func:`_level_prices`)."""
+def _copy_row(source, target):  # pragma: no cover - compiled
+    for i in range(source.shape[0]):
+        target[i] = source[i]
+
+
+@njit(cache=True)
+def _elsewhere(v, U, lo, hi, below):  # pragma: no cover - compiled
+    """How many variables the copied rows of level ``v`` do not screen: not at ``v``, bounded, or
+    at a level their channel does not allow (a NaN in the table) (vectorised: a count)."""
+    count = 0
     for i in range(U.shape[0]):
-        take = (U[i] == v) & (lo[i] == -np.inf) & (hi[i] == np.inf) & (low[i] == low[i])
-        furthest[i] = far[i] if take else furthest[i]
-        below[i] = low[i] if take else below[i]
-        above[i] = high[i] if take else above[i]
+        b = below[i]
+        count += (U[i] != v) | (lo[i] != -np.inf) | (hi[i] != np.inf) | (b != b)
+    return count
+
+
+@njit(cache=True)
+def _level_index(grid, u):  # pragma: no cover - compiled
+    """The index of level ``u`` in ``grid``, else -1."""
+    for k in range(grid.shape[0]):
+        if grid[k] == u:
+            return k
+    return -1
 
 
 @njit(cache=True)
@@ -390,7 +414,6 @@ def descend_pairs(
         best, bi, bj, bsi, bsj = -1e-15, -1, -1, 0.0, 0.0
         for i in range(L):
             ui = U[i]
-            c, stage = i % m, i // m
             if ui != 0.0:  # a variable in use: every partner (an exchange of channels)
                 for ki in range(K):
                     di = work[ki, i]
@@ -416,6 +439,7 @@ def descend_pairs(
             # such pairs cannot beat the best: |2 s_i s_j G_ij| <= 2 |G_ij| reach_i reach_j
             if candidate[i] == 0.0 or low[i] == np.inf:
                 continue
+            c, stage = i % m, i // m  # here only: an integer division per variable costs a scan's tenth
             for t in range(stage + 1, N):
                 j = c + t * m
                 if U[j] != 0.0:
