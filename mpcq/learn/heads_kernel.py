@@ -151,15 +151,16 @@ def _off_levels(U, grid, allowed):  # pragma: no cover - compiled
     """The first entry of ``U`` (N·m,) that is not one of its channel's levels (``grid[g]`` where
     ``allowed[c, g]``), else -1."""
     m, G = allowed.shape
-    for i in range(U.shape[0]):
-        c = i % m
-        found = False
-        for g in range(G):
-            if allowed[c, g] and U[i] == grid[g]:
-                found = True
-                break
-        if not found:
-            return i
+    for t in range(U.shape[0] // m):  # step by step: no integer division per entry
+        for c in range(m):
+            i = t * m + c
+            found = False
+            for g in range(G):
+                if allowed[c, g] and U[i] == grid[g]:
+                    found = True
+                    break
+            if not found:
+                return i
     return -1
 
 
