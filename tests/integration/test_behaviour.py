@@ -9,12 +9,22 @@ general branch and bound bounds problems with switching terms by the cost-to-go 
 every answer staying the same. A second: its search skips the canonical second pass where nothing
 the first cut is within the tolerance of the optimum (docs/design.md §1), so its node counts on
 every scenario of the general class may only fall too, with the same answers.
+
+One allowance that is not a change: where two sequences tie exactly (the paper's mirrored channels:
+-1 on one, +1 on its mirror), sphere decoding picks one by the rounding of its factorisation, which
+follows the machine's LAPACK. The record was written on an AMD EPYC; on an Intel Xeon seven of the
+exact solvers' ``u`` arrays take the other sequence of such ties, with every cost, status and node
+count the same. There an exact solver's different ``u`` is accepted only where it is a tie: it
+respects the instance's mask and its cost under the model equals the recorded sequence's to 1e-12.
 """
 
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+import mpcq
+from mpcq.core.horizon import HorizonModel
 
 from . import behaviour
 
@@ -68,5 +78,22 @@ def test_answers_equal_the_record(now, recorded, section):
             assert np.all(got <= want) and got.sum() < want.sum(), key
         elif want.dtype.kind == "f":
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=key)
+        elif key.endswith("/u") and key.startswith(("solve/", "batch/")) and not np.array_equal(got, want):
+            assert_ties(key, want, got)
         else:
             np.testing.assert_array_equal(got, want, err_msg=key)
+
+
+def assert_ties(key: str, want: np.ndarray, got: np.ndarray) -> None:
+    """Each instance where an exact solver's ``u`` differs from the record is a tie (see the module):
+    the new sequence respects the instance's mask and costs what the recorded one does."""
+    section, name, horizon = key.split("/")[:3]
+    sc, N = mpcq.load_scenario(name), int(horizon[1:])
+    X, Xr, masks = behaviour._states(sc, 24, seed=N)
+    model = HorizonModel(sc, N)
+    for i in np.flatnonzero(np.any(got != want, axis=(1, 2))):
+        mask = masks[i] if section == "solve" else None
+        if mask is not None:
+            assert not np.any(got[i][:, ~mask]), (key, i, "a dropped channel used")
+        recorded, now = model.cost(X[i], Xr[i], want[i]), model.cost(X[i], Xr[i], got[i])
+        assert now == pytest.approx(recorded, rel=1e-12, abs=1e-15), (key, i, recorded, now)
