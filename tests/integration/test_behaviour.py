@@ -10,11 +10,12 @@ every answer staying the same. A second: its search skips the canonical second p
 the first cut is within the tolerance of the optimum (docs/design.md §1), so its node counts on
 every scenario of the general class may only fall too, with the same answers.
 
-One allowance that is not a change: where two sequences tie exactly (the paper's mirrored channels:
--1 on one, +1 on its mirror), sphere decoding picks one by the rounding of its factorisation, which
-follows the machine's LAPACK. The record was written on an AMD EPYC; on an Intel Xeon seven of the
-exact solvers' ``u`` arrays take the other sequence of such ties, with every cost, status and node
-count the same. There an exact solver's different ``u`` is accepted only where it is a tie: it
+One allowance that is not a change: where two sequences tie exactly (as the paper's mirrored
+channels do: -1 on one, +1 on its mirror), sphere decoding picks one by the rounding of its
+factorisation, which follows the machine's LAPACK. The record was written on an AMD EPYC; on an
+Intel Xeon seven of the ``u`` arrays of sphere decoding (``sphere``, and ``exact`` on ``ternary16``,
+which is sphere decoding there) take the other sequence of such ties, with every cost, status and
+node count the same. There an exact solver's different ``u`` is accepted only where it is a tie: it
 respects the instance's mask and its cost under the model equals the recorded sequence's to 1e-12.
 """
 
