@@ -52,8 +52,10 @@ trained policy, the same moves and results before and after each):
 
 Together: the search from a trained policy's start on ``overcomplete-m128`` at N = 5 in 55 µs
 instead of 117, from u = 0 in 44 instead of 105 (``overcomplete-m64``: 37 and 25 instead of 73 and
-50), on the 2-core machine. Most of what is left from the policy's start is its first descent:
-about 50 single moves (each an ``O(L)`` gradient update) before the first pair scan.
+50), on the 2-core AMD machine, before the screen table; with it, on the Intel one of 12-18, 23 and
+28 µs instead of 28 and 34. What is left is mostly the set-up (the gradient 2.1 µs, the screens
+1.6) and one or two pair scans of about 5 µs each: on a planning policy's closed-loop decisions
+the single moves take a median of two passes from its start and four from u = 0.
 """
 
 from __future__ import annotations
