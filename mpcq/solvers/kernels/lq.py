@@ -379,6 +379,18 @@ def product_pays(cnt, n: int, m: int) -> bool:
     return n > m and np.max(cnt) * (n - m) > 2 * n * m
 
 
+@njit(cache=True, inline="always")
+def _product(X, Y, out):
+    """``out = X Y``, each entry summed over the inner index in order (the products of
+    :func:`directions_by_product`; ``X`` may be a transposed view)."""
+    for a in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            acc = 0.0
+            for b in range(X.shape[1]):
+                acc += X[a, b] * Y[b, i]
+            out[a, i] = acc
+
+
 @njit(cache=True)
 def directions_by_product(Bd, pat, cnt, S, D, dSd):
     """:func:`stage_directions` with each ``dSd[j, k]`` as ``pᵀ (B_jᵀ S_{j+1} B_j) p`` for the
@@ -390,18 +402,8 @@ def directions_by_product(Bd, pat, cnt, S, D, dSd):
     for j in range(N):
         B = stage(Bd, j)
         Sn = S[j + 1]
-        for a in range(n):
-            for i in range(m):
-                acc = 0.0
-                for b in range(n):
-                    acc += Sn[a, b] * B[b, i]
-                SB[a, i] = acc
-        for i in range(m):
-            for c in range(m):
-                acc = 0.0
-                for a in range(n):
-                    acc += B[a, i] * SB[a, c]
-                BSB[i, c] = acc
+        _product(Sn, B, SB)
+        _product(B.T, SB, BSB)
         for k in range(cnt[j]):
             _label_move(B, pat, j, k, D)
             quad = 0.0
