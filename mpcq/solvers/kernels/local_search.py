@@ -284,10 +284,11 @@ def _start_screens(pairs, norms, d, grid, allowed, lo, hi, U, work):  # pragma: 
     if _elsewhere(v, U, lo, hi, work[K + 3]) == 0:
         return
     for i in range(U.shape[0]):
-        if U[i] == v and lo[i] == -np.inf and hi[i] == np.inf and work[K + 3, i] == work[K + 3, i]:
+        free = lo[i] == -np.inf and hi[i] == np.inf
+        if free and U[i] == v and work[K + 3, i] == work[K + 3, i]:
             continue
-        k = _level_index(grid, U[i])
-        if k >= 0 and lo[i] == -np.inf and hi[i] == np.inf and allowed[i % allowed.shape[0], k]:
+        k = _level_index(grid, U[i]) if free else -1
+        if k >= 0 and allowed[i % allowed.shape[0], k]:
             for q in range(3):
                 work[K + 2 + q, i] = pairs[base + 3 * k + q, i]
         else:
