@@ -11,13 +11,14 @@ steps, ``SPHERE_TEST_PROTOCOL``) and, side by side on the same loop,
   by single-variable moves and by pairs;
 * for each of ``--seeds`` training seeds (``train-surrogate`` defaults, one torch thread): the heads
   alone (``decode="argmax"``), the heads + single-variable search (``"search"``, the default below
-  N = 4) and the heads + pair search (``"pairs"``, the default from N = 4);
+  N = 4), the heads + pair search from two starts (``"pairs"``) and the heads + pair search with
+  restarts (``"drops"``, the default from N = 4);
 
 the closed-loop cost Σ‖e‖² over the exact MPC's (median and worst over seeds) and the decision
 latency on the exact loop's states (single calls, median and p95), against ``MPC.solve`` on the same
 states, in this run. For the first ``--dagger-seeds`` seeds also DAgger (:mod:`mpcq.learn.dagger`:
 two rounds of 4000 rows of the policy's own closed loops, labelled by the exact MPC), decoded by
-pairs.
+the default.
 
 Then an unseen member of the family with a coupled ``R`` (``overcomplete(48, seed=1,
 coupling=0.05)``: neighbouring channels' effort coupled, written to a TOML file) through the CLI as
@@ -51,17 +52,23 @@ from mpcq.core.scenario import Scenario  # noqa: E402
 from mpcq.core.scenarios.overcomplete import overcomplete  # noqa: E402
 from mpcq.learn.checkpoint import load_policy  # noqa: E402
 from mpcq.learn.dagger import DaggerConfig, train_dagger  # noqa: E402
+from mpcq.learn.heads import default_decode  # noqa: E402
 from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
 from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL  # noqa: E402
 from mpcq.loop.rollout import PolicyController, total_cost  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
-SCHEMA = "mpcq-learning-at-scale/1"
+SCHEMA = "mpcq-learning-at-scale/2"
 HORIZON = 5
-DECODES = ("argmax", "search", "pairs")
-#: the pairs decode in closed loop without its plan: each search from the heads' start and u = 0
-UNPLANNED = "pairs_no_plan"
+DECODES = ("argmax", "search", "pairs", "drops")
+#: the decode a new checkpoint gets at the horizon (the targets are judged on it)
+DEFAULT = default_decode(HORIZON)
+#: the default decode in closed loop without its plan: each search from the heads' start and 0
+UNPLANNED = f"{DEFAULT}_no_plan"
+#: the no-network searches: from u = 0 (no plan), and planned as a planning policy is
+BASELINES = ("search", "pairs", "drops")
+PLANNED = ("pairs", "drops")
 #: the unseen member: another seed of the family, neighbouring channels' effort coupled
 UNSEEN = {"m": 48, "seed": 1, "coupling": 0.05}
 #: issue 24's targets
@@ -104,13 +111,14 @@ def judge(policy, sc: Scenario, exact_cost: float, states: list, plan: bool = Tr
 
 
 def baselines(sc: Scenario, exact_cost: float, states: list) -> dict:
-    """The searches with no network: from u = 0 alone (``search``, ``pairs``), and the pair search in
-    closed loop seeded by its previous plan too (``pairs_plan``)."""
+    """The searches with no network: from u = 0 alone (:data:`BASELINES`), and the pair searches in
+    closed loop seeded by their previous plan too (``pairs_plan``, ``drops_plan``)."""
     out = {
         moves: judge(LevelSearchPolicy(sc, HORIZON, moves), sc, exact_cost, states, plan=False)
-        for moves in ("search", "pairs")
+        for moves in BASELINES
     }
-    out["pairs_plan"] = judge(LevelSearchPolicy(sc, HORIZON, "pairs"), sc, exact_cost, states)
+    for moves in PLANNED:
+        out[f"{moves}_plan"] = judge(LevelSearchPolicy(sc, HORIZON, moves), sc, exact_cost, states)
     return out
 
 
@@ -120,7 +128,7 @@ def decodes(policy, sc: Scenario, exact_cost: float, states: list) -> dict:
     for decode in DECODES:
         policy.decode = decode
         out[decode] = judge(policy, sc, exact_cost, states)
-    policy.decode = "pairs"
+    policy.decode = DEFAULT
     out[UNPLANNED] = judge(policy, sc, exact_cost, states, plan=False)
     policy.decode = default
     return out
@@ -159,9 +167,10 @@ def family_block(name: str, args, tmp: Path) -> dict:
                 "rows_trained": rounds.rows,
                 "generation_s": rounds.seconds,
                 "train_s": sum(h.seconds for h in rounds.trainings),
-                "pairs": judge(policy, sc, exact_cost, states),
+                "decode": policy.decode,
+                DEFAULT: judge(policy, sc, exact_cost, states),
             }
-            log(f"{name} seed {seed}: DAgger + pairs {entry['dagger']['pairs']['ratio']:.3f}")
+            log(f"{name} seed {seed}: DAgger + {DEFAULT} {entry['dagger'][DEFAULT]['ratio']:.3f}")
         seeds.append(entry)
     return {
         "scenario": name,
@@ -234,11 +243,17 @@ def _seeds_row(name: str, judged: list[dict], exact: dict) -> str:
 
 
 def _baseline_name(moves: str) -> str:
-    return "pairs from its previous plan and u = 0" if moves == "pairs_plan" else f"{moves} from u = 0"
+    if moves == "pairs_plan":
+        return "pairs from its previous plan and u = 0"
+    if moves == "drops_plan":
+        return "drops from its previous plan"
+    return f"{moves} from u = 0"
 
 
 def _decode_name(decode: str) -> str:
-    return {"pairs": "pairs (plan)", UNPLANNED: "pairs, no plan"}.get(decode, decode)
+    return {"pairs": "pairs (plan)", "drops": "drops (plan)", UNPLANNED: f"{DEFAULT}, no plan"}.get(
+        decode, decode
+    )
 
 
 def render(report: dict) -> str:
@@ -253,11 +268,14 @@ def render(report: dict) -> str:
         "as its controller makes it (median, p95); `MPC.solve` timed on a subset of the exact loop's "
         "states. Policies: `train-surrogate` defaults, one per training seed, on one "
         "`mpcq generate --n 10000` set; decoded by the heads alone (`argmax`), the heads + "
-        "single-variable level search (`search`), or the heads + pair moves (`pairs`, the default from "
-        "N = 4), each search also run from u = 0 (the lower kept). In closed loop a `pairs` policy plans "
-        "(`PlanController`): the search starts from the heads' pattern followed by the previous plan "
-        "shifted by one step, as the exact MPC's receding horizon warm-starts; `no plan` rows start it "
-        "from the heads' pattern and 0. Beside them the same searches with no network.",
+        "single-variable level search (`search`, also run from u = 0, the lower kept), the heads + pair "
+        "moves from the heads' start and from u = 0 (`pairs`), or the heads + pair moves with restarts "
+        "from the heads' start alone (`drops`: the pair search restarted with each move of the first "
+        "two steps held at 0 in turn, the lowest kept; the default from N = 4). In closed loop a "
+        "`pairs` or `drops` policy plans (`PlanController`): the search starts from the heads' pattern "
+        "followed by the previous plan shifted by one step, as the exact MPC's receding horizon "
+        "warm-starts; `no plan` rows start it from the heads' pattern and 0. Beside them the same "
+        "searches with no network.",
         "",
     ]
     for block in report["families"]:
@@ -283,27 +301,29 @@ def render(report: dict) -> str:
                 _seeds_row(f"network + {_decode_name(decode)}", [s[decode] for s in block["seeds"]], ex)
             )
         if all(UNPLANNED in s for s in block["seeds"]):
-            lines.append(_seeds_row("network + pairs, no plan", [s[UNPLANNED] for s in block["seeds"]], ex))
+            lines.append(
+                _seeds_row(f"network + {_decode_name(UNPLANNED)}", [s[UNPLANNED] for s in block["seeds"]], ex)
+            )
         dagger = [s["dagger"] for s in block["seeds"] if "dagger" in s]
         if dagger:
             name = (
                 f"network after DAgger ({dagger[0]['rounds']} rounds × {dagger[0]['rows_per_round']} rows) "
-                f"+ pairs, {len(dagger)} seeds"
+                f"+ {_decode_name(DEFAULT)}, {len(dagger)} seeds"
             )
-            lines.append(_seeds_row(name, [d["pairs"] for d in dagger], ex))
+            lines.append(_seeds_row(name, [d[DEFAULT] for d in dagger], ex))
+        columns = [_decode_name(d) for d in (*DECODES, UNPLANNED)] + [f"DAgger + {_decode_name(DEFAULT)}"]
         lines += [
             "",
             "Per seed (closed loop / exact):",
             "",
-            "| seed | epochs | train s | val whole patterns | argmax | search | pairs (plan) "
-            "| pairs, no plan | DAgger + pairs (plan) |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| seed | epochs | train s | val whole patterns | " + " | ".join(columns) + " |",
+            "|---|---|---|---|" + "---|" * len(columns),
         ]
         for s in block["seeds"]:
             lines.append(
                 f"| {s['seed']} | {s['epochs']} | {s['train_s']:.0f} | {s['val_pattern_match']:.1%} | "
                 + " | ".join(f"{s[d]['ratio']:.3f}" if d in s else "" for d in (*DECODES, UNPLANNED))
-                + (f" | {s['dagger']['pairs']['ratio']:.3f} |" if "dagger" in s else " | |")
+                + (f" | {s['dagger'][DEFAULT]['ratio']:.3f} |" if "dagger" in s else " | |")
             )
         lines.append("")
     unseen = report.get("unseen")
@@ -364,17 +384,16 @@ def _quality(scenario: str, what: str, ratios: list[float]) -> str:
 def targets(report: dict) -> list[str]:
     out = []
     for block in report["families"]:
-        r = _ratios(block, "pairs")
-        us = float(np.median([s["pairs"]["median_us"] for s in block["seeds"]]))
+        r = _ratios(block, DEFAULT)
+        us = float(np.median([s[DEFAULT]["median_us"] for s in block["seeds"]]))
         speedup = block["exact"]["median_us"] / us
-        # like with like: the no-network pair search in closed loop plans too (where it was measured)
-        plain = block["no_network"]
-        zero = plain.get("pairs_plan", plain["pairs"])["ratio"]
+        # like with like: the same search with no network, in closed loop planned as the policy's
+        zero = block["no_network"][f"{DEFAULT}_plan"]["ratio"]
         out += [
-            _quality(block["scenario"], "learned closed loop (pairs)", r),
+            _quality(block["scenario"], f"learned closed loop ({DEFAULT})", r),
             f"{block['scenario']}: decision median {us:.0f} µs (<= {TARGET_US:.0f}): {met(us <= TARGET_US)}; "
             f"{speedup:.0f}× faster than exact (>= {TARGET_SPEEDUP:.0f}×): {met(speedup >= TARGET_SPEEDUP)}",
-            f"{block['scenario']}: the search alone (pairs, planned as the network's) is at {zero:.3f}"
+            f"{block['scenario']}: the search alone ({DEFAULT}, planned as the network's) is at {zero:.3f}"
             + (
                 ", within 5 % of exact: the network need not beat it"
                 if zero <= 1.05
@@ -382,12 +401,12 @@ def targets(report: dict) -> list[str]:
                 f"(target >= 20 %): {met(np.median(r) <= 0.8 * zero)}"
             ),
         ]
-        dagger = [s["dagger"]["pairs"] for s in block["seeds"] if "dagger" in s]
+        dagger = [s["dagger"][DEFAULT] for s in block["seeds"] if "dagger" in s]
         if dagger:
             us = float(np.median([d["median_us"] for d in dagger]))
             fast = block["exact"]["median_us"] / us
             out.append(
-                _quality(block["scenario"], "after DAgger (pairs)", [d["ratio"] for d in dagger])
+                _quality(block["scenario"], f"after DAgger ({DEFAULT})", [d["ratio"] for d in dagger])
                 + f"; decision median {us:.0f} µs (<= {TARGET_US:.0f}): {met(us <= TARGET_US)}; "
                 f"{fast:.0f}× faster than exact (>= {TARGET_SPEEDUP:.0f}×): {met(fast >= TARGET_SPEEDUP)}"
             )
@@ -411,10 +430,11 @@ def figure(report: dict, path: Path) -> None:
         for k, decode in enumerate(DECODES):
             r = _ratios(block, decode)
             ax.scatter(np.full(len(r), k), r, label=f"network + {decode}", zorder=3)
-        dagger = [s["dagger"]["pairs"]["ratio"] for s in block["seeds"] if "dagger" in s]
+        dagger = [s["dagger"][DEFAULT]["ratio"] for s in block["seeds"] if "dagger" in s]
         if dagger:
-            ax.scatter(np.full(len(dagger), len(DECODES) - 0.8), dagger, marker="x", label="DAgger + pairs")
-        for moves, style in (("search", ":"), ("pairs", "--")):
+            label = f"DAgger + {DEFAULT}"
+            ax.scatter(np.full(len(dagger), len(DECODES) - 0.8), dagger, marker="x", label=label)
+        for moves, style in (("search", ":"), ("pairs", "--"), ("drops_plan", "-.")):
             ax.axhline(
                 block["no_network"][moves]["ratio"], ls=style, color="grey", label=f"no network, {moves}"
             )

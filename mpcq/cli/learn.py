@@ -84,8 +84,9 @@ def train_surrogate(
         str | None,
         typer.Option(
             help="How channel heads decode: argmax (per channel), search (a level search on the MPC's "
-            "cost from the argmax) or pairs (that search, then two-variable moves); default for the "
-            "standard class: pairs from N = 4 on, else search."
+            "cost from the argmax), pairs (that search, then two-variable moves) or drops (pairs, then "
+            "restarts with one move dropped); default for the standard class: drops from N = 4 on, "
+            "else search."
         ),
     ] = None,
     state: Annotated[

@@ -20,12 +20,18 @@ A decision is decoded from the heads' scores in one of three ways (:data:`DECODE
   (one wrong channel is a wrong pattern), and the closed loop pays for the wrong ones; the search
   repairs them against the cost the MPC minimises, in a few passes of ``O(N m N n)`` each. It needs
   the standard class (no switching terms, no step limits: ``J`` is then the condensed quadratic).
-* ``"pairs"`` (the default from :data:`PAIRS_FROM_HORIZON` on): the same search, then two-variable
-  moves, in turn (:func:`mpcq.solvers.kernels.local_search.descend_pairs`: a channel in use
-  exchanged for another, or a channel's move shifted to another step), from the heads' pattern and
-  from ``u = 0``, keeping the sequence of lower ``J``. At long horizons the optimum is sparse and
-  single-variable minima are often one exchange away from it; minima from the two starts differ
-  often enough that keeping the better pays (``benchmarks/results/learning_at_scale.md``).
+* ``"pairs"``: the same search, then two-variable moves, in turn
+  (:func:`mpcq.solvers.kernels.local_search.descend_pairs`: a channel in use exchanged for another,
+  or a channel's move shifted to another step), from the heads' pattern and from ``u = 0``, keeping
+  the sequence of lower ``J``. At long horizons the optimum is sparse and single-variable minima
+  are often one exchange away from it.
+* ``"drops"`` (the default from :data:`PAIRS_FROM_HORIZON` on): the pair search from the heads'
+  pattern alone, then restarted from its minimum with each move of the first two steps held at 0
+  in turn (:func:`mpcq.solvers.kernels.local_search.descend_drops`), keeping the lowest ``J``. A
+  pair minimum that is not the optimum is mostly two exchanges from it, each raising ``J`` alone:
+  on a trained policy's closed-loop decisions on ``overcomplete-m128`` at N = 5 the restarts leave
+  18 % of them above the optimum where the two starts of ``"pairs"`` leave 25 %
+  (``benchmarks/results/learning_at_scale.md`` for the closed loops).
 
 :meth:`ChannelPolicy.act_sequence` returns the searched sequence (N, m) itself: the incumbent the
 ``guided`` solver (:mod:`mpcq.solvers.guided`) hands the exact search, in one call.
@@ -61,6 +67,7 @@ from mpcq.learn.heads_kernel import NO_SEARCH, OUTSIDE_FLAG, SINGLE_SEARCH, chan
 from mpcq.learn.level_search import (
     MOVES,
     NO_GRAM,
+    PAIR_MOVES,
     SearchArrays,
     channel_grid,
     check_searchable,
@@ -81,16 +88,17 @@ __all__ = [
 ]
 
 #: How a :class:`ChannelPolicy` turns its scores into a pattern (see the module docs).
-DECODES = ("argmax", "search", "pairs")
+DECODES = ("argmax", "search", "pairs", "drops")
 #: The kernels' search setting of each decode (the searches' own from :data:`~mpcq.learn.level_search.MOVES`).
 _SEARCH = {"argmax": NO_SEARCH, **MOVES}
-#: New checkpoints of the standard class decode by ``"pairs"`` from this horizon on, ``"search"`` below.
+#: New checkpoints of the standard class decode by ``"drops"`` (pair moves and restarts) from this
+#: horizon on, ``"search"`` below.
 PAIRS_FROM_HORIZON = 4
 
 
 def default_decode(horizon: int) -> str:
     """The decode a new channel-head checkpoint of the standard class gets at ``horizon``."""
-    return "pairs" if horizon >= PAIRS_FROM_HORIZON else "search"
+    return "drops" if horizon >= PAIRS_FROM_HORIZON else "search"
 
 
 def checkpoint_decode(architecture: dict) -> str:
@@ -132,8 +140,8 @@ class ChannelPolicy(MLPPolicy):
     Attributes
     ----------
     decode : str
-        ``"argmax"``, ``"search"`` or ``"pairs"`` (:data:`DECODES`); from the checkpoint, settable, and saved
-        by :meth:`save`.
+        ``"argmax"``, ``"search"``, ``"pairs"`` or ``"drops"`` (:data:`DECODES`); from the checkpoint,
+        settable, and saved by :meth:`save`.
     """
 
     def __init__(self, scenario: Scenario, layers, mean, scale, features, meta) -> None:
@@ -192,7 +200,7 @@ class ChannelPolicy(MLPPolicy):
     def _search_arrays(self) -> SearchArrays:
         """The level search's arrays for the policy's horizon (built once per move set: the Gram
         matrix of pair moves only for a policy that decodes by pairs)."""
-        pairs = self.decode == "pairs"
+        pairs = self.decode in PAIR_MOVES
         if self._search_form is None or (pairs and self._search_form.G is NO_GRAM):
             self._search_form = search_arrays(self.scenario, self.horizon, pairs)
             L, p = self._search_form.At.shape[0], self._search_form.offset.shape[0]
@@ -251,17 +259,18 @@ class ChannelPolicy(MLPPolicy):
     @property
     def warm_starts(self) -> bool:
         """Whether :meth:`act_sequence` is the decision a warm start seeds: with ``decode="pairs"``
-        (the closed loop then hands it the previous plan shifted,
+        or ``"drops"`` (the closed loop then hands it the previous plan shifted,
         :class:`~mpcq.loop.rollout.PlanController`)."""
-        return self.decode == "pairs"
+        return self.decode in PAIR_MOVES
 
     def act_sequence(
         self, x_qs: Any, x_ref: Any = None, available: Any = None, warm_start: Any = None
     ) -> np.ndarray:
         """The level search's whole sequence (N, m) int8 for one state pair: the heads' first
         pattern, the later steps from ``warm_start`` (N, m; its first step is not used) or 0,
-        searched on ``J`` by pairs where :attr:`decode` is ``"pairs"``, else by single-variable
-        moves (its first pattern is :meth:`act_pattern`'s with those decodes, without a warm start).
+        searched on ``J`` by pairs (and restarts) where :attr:`decode` is ``"pairs"`` (``"drops"``),
+        else by single-variable moves (its first pattern is :meth:`act_pattern`'s with those
+        decodes, without a warm start).
         ``available`` (m,) masks the first step only.
 
         It is a feasible sequence of a cost no higher than the start's, not a proven optimum: the

@@ -1,5 +1,5 @@
 """Compiled decisions of :class:`~mpcq.learn.heads.ChannelPolicy`: network, per-channel argmax and the
-level search of its ``decode="search"`` and ``"pairs"`` settings, in one numba call.
+level search of its ``decode="search"``, ``"pairs"`` and ``"drops"`` settings, in one numba call.
 
 The network is the one compiled forward pass of :func:`mpcq.learn.forward.network`; the search is
 the one level search of :func:`mpcq.solvers.kernels.local_search.descend`, minimising the MPC's own
@@ -19,7 +19,10 @@ It ends in a local minimum of ``J`` (no single level change lowers it), or after
 :data:`MAX_PASSES` passes, a bound that keeps the decision's time bounded. ``"pairs"`` goes on with
 the two-variable moves of :func:`~mpcq.solvers.kernels.local_search.descend_pairs` (an exchange of
 channels, or a channel's move shifted to another step), at most :data:`MAX_PAIR_MOVES` of them, and
-runs the same search from ``u = 0`` too, keeping whichever ends at the lower ``J``.
+runs the same search from ``u = 0`` too, keeping whichever ends at the lower ``J``. ``"drops"``
+runs the pair search from the heads' start alone, then restarts it from its minimum with one move
+of the first :data:`DROP_STEPS` steps held at 0 at a time, at most :data:`MAX_DROPS` restarts
+(:func:`~mpcq.solvers.kernels.local_search.descend_drops`), keeping the lowest ``J``.
 The kernels are compiled on a policy's first decision and cached on disk.
 """
 
@@ -32,6 +35,7 @@ from mpcq.common.compiled import compile_entry
 from mpcq.learn.forward import network, screen_state
 from mpcq.solvers.kernels.local_search import (
     descend,
+    descend_drops,
     descend_pairs,
     offset_term,
     pair_work,
@@ -40,6 +44,8 @@ from mpcq.solvers.kernels.local_search import (
 )
 
 __all__ = [
+    "DROP_SEARCH",
+    "MAX_DROPS",
     "MAX_PAIR_MOVES",
     "MAX_PASSES",
     "NO_SEARCH",
@@ -55,8 +61,19 @@ OUTSIDE_FLAG = 2
 MAX_PASSES = 32
 #: two-variable moves of the ``"pairs"`` search at most (each lowers ``J``; a handful in practice)
 MAX_PAIR_MOVES = 32
-#: the ``search`` argument of the kernels: the heads' pattern alone, single-variable moves, then pairs
-NO_SEARCH, SINGLE_SEARCH, PAIR_SEARCH = 0, 1, 2
+#: restarts of the ``"drops"`` search at most (each a pair search; the first two steps of a
+#: closed-loop decision hold two or three moves, so the bound is rarely reached)
+MAX_DROPS = 4
+#: the steps whose moves the ``"drops"`` search drops: the one the loop applies and the one its next
+#: search starts from. On the closed-loop decisions of a trained policy on ``overcomplete-m128`` at
+#: N = 5, dropping the moves of all five steps left 15 % of the decisions above the exact optimum of
+#: ``J`` in 71 µs a search, of the first two 18 % in 62 µs, of the first alone 23 % in 44 µs (the
+#: pair search from two starts: 25 % in 49 µs); in closed loop over five training seeds the first
+#: two gave the lowest median cost of the three (``benchmarks/results/learning_at_scale.md``)
+DROP_STEPS = 2
+#: the ``search`` argument of the kernels: the heads' pattern alone, single-variable moves, then
+#: pairs (from two starts), then pairs with restarts (from one start)
+NO_SEARCH, SINGLE_SEARCH, PAIR_SEARCH, DROP_SEARCH = 0, 1, 2, 3
 
 
 @njit(cache=True)
@@ -83,8 +100,9 @@ def _search(
     """The level search on ``J`` from ``U`` (in place; :func:`~mpcq.solvers.kernels.local_search.descend`,
     then :func:`~mpcq.solvers.kernels.local_search.descend_pairs` when ``search`` is
     :data:`PAIR_SEARCH`, with ``pairs`` its pair table and ``work`` its work space, from ``U`` and
-    from ``u = 0``, keeping the lower): each variable over its channel's levels, the first step's
-    channels that ``mask`` drops held at 0."""
+    from ``u = 0``, keeping the lower; :func:`~mpcq.solvers.kernels.local_search.descend_drops` from
+    ``U`` when it is :data:`DROP_SEARCH`): each variable over its channel's levels, the first
+    step's channels that ``mask`` drops held at 0."""
     m = allowed.shape[0]
     for i in range(U.shape[0]):
         held = i < m and not mask[i]
@@ -95,8 +113,12 @@ def _search(
     for i in range(U.shape[0]):
         from_zero = from_zero and U[i] == 0.0
     residual(At, Ci, Cv, r, U, r)
-    if search != PAIR_SEARCH:
+    if search == SINGLE_SEARCH:
         descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
+        return
+    if search == DROP_SEARCH:
+        descend_drops(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES,
+                      MAX_DROPS, DROP_STEPS * m)  # fmt: skip
         return
     descend_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES)
     if from_zero:

@@ -29,12 +29,13 @@ from mpcq.common.errors import MpcqInputError
 from mpcq.core.horizon import HorizonModel
 from mpcq.core.loading import load_scenario
 from mpcq.core.scenario import Scenario
-from mpcq.learn.heads_kernel import PAIR_SEARCH, SINGLE_SEARCH, channel_kernels
+from mpcq.learn.heads_kernel import DROP_SEARCH, PAIR_SEARCH, SINGLE_SEARCH, channel_kernels
 from mpcq.solvers.kernels.local_search import pair_table, pair_work
 from mpcq.solvers.least_squares import least_squares_form
 
 __all__ = [
     "MOVES",
+    "PAIR_MOVES",
     "LevelSearchPolicy",
     "SearchArrays",
     "channel_grid",
@@ -44,8 +45,13 @@ __all__ = [
 ]
 
 #: The move sets of the search: ``"search"`` single-variable level changes, ``"pairs"`` then
-#: two-variable moves (the names of :data:`mpcq.learn.heads.DECODES`).
-MOVES = {"search": SINGLE_SEARCH, "pairs": PAIR_SEARCH}
+#: two-variable moves (from the start and from u = 0), ``"drops"`` pairs with restarts from the
+#: start alone (:func:`~mpcq.solvers.kernels.local_search.descend_drops`) (the names of
+#: :data:`mpcq.learn.heads.DECODES`).
+MOVES = {"search": SINGLE_SEARCH, "pairs": PAIR_SEARCH, "drops": DROP_SEARCH}
+#: The move sets that make pair moves: they need the pair table, and the closed loop seeds them
+#: with the previous plan.
+PAIR_MOVES = ("pairs", "drops")
 
 #: The Gram argument of a search that makes no pair moves (never read).
 NO_GRAM = np.zeros((1, 1))
@@ -142,7 +148,8 @@ class LevelSearchPolicy:
     horizon : int
         The horizon of the cost searched.
     moves : str
-        ``"search"`` (single-variable level changes) or ``"pairs"`` (then two-variable moves).
+        ``"search"`` (single-variable level changes), ``"pairs"`` (then two-variable moves) or
+        ``"drops"`` (pairs, then restarts with one move dropped) (:data:`MOVES`).
     """
 
     kind = "search"
@@ -160,7 +167,7 @@ class LevelSearchPolicy:
         # scores under which level 0 wins every channel: the heads' decoder then starts from u = 0
         self._zero = np.zeros(sc.m * len(grid))
         self._zero[int(np.flatnonzero(grid == 0)[0]) :: len(grid)] = 1.0
-        self._arrays = search_arrays(sc, self.horizon, moves == "pairs")
+        self._arrays = search_arrays(sc, self.horizon, moves in PAIR_MOVES)
         L = self._arrays.At.shape[0]
         # one state's search works in these (the sequence, residual, bounds, pair work space)
         self._work = (np.zeros(L), np.zeros(self._arrays.offset.shape[0]), np.zeros(L), np.zeros(L),
@@ -171,7 +178,7 @@ class LevelSearchPolicy:
     def warm_starts(self) -> bool:
         """Whether the closed loop seeds each search with the previous plan (``SequencePolicy``):
         for the pair moves, as a channel policy decoding by pairs."""
-        return self.moves == "pairs"
+        return self.moves in PAIR_MOVES
 
     def __repr__(self) -> str:
         return f"LevelSearchPolicy({self.scenario.name!r}, N={self.horizon}, moves={self.moves!r})"

@@ -89,8 +89,9 @@ class TrainConfig:
     #: alphabet can be enumerated, else ``channels``
     head: str | None = None
     #: how a ``channels`` head decodes (:data:`mpcq.learn.heads.DECODES`): ``argmax`` per channel,
-    #: ``search`` (a level search on the MPC's cost from it) or ``pairs`` (that search, then
-    #: two-variable moves); default for the standard class: ``pairs`` from N = 4 on, else ``search``
+    #: ``search`` (a level search on the MPC's cost from it), ``pairs`` (that search, then
+    #: two-variable moves) or ``drops`` (pairs, then restarts with a move dropped); default for the
+    #: standard class: ``drops`` from N = 4 on, else ``search``
     #: (:func:`mpcq.learn.heads.default_decode`); ``argmax`` outside it
     decode: str | None = None
     #: the state the features see: ``true`` (the ``x_qs`` column) or ``estimate`` (``x_hat``, in a

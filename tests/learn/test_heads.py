@@ -14,7 +14,7 @@ from mpcq.apps.bench.timing import policy_latency
 from mpcq.common.errors import MpcqInputError, OutOfSupportWarning
 from mpcq.core.scenarios.overcomplete import overcomplete
 from mpcq.learn.checkpoint import load_policy
-from mpcq.learn.heads import ChannelPolicy
+from mpcq.learn.heads import ChannelPolicy, default_decode
 from mpcq.learn.level_search import LevelSearchPolicy
 from mpcq.learn.surrogate import TrainConfig, train_surrogate
 from mpcq.loop.rollout import PlanController, PolicyController, controller_for
@@ -151,20 +151,22 @@ def _neighbours(U: np.ndarray, mask: np.ndarray, pairs: bool) -> np.ndarray:
     return np.array(out)
 
 
-def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline):
-    """decode="pairs": no single change and no pair move of its neighbourhood lowers J, J is no
-    higher than the single-variable search's; the no-network search is such a minimum too."""
+@pytest.mark.parametrize("moves", ["pairs", "drops"])
+def test_pairs_decode_is_a_pair_local_minimum_below_the_single_search(pipeline, moves):
+    """decode="pairs" and "drops" (pairs, then restarts): no single change and no pair move of its
+    neighbourhood lowers J, J is no higher than the single-variable search's; the no-network
+    search is such a minimum too."""
     data, policy = pipeline
     model = mpcq.MPC(SC, 3)
     X, Xr = _dataset_states(data, 4)
     mask = np.ones(M, bool)
     mask[[5]] = False
-    search = LevelSearchPolicy(SC, 3, "pairs")
+    search = LevelSearchPolicy(SC, 3, moves)
     try:
         for x, xr in zip(X, Xr, strict=True):
             policy.decode = "search"
             single = model.cost(x, xr, policy.act_sequence(x, xr, mask))
-            policy.decode = "pairs"
+            policy.decode = moves
             U = policy.act_sequence(x, xr, mask)
             assert np.array_equal(policy.act_pattern(x, xr, mask), U[0]) and not U[0, 5]
             J = model.cost(x, xr, U)
@@ -220,6 +222,8 @@ def test_decode_setting_is_checked_and_kept_in_the_checkpoint(pipeline, tmp_path
         TrainConfig(head="classes", decode="search")
     # checkpoints written before the setting carried a description: they decode by argmax
     assert checkpoint_decode({"decode": "argmax per channel, dropped channels 0"}) == "argmax"
+    assert checkpoint_decode({"decode": "drops"}) == "drops"
+    assert [default_decode(N) for N in (1, 3, 4, 5)] == ["search", "search", "drops", "drops"]
     policy.decode = "argmax"
     try:
         policy.save(tmp_path / "model")
@@ -257,7 +261,8 @@ def test_guided_solves_equal_exact_and_count_proposals(pipeline):
     assert guided.method == "guided(box-bnb)"
 
 
-def test_a_warm_start_seeds_the_search_and_the_closed_loop_carries_the_plan(pipeline):
+@pytest.mark.parametrize("moves", ["pairs", "drops"])
+def test_a_warm_start_seeds_the_search_and_the_closed_loop_carries_the_plan(pipeline, moves):
     """act_sequence(warm_start=W): a pair local minimum no higher than W itself (the no-network
     search) or than W with the heads' first pattern (the policy); bad warm starts are refused in one
     line. In closed loop a pairs policy runs under a PlanController that hands every search the
@@ -267,11 +272,11 @@ def test_a_warm_start_seeds_the_search_and_the_closed_loop_carries_the_plan(pipe
     X, Xr = _dataset_states(data, 3)
     mask = np.ones(M, bool)
     mask[[2]] = False
-    search = LevelSearchPolicy(SC, 3, "pairs")
+    search = LevelSearchPolicy(SC, 3, moves)
     try:
         policy.decode = "argmax"
         heads = [policy.act_pattern(x, xr, mask) for x, xr in zip(X, Xr, strict=True)]
-        policy.decode = "pairs"
+        policy.decode = moves
         for k, (x, xr) in enumerate(zip(X, Xr, strict=True)):
             W = model.solve(x, xr, available=mask).u  # a good start: the optimum itself
             W[0, 2] = 1  # made worse, and using the dropped channel the search must clear

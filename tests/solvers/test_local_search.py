@@ -8,7 +8,14 @@ import itertools
 import numpy as np
 import pytest
 
-from mpcq.solvers.kernels.local_search import descend, descend_pairs, pair_table, pair_work, residual
+from mpcq.solvers.kernels.local_search import (
+    descend,
+    descend_drops,
+    descend_pairs,
+    pair_table,
+    pair_work,
+    residual,
+)
 
 
 def problem(seed: int, m: int, N: int, p: int, width: int):
@@ -95,3 +102,56 @@ def test_single_search_ends_where_no_single_change_lowers_j():
                 W = U.copy()
                 W[i] = v
                 assert value(A, b, d, W) >= J - 1e-9 * (1.0 + J)
+
+
+def brute_force_minimum(A, b, d, m, grid, allowed, lo, hi):
+    L = A.shape[1]
+    best = np.inf
+    for U in itertools.product(*[levels_of(i, m, grid, allowed, lo, hi) for i in range(L)]):
+        best = min(best, value(A, b, d, np.array(U, float)))
+    return best
+
+
+def test_drop_restarts_end_in_a_pair_minimum_no_higher_than_the_pair_search():
+    """descend_drops: the pair search, then restarts with one move of the first ``dropped``
+    variables held at 0. Its end is a pair minimum (single and pair neighbourhood, brute force), never
+    above the pair search's end from the same start, and below it (towards the brute-force optimum)
+    on some instances; the residual is the sequence's; held variables stay held; restarts are
+    bounded by ``max_drops``."""
+    m, N, p = 3, 2, 3
+    L = m * N
+    improved = reached = reached_by_pairs = 0
+    for seed in range(24):
+        At, Ci, Cv, d, grid, allowed, A, norms, rng = problem(100 + seed, m, N, p, seed % 2)
+        pairs = pair_table(At, Ci, Cv, norms, d, grid, allowed)
+        b = np.concatenate([rng.normal(scale=2.0, size=p), rng.normal(scale=0.3, size=L)])
+        held = rng.random(L) < 0.15
+        lo, hi = np.where(held, 0.0, -np.inf), np.where(held, 0.0, np.inf)
+        start = np.array([rng.choice(levels_of(i, m, grid, allowed, lo, hi)) for i in range(L)])
+        U, r = start.copy(), np.empty(p + L)
+        residual(At, Ci, Cv, b, U, r)
+        descend_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, pair_work(5, L), 32)
+        pairs_cost = value(A, b, d, U)
+        V, s = start.copy(), np.empty(p + L)
+        residual(At, Ci, Cv, b, V, s)
+        work = pair_work(5, L)
+        restarts = descend_drops(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, V, s, work, 32, 3, L)
+        cost = value(A, b, d, V)
+        np.testing.assert_allclose(s, b + A @ V, atol=1e-9)
+        assert cost <= pairs_cost + 1e-12 and 0 <= restarts <= 3 and not V[held].any()
+        tol = 1e-9 * (1.0 + cost)
+        for i, j in itertools.permutations(range(L), 2):  # the pair neighbourhood
+            same_channel_idle = i % m == j % m and V[i] == 0.0 and V[j] == 0.0
+            if V[i] == 0.0 and not same_channel_idle:
+                continue
+            for vi in levels_of(i, m, grid, allowed, lo, hi):
+                for vj in levels_of(j, m, grid, allowed, lo, hi):
+                    W = V.copy()
+                    W[i], W[j] = vi, vj
+                    assert value(A, b, d, W) >= cost - tol, (seed, i, j, vi, vj)
+        optimum = brute_force_minimum(A, b, d, m, grid, allowed, lo, hi)
+        improved += cost < pairs_cost - 1e-12
+        reached += cost <= optimum + tol
+        reached_by_pairs += pairs_cost <= optimum + tol
+    assert improved >= 2, "the restarts never improved on the pair search"
+    assert reached >= reached_by_pairs + improved and reached >= 22

@@ -13,7 +13,8 @@ here and in ``box-bnb`` needs of a column, ``O(p + w)`` each.
 :func:`descend` changes one variable at a time to its best level (each change priced exactly in
 ``O(p + w)`` with the residual ``r`` kept up to date), pass after pass, until a pass changes nothing:
 a local minimum of ``J`` (no single level change lowers it), or ``max_passes``.
-:func:`descend_pairs` goes on from there with two-variable moves (below). Two users share them:
+:func:`descend_pairs` goes on from there with two-variable moves (below), and :func:`descend_drops`
+restarts that search from its minimum with one move held at 0 (last below). Two users share them:
 ``box-bnb`` polishes its rounded incumbents with it (ternary levels inside a node's box) and the
 per-channel policies of :mod:`mpcq.learn.heads` decode their heads' pattern with it (each channel's
 levels, the first step's dropped channels held at 0).
@@ -39,9 +40,8 @@ trained policy, the same moves and results before and after each):
   a pair of variables not in use is bounded by their lowest single prices and ``|G_ij|`` before it
   is priced (all such bounds at once, vectorised, :func:`_idle_pairs`), and priced once (from its
   earlier step; a partner in use prices its pairs itself);
-* the single prices are formed level by level over each step's variables, one store per element
-  (:func:`_level_prices`): loops that write several rows of the work space at once did not
-  vectorise;
+* the single prices are formed level by level over each step's variables (:func:`_price_table`,
+  with the level flags transposed so that the loop reads them in order: it then vectorises);
 * the screens a search starts from are read from a table of every variable's screen at every level
   (:func:`pair_table`'s last rows; the rows of the level nearest 0 copied whole, the few variables
   elsewhere looked up, :func:`_start_screens`) instead of computed one by one: 5.6 -> 1.6 µs of
@@ -56,6 +56,19 @@ instead of 117, from u = 0 in 44 instead of 105 (``overcomplete-m64``: 37 and 25
 28 µs instead of 28 and 34. What is left is mostly the set-up (the gradient 2.1 µs, the screens
 1.6) and one or two pair scans of about 5 µs each: on a planning policy's closed-loop decisions
 the single moves take a median of two passes from its start and four from u = 0.
+
+Why restarts: on the closed-loop decisions of a trained policy on ``overcomplete(48, seed=1,
+coupling=0.05)`` at N = 5, 29 % of the pair search's ends were above the exact optimum of ``J``,
+and every one of them differed from it in three or more entries, mostly four: two exchanges, each
+raising ``J`` alone, so that no pair move leads from one to the other. :func:`descend_drops` holds
+one move of the minimum at 0 (the first exchange forced) and runs the pair search from there (which
+then finds the second), for each move in use in the first steps, keeping the lowest end. A restart
+reuses the minimum's gradient and screens (one Gram row and one screen change) and costs about one
+pair search (20–25 µs on ``overcomplete-m128`` at N = 5, mostly its two or three pair scans):
+restarts from the better end of the pair search's two starts, of the moves of all five steps,
+halved the share above the optimum there (25 -> 13 %), on ``overcomplete-m64`` (21 -> 10 %) and on
+the m = 48 member (29 -> 16 %). The policies' decode restarts the search from the heads' start
+alone, and only for the first two steps' moves (:data:`mpcq.learn.heads_kernel.DROP_STEPS`).
 """
 
 from __future__ import annotations
@@ -67,6 +80,7 @@ __all__ = [
     "add_column",
     "column_dot",
     "descend",
+    "descend_drops",
     "descend_pairs",
     "least_squares_value",
     "offset_term",
@@ -191,45 +205,37 @@ def _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max
 
 
 @njit(cache=True)
-def _price_table(grad, norms, d, grid, allowed, lo, hi, U, work):  # pragma: no cover - compiled
+def _price_table(grad, norms, d, grid, levels, lo, hi, U, work):  # pragma: no cover - compiled
     """``work``'s rows ``0..K-1``: each variable's change of ``J`` at each level alone
     (:func:`_best_level`'s arithmetic, inf where not allowed), and row ``K + 1`` the lowest of them;
-    level by level over each step's variables (vectorised: see :func:`_level_prices`)."""
-    m, K = allowed.shape
+    level by level, step by step (``levels`` (K, m): ``allowed`` transposed, so that a step's
+    channels read their level's flags in order: the loop vectorises; 1.55 -> 1.04 µs on
+    ``overcomplete-m128`` at N = 5)."""
+    K, m = levels.shape
     L = U.shape[0]
     low = work[K + 1]
     for i in range(L):
         low[i] = np.inf
     for k in range(K):
-        level = allowed[:, k].copy()
+        v, level, row = grid[k], levels[k], work[k]
         for t in range(L // m):
-            a, b = t * m, t * m + m
-            row = work[k, a:b]
-            _level_prices(grid[k], level, U[a:b], grad[a:b], norms[a:b], d[a:b], lo[a:b], hi[a:b], row)
-            lowest = low[a:b]
             for c in range(m):
-                p, q = row[c], lowest[c]
-                lowest[c] = p if p < q else q
-
-
-@njit(cache=True)
-def _level_prices(v, level, U, grad, norms, d, lo, hi, row):  # pragma: no cover - compiled
-    """``row``: the change of ``J`` of moving each variable of one step to level ``v`` (inf where
-    ``level`` does not allow it, where it is there already or outside its bounds). Written for the
-    vectorizer: one store per element, no index arithmetic, no short-circuit."""
-    for c in range(row.shape[0]):
-        u = U[c]
-        step = v - u
-        price = 2.0 * grad[c] * step + norms[c] * step * step + d[c] * (v * v - u * u)
-        ok = level[c] & (v != u) & (v >= lo[c]) & (v <= hi[c])
-        row[c] = price if ok else np.inf
+                i = t * m + c
+                u = U[i]
+                step = v - u
+                price = 2.0 * grad[i] * step + norms[i] * step * step + d[i] * (v * v - u * u)
+                ok = level[c] & (v != u) & (v >= lo[i]) & (v <= hi[i])
+                price = price if ok else np.inf
+                row[i] = price
+                lowest = low[i]
+                low[i] = price if price < lowest else lowest
 
 
 @njit(cache=True)
 def _idle_pairs(low_i, low_j, reach_i, reach_j, gram, U_i, U_j, flag):  # pragma: no cover - compiled
     """``flag`` set where an idle variable and its channel's idle variable at a later step might
-    form a pair that lowers ``J``: the bound of :func:`descend_pairs` below -1e-15 (vectorised as
-    :func:`_level_prices`)."""
+    form a pair that lowers ``J``: the bound of :func:`descend_pairs` below -1e-15 (vectorised: one
+    store per element, no short-circuit)."""
     for c in range(flag.shape[0]):
         bound = low_i[c] + low_j[c] - 2.0 * abs(gram[c]) * reach_i[c] * reach_j[c]
         might = (U_i[c] == 0.0) & (U_j[c] == 0.0) & (bound - 1e-12 * (1.0 + abs(bound)) < -1e-15)
@@ -379,6 +385,13 @@ def descend_pairs(
     :func:`descend`, and its single-variable moves first; ties go to the first pair found (in
     variable order, then level order).
     """
+    _start_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work)
+    return _pair_moves(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves)
+
+
+@njit(cache=True)
+def _start_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work):  # pragma: no cover
+    """:func:`descend_pairs`' set-up: ``work``'s gradient row (``Aᵀr``) and every variable's screen."""
     L, p = At.shape
     m, K = allowed.shape
     N = L // m
@@ -394,6 +407,16 @@ def descend_pairs(
         for i in range(L):
             grad[i] += Cv[i, k] * r[p + Ci[i, k]]
     _start_screens(pairs, norms, d, grid, allowed, lo, hi, U, work)
+
+
+@njit(cache=True)
+def _pair_moves(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves):  # noqa: E501  # pragma: no cover
+    """:func:`descend_pairs` after its set-up (``work``'s gradient and screens those of ``U``)."""
+    L = At.shape[0]
+    m, K = allowed.shape
+    N = L // m
+    grad = work[K]
+    levels = np.ascontiguousarray(allowed.T)
     moves = 0
     while True:
         _descend(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, 64)
@@ -403,7 +426,7 @@ def descend_pairs(
         # and for a variable not in use the lowest of them and its largest step, which bound its
         # pairs with another variable not in use from below
         low, reach, candidate = work[K + 1], work[K + 2], work[K + 5]
-        _price_table(grad, norms, d, grid, allowed, lo, hi, U, work)
+        _price_table(grad, norms, d, grid, levels, lo, hi, U, work)
         # the idle variables with an idle partner at a later step whose pair might lower J (each
         # bounded as below, against the best there can be: -1e-15), all at once (vectorised)
         for i in range(L):
@@ -469,6 +492,51 @@ def descend_pairs(
         _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, bi, bsi, U, r, work)
         _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, bj, bsj, U, r, work)
         moves += 1
+
+
+@njit(cache=True)
+def descend_drops(
+    At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves, max_drops, dropped
+):  # pragma: no cover - compiled
+    """:func:`descend_pairs`, then restarts from its minimum: each of the first ``dropped`` variables
+    in use held at 0 in turn and the pair search run again from there, its minimum kept where it is
+    lower (then searched once more with the variable free), at most ``max_drops`` restarts; returns
+    the restarts made.
+
+    Why: a pair minimum that is not the optimum is mostly two exchanges away from it, each raising
+    ``J`` alone (see the module docs); holding one move at 0 forces the first exchange, and the pair
+    search then finds the second. Variables held (``lo == hi``) or bounded away from 0 are not
+    dropped. Arguments as :func:`descend_pairs` (``U`` and ``r`` in place)."""
+    descend_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, max_moves)
+    L, K = U.shape[0], grid.shape[0]
+    best = residual_value(r, d, U)
+    V, s = np.empty(L), np.empty(r.shape[0])
+    # the minimum's gradient and screens (work's rows K, K + 2 .. K + 4): each restart starts from
+    # them less one variable's move (a Gram row and one screen) instead of a set-up of its own
+    kept = work[K : K + 5].copy()
+    drops = 0
+    for i in range(min(dropped, L)):
+        low, high = lo[i], hi[i]
+        if U[i] == 0.0 or low == high or low > 0.0 or high < 0.0:
+            continue
+        if drops == max_drops:
+            break
+        V[:] = U
+        s[:] = r
+        for row in (0, 2, 3, 4):
+            _copy_row(kept[row], work[K + row])
+        lo[i], hi[i] = 0.0, 0.0
+        _move(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, i, -U[i], V, s, work)
+        _pair_moves(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, V, s, work, max_moves)
+        lo[i], hi[i] = low, high
+        drops += 1
+        if residual_value(s, d, V) < best - 1e-15:
+            descend_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, V, s, work, max_moves)
+            U[:] = V
+            r[:] = s
+            best = residual_value(r, d, U)
+            kept[:] = work[K : K + 5]
+    return drops
 
 
 @njit(cache=True, fastmath={"nnan", "nsz", "reassoc"})
