@@ -6,9 +6,10 @@
 On ``overcomplete-m64`` at N = 5 (issue 24): ``mpcq generate``'s training split at ``--rows`` sizes
 (the largest on a Dask ``LocalCluster``, one worker per core, each chunk a task writing its own part
 file; the others in-process), the rows per second of each; then ``train-surrogate`` defaults for
-``--seeds`` seeds on each set, each policy (decoded by pairs, the N = 5 default) in the exact MPC's
-closed loop (8 unit-sphere starts × 40 steps): Σ‖e‖² over the exact MPC's, median and worst over
-seeds, beside the pair search with no network on the same loop (both planned in closed loop).
+``--seeds`` seeds on each set, each policy (decoded by the N = 5 default, ``drops``) in the exact
+MPC's closed loop (8 unit-sphere starts × 40 steps): Σ‖e‖² over the exact MPC's, median and worst
+over seeds, beside the search of the same moves with no network on the same loop (both planned in
+closed loop).
 
 Writes ``benchmarks/results/learning_curve.{json,md,png}``.
 """
@@ -30,14 +31,17 @@ import mpcq.data as ds  # noqa: E402
 from mpcq.apps.bench.recording import provenance, publish  # noqa: E402
 from mpcq.common.io import read_report  # noqa: E402
 from mpcq.common.plots import pyplot, save_figure  # noqa: E402
+from mpcq.learn.heads import default_decode  # noqa: E402
 from mpcq.learn.level_search import LevelSearchPolicy  # noqa: E402
 from mpcq.learn.surrogate import TrainConfig, train_surrogate  # noqa: E402
 from mpcq.loop.protocol import SPHERE_TEST_PROTOCOL  # noqa: E402
 from mpcq.loop.rollout import total_cost  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
-SCHEMA = "mpcq-learning-curve/1"
+SCHEMA = "mpcq-learning-curve/2"
 HORIZON = 5
+#: the policies' decode (a new checkpoint's default at the horizon) and the no-network search's moves
+DECODE = default_decode(HORIZON)
 
 
 def log(message: str) -> None:
@@ -84,7 +88,7 @@ def measure(args) -> dict:
     sizes = sorted(int(r) for r in args.rows.split(","))
     log(f"{sc.name}: the exact MPC's closed loop at N = {HORIZON}")
     exact_cost = total_cost(SPHERE_TEST_PROTOCOL.run(mpcq.MPC(sc, HORIZON), sc))
-    search = total_cost(SPHERE_TEST_PROTOCOL.run(LevelSearchPolicy(sc, HORIZON, "pairs"), sc)) / exact_cost
+    search = total_cost(SPHERE_TEST_PROTOCOL.run(LevelSearchPolicy(sc, HORIZON, DECODE), sc)) / exact_cost
     points = []
     with tempfile.TemporaryDirectory() as tmp:
         for rows in sizes:
@@ -112,7 +116,8 @@ def measure(args) -> dict:
         "scenario": sc.name,
         "horizon": HORIZON,
         "exact_cost": exact_cost,
-        "no_network_pairs_ratio": search,
+        "decode": DECODE,
+        "no_network_ratio": search,
         "points": points,
     }
 
@@ -125,11 +130,11 @@ def render(report: dict) -> str:
         f"{report['machine']['cores']} cores (shared) · mpcq {report['package_version']}",
         "",
         "Training sets from `mpcq generate`'s training split (labels: the exact MPC at N = 5); "
-        "`train-surrogate` defaults per seed (one torch thread), decoded by pairs; closed loop: 8 "
-        "unit-sphere starts × 40 steps, Σ‖e‖² over the exact MPC's "
+        f"`train-surrogate` defaults per seed (one torch thread), decoded by `{report['decode']}` (the "
+        "default); closed loop: 8 unit-sphere starts × 40 steps, Σ‖e‖² over the exact MPC's "
         f"({report['exact_cost']:.4f}) in the same run, each search seeded by the previous plan "
-        "shifted (`PlanController`) as well as from u = 0. The same pair search with no network: "
-        f"{report['no_network_pairs_ratio']:.3f}.",
+        "shifted (`PlanController`). The same search with no network, planned alike: "
+        f"{report['no_network_ratio']:.3f}.",
         "",
         "| rows | generated on | seconds | rows / s | closed loop / exact: median over seeds | worst | "
         "val whole patterns (median) | train s (median) |",
@@ -158,9 +163,13 @@ def figure(report: dict, path: Path) -> None:
     for p, r in zip(report["points"], rows, strict=True):
         ax.scatter(np.full(len(p["seeds"]), r), [s["ratio"] for s in p["seeds"]], color="tab:blue", zorder=3)
     ax.plot(
-        rows, [np.median([s["ratio"] for s in p["seeds"]]) for p in report["points"]], label="network + pairs"
+        rows,
+        [np.median([s["ratio"] for s in p["seeds"]]) for p in report["points"]],
+        label=f"network + {report['decode']}",
     )
-    ax.axhline(report["no_network_pairs_ratio"], ls="--", color="grey", label="no network, pairs (planned)")
+    ax.axhline(
+        report["no_network_ratio"], ls="--", color="grey", label=f"no network, {report['decode']} (planned)"
+    )
     ax.axhline(1.0, color="black", lw=0.8)
     ax.axhline(1.05, color="tab:red", lw=0.8, label="target 1.05")
     ax.set_xscale("log")

@@ -8,7 +8,7 @@ channel, trained with the per-channel cross-entropies summed (:func:`mpcq.learn.
 with ``head="channels"``). The features must exist for any ``m`` (``e``, ``v``, ``x_qs``; not the
 alphabet's ``qdir``/``qres``).
 
-A decision is decoded from the heads' scores in one of three ways (:data:`DECODES`, the checkpoint's
+A decision is decoded from the heads' scores in one of four ways (:data:`DECODES`, the checkpoint's
 ``architecture.decode``, :attr:`ChannelPolicy.decode`):
 
 * ``"argmax"``: each channel's best-scored level (dropped channels 0);
