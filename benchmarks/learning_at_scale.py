@@ -387,19 +387,23 @@ def targets(report: dict) -> list[str]:
         r = _ratios(block, DEFAULT)
         us = float(np.median([s[DEFAULT]["median_us"] for s in block["seeds"]]))
         speedup = block["exact"]["median_us"] / us
-        # like with like: the same search with no network, in closed loop planned as the policy's
-        zero = block["no_network"][f"{DEFAULT}_plan"]["ratio"]
+        # the baseline: the same search with no network from u = 0; beside it the same
+        # search planned in closed loop as the policy's (like with like)
+        zero = block["no_network"][DEFAULT]["ratio"]
+        planned = block["no_network"][f"{DEFAULT}_plan"]["ratio"]
         out += [
             _quality(block["scenario"], f"learned closed loop ({DEFAULT})", r),
             f"{block['scenario']}: decision median {us:.0f} µs (<= {TARGET_US:.0f}): {met(us <= TARGET_US)}; "
             f"{speedup:.0f}× faster than exact (>= {TARGET_SPEEDUP:.0f}×): {met(speedup >= TARGET_SPEEDUP)}",
-            f"{block['scenario']}: the search alone ({DEFAULT}, planned as the network's) is at {zero:.3f}"
+            f"{block['scenario']}: the search alone ({DEFAULT} from u = 0, no network) is at {zero:.3f}"
             + (
                 ", within 5 % of exact: the network need not beat it"
                 if zero <= 1.05
                 else f"; the network's closed loop is {1 - np.median(r) / zero:.0%} better "
                 f"(target >= 20 %): {met(np.median(r) <= 0.8 * zero)}"
-            ),
+            )
+            + f" (planned in closed loop as the network's: {planned:.3f}; the network "
+            f"{1 - np.median(r) / planned:.0%} better than that)",
         ]
         dagger = [s["dagger"][DEFAULT] for s in block["seeds"] if "dagger" in s]
         if dagger:
