@@ -209,8 +209,8 @@ def _price_table(grad, norms, d, grid, levels, lo, hi, U, work):  # pragma: no c
     """``work``'s rows ``0..K-1``: each variable's change of ``J`` at each level alone
     (:func:`_best_level`'s arithmetic, inf where not allowed), and row ``K + 1`` the lowest of them;
     level by level, step by step (``levels`` (K, m): ``allowed`` transposed, so that a step's
-    channels read their level's flags in order: the loop vectorises; 1.55 -> 1.04 µs on
-    ``overcomplete-m128`` at N = 5)."""
+    channels read their level's flags in order: the loop vectorises; 1.55 -> 1.04 µs on a random
+    instance of ``overcomplete-m128``'s size at N = 5)."""
     K, m = levels.shape
     L = U.shape[0]
     low = work[K + 1]
