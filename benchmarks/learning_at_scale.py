@@ -1,6 +1,6 @@
 """Learning where exact is slow: per-channel policies against the exact MPC at N = 5 on many channels.
 
-    python benchmarks/learning_at_scale.py                 # about an hour on the 2-core machine
+    python benchmarks/learning_at_scale.py                 # about 40 minutes on the 2-core machine
     python benchmarks/learning_at_scale.py --seeds 2 --skip-unseen   # quicker
 
 For ``overcomplete-m64`` and ``-m128`` at N = 5 (issue 24's targets): one training set (``mpcq
@@ -8,7 +8,8 @@ generate --n 10000`` defaults, in-process), the exact MPC's closed loop (8 unit-
 steps, ``SPHERE_TEST_PROTOCOL``) and, side by side on the same loop,
 
 * the level search from ``u = 0`` with no network (:class:`mpcq.learn.level_search.LevelSearchPolicy`),
-  by single-variable moves and by pairs;
+  by single-variable moves, by pairs and by pairs with restarts, and the last two planned in closed
+  loop as a planning policy is;
 * for each of ``--seeds`` training seeds (``train-surrogate`` defaults, one torch thread): the heads
   alone (``decode="argmax"``), the heads + single-variable search (``"search"``, the default below
   N = 4), the heads + pair search from two starts (``"pairs"``) and the heads + pair search with
