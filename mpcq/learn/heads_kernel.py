@@ -109,9 +109,6 @@ def _search(
         lo[i] = 0.0 if held else -np.inf
         hi[i] = 0.0 if held else np.inf
     offset_term(offset, xq, xr, r)
-    from_zero = True
-    for i in range(U.shape[0]):
-        from_zero = from_zero and U[i] == 0.0
     residual(At, Ci, Cv, r, U, r)
     if search == SINGLE_SEARCH:
         descend(At, Ci, Cv, norms, d, grid, allowed, lo, hi, U, r, MAX_PASSES)
@@ -120,6 +117,10 @@ def _search(
         descend_drops(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES,
                       MAX_DROPS, DROP_STEPS * m)  # fmt: skip
         return
+    # whether the start is u = 0 (then a second search from there would repeat the first)
+    from_zero = True
+    for i in range(U.shape[0]):
+        from_zero = from_zero and U[i] == 0.0
     descend_pairs(At, Ci, Cv, pairs, norms, d, grid, allowed, lo, hi, U, r, work, MAX_PAIR_MOVES)
     if from_zero:
         return
